@@ -1,0 +1,171 @@
+"""Benchmark tables (``bayes-cad bench``): timing, accuracy, uncertainty, scaling.
+
+Not a test: it prints what it measured on this machine.  The scaling rows run in child
+processes so that each peak RSS is that of one solve.
+"""
+
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from .core.result import complexity_table
+from .core.solver import SolverOptions, solve
+from .problems import calibration as cal
+from .problems.contacts import load_contacts_yaml
+
+TRUTH = np.array([cal.TRUTH[n] for n in cal.NAMES])
+SCALE = np.array([1e3 if cal.UNITS[n] == "m" else 1e3 for n in cal.NAMES])     # m -> mm, rad -> mrad
+SHOW_UNIT = ["mm" if cal.UNITS[n] == "m" else "mrad" for n in cal.NAMES]
+
+
+def solve_calibration(contacts, seed=0, progress=None, options=None):
+    """Solve the calibration problem for contacts; returns (result, graph)."""
+    graph = cal.build_graph(contacts)
+    opts = options or SolverOptions(seed=seed)
+    res = solve(graph, opts, callback=progress, problem="paper_calibration")
+    return res, graph
+
+
+def calibration_report(contacts_path, seed=0, progress=None):
+    """Solve the paper's example from a contact file and format the result table."""
+    contacts = load_contacts_yaml(contacts_path)
+    res, graph = solve_calibration(contacts, seed, progress)
+    t = time.perf_counter()
+    ls_x, ls_std = cal.least_squares_fit(contacts)
+    ls_time = time.perf_counter() - t
+    lines = [f"Calibration example (paper section 7): {len(contacts)} contacts from {contacts_path}, seed {seed}",
+             "",
+             f"{'param':<7}{'unit':<6}{'truth':>10}{'MAP':>11}{'error':>9}{'std':>8}{'95% interval':>22}"
+             f"{'in CI':>7}   {'LS fit':>9}{'error':>8}{'LS std':>8}"]
+    for j, n in enumerate(cal.NAMES):
+        k = SCALE[j]
+        lo, hi = res.ci95[j]
+        inside = "yes" if lo <= TRUTH[j] <= hi else "NO"
+        lines.append(f"{n:<7}{SHOW_UNIT[j]:<6}{TRUTH[j] * k:>10.3f}{res.x[j] * k:>11.3f}{(res.x[j] - TRUTH[j]) * k:>9.3f}"
+                     f"{res.std[j] * k:>8.3f}   [{lo * k:>8.3f}, {hi * k:>8.3f}]{inside:>7}   "
+                     f"{ls_x[j] * k:>9.3f}{(ls_x[j] - TRUTH[j]) * k:>8.3f}{ls_std[j] * k:>8.3f}")
+    lines += ["", f"log posterior at the MAP: {res.log_posterior:.3f} +- {res.log_posterior_se:.3f} (Monte Carlo s.e., "
+              f"N={res.diagnostics['n_final']}, ESS {res.diagnostics['ess_at_map']:.0f}; prior sampling would have "
+              f"ESS {res.diagnostics['prior_ess_at_map']:.2f})",
+              f"evaluations: {res.nfev} individuals, {res.draws} Monte Carlo draws; "
+              f"GA generations {res.diagnostics['ga_generations']}, T0 = {res.diagnostics['initial_temperature']}",
+              f"solve time {res.solve_seconds:.2f} s (least-squares fit {ls_time * 1e3:.1f} ms)", "",
+              "Complexity beside the paper's Table 2 (PowerPC G3/400):",
+              complexity_table(res.complexity, cal.PAPER_TABLE2, res.solve_seconds), "",
+              "Paper Table 4 (calibration results): x 900.195 mm, y -900.000 mm, alpha 0.7853 rad, "
+              "sx = sy = sz = 299.238 mm"]
+    return {"text": "\n".join(lines), "result": res.as_dict()}
+
+
+def _peak_rss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def scaling_child(n_contacts, seed=0):
+    """One scaling row: synthetic contacts, one solve; returns a dict (run in a child)."""
+    rng = np.random.default_rng(1000 + n_contacts)
+    t = time.perf_counter()
+    contacts, delta = cal.random_session(rng, n_contacts, delta=np.zeros(6))
+    t_gen = time.perf_counter() - t
+    rss_before = _peak_rss_mb()
+    res, _ = solve_calibration(contacts, seed)
+    err = (res.x - TRUTH) * SCALE
+    return {"contacts": n_contacts, "solve_seconds": res.solve_seconds, "generate_seconds": t_gen,
+            "peak_rss_mb": _peak_rss_mb(), "rss_before_solve_mb": rss_before,
+            "max_pos_err_mm": float(np.max(np.abs(err[[0, 1, 3, 4, 5]]))), "alpha_err_mrad": float(err[2]),
+            "std_x_mm": float(res.std[0] * 1e3), "evaluations": res.nfev, "draws": res.draws,
+            "ess_at_map": res.diagnostics["ess_at_map"]}
+
+
+def coverage_sessions(n_sessions, n_contacts, seed=0):
+    """Simulated sessions with the arm's joint zeros drawn once from their prior.
+
+    Returns per-session dicts: inside (6 bools), Bayesian and least-squares position
+    errors (mm), and the reported standard deviations.
+    """
+    rows = []
+    rng = np.random.default_rng(seed)
+    for s in range(n_sessions):
+        contacts, delta = cal.random_session(rng, n_contacts)
+        res, _ = solve_calibration(contacts, seed=s)
+        ls_x, ls_std = cal.least_squares_fit(contacts)
+        inside = (res.ci95[:, 0] <= TRUTH) & (TRUTH <= res.ci95[:, 1])
+        ls_inside = (ls_x - 1.96 * ls_std <= TRUTH) & (TRUTH <= ls_x + 1.96 * ls_std)
+        rows.append({"inside": inside.tolist(), "ls_inside": ls_inside.tolist(),
+                     "pos_err_mm": float(np.hypot(*(res.x[:2] - TRUTH[:2])) * 1e3),
+                     "ls_pos_err_mm": float(np.hypot(*(ls_x[:2] - TRUTH[:2])) * 1e3),
+                     "std": (res.std * SCALE).tolist(), "seconds": res.solve_seconds})
+    return rows
+
+
+def main(args):
+    """``bayes-cad bench``."""
+    if args.child:
+        print(json.dumps(scaling_child(int(args.child))))
+        return 0
+    from .resources import find
+    contacts = load_contacts_yaml(find("msg_examples/paper_contacts.yaml"))
+    print(f"bayes_cad_ros benchmark  (machine: {os.cpu_count()} cores, python {sys.version.split()[0]})\n")
+
+    # --- the example: median time of `runs` solves, errors, uncertainty; and the LS baseline
+    times, errs, stds = [], [], []
+    for seed in range(args.runs):
+        res, _ = solve_calibration(contacts, seed)
+        times.append(res.solve_seconds)
+        errs.append((res.x - TRUTH) * SCALE)
+        stds.append(res.std * SCALE)
+    t = time.perf_counter()
+    for _ in range(20):
+        ls_x, ls_std = cal.least_squares_fit(contacts)
+    ls_t = (time.perf_counter() - t) / 20
+    print(f"1. Paper calibration example, {len(contacts)} contacts: {args.runs} solves (seeds 0..{args.runs - 1})")
+    print(f"   median solve time {statistics.median(times):.3f} s  (min {min(times):.3f}, max {max(times):.3f}; "
+          f"target <= 1 s; paper 23 s on a PowerPC G3/400)")
+    hdr = "".join(f"{n + ' (' + u + ')':>14}" for n, u in zip(cal.NAMES, SHOW_UNIT))
+    print(f"   {'':<26}{hdr}")
+    E = np.array(errs)
+    S = np.array(stds)
+    print(f"   {'Bayes MAP error, median':<26}" + "".join(f"{v:>14.3f}" for v in np.median(E, axis=0)))
+    print(f"   {'Bayes MAP |error|, max':<26}" + "".join(f"{v:>14.3f}" for v in np.max(np.abs(E), axis=0)))
+    print(f"   {'Bayes reported std':<26}" + "".join(f"{v:>14.3f}" for v in np.median(S, axis=0)))
+    print(f"   {'LS fit error':<26}" + "".join(f"{v:>14.3f}" for v in (ls_x - TRUTH) * SCALE))
+    print(f"   {'LS fit reported std':<26}" + "".join(f"{v:>14.3f}" for v in ls_std * SCALE))
+    print(f"   LS fit time {ls_t * 1e3:.1f} ms (scipy least_squares, nominal arm, point-to-plane distances)\n")
+
+    # --- scaling
+    if args.scaling:
+        counts = [int(c) for c in args.scaling.split(",") if c]
+        print("2. Scaling with the number of contacts (synthetic, same protocol; one child process each)")
+        print(f"   {'contacts':>9}{'solve s':>10}{'s/contact':>11}{'peak RSS MB':>13}{'max pos err mm':>16}"
+              f"{'alpha err mrad':>16}{'std x mm':>10}{'ESS@MAP':>9}")
+        for k in counts:
+            out = subprocess.run([sys.executable, "-m", "bayes_cad_ros", "bench", "--child", str(k)],
+                                 capture_output=True, text=True, env=os.environ.copy())
+            if out.returncode != 0:
+                print(f"   {k:>9}  failed: {out.stderr.strip().splitlines()[-1] if out.stderr else out.returncode}")
+                continue
+            r = json.loads(out.stdout.strip().splitlines()[-1])
+            print(f"   {k:>9}{r['solve_seconds']:>10.2f}{r['solve_seconds'] / k:>11.4f}{r['peak_rss_mb']:>13.0f}"
+                  f"{r['max_pos_err_mm']:>16.3f}{r['alpha_err_mrad']:>16.3f}{r['std_x_mm']:>10.3f}{r['ess_at_map']:>9.0f}")
+        print()
+
+    # --- honest uncertainty
+    if args.coverage:
+        print("3. Honest uncertainty: joint zeros drawn once per session from their prior, random half-Gaussian distances")
+        for k in [int(c) for c in args.coverage_contacts.split(",") if c]:
+            rows = coverage_sessions(args.coverage, k)
+            inside = np.array([r["inside"] for r in rows])
+            ls_inside = np.array([r["ls_inside"] for r in rows])
+            pe = np.array([r["pos_err_mm"] for r in rows])
+            lpe = np.array([r["ls_pos_err_mm"] for r in rows])
+            print(f"   {k} contacts, {len(rows)} sessions: 95% intervals contain the truth for "
+                  f"{inside.mean() * 100:.1f}% of parameters (LS +-1.96 s.e.: {ls_inside.mean() * 100:.1f}%); "
+                  f"mean position error Bayes {pe.mean():.2f} mm, LS {lpe.mean():.2f} mm; "
+                  f"median solve {np.median([r['seconds'] for r in rows]):.2f} s")
+    return 0

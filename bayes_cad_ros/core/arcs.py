@@ -1,0 +1,217 @@
+"""Cached X-free arcs as polynomials in the free variables.
+
+With the prior as sampler, the frames that depend on free variables only (class L, e.g.
+a contact's arm chain) are computed once per sample set and reused by every individual.
+An importance proposal adapted to each individual draws different free values per
+individual, which would force a full chain evaluation per (individual, sample).  To
+keep the partial update, the class-L frames that X-dependent parts read are fitted once
+by a least-squares polynomial in the standardised free variables ``u = (L - m) / s``
+over a region wider than the prior (``u ~ N(0, spread^2)``).  Evaluating it is one
+matrix product for the whole population.  The fit error on fresh points is measured and
+reported; when it exceeds the tolerance at the highest degree tried, the model is not
+used and the objective evaluates chains exactly.
+"""
+
+import itertools
+from math import comb
+
+import numpy as np
+
+from .model import L_CLS
+
+
+def _monomial_index(d, degree):
+    """For each degree k >= 2: (index into the degree k-1 block, variable index)."""
+    blocks = [[(i,) for i in range(d)]]
+    plans = []
+    for _ in range(2, degree + 1):
+        prev = blocks[-1]
+        pos = {m: i for i, m in enumerate(prev)}
+        nxt = list(itertools.combinations_with_replacement(range(d), len(prev[0]) + 1))
+        plans.append((np.array([pos[m[:-1]] for m in nxt]), np.array([m[-1] for m in nxt])))
+        blocks.append(nxt)
+    return plans
+
+
+def monomials(u, degree):
+    """Monomial features of u (M, d) up to ``degree``: (M, C(d + degree, degree)).
+
+    Column order: 1, then degree 1, 2, ... blocks, each in combinations-with-replacement
+    order; each block is one vectorised product of the previous block and u.  Computed
+    feature-major (rows are features) so that the gathers are contiguous; the result is
+    returned as a transposed view, which BLAS reads without a copy.
+    """
+    M, d = u.shape
+    ut = np.ascontiguousarray(u.T)
+    out = [np.ones((1, M)), ut]
+    block = ut
+    for prev_idx, var_idx in _monomial_index(d, degree):
+        block = block[prev_idx] * ut[var_idx]
+        out.append(block)
+    return np.concatenate(out[:degree + 1], axis=0).T
+
+
+class ArcModel:
+    """Polynomial model of the class-L frames read by X-dependent computations."""
+
+    def __init__(self, model, rng, degrees=(2, 3), tol=2e-6, spread=1.5, max_features=400,
+                 chunk_elements=2_000_000):
+        self.model = model
+        m0, var0 = model.l_moments()
+        self.center = m0
+        self.scale = np.sqrt(np.where(var0 > 0, var0, 1.0))
+        self.spread = spread
+        self.frames, self.full = self._needed(model)
+        self.index = {f: i for i, f in enumerate(self.frames)}
+        self.degree = None
+        self.errors = {}
+        self.W = None
+        if not self.frames or model.dl == 0:
+            self.ok = True
+            self.degree = 0
+            return
+        self.chunk_elements = chunk_elements
+        Lfit, Yfit = self._exact_samples(rng, 1200)
+        Lval, Yval = self._exact_samples(rng, 400)
+        for deg in degrees:
+            if comb(model.dl + deg, deg) > max_features:
+                break
+            Phi = monomials((Lfit - self.center) / self.scale, deg)
+            W, *_ = np.linalg.lstsq(Phi, Yfit, rcond=None)
+            pred = monomials((Lval - self.center) / self.scale, deg) @ W
+            err = np.abs(pred - Yval)
+            nt = 3 * len(self.frames)
+            self.errors[deg] = {"translation_m": float(err[:, :nt].max()),
+                                "rotation": float(err[:, nt:].max()) if err.shape[1] > nt else 0.0}
+            if self.errors[deg]["translation_m"] <= tol and self.errors[deg]["rotation"] <= tol:
+                self.W, self.degree = W, deg
+                break
+        self.ok = self.W is not None
+
+    @staticmethod
+    def _needed(model):
+        """Class-L frames read by relations or by X/XL groups, and which need rotations."""
+        s = model.structure
+        need = {}
+        for b in model.batches:
+            for f in b.parents:
+                if model.frame_class[f] == L_CLS:
+                    need[f] = True
+            for f in b.children:
+                if model.frame_class[f] == L_CLS:
+                    need[f] = need.get(f, False) or b.need_R
+        for g in model.groups:
+            if g.cls != L_CLS:
+                for f in g.frames:
+                    p = s.tree_parent[f]
+                    if model.frame_class.get(p) == L_CLS:
+                        need[p] = True
+        frames = sorted(need, key=lambda f: model.loc[f])
+        return frames, [f for f in frames if need[f]]
+
+    def _flatten(self, T):
+        """(Bn, 1, M, 4, 4) -> (M, 3 Bn + 9 Bfull) columns: translations then rotations."""
+        t = T[:, 0, :, :3, 3]                                  # (Bn, M, 3)
+        cols = [np.moveaxis(t, 0, 1).reshape(t.shape[1], -1)]
+        if self.full:
+            idx = [self.index[f] for f in self.full]
+            R = T[idx, 0, :, :3, :3]                           # (Bf, M, 3, 3)
+            cols.append(np.moveaxis(R, 0, 1).reshape(R.shape[1], -1))
+        return np.concatenate(cols, axis=1)
+
+    def _exact_samples(self, rng, n):
+        u = self.spread * rng.standard_normal((n, self.model.dl))
+        L = self.center + self.scale * u
+        for j, v in enumerate(self.model.l_vars):
+            lo, hi = v.prior.support()
+            L[:, j] = np.clip(L[:, j], lo, hi)
+        step = max(1, self.chunk_elements // (16 * len(self.frames)))
+        out = []
+        plan = self.model._gather_plan(self.frames, self.model.loc)
+        for i in range(0, n, step):
+            store = self.model.eval_free_frames(L[None, i:i + step])
+            out.append(self._flatten(self.model._gather(plan, store, len(self.frames))))
+        return L, np.concatenate(out, axis=0)
+
+    def evaluate(self, L):
+        """Modelled frames for samples L (Pl, N, dl), evaluated lazily (see _PolyFrames)."""
+        Phi = monomials(((L - self.center) / self.scale).reshape(-1, self.model.dl), self.degree)
+        return _PolyFrames(self, Phi, L.shape[:-1])
+
+    def report(self):
+        """What was fitted and how well (for the result's diagnostics)."""
+        return {"frames": len(self.frames), "degree": self.degree, "used": bool(self.ok),
+                "fit_errors": self.errors}
+
+
+class _PolyFrames:
+    """Modelled class-L frames for one sample array, looked up like exact frames.
+
+    ``relative`` fuses the closing-pose computation of point relations whose parents are
+    X-dependent frames (a face) and whose children are modelled (a probe tip): since
+    ``t_tip = Phi W``, the pose of the tip in the face frame is
+    ``R_face^T (Phi W - t_face) = Phi W'`` with the rotation and offset folded into
+    per-individual coefficients ``W'``: one batched matrix product, no per-sample
+    transform.
+    """
+
+    def __init__(self, arc, Phi, lead):
+        self.arc = arc
+        self.Phi = Phi
+        self.lead = lead
+        self.full_index = {f: i for i, f in enumerate(arc.full)}
+        self._t = None
+        self._R = None
+
+    def _all(self):
+        if self._t is None:
+            arc = self.arc
+            Y = self.Phi @ arc.W
+            nb = len(arc.frames)
+            self._t = np.moveaxis(Y[:, :3 * nb].reshape(self.lead + (nb, 3)), -2, 0)     # (Bn, Pl, N, 3)
+            if arc.full:
+                self._R = np.moveaxis(Y[:, 3 * nb:].reshape(self.lead + (len(arc.full), 3, 3)), -3, 0)
+        return self._t, self._R
+
+    def get(self, names, need_R):
+        """(R or None, t) for frames ``names``, stacked on a leading axis."""
+        t_all, R_all = self._all()
+        idx = [self.arc.index[f] for f in names]
+        t = t_all if idx == list(range(len(self.arc.frames))) else t_all[idx]
+        R = None
+        if need_R:
+            R = R_all[[self.full_index[f] for f in names]]
+        return R, t
+
+    def matrices(self, names):
+        """Full 4x4 poses of modelled frames (those flagged as needing rotations)."""
+        R, t = self.get(names, True)
+        T = np.zeros(t.shape[:-1] + (4, 4))
+        T[..., :3, :3] = R
+        T[..., :3, 3] = t
+        T[..., 3, 3] = 1.0
+        return T
+
+    def relative(self, model, batch, store, lookup):
+        """Closing pose (t, R) of a relation batch; fused when the batch allows it."""
+        fusable = (not batch.need_R and all(f in self.arc.index for f in batch.children)
+                   and not any(f in self.arc.index for f in batch.parents))
+        if not fusable:
+            return model._relative(batch, store, lookup)
+        Ru, tu = model._lookup_exact(store)(batch.parents, True)        # (B, P', 1, 3, 3), (B, P', 1, 3)
+        B = len(batch.children)
+        Ru, tu = Ru[:, :, 0], tu[:, :, 0]                                # (B, P', 3, 3), (B, P', 3)
+        cols = np.array([[3 * self.arc.index[f] + i for i in range(3)] for f in batch.children])
+        Wv = self.arc.W[:, cols]                                         # (F, B, 3)
+        # W'[p, f, b, i] = sum_j Wv[f, b, j] Ru[b, p, j, i]; offset folded into the constant feature
+        Wp = np.matmul(np.swapaxes(Wv, 0, 1)[:, None], Ru)                # (B, P', F, 3)
+        off = (tu[..., None, :] @ Ru)[..., 0, :]                         # (B, P', 3): Ru^T tu
+        Wp[:, :, 0] -= off
+        Wp = np.ascontiguousarray(np.transpose(Wp, (1, 2, 0, 3)))         # (P', F, B, 3)
+        Pl, N = self.lead if len(self.lead) == 2 else (1,) + tuple(self.lead)
+        Pw = Wp.shape[0]
+        F = self.Phi.shape[1]
+        Phi = self.Phi.reshape(Pl, N, F)
+        out = np.matmul(Phi, Wp.reshape(Pw, F, B * 3))                   # (P, N, 3B)
+        t = np.moveaxis(out.reshape(out.shape[:2] + (B, 3)), 2, 0)       # (B, P, N, 3)
+        return t, None

@@ -1,0 +1,127 @@
+"""Affine expressions over named problem variables.
+
+A link parameter or an entity dimension is ``const + sum_i coef_i * var_i``.  This lets
+several links share one physical parameter: the box's size ``sx`` places both ``+x``
+(``tx = sx / 2``) and ``-x`` (``tx = -sx / 2``); one arm's joint zero ``delta_1`` enters
+every contact's first joint (``rz = q_k + offset + delta_1``); an IK joint is
+``rz = q (X) + offset + delta (L)``.
+"""
+
+import numbers
+
+import numpy as np
+
+
+class Expr:
+    """``const + sum(coefs[name] * name)``; immutable."""
+
+    __slots__ = ("const", "coefs")
+
+    def __init__(self, const=0.0, coefs=None):
+        object.__setattr__(self, "const", float(const))
+        object.__setattr__(self, "coefs", dict(coefs or {}))
+
+    def __setattr__(self, key, value):
+        raise AttributeError("Expr is immutable")
+
+    @staticmethod
+    def of(value):
+        """Coerce a number, a variable name or an Expr to an Expr."""
+        if isinstance(value, Expr):
+            return value
+        if isinstance(value, str):
+            return Expr(0.0, {value: 1.0})
+        if isinstance(value, numbers.Real):
+            return Expr(float(value))
+        raise TypeError(f"expected a number, a variable name or an Expr, got {type(value).__name__}")
+
+    @property
+    def is_const(self):
+        """True when no variable appears."""
+        return not self.coefs
+
+    def variables(self):
+        """Names of the variables that appear."""
+        return set(self.coefs)
+
+    def __add__(self, other):
+        other = Expr.of(other)
+        coefs = dict(self.coefs)
+        for k, v in other.coefs.items():
+            coefs[k] = coefs.get(k, 0.0) + v
+        return Expr(self.const + other.const, coefs)
+
+    __radd__ = __add__
+
+    def __neg__(self):
+        return Expr(-self.const, {k: -v for k, v in self.coefs.items()})
+
+    def __sub__(self, other):
+        return self + (-Expr.of(other))
+
+    def __rsub__(self, other):
+        return Expr.of(other) - self
+
+    def __mul__(self, k):
+        if not isinstance(k, numbers.Real):
+            return NotImplemented
+        return Expr(self.const * k, {n: v * k for n, v in self.coefs.items()})
+
+    __rmul__ = __mul__
+
+    def __truediv__(self, k):
+        return self * (1.0 / k)
+
+    def __eq__(self, other):
+        try:
+            other = Expr.of(other)
+        except TypeError:
+            return NotImplemented
+        return self.const == other.const and self.coefs == other.coefs
+
+    def __hash__(self):
+        return hash((self.const, tuple(sorted(self.coefs.items()))))
+
+    def __repr__(self):
+        terms = [f"{v:+g}*{k}" for k, v in self.coefs.items()]
+        return "Expr(" + " ".join([f"{self.const:g}"] + terms) + ")"
+
+    def evaluate(self, values):
+        """Value for a dict of variable values (scalars or arrays)."""
+        out = self.const
+        for k, v in self.coefs.items():
+            out = out + v * values[k]
+        return out
+
+
+class AffineMap:
+    """A stack of expressions compiled against X and L variable orderings.
+
+    ``value = const + X @ ax.T + L @ al.T`` for X (..., dx) and L (..., dl), with the
+    expression axis last.  Shapes: const (m,), ax (m, dx), al (m, dl).
+    """
+
+    def __init__(self, exprs, x_index, l_index):
+        exprs = list(exprs)
+        self.const = np.array([e.const for e in exprs], dtype=float)
+        self.ax = np.zeros((len(exprs), len(x_index)))
+        self.al = np.zeros((len(exprs), len(l_index)))
+        for i, e in enumerate(exprs):
+            for name, c in e.coefs.items():
+                if name in x_index:
+                    self.ax[i, x_index[name]] += c
+                elif name in l_index:
+                    self.al[i, l_index[name]] += c
+                else:
+                    raise KeyError(name)
+        self.uses_x = bool(np.any(self.ax))
+        self.uses_l = bool(np.any(self.al))
+
+    def __call__(self, X=None, L=None):
+        """Evaluate; X and L may be None when the map does not use them."""
+        out = self.const
+        if self.uses_x:
+            out = out + X @ self.ax.T
+        if self.uses_l:
+            out = out + L @ self.al.T
+        return np.asarray(out, dtype=float)

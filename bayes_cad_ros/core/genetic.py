@@ -1,0 +1,309 @@
+"""The annealed, multiprecision genetic algorithm of paper 4.2, as a stepper.
+
+Three phases (4.2.4):
+
+1. ``init``: random population; every individual whose value is 0.0 in double precision
+   (log below :data:`~.objective.LOG_ZERO`) is redrawn and the temperature raised by
+   ``dT`` until the whole population is non-null: the initial temperature adapts to the
+   problem.  One redraw round per step.
+2. ``anneal``: ``nc1`` generations per temperature, then ``T *= alpha`` until
+   ``T < t_eps``; then ``T = 0``.
+3. ``augment``: ``nc2`` generations per sample count, then ``N *= beta`` until ``N_max``.
+
+Coding: each unknown on a bit string over its search interval at the paper's resolution
+(1e-4 rad, 1e-6 m).  We use the reflected Gray code rather than the paper's plain binary:
+neighbouring values then differ by one bit, so mutation can make small moves (plain
+binary has "Hamming cliffs", e.g. 0111 -> 1000).  A generation is tournament selection, one-point crossover of pairs,
+then mutation of a child with probability 0.2 (bit flips), and elitist replacement (the
+best distinct individuals of parents and children).  Values are compared only within one
+*stage* (T, N, sampler and sample set); when the stage changes the population is
+re-evaluated before the next selection.
+
+``step()`` does one round or one generation and returns a :class:`Progress`; ``done``
+tells when the schedule is over.  All randomness comes from ``rng``.
+"""
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .objective import LOG_ZERO
+
+
+@dataclass
+class GAOptions:
+    """Options of the GA (paper values where the paper gives them)."""
+
+    population: int = 100
+    n0: int = 16                 # samples per individual in phases 1-2
+    n_max: int = 128             # samples per individual at the end of phase 3
+    alpha: float = 0.8           # temperature reduction factor
+    beta: float = 2.0            # sample count growth factor
+    nc1: int = 1                 # generations per temperature
+    nc2: int = 2                 # generations per sample count
+    t_eps: float = 0.1           # below this, T is set to 0
+    t_start: float = 0.0         # first temperature tried by the initialisation
+    dT: float = 0.5              # initialisation temperature increment
+    t_max: float = 1e6           # give up the initialisation beyond this temperature
+    mutation: float = 0.2        # probability of mutating a child
+    tournament: int = 2
+
+    def validate(self):
+        """Raise ValueError naming the first bad option."""
+        checks = [("population", self.population >= 4), ("n0", self.n0 >= 1), ("n_max", self.n_max >= self.n0),
+                  ("alpha", 0 < self.alpha < 1), ("beta", self.beta > 1), ("nc1", self.nc1 >= 1),
+                  ("nc2", self.nc2 >= 1), ("t_eps", self.t_eps > 0), ("dT", self.dT > 0),
+                  ("mutation", 0 <= self.mutation <= 1), ("tournament", self.tournament >= 1),
+                  ("t_start", self.t_start >= 0)]
+        for name, ok in checks:
+            if not ok:
+                raise ValueError(f"GA option {name}={getattr(self, name)!r} is out of range")
+        return self
+
+
+@dataclass
+class Progress:
+    """What one step did."""
+
+    phase: str
+    generation: int
+    temperature: float
+    n_samples: int
+    best_log: float
+    best_se: float
+    evaluations: int
+    sampler: str
+
+    def as_dict(self):
+        """Plain dict (JSON)."""
+        return asdict(self)
+
+
+class SearchSpace:
+    """Bit-string coding of the unknowns over their search boxes."""
+
+    def __init__(self, names, lows, highs, resolutions):
+        self.names = list(names)
+        self.lo = np.asarray(lows, dtype=float)
+        self.hi = np.asarray(highs, dtype=float)
+        res = np.asarray(resolutions, dtype=float)
+        self.bits = np.maximum(1, np.ceil(np.log2((self.hi - self.lo) / res + 1.0))).astype(int)
+        if np.any(self.bits > 52):
+            raise ValueError("search interval too wide for its resolution (more than 52 bits)")
+        self.n_bits = int(self.bits.sum())
+        self.offsets = np.concatenate([[0], np.cumsum(self.bits)])
+        self.levels = 2.0 ** self.bits - 1.0
+        self.resolution = (self.hi - self.lo) / self.levels
+
+    @classmethod
+    def from_model(cls, model):
+        """Space of a compiled model's unknowns."""
+        v = model.x_vars
+        return cls([x.name for x in v], [x.bounds[0] for x in v], [x.bounds[1] for x in v],
+                   [x.resolution for x in v])
+
+    def decode(self, bits):
+        """(P, n_bits) uint8 -> (P, dx) values (reflected Gray code per parameter)."""
+        out = np.empty((bits.shape[0], len(self.names)))
+        for j in range(len(self.names)):
+            g = bits[:, self.offsets[j]:self.offsets[j + 1]]
+            b = np.bitwise_xor.accumulate(g, axis=1).astype(np.int64)     # Gray -> binary
+            k = b @ (1 << np.arange(self.bits[j] - 1, -1, -1, dtype=np.int64))
+            out[:, j] = self.lo[j] + k * self.resolution[j]
+        return out
+
+    def encode(self, X):
+        """(P, dx) values -> nearest codes (P, n_bits)."""
+        X = np.atleast_2d(X)
+        out = np.zeros((X.shape[0], self.n_bits), dtype=np.uint8)
+        for j in range(len(self.names)):
+            k = np.clip(np.round((X[:, j] - self.lo[j]) / self.resolution[j]), 0, self.levels[j]).astype(np.int64)
+            k = k ^ (k >> 1)                                                  # binary -> Gray
+            shifts = np.arange(self.bits[j] - 1, -1, -1, dtype=np.int64)
+            out[:, self.offsets[j]:self.offsets[j + 1]] = (k[:, None] >> shifts) & 1
+        return out
+
+    def random(self, rng, n):
+        """n random codes."""
+        return rng.integers(0, 2, size=(n, self.n_bits), dtype=np.uint8)
+
+
+class GeneticAlgorithm:
+    """Stepper over the three phases; see the module docstring."""
+
+    def __init__(self, objective, space, options, rng):
+        self.obj = objective
+        self.space = space
+        self.opt = options.validate()
+        self.rng = rng
+        self.phase = "init"
+        self.generation = 0
+        self.T = float(options.t_start)
+        self.N = int(options.n0)
+        self.obj.resample(self.N)
+        self.pop = space.random(rng, options.population)
+        self.X = space.decode(self.pop)
+        self.val = None
+        self.se = None
+        self._stale = True
+        self._count = 0                 # generations at the current T or N
+        self.history = []
+        self.T0 = None
+
+    @property
+    def done(self):
+        """True once phase 3 is over."""
+        return self.phase == "done"
+
+    # ------------------------------------------------------------------ evaluation
+    def _evaluate(self, X):
+        est = self.obj(X, self.T)
+        return est.log_value, est.log_se
+
+    def _refresh(self):
+        if self._stale:
+            self.val, self.se = self._evaluate(self.X)
+            self._stale = False
+
+    def _new_stage(self, resample=None):
+        if resample is not None:
+            self.obj.resample(resample)
+        self._stale = True
+        self._refresh()
+        self.obj.adapt(self.X[int(np.argmax(self.val))], self.T)
+        if self._mode_changed():
+            self._stale = True
+            self._refresh()
+
+    def _mode_changed(self):
+        changed = getattr(self, "_last_mode", self.obj.mode) != self.obj.mode
+        self._last_mode = self.obj.mode
+        return changed
+
+    # ------------------------------------------------------------------ steps
+    def step(self):
+        """One initialisation round or one generation; returns its Progress."""
+        if self.phase == "init":
+            self._init_round()
+        elif self.phase == "anneal":
+            self._generation()
+            self._count += 1
+            if self._count >= self.opt.nc1:
+                self._count = 0
+                self.T *= self.opt.alpha
+                if self.T < self.opt.t_eps:
+                    self.T = 0.0
+                    self.phase = "augment"
+                self._new_stage()
+        elif self.phase == "augment":
+            self._generation()
+            self._count += 1
+            if self._count >= self.opt.nc2:
+                self._count = 0
+                if self.N >= self.opt.n_max:
+                    self.phase = "done"
+                else:
+                    self.N = int(min(self.opt.n_max, math.ceil(self.N * self.opt.beta)))
+                    self._new_stage(resample=self.N)
+        else:
+            raise RuntimeError("the GA is done")
+        return self._record()
+
+    def _init_round(self):
+        """Paper's INITIALIZATION: redraw null individuals, raising T, until none is null."""
+        if self.val is None:
+            self.val, self.se = self._evaluate(self.X)
+        null = self.val < LOG_ZERO
+        if np.any(null):
+            self.T += self.opt.dT
+            if self.T > self.opt.t_max:
+                raise RuntimeError(f"GA initialisation: individuals still have zero probability at "
+                                   f"T={self.T:g}; check the problem's laws and search box")
+            fresh = self.space.random(self.rng, int(null.sum()))
+            self.pop[null] = fresh
+            self.X[null] = self.space.decode(fresh)
+            self.val[null], self.se[null] = self._evaluate(self.X[null])
+            return
+        # Re-evaluate(population) at T0, then anneal
+        self.T0 = self.T
+        self.phase = "anneal" if self.T > 0 else "augment"
+        self._new_stage()
+
+    def _generation(self):
+        self._refresh()
+        P = self.opt.population
+        parents = self._select(P)
+        kids = self._crossover(self.pop[parents])
+        kids = self._mutate(kids)
+        Xk = self.space.decode(kids)
+        vk, sk = self._evaluate(Xk)
+        pop = np.concatenate([self.pop, kids])
+        X = np.concatenate([self.X, Xk])
+        val = np.concatenate([self.val, vk])
+        se = np.concatenate([self.se, sk])
+        order = np.lexsort((self.rng.random(len(val)), -val))        # best first, random ties
+        packed = np.packbits(pop[order], axis=1)
+        keys = np.ascontiguousarray(packed).view(np.dtype((np.void, packed.shape[1])))[:, 0]
+        _, first = np.unique(keys, return_index=True)
+        keep = order[np.sort(first)][:P]
+        if len(keep) < P:                                            # too few distinct: refill
+            extra = np.setdiff1d(order, keep)[:P - len(keep)]
+            keep = np.concatenate([keep, extra])
+        self.pop, self.X, self.val, self.se = pop[keep], X[keep], val[keep], se[keep]
+        self.generation += 1
+
+    def _select(self, n):
+        """Tournament selection: indices of n parents."""
+        k = self.opt.tournament
+        cand = self.rng.integers(0, len(self.val), size=(n, k))
+        v = np.where(np.isnan(self.val), -np.inf, self.val)[cand]
+        return cand[np.arange(n), np.argmax(v, axis=1)]
+
+    def _crossover(self, parents):
+        """One-point crossover of consecutive pairs."""
+        n, L = parents.shape
+        kids = parents.copy()
+        cut = self.rng.integers(1, L, size=n // 2)
+        mask = np.arange(L)[None, :] >= cut[:, None]
+        a, b = parents[0:2 * (n // 2):2], parents[1:2 * (n // 2):2]
+        kids[0:2 * (n // 2):2] = np.where(mask, b, a)
+        kids[1:2 * (n // 2):2] = np.where(mask, a, b)
+        return kids
+
+    def _mutate(self, kids):
+        """With probability ``mutation`` a child has bits flipped (each with p = 2/L, at least one)."""
+        n, L = kids.shape
+        hit = self.rng.random(n) < self.opt.mutation
+        flips = (self.rng.random((n, L)) < 2.0 / L) & hit[:, None]
+        one = self.rng.integers(0, L, size=n)
+        flips[np.arange(n), one] |= hit
+        return kids ^ flips.astype(np.uint8)
+
+    # ------------------------------------------------------------------ results
+    def best(self):
+        """(x, log value, log se) of the best individual of the current stage."""
+        self._refresh()
+        i = int(np.argmax(self.val))
+        return self.X[i].copy(), float(self.val[i]), float(self.se[i])
+
+    def _record(self):
+        if self.val is not None and not self._stale:
+            i = int(np.argmax(self.val))
+            best, se = float(self.val[i]), float(self.se[i])
+        else:
+            best, se = float("nan"), float("nan")
+        p = Progress(self.phase, self.generation, float(self.T), int(self.obj.n), best, se,
+                     int(self.obj.evaluations), self.obj.mode)
+        self.history.append(p)
+        return p
+
+    def run(self, callback=None, should_stop=None):
+        """Step until done (or ``should_stop()``); ``callback(progress)`` after each step."""
+        while not self.done:
+            p = self.step()
+            if callback is not None:
+                callback(p)
+            if should_stop is not None and should_stop():
+                break
+        return self.best()

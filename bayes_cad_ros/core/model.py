@@ -1,0 +1,350 @@
+"""A compiled kinematic graph: batched evaluation of frames and closing-pose laws.
+
+Every frame's pose in the root frame is a product of link transforms along the spanning
+tree.  Frames are grouped by (tree depth, dependency class) and each group is evaluated
+in one vectorised step.  The class says what a frame depends on, and fixes its array
+shape (B frames of the group first, then population and sample axes):
+
+* ``F`` (fixed)      (B, 1, 1, 4, 4)  computed once at compile time;
+* ``X`` (unknowns)   (B, P, 1, 4, 4)  once per individual, not per sample;
+* ``L`` (free only)  (B, Pl, N, 4, 4) once per sample set and reused by every
+  individual and generation (``Pl = 1``: the paper's partial updates: a contact's arm
+  chain does not depend on X);
+* ``XL``             (B, P, N, 4, 4).
+
+Cycles are closed on their closing links: ``O = inv(parent2root) @ child2root``; the
+relation batches (closing links grouped by relation signature) turn ``O`` into log
+kernels.  Arrays passed in: ``X`` of shape (P, dx) and ``L`` of shape (Pl, N, dl).
+"""
+
+import numpy as np
+
+from .distributions import Inequality
+from .expressions import AffineMap
+from .poses import invert, mat
+
+F_CLS, X_CLS, L_CLS, XL_CLS = 0, 1, 2, 3
+CLASS_NAMES = {F_CLS: "F", X_CLS: "X", L_CLS: "L", XL_CLS: "XL"}
+ROOT = "root"
+
+
+class _Group:
+    """Frames of one depth and class, evaluated together."""
+
+    def __init__(self, gid, cls, frames, links, directions, params, x_index, l_index):
+        self.gid = gid
+        self.cls = cls
+        self.frames = frames
+        self.amap = AffineMap([e for p in params for e in p], x_index, l_index)
+        self.reverse = np.array([d < 0 for d in directions])
+        posts = [lk.relation.post if lk.relation is not None else None for lk in links]
+        self.post = None
+        if any(p is not None and not np.allclose(p, np.eye(4)) for p in posts):
+            self.post = np.stack([np.eye(4) if p is None else p for p in posts])
+        self.parents = None   # list of (src gid, src index array, positions array)
+
+
+class _Batch:
+    """Relation links of one signature (closing links, or relation links in the tree)."""
+
+    def __init__(self, links, tree, x_index):
+        self.links = links
+        self.rep = links[0].relation
+        self.tree = tree
+        exprs = [e for lk in links for e in lk.relation.exprs()]
+        self.m = len(links[0].relation.exprs())
+        self.geom = AffineMap(exprs, x_index, {}) if exprs else None
+        n_laws = len(self.rep.laws())
+        self.laws = [type(links[0].relation.laws()[i]).stack([lk.relation.laws()[i] for lk in links])
+                     for i in range(n_laws)]
+        self.scale = np.array([lk.relation.inequality_scale() for lk in links], dtype=float)
+        self.need_R = bool(self.rep.rotation_features)
+        self.parents = [lk.parent for lk in links]
+        self.children = [lk.child for lk in links]
+
+    def geometry(self, X):
+        """Dimension values (B, P or 1, 1, m)."""
+        B = len(self.links)
+        if self.geom is None:
+            return np.zeros((B, 1, 1, 0))
+        if self.geom.uses_x:
+            g = self.geom(X[:, None, :], None)               # (P, 1, B*m)
+        else:
+            g = self.geom()[None, None, :]
+        g = g.reshape(g.shape[:-1] + (B, self.m))
+        return np.moveaxis(g, -2, 0)
+
+
+class Model:
+    """Batched evaluator of one compiled :class:`KinematicGraph`."""
+
+    def __init__(self, graph):
+        s = graph.compile()
+        self.graph = graph
+        self.structure = s
+        self.x_vars = list(s.x_vars)
+        self.l_vars = list(s.l_vars)
+        self.x_names = [v.name for v in self.x_vars]
+        self.l_names = [v.name for v in self.l_vars]
+        self.x_index = {n: i for i, n in enumerate(self.x_names)}
+        self.l_index = {n: i for i, n in enumerate(self.l_names)}
+        self.dx, self.dl = len(self.x_names), len(self.l_names)
+        self._build_groups(s)
+        self.batches = self._build_batches(s)
+        self.constraints = [(name, AffineMap([e], self.x_index, {}), lo, hi)
+                            for name, e, lo, hi in graph.constraints]
+        self._fixed_store = self._eval_groups([g for g in self.groups if g.cls == F_CLS],
+                                              {ROOT: np.eye(4)[None, None, None]}, None, None)
+
+    # ------------------------------------------------------------------ compile
+    def _build_groups(self, s):
+        needed = set()
+        for lk in list(s.closing) + list(s.tree_relations):
+            needed.update((lk.parent, lk.child))
+        closure = set()
+        for f in needed:
+            while f not in closure and f != self.graph.root:
+                closure.add(f)
+                f = s.tree_parent[f]
+        cls = {self.graph.root: F_CLS}
+        info = {}
+        for f in s.order[1:]:
+            if f not in closure:
+                continue
+            lk, d = s.tree_link[f]
+            params = s.params[lk.name]
+            amap_uses_x = any(v in self.x_index for e in params for v in e.coefs)
+            amap_uses_l = any(v in self.l_index for e in params for v in e.coefs)
+            c = cls[s.tree_parent[f]] | (X_CLS if amap_uses_x else 0) | (L_CLS if amap_uses_l else 0)
+            cls[f] = c
+            info[f] = (s.depth[f], c, lk, d, params)
+        self.frame_class = cls
+        keys = sorted({(dep, c) for dep, c, *_ in info.values()})
+        self.groups = []
+        self.loc = {self.graph.root: (ROOT, 0)}
+        for gid, (dep, c) in enumerate(keys):
+            frames = [f for f in s.order if f in info and info[f][:2] == (dep, c)]
+            g = _Group(gid, c, frames, [info[f][2] for f in frames], [info[f][3] for f in frames],
+                       [info[f][4] for f in frames], self.x_index, self.l_index)
+            for i, f in enumerate(frames):
+                self.loc[f] = (gid, i)
+            self.groups.append(g)
+        for g in self.groups:
+            g.parents = self._gather_plan([s.tree_parent[f] for f in g.frames], self.loc)
+        # arrays that must survive an evaluation: read by a group of another class (evaluated
+        # in another pass) or by relation batches
+        self.keep = {ROOT}
+        cls_of = {g.gid: g.cls for g in self.groups}
+        for g in self.groups:
+            self.keep.update(gid for gid, _, _ in g.parents if gid == ROOT or cls_of[gid] != g.cls)
+        for lk in list(s.closing) + list(s.tree_relations):
+            self.keep.update((self.loc[lk.parent][0], self.loc[lk.child][0]))
+
+    @staticmethod
+    def _gather_plan(frames, loc):
+        """Group a list of frame locations by source group: [(gid, src idx, positions)]."""
+        plan = {}
+        for pos, f in enumerate(frames):
+            gid, idx = loc[f]
+            plan.setdefault(gid, ([], []))
+            plan[gid][0].append(idx)
+            plan[gid][1].append(pos)
+        return [(gid, np.array(ix), np.array(ps)) for gid, (ix, ps) in plan.items()]
+
+    def _build_batches(self, s):
+        batches = []
+        for tree, links in ((False, s.closing), (True, s.tree_relations)):
+            by_sig = {}
+            for lk in links:
+                by_sig.setdefault(lk.relation.signature(), []).append(lk)
+            batches.extend(_Batch(lks, tree, self.x_index) for lks in by_sig.values())
+        return batches
+
+    # ------------------------------------------------------------------ frames
+    @staticmethod
+    def _gather(plan, store, B):
+        """Assemble (B, ...) arrays of parent frames from their groups' arrays."""
+        parts = [(store[gid][idx], pos) for gid, idx, pos in plan]
+        if len(parts) == 1 and np.array_equal(parts[0][1], np.arange(B)):
+            return parts[0][0]
+        shape = np.broadcast_shapes(*(p.shape[1:] for p, _ in parts))
+        out = np.empty((B,) + shape)
+        for arr, pos in parts:
+            out[pos] = arr
+        return out
+
+    def _eval_groups(self, groups, store, X, L):
+        store = dict(store)
+        Xb = X[:, None, :] if X is not None else None
+        last_use = {}
+        for i, g in enumerate(groups):
+            for gid, _, _ in g.parents:
+                last_use[gid] = i
+        for i, g in enumerate(groups):
+            B = len(g.frames)
+            p = g.amap(Xb, L)
+            if p.ndim == 1:
+                p = p[None, None, :]
+            p = np.moveaxis(p.reshape(p.shape[:-1] + (B, 6)), -2, 0)
+            M = mat(p)
+            if g.post is not None:
+                M = M @ g.post.reshape((B, 1, 1, 4, 4))
+            if g.reverse.any():
+                M[g.reverse] = invert(M[g.reverse])
+            parents = self._gather(g.parents, store, B)
+            store[g.gid] = np.matmul(parents, M)
+            for gid, _, _ in g.parents:     # drop intermediate arrays nobody reads any more
+                if last_use.get(gid) == i and gid not in self.keep and gid in store:
+                    del store[gid]
+        return store
+
+    def eval_free_frames(self, L):
+        """Frames of class L for samples ``L`` (Pl, N, dl): the cache reused across X."""
+        groups = [g for g in self.groups if g.cls == L_CLS]
+        return self._eval_groups(groups, self._fixed_store, None, L)
+
+    def frames(self, X, L, free_store=None):
+        """All needed frames: dict gid -> array; ``free_store`` from eval_free_frames."""
+        store = free_store if free_store is not None else self.eval_free_frames(L)
+        groups = [g for g in self.groups if g.cls in (X_CLS, XL_CLS)]
+        return self._eval_groups(groups, store, X, L)
+
+    def frames_modelled(self, X, L, poly):
+        """Like :meth:`frames`, with class-L frames taken from an arc model (``poly``)."""
+        store = dict(self._fixed_store)
+        for g in self.groups:
+            if g.cls not in (X_CLS, XL_CLS):
+                continue
+            for gid, idx, _ in g.parents:
+                if gid == ROOT or self.groups[gid].cls != L_CLS or gid in store:
+                    continue
+                src = self.groups[gid]
+                full = poly.matrices([src.frames[i] for i in range(len(src.frames))
+                                      if src.frames[i] in poly.full_index])
+                arr = np.full((len(src.frames),) + full.shape[1:], np.nan)
+                for k, f in enumerate(f for f in src.frames if f in poly.full_index):
+                    arr[src.frames.index(f)] = full[k]
+                store[gid] = arr
+        groups = [g for g in self.groups if g.cls in (X_CLS, XL_CLS)]
+        return self._eval_groups(groups, store, X, L)
+
+    def lookup_modelled(self, store, poly):
+        """Relation-endpoint lookup that reads class-L frames from ``poly``."""
+        exact = self._lookup_exact(store)
+
+        def lookup(names, need_R):
+            is_l = [self.frame_class[f] == L_CLS for f in names]
+            if all(is_l):
+                return poly.get(names, need_R)
+            if not any(is_l):
+                return exact(names, need_R)
+            parts = []
+            for flag, fn in ((True, poly.get), (False, exact)):
+                pos = np.array([i for i, x in enumerate(is_l) if x == flag])
+                parts.append((fn([names[i] for i in pos], need_R), pos))
+            t_shape = np.broadcast_shapes(*(p[0][1].shape[1:] for p in parts))
+            t = np.empty((len(names),) + t_shape)
+            R = np.empty((len(names),) + t_shape[:-1] + (3, 3)) if need_R else None
+            for (Rp, tp), pos in parts:
+                t[pos] = tp
+                if need_R:
+                    R[pos] = Rp
+            return R, t
+        return lookup
+
+    def frame_poses(self, names, X, L, free_store=None):
+        """Poses in the root frame of named frames, stacked (len(names), ...)."""
+        store = self.frames(X, L, free_store)
+        plan = self._gather_plan(names, self.loc)
+        return self._gather(plan, store, len(names))
+
+    # ------------------------------------------------------------------ relations
+    def _relative(self, batch, store, lookup=None):
+        """Closing poses of a batch: translation (B, ..., 3) and rotation or None."""
+        lookup = lookup or self._lookup_exact(store)
+        Ru, tu = lookup(batch.parents, True)
+        Rv, tv = lookup(batch.children, batch.need_R)
+        d = tv - tu
+        # t = Ru^T d, written out: einsum with broadcasting is several times slower
+        t = d[..., 0, None] * Ru[..., 0, :] + d[..., 1, None] * Ru[..., 1, :] + d[..., 2, None] * Ru[..., 2, :]
+        R = np.matmul(np.swapaxes(Ru, -1, -2), Rv) if batch.need_R else None
+        return t, R
+
+    def _lookup_exact(self, store):
+        def lookup(names, need_R):
+            plan = self._gather_plan(names, self.loc)
+            T = self._gather(plan, store, len(names))
+            return (T[..., :3, :3] if need_R else None), T[..., :3, 3]
+        return lookup
+
+    def log_integrand(self, X, L, T, free_store=None, lookup=None, store=None, poly=None):
+        """Sum over all relation links of log laws x inequality kernels: (P or 1, N)."""
+        if store is None:
+            store = self.frames(X, L, free_store)
+        total = 0.0
+        for b in self.batches:
+            if poly is not None:
+                t, R = poly.relative(self, b, store, lookup)
+            else:
+                t, R = self._relative(b, store, lookup)
+            geom = b.geometry(X) if X is not None else b.geometry(np.zeros((1, self.dx)))
+            terms = b.rep.batch_log_terms(t, R, geom, b.laws, b.scale, T, tree=b.tree)
+            total = total + terms.sum(axis=0)
+        return total
+
+    def gauss_features(self, X, L, T, free_store=None, lookup=None, store=None):
+        """Closing features that inform the proposal: (P', N', F) and their laws.
+
+        The laws come as a list of ``(start, stop, stacked law)`` over the feature axis.
+        """
+        if store is None:
+            store = self.frames(X, L, free_store)
+        feats, laws, start = [], [], 0
+        for b in self.batches:
+            if b.tree:
+                continue
+            t, R = self._relative(b, store, lookup)
+            f, chosen = b.rep.batch_gauss(t, R, b.geometry(X), b.laws, T)
+            for fi, law in zip(f, chosen):
+                feats.append(np.moveaxis(fi, 0, -1))
+                laws.append((start, start + fi.shape[0], law))
+                start += fi.shape[0]
+        if not feats:
+            return None, None
+        shape = np.broadcast_shapes(*(f.shape[:-1] for f in feats))
+        feats = np.concatenate([np.broadcast_to(f, shape + f.shape[-1:]) for f in feats], axis=-1)
+        return feats, laws
+
+    # ------------------------------------------------------------------ priors
+    def log_prior_x(self, X, T=0.0):
+        """Relaxed log prior of unknowns plus their inequality constraints: (P,)."""
+        out = np.zeros(X.shape[0])
+        for j, v in enumerate(self.x_vars):
+            out = out + v.prior.log_kernel(X[:, j], T)
+        for _, amap, lo, hi in self.constraints:
+            e = amap(X)[:, 0]
+            out = out + Inequality(hi - lo).log_kernel(np.maximum(lo - e, e - hi), T)
+        return out
+
+    def log_prior_l(self, L):
+        """Normalised log prior density of free samples (..., dl) -> (...)."""
+        out = 0.0
+        for j, v in enumerate(self.l_vars):
+            out = out + v.prior.log_pdf(L[..., j])
+        return np.asarray(out) + np.zeros(L.shape[:-1])
+
+    def sample_l(self, rng, n):
+        """n samples (n, dl) from the free variables' priors."""
+        if self.dl == 0:
+            return np.zeros((n, 0))
+        return np.stack([v.prior.sample(rng, n) for v in self.l_vars], axis=-1)
+
+    def l_moments(self):
+        """Prior means and variances of the free variables."""
+        m = np.array([float(v.prior.moments()[0]) for v in self.l_vars])
+        var = np.array([float(v.prior.moments()[1]) for v in self.l_vars])
+        return m, var
+
+    def n_cycles(self):
+        """Number of relation links evaluated per sample (closing and tree)."""
+        return sum(len(b.links) for b in self.batches)

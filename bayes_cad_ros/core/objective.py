@@ -1,0 +1,361 @@
+"""Monte Carlo estimate of the paper's objective ``G_N^T(X) = p(X) I(X)`` (eq. 2).
+
+``I(X) = E_{L ~ p(L)}[ prod_i p_Oi(F_i(X, L)) p(H_i | F_i(X, L)) ]`` is estimated for a
+whole population at once (P individuals x N samples), in the log domain, with its
+standard error and effective sample size (ESS).  Two samplers:
+
+* ``prior``: the paper's estimator.  L is drawn from its prior, one common sample set for
+  every individual (common random numbers), so the class-L frames (a contact's arm chain)
+  are computed once per sample set and reused by every individual and generation.
+* ``laplace``: importance sampling.  When many contacts make the integrand narrow, prior
+  samples almost never land where it lives and the ESS collapses.  For each individual
+  the proposal is a Gaussian around the conditional mode of L (Gauss-Newton on the
+  linearised closing laws, moment-matched to Gaussians), inflated, mixed with a small
+  share of prior draws (a defensive mixture, so the weights stay bounded).  With weak
+  data the mode is the prior mean and the covariance the prior's, so the estimator
+  reduces to the paper's.  Class-L frames then come from the cached polynomial arc model.
+* ``auto``: ``prior`` until the prior's ESS at the reference individual falls below a
+  fraction of N, then ``laplace`` (see :meth:`Objective.adapt`).
+
+All randomness comes from the ``rng`` given at construction; a sample set is drawn by
+:meth:`resample` and kept until the next call, so that the GA compares individuals on the
+same samples.
+"""
+
+import math
+
+import numpy as np
+
+from .arcs import ArcModel
+
+LOG_ZERO = math.log(np.finfo(float).tiny)   # below this the value is 0.0 in double
+
+
+def _safe_inv(A):
+    """Batched inverse; singular or non-finite items become NaN instead of raising."""
+    ok = np.all(np.isfinite(A), axis=(-2, -1))
+    out = np.full_like(A, np.nan)
+    if np.all(ok):
+        try:
+            return np.linalg.inv(A)
+        except np.linalg.LinAlgError:
+            pass
+    for i in np.flatnonzero(ok):
+        try:
+            out[i] = np.linalg.inv(A[i])
+        except np.linalg.LinAlgError:
+            pass
+    return out
+
+
+class LogEstimate:
+    """Per-individual log estimates with their standard errors and ESS."""
+
+    __slots__ = ("log_value", "log_se", "ess", "n", "mode")
+
+    def __init__(self, log_value, log_se, ess, n, mode):
+        self.log_value = log_value
+        self.log_se = log_se
+        self.ess = ess
+        self.n = n
+        self.mode = mode
+
+    def __repr__(self):
+        return f"LogEstimate(n={self.n}, mode={self.mode}, log_value={self.log_value!r})"
+
+
+def log_mean_exp(lw, axis=-1):
+    """log(mean(exp(lw))) with its log standard error and the ESS, along ``axis``."""
+    lw = np.moveaxis(np.asarray(lw, dtype=float), axis, -1)
+    n = lw.shape[-1]
+    m = np.max(lw, axis=-1)
+    finite = np.isfinite(m)
+    ms = np.where(finite, m, 0.0)
+    w = np.exp(lw - ms[..., None])
+    s1 = w.sum(axis=-1)
+    s2 = (w * w).sum(axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_value = np.where(finite, ms + np.log(s1 / n), -np.inf)
+        rel_var = np.maximum(n * s2 / (s1 * s1) - 1.0, 0.0) / max(n - 1, 1)
+        log_se = np.where(finite, np.sqrt(rel_var), np.inf)
+        ess = np.where(finite, s1 * s1 / s2, 0.0)
+    return log_value, log_se, ess
+
+
+class Objective:
+    """Batched estimator of ``log G_N^T(X)`` for a compiled :class:`~.model.Model`."""
+
+    def __init__(self, model, rng, n_samples=64, sampler="auto", defensive=0.1, inflate=1.25,
+                 gn_iters=1, ep_iters=2, ep_damping=0.8, fd_step=0.1, ess_switch=0.25,
+                 budget=1_000_000, arc_model=True):
+        if sampler not in ("auto", "prior", "laplace"):
+            raise ValueError(f"sampler must be 'auto', 'prior' or 'laplace', got {sampler!r}")
+        self.model = model
+        self.rng = rng
+        self.sampler = sampler
+        self.mode = "laplace" if sampler == "laplace" else "prior"
+        self.defensive = float(defensive)
+        self.inflate = float(inflate)
+        self.gn_iters = int(gn_iters)
+        self.ep_iters = int(ep_iters)
+        self.ep_damping = float(ep_damping)
+        self.fd_step = float(fd_step)
+        self.ess_switch = float(ess_switch)
+        self.budget = int(budget)
+        self.use_arc_model = arc_model
+        self.arc = None
+        self._stencil_store = None
+        self.evaluations = 0
+        self.draws = 0
+        self.m0, var0 = model.l_moments() if model.dl else (np.zeros(0), np.zeros(0))
+        self.var0 = np.where(var0 > 0, var0, 1e-12)
+        self.resample(n_samples)
+
+    # ------------------------------------------------------------------ sample sets
+    @property
+    def n(self):
+        """Samples per individual of the current sample set."""
+        return self.N
+
+    def resample(self, n_samples=None):
+        """Draw a new common sample set of ``n_samples`` (default: the current N)."""
+        self.N = int(n_samples or self.N)
+        if self.N < 1:
+            raise ValueError("n_samples must be >= 1")
+        dl = self.model.dl
+        if dl == 0:
+            self.N = 1
+        self.L_prior = self.model.sample_l(self.rng, self.N)[None]          # (1, N, dl)
+        self._free_store = None
+        self.n_def = int(round(self.defensive * self.N)) if self.defensive > 0 and self.N > 1 else 0
+        self.n_lap = self.N - self.n_def
+        self.Z = self.rng.standard_normal((self.n_lap, dl))
+        self.L_def = self.L_prior[:, :self.n_def]
+        return self
+
+    def _prior_store(self):
+        if self._free_store is None:
+            self._free_store = self.model.eval_free_frames(self.L_prior)
+        return self._free_store
+
+    def _arc(self):
+        if self.arc is None and self.use_arc_model:
+            self.arc = ArcModel(self.model, np.random.default_rng(self.rng.integers(2 ** 63)))
+        return self.arc if (self.arc is not None and self.arc.ok) else None
+
+    # ------------------------------------------------------------------ evaluation
+    def __call__(self, X, T=0.0, mode=None):
+        """Estimate log G^T_N at individuals X (P, dx)."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        mode = mode or self.mode
+        if self.model.dl == 0:
+            mode = "none"
+        P = X.shape[0]
+        per_ind = max(1, self.N * max(1, self.model.n_cycles()))
+        chunk = max(1, self.budget // per_ind)
+        log_i = np.empty(P)
+        se = np.empty(P)
+        ess = np.empty(P)
+        for a in range(0, P, chunk):
+            Xc = X[a:a + chunk]
+            lw = self._log_weights(Xc, T, mode)
+            log_i[a:a + chunk], se[a:a + chunk], ess[a:a + chunk] = log_mean_exp(lw)
+        self.evaluations += P
+        self.draws += P * self.N
+        log_value = self.model.log_prior_x(X, T) + log_i
+        log_value = np.where(np.isnan(log_value), -np.inf, log_value)
+        return LogEstimate(log_value, se, ess, self.N, mode)
+
+    def _log_weights(self, X, T, mode):
+        """Log importance weights (P, N) of the current sample set at X."""
+        m = self.model
+        if mode == "none":
+            L = np.zeros((1, 1, 0))
+            return np.broadcast_to(m.log_integrand(X, L, T), (X.shape[0], 1))
+        if mode == "prior":
+            store = m.frames(X, self.L_prior, self._prior_store())
+            return np.broadcast_to(m.log_integrand(X, self.L_prior, T, store=store), (X.shape[0], self.N))
+        mu, C = self.proposal(X, T)
+        Lq = mu[:, None, :] + self.Z @ np.swapaxes(C, -1, -2)
+        L = np.concatenate([Lq, np.broadcast_to(self.L_def, (X.shape[0],) + self.L_def.shape[1:])], axis=1)
+        li = self._integrand(X, L, T)
+        return li + m.log_prior_l(L) - self._log_q(L, mu, C)
+
+    def _integrand(self, X, L, T):
+        m = self.model
+        arc = self._arc()
+        if arc is not None:
+            poly = arc.evaluate(L)
+            store = m.frames_modelled(X, L, poly)
+            return m.log_integrand(X, L, T, store=store, lookup=m.lookup_modelled(store, poly), poly=poly)
+        return m.log_integrand(X, L, T)
+
+    def _log_q(self, L, mu, C):
+        """Log density of the defensive mixture proposal at L (P, N, dl).
+
+        The first ``n_lap`` samples are ``mu + C z`` with the stored standard normals z,
+        so only the defensive (prior) samples need a triangular solve.
+        """
+        dl = L.shape[-1]
+        logdet = np.sum(np.log(np.diagonal(C, axis1=-2, axis2=-1)), axis=-1)[:, None]
+        const = -logdet - 0.5 * dl * math.log(2 * math.pi)
+        lq_lap = -0.5 * np.sum(self.Z * self.Z, axis=-1)[None, :] + const
+        if self.n_def == 0:
+            return lq_lap
+        d = L[:, self.n_lap:] - mu[:, None, :]
+        z = np.linalg.solve(C, np.swapaxes(d, -1, -2))                 # (P, dl, n_def)
+        lq = np.concatenate([lq_lap, -0.5 * np.sum(z * z, axis=-2) + const], axis=1)
+        f = self.n_def / self.N
+        return np.logaddexp(math.log1p(-f) + lq, math.log(f) + self.model.log_prior_l(L))
+
+    def _stencil_features(self, X, steps, T):
+        """Proposal features on the stencil around the prior mean, shared by all individuals."""
+        m = self.model
+        if self._stencil_store is None:
+            self._stencil_L = (self.m0 + steps)[None]
+            self._stencil_store = m.eval_free_frames(self._stencil_L)
+        store = m.frames(X, self._stencil_L, self._stencil_store)
+        return m.gauss_features(X, self._stencil_L, T, store=store)
+
+    def _gauss(self, X, L, T):
+        m = self.model
+        arc = self._arc()
+        if arc is not None:
+            poly = arc.evaluate(L)
+            store = m.frames_modelled(X, L, poly)
+            return m.gauss_features(X, L, T, store=store, lookup=m.lookup_modelled(store, poly))
+        return m.gauss_features(X, L, T)
+
+    def proposal(self, X, T):
+        """Per-individual Gaussian proposal around the conditional law of L: (mu, chol).
+
+        The closing features are linearised in L (central differences at the current
+        centre); each feature's law is a site of expectation propagation (parallel,
+        damped updates), so truncated laws such as the contact half-Gaussian are matched
+        by the moments of the truncated posterior rather than by their own moments.
+        The outer loop re-linearises at the new centre.
+        """
+        P, dl = X.shape[0], self.model.dl
+        lam0 = 1.0 / self.var0
+        mu = np.broadcast_to(self.m0, (P, dl)).copy()
+        Lam = np.broadcast_to(np.diag(lam0), (P, dl, dl)).copy()
+        h = self.fd_step * np.sqrt(self.var0)
+        steps = np.concatenate([np.zeros((1, dl)), np.diag(h), -np.diag(h)])       # (S, dl)
+        tau = nu = None
+        for it in range(self.gn_iters):
+            if it == 0:
+                # every individual starts at the prior mean: one stencil, exact cached arcs
+                feats, laws = self._stencil_features(X, steps, T)
+            else:
+                feats, laws = self._gauss(X, mu[:, None, :] + steps[None], T)
+            if feats is None:
+                break
+            feats = np.broadcast_to(feats, (P,) + feats.shape[1:])
+            J = np.swapaxes((feats[:, 1:1 + dl] - feats[:, 1 + dl:]) / (2.0 * h[None, :, None]), 1, 2)  # (P, F, dl)
+            r = feats[:, 0] - (J @ mu[..., None])[..., 0]                          # z = r + J L
+            if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
+                ok = np.all(np.isfinite(J), axis=(1, 2)) & np.all(np.isfinite(r), axis=1)
+                J = np.where(ok[:, None, None], J, 0.0)
+                r = np.where(ok[:, None], r, 0.0)
+            if tau is None:
+                tau, nu = self._initial_sites(laws, T, P, r.shape[1])
+            mu, Lam, tau, nu = self._ep(J, r, laws, T, tau, nu, lam0)
+        cov = self.inflate ** 2 * _safe_inv(Lam)
+        cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+        ok = np.all(np.isfinite(cov), axis=(1, 2)) & np.all(np.isfinite(mu), axis=1)
+        cov[~ok] = np.diag(self.var0)
+        mu[~ok] = self.m0
+        try:
+            C = np.linalg.cholesky(cov)
+        except np.linalg.LinAlgError:
+            C = np.empty_like(cov)
+            for p in range(P):
+                try:
+                    C[p] = np.linalg.cholesky(cov[p])
+                except np.linalg.LinAlgError:
+                    mu[p] = self.m0
+                    C[p] = np.diag(np.sqrt(self.var0))
+        return mu, C
+
+    @staticmethod
+    def _initial_sites(laws, T, P, F):
+        """Sites start as each law's Gaussian factor (precision tau, shift nu per feature)."""
+        tau = np.zeros((P, F))
+        nu = np.zeros((P, F))
+        for a, b, law in laws:
+            mean, sd = law.gaussian_approx(T)
+            tau[:, a:b] = 1.0 / np.broadcast_to(np.asarray(sd, dtype=float), (b - a,)) ** 2
+            nu[:, a:b] = np.broadcast_to(np.asarray(mean, dtype=float), (b - a,)) * tau[:, a:b]
+        return tau, nu
+
+    def _ep(self, J, r, laws, T, tau, nu, lam0):
+        """Parallel EP on sites in the projections ``z = r + J L``; returns (mu, Lambda, tau, nu)."""
+        Jt = np.swapaxes(J, 1, 2)
+        tau_cap = 1e4 * np.max(tau, axis=1, keepdims=True) + 1e-300
+        tau0, nu0 = tau.copy(), nu.copy()
+
+        def posterior(tau, nu):
+            Lam = np.diag(lam0) + (Jt * tau[:, None, :]) @ J
+            eta = lam0 * self.m0 + (Jt @ (nu - tau * r)[..., None])[..., 0]
+            Sigma = _safe_inv(Lam)
+            return (Sigma @ eta[..., None])[..., 0], Lam, Sigma
+
+        mu, Lam, Sigma = posterior(tau, nu)
+        for _ in range(self.ep_iters):
+            s = np.sum((J @ Sigma) * J, axis=-1)                                    # marginal variances
+            mk = r + (J @ mu[..., None])[..., 0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                vc = 1.0 / (1.0 / s - tau)
+                mc = vc * (mk / s - nu)
+            tau_new, nu_new = tau.copy(), nu.copy()
+            for a, b, law in laws:
+                v_ok = np.isfinite(vc[:, a:b]) & (vc[:, a:b] > 0)
+                vcs = np.where(v_ok, vc[:, a:b], 1.0)
+                mcs = np.where(v_ok, mc[:, a:b], 0.0)
+                mt, vt = law.tilted_moments(mcs.T, vcs.T, T)                       # laws batch on axis 0
+                mt, vt = mt.T, vt.T
+                t_new = 1.0 / vt - 1.0 / vcs
+                n_new = mt / vt - mcs / vcs
+                good = v_ok & np.isfinite(t_new) & np.isfinite(n_new) & (t_new > 0) & (t_new < tau_cap)
+                tau_new[:, a:b] = np.where(good, t_new, tau[:, a:b])
+                nu_new[:, a:b] = np.where(good, n_new, nu[:, a:b])
+            d = self.ep_damping
+            tau = (1 - d) * tau + d * tau_new
+            nu = (1 - d) * nu + d * nu_new
+            mu, Lam, Sigma = posterior(tau, nu)
+            bad = ~(np.all(np.isfinite(Sigma), axis=(1, 2)) & np.all(np.isfinite(mu), axis=1))
+            if np.any(bad):                      # restart those individuals from their initial sites
+                tau[bad], nu[bad] = tau0[bad], nu0[bad]
+                mu, Lam, Sigma = posterior(tau, nu)
+        return mu, Lam, tau, nu
+
+    # ------------------------------------------------------------------ adaptation
+    def prior_ess(self, x, T=0.0):
+        """ESS of the paper's prior-sampling estimator at one individual x (dx,)."""
+        if self.model.dl == 0:
+            return float(self.N)
+        est = self(np.atleast_2d(x), T, mode="prior")
+        self.evaluations -= 1
+        self.draws -= self.N
+        return float(est.ess[0])
+
+    def adapt(self, x_ref, T=0.0):
+        """In ``auto`` mode, switch to importance sampling when the prior's ESS collapses.
+
+        Returns the prior ESS at ``x_ref`` (None once switched).  The switch is one-way: once the data have
+        made the integrand narrow, it only gets narrower as T decreases and N grows.
+        """
+        if self.sampler != "auto" or self.mode != "prior":
+            return None
+        ess = self.prior_ess(x_ref, T)
+        if ess < self.ess_switch * self.N:
+            self.mode = "laplace"
+        return ess
+
+    def diagnostics(self):
+        """Counts and the arc model's fit, for the result."""
+        out = {"evaluations": int(self.evaluations), "draws": int(self.draws), "mode": self.mode,
+               "samples": int(self.N)}
+        if self.arc is not None:
+            out["arc_model"] = self.arc.report()
+        return out

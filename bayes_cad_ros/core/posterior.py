@@ -1,0 +1,88 @@
+"""Posterior samples of the unknowns around the MAP: adaptive importance sampling.
+
+The marginal posterior ``p(X | data)`` is known up to a constant through the Monte Carlo
+estimate ``G_N(X)``.  Draws from a multivariate Student-t centred on the MAP with the
+refinement's curvature covariance (inflated) are weighted by ``G_N(X) / q(X)``; the
+weighted sample gives means, standard deviations, correlations and 95 % intervals, and
+the proposal is refitted to it for the next round (population Monte Carlo).  Because
+``G_N`` is an unbiased estimate, the self-normalised weights are consistent (the
+pseudo-marginal argument); their noise only lowers the ESS, which is reported.
+"""
+
+import math
+
+import numpy as np
+from scipy.special import gammaln
+
+
+def _t_logpdf(Z, df, logdet):
+    """Log density of a standard multivariate t at standardised points Z (n, d)."""
+    d = Z.shape[1]
+    q = np.sum(Z * Z, axis=1)
+    return (gammaln(0.5 * (df + d)) - gammaln(0.5 * df) - 0.5 * d * math.log(df * math.pi)
+            - logdet - 0.5 * (df + d) * np.log1p(q / df))
+
+
+def weighted_quantile(x, w, q):
+    """Quantiles ``q`` of samples x (n,) with normalised weights w (n,)."""
+    order = np.argsort(x)
+    cw = np.cumsum(w[order])
+    cw = (cw - 0.5 * w[order]) / cw[-1]
+    return np.interp(q, cw, x[order])
+
+
+class PosteriorSample:
+    """Weighted posterior sample and its summaries."""
+
+    def __init__(self, X, logw, rounds):
+        self.X = X
+        w = np.exp(logw - np.max(logw))
+        self.w = w / w.sum()
+        self.ess = float(1.0 / np.sum(self.w ** 2))
+        self.mean = self.w @ X
+        d = X - self.mean
+        self.cov = (self.w[:, None] * d).T @ d
+        self.std = np.sqrt(np.maximum(np.diag(self.cov), 0.0))
+        s = np.where(self.std > 0, self.std, 1.0)
+        self.corr = self.cov / np.outer(s, s)
+        self.ci95 = np.array([weighted_quantile(X[:, j], self.w, [0.025, 0.975]) for j in range(X.shape[1])])
+        self.rounds = rounds
+
+    def resample(self, rng, n):
+        """n equally weighted draws (systematic resampling)."""
+        u = (rng.random() + np.arange(n)) / n
+        idx = np.searchsorted(np.cumsum(self.w), u)
+        return self.X[np.minimum(idx, len(self.w) - 1)]
+
+
+def sample_posterior(objective, x_map, cov, lows, highs, rng, n=600, rounds=2, df=5.0, inflate=1.5):
+    """Adaptive importance sample of the posterior of X; returns a :class:`PosteriorSample`."""
+    d = len(x_map)
+    mean = np.asarray(x_map, dtype=float)
+    cov = np.asarray(cov, dtype=float) * inflate ** 2
+    history = []
+    X = logw = None
+    all_X, all_logG = [], []
+    for r in range(rounds):
+        cov = 0.5 * (cov + cov.T) + 1e-18 * np.eye(d)
+        Lc = np.linalg.cholesky(cov)
+        logdet = float(np.sum(np.log(np.diag(Lc))))
+        Z = rng.standard_normal((n, d)) / np.sqrt(rng.chisquare(df, n) / df)[:, None]
+        X = mean + Z @ Lc.T
+        inside = np.all((X >= lows) & (X <= highs), axis=1)
+        logG = np.full(n, -np.inf)
+        if np.any(inside):
+            logG[inside] = objective(X[inside], 0.0).log_value
+        logw = logG - _t_logpdf(Z, df, logdet)
+        all_X.append(X)
+        all_logG.append(logG)
+        if not np.any(np.isfinite(logw)):
+            raise RuntimeError("posterior sampling: every draw has zero probability")
+        ps = PosteriorSample(X, logw, r + 1)
+        history.append(ps.ess)
+        mean = ps.mean
+        cov = ps.cov * inflate ** 2
+    ps.history = history
+    ps.all_X = np.concatenate(all_X)
+    ps.all_logG = np.concatenate(all_logG)
+    return ps

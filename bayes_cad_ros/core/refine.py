@@ -1,0 +1,144 @@
+"""Local refinement after the GA (the paper's future work, section 8).
+
+The log posterior near its mode is a long, narrow ridge (a joint-zero error looks like a
+rotation of the part about the arm base, so some combinations of unknowns are known to
+0.1 mm and others to several mm), and its Monte Carlo estimate is smooth only up to the
+estimator's noise.  A derivative-based method on finite differences would chase that
+noise.  Instead each iteration evaluates a batch of points drawn around the current
+centre with the current covariance estimate, fits a quadratic model of ``log G`` by
+least squares (which averages the noise), and takes a trust-region Newton step to the
+model's maximum.  The model's curvature ``-H^-1`` becomes the next design covariance,
+and at the end it is the Laplace covariance handed to the posterior sampler.
+
+All evaluations of one refinement use one sample set (common random numbers).
+"""
+
+import numpy as np
+
+from .arcs import monomials
+
+
+def quadratic_mode(X, logG, center, cov, lows, highs):
+    """Mode of a quadratic fitted by least squares to log G at points X (n, d).
+
+    Pooling many evaluations removes the noise that picks the maximum of single noisy
+    evaluations (the winner's curse), which matters along flat directions of the
+    posterior.  Coordinates are standardised by ``center`` and ``cov``.  Returns None
+    when the fit is not concave.
+    """
+    ok = np.isfinite(logG)
+    d = X.shape[1]
+    if ok.sum() < 2 * (d + 1) * (d + 2) // 2:
+        return None
+    Lc = np.linalg.cholesky(0.5 * (cov + cov.T) + 1e-18 * np.eye(d))
+    U = np.linalg.solve(Lc, (X[ok] - center).T).T
+    g, H = _fit_quadratic(U, logG[ok])
+    if not np.all(np.linalg.eigvalsh(H) < 0):
+        return None
+    u = -np.linalg.solve(H, g)
+    if np.linalg.norm(u) > 3.0:          # outside the sampled region: do not extrapolate
+        return None
+    return np.clip(center + Lc @ u, lows, highs)
+
+
+class RefineResult:
+    """Refined point, its value, and the curvature-based covariance estimate."""
+
+    def __init__(self, x, log_value, log_se, cov, iterations, evaluations, history):
+        self.x = x
+        self.log_value = log_value
+        self.log_se = log_se
+        self.cov = cov
+        self.iterations = iterations
+        self.evaluations = evaluations
+        self.history = history
+
+
+def _fit_quadratic(U, y):
+    """Least-squares quadratic in standardised coordinates: returns (g, H) at 0."""
+    d = U.shape[1]
+    Phi = monomials(U, 2)
+    coef, *_ = np.linalg.lstsq(Phi, y, rcond=None)
+    g = coef[1:1 + d]
+    H = np.zeros((d, d))
+    k = 1 + d
+    for i in range(d):
+        for j in range(i, d):
+            if i == j:
+                H[i, i] = 2.0 * coef[k]
+            else:
+                H[i, j] = H[j, i] = coef[k]
+            k += 1
+    return g, H
+
+
+def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=10, trust=3.0, tol=0.05):
+    """Quadratic-model trust-region ascent of ``log G`` from ``x0``.
+
+    ``scale``: initial per-parameter design standard deviations; ``lows/highs``: the
+    search box (points are clipped into it).  Stops after ``iterations`` or when two
+    successive iterations gain less than ``tol`` (log units) and the step is small.  ``objective`` must already hold the
+    sample set to use.  Returns a :class:`RefineResult`.
+    """
+    x = np.asarray(x0, dtype=float).copy()
+    d = len(x)
+    n_points = n_points or max(3 * (d + 1) * (d + 2) // 2, 40)
+    C = np.diag(np.asarray(scale, dtype=float) ** 2)
+    est = objective(x[None], 0.0)
+    fx, sx = float(est.log_value[0]), float(est.log_se[0])
+    history = [fx]
+    evals = 1
+    cov = C
+    small = 0
+    it = 0
+    for it in range(iterations):
+        Lc = np.linalg.cholesky(C)
+        Z = rng.standard_normal((n_points, d))
+        Xs = np.clip(x + Z @ Lc.T, lows, highs)
+        e = objective(Xs, 0.0)
+        evals += n_points
+        y = e.log_value
+        good = np.isfinite(y) & (y > np.max(y[np.isfinite(y)], initial=-np.inf) - 40.0)
+        if good.sum() < (d + 1) * (d + 2) // 2 + 2:
+            C = C * 0.25
+            continue
+        U = np.linalg.solve(Lc, (Xs[good] - x).T).T          # standardised design coordinates
+        g, H = _fit_quadratic(U, y[good])
+        w, V = np.linalg.eigh(H)
+        gv = V.T @ g
+        curved = w < -0.05
+        # concave directions: Newton step and curvature-based scale; flat or convex ones
+        # (typically the long ridge, seen at too small a scale): move along the gradient
+        # by the trust radius and double the design scale so the next fit sees curvature
+        step_v = np.where(curved, -gv / np.where(curved, w, -1.0), np.sign(gv) * trust * (np.abs(gv) > 0.2))
+        step_u = V @ step_v
+        cov_u = V @ np.diag(np.where(curved, -1.0 / np.where(curved, w, -1.0), 4.0)) @ V.T
+        flat = not np.all(curved)
+        norm = np.linalg.norm(step_u)
+        if norm > trust:
+            step_u *= trust / norm
+        cand = np.clip(x + Lc @ step_u, lows, highs)
+        ec = objective(np.stack([cand, x]), 0.0)
+        evals += 2
+        f_old = fx
+        ib = int(np.argmax(np.where(good, y, -np.inf)))
+        # the best sampled point competes with the model's maximiser: the model can be
+        # wrong near the walls of the feasible region.  (The winner's-curse bias this
+        # brings in flat directions is removed at the end, see quadratic_mode.)
+        options = [(float(ec.log_value[0]), cand, float(ec.log_se[0])),
+                   (float(ec.log_value[1]), x, float(ec.log_se[1])),
+                   (float(y[ib]), Xs[ib], float(e.log_se[ib]))]
+        fx, x, sx = max(options, key=lambda t: t[0])
+        x = x.copy()
+        small = small + 1 if (fx - f_old < tol and np.linalg.norm(step_u) < 1.0 and not flat) else 0
+        cov = Lc @ cov_u @ Lc.T
+        cov = 0.5 * (cov + cov.T)
+        # next design: the model's covariance, kept between 1/4 and 4 times the previous one
+        s_old = np.sqrt(np.diag(C))
+        s_new = np.clip(np.sqrt(np.maximum(np.diag(cov), 1e-300)), 0.1 * s_old, 10.0 * s_old)
+        corr = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
+        C = corr * np.outer(s_new, s_new) + 1e-18 * np.eye(d)
+        history.append(fx)
+        if small >= 2:
+            break
+    return RefineResult(x, fx, sx, cov, it + 1, evals, history)

@@ -1,0 +1,442 @@
+"""Geometric relations: the equality laws and inequality constraints an attachment adds.
+
+Attaching two entities (paper 5.1.3) puts a relation on the link between their frames.
+The link's six parameters describe the relation's natural pose (for face-on-face, the
+pose of face B's *mating* frame, B's frame turned by pi about x, in face A's frame, so
+that the zero pose means coplanar with opposite normals).  ``post`` is the fixed
+transform from that natural pose to the child frame.
+
+Each relation evaluates, batched over a stack of relations of one signature,
+
+* ``log_terms``: the log of its laws and relaxed inequality kernels on the closing pose;
+* ``gauss_features``: the features whose laws are Gaussian-like (for the Laplace proposal).
+
+Arrays: the closing pose (child frame in parent frame) arrives as its translation ``t``
+(B, ..., 3) and, for relations that need it (``rotation_features``), its rotation ``R``
+(B, ..., 3, 3), else ``None``; ``geom`` is (B, ..., m) (the relation's dimension
+expressions evaluated); laws are stacked with parameters of shape (B,).
+"""
+
+import numpy as np
+
+from .distributions import Inequality, Uniform
+from .expressions import Expr
+from .poses import PARAMS, euler_from_matrix, wrap_angle
+
+FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def polygon_inequalities(x, y, verts):
+    """Signed distances outside each edge of convex CCW polygons: (..., V); <= 0 inside.
+
+    ``x, y`` (...,) points; ``verts`` (..., V, 2) broadcastable against them.
+    """
+    nx, ny, off = _edge_lines(verts)
+    return nx * x[..., None] + ny * y[..., None] - off
+
+
+def _edge_lines(verts):
+    """Outward unit normals and offsets of the polygon edges: c = n . p - off."""
+    e = np.roll(verts, -1, axis=-2) - verts
+    length = np.sqrt(np.sum(e * e, axis=-1))
+    length = np.where(length > 0, length, 1.0)
+    nx, ny = e[..., 1] / length, -e[..., 0] / length
+    return nx, ny, nx * verts[..., 0] + ny * verts[..., 1]
+
+
+def _polygon_log(x, y, verts, scale, T):
+    """Sum over edges of relaxed in-polygon kernels, (...); ``scale`` per batch (B,)."""
+    nx, ny, off = _edge_lines(verts)
+    if T <= 0.0:
+        inside = np.ones(np.broadcast_shapes(x.shape, verts.shape[:-2]), dtype=bool)
+        for i in range(verts.shape[-2]):
+            inside &= nx[..., i] * x + ny[..., i] * y <= off[..., i]
+        return np.where(inside, 0.0, -np.inf)
+    acc = 0.0
+    for i in range(verts.shape[-2]):
+        c = np.maximum(nx[..., i] * x + ny[..., i] * y - off[..., i], 0.0)
+        acc = acc + c * c
+    w = np.asarray(scale, dtype=float).reshape((-1,) + (1,) * (np.ndim(acc) - 1)) * T
+    return -0.5 * acc / (w * w)
+
+
+def _rectangle_log(x, y, half, scale, T):
+    """Relaxed in-rectangle kernel for centred rectangles, ``half`` (..., 2) half sizes.
+
+    Same value as :func:`_polygon_log` on the four edges (opposite edges cannot both be
+    violated), with two tests instead of four.
+    """
+    dx = np.abs(x) - half[..., 0]
+    dy = np.abs(y) - half[..., 1]
+    if T <= 0.0:
+        return np.where((dx <= 0.0) & (dy <= 0.0), 0.0, -np.inf)
+    dx = np.maximum(dx, 0.0)
+    dy = np.maximum(dy, 0.0)
+    w = np.asarray(scale, dtype=float).reshape((-1,) + (1,) * (np.ndim(dx) - 1)) * T
+    return -0.5 * (dx * dx + dy * dy) / (w * w)
+
+
+def _ineq_log(c, scale, T):
+    """Sum over the last axis of relaxed ``c <= 0`` kernels with per-batch scale (B,)."""
+    return Inequality(scale).log_kernel(c, T).sum(axis=-1)
+
+
+class Relation:
+    """Base class of a relation between the frames of a link."""
+
+    kind = "relation"
+    post = np.eye(4)
+    rotation_features = False
+
+    def exprs(self):
+        """Dimension expressions (vertex coordinates, radii), evaluated into ``geom``."""
+        return []
+
+    def laws(self):
+        """The relation's laws, in a fixed order."""
+        return []
+
+    def inequality_count(self):
+        """Number of scalar inequality constraints."""
+        return 0
+
+    def inequality_scale(self):
+        """Length scale of the inequalities' relaxation."""
+        return 1.0
+
+    def signature(self):
+        """Relations with equal signatures are evaluated in one batch."""
+        return (self.kind, len(self.exprs())) + tuple(type(law) for law in self.laws())
+
+    def variables(self):
+        """Variables the dimensions depend on."""
+        return set().union(*(e.variables() for e in self.exprs())) if self.exprs() else set()
+
+    def default_params(self):
+        """Sampling laws of the link parameters when the link is not a closing link."""
+        return {}
+
+    # Batched evaluation: called on one representative of a batch with the batch's stacked
+    # laws (parameters (B,)), inequality scales (B,) and geometry (B, ..., m).
+    def batch_log_terms(self, t, R, geom, laws, scale, T, tree=False):
+        """Log of laws x inequality kernels, (B, ...); ``tree``: inequalities only."""
+        raise NotImplementedError
+
+    def batch_gauss(self, t, R, geom, laws, T):
+        """(features, laws): features (B, ...) whose stacked laws inform the proposal."""
+        raise NotImplementedError
+
+    def describe(self):
+        """A short dict for reports."""
+        return {"kind": self.kind}
+
+
+class PoseLaws(Relation):
+    """A plain link used as a closing link: one law per pose parameter."""
+
+    kind = "pose"
+
+    def __init__(self, laws):
+        missing = [p for p in PARAMS if p not in laws]
+        if missing:
+            raise ValueError(f"a closing link needs a law on every parameter; missing {missing}")
+        self._laws = [laws[p] for p in PARAMS]
+        self.rotation_features = any(not _is_free_angle(law) for law in self._laws[3:])
+
+    def laws(self):
+        """Laws for tx, ty, tz, rx, ry, rz."""
+        return self._laws
+
+    def signature(self):
+        """Batch by law kinds and by whether rotations are needed."""
+        return super().signature() + (self.rotation_features,)
+
+    @staticmethod
+    def features(t, R):
+        """The six pose parameters (rotations only if R is given), list of arrays."""
+        feats = [t[..., 0], t[..., 1], t[..., 2]]
+        if R is not None:
+            feats.extend(euler_from_matrix(R))
+        return feats
+
+    def batch_log_terms(self, t, R, geom, laws, scale, T, tree=False):
+        """Sum of the six parameter laws."""
+        if tree:
+            return np.zeros(t.shape[:-1])
+        feats = self.features(t, R)
+        out = 0.0
+        for i, (f, law) in enumerate(zip(feats, laws)):
+            if i >= 3:
+                f = _wrap_for(law, f)
+            out = out + law.log_kernel(f, T)
+        return out
+
+    def batch_gauss(self, t, R, geom, laws, T):
+        """Features with Gaussian-like laws and their (mean, std)."""
+        feats = self.features(t, R)
+        return _gauss_select(feats, laws, T, angular=(False, False, False, True, True, True))
+
+
+def _is_free_angle(law):
+    return isinstance(law, Uniform) and float(np.min(law.low)) <= -np.pi + 1e-9 and float(np.max(law.high)) >= np.pi - 1e-9
+
+
+def _wrap_for(law, f):
+    center = law.moments()[0] if not isinstance(law, Uniform) else 0.5 * (law.low + law.high)
+    center = np.asarray(center, dtype=float)
+    c = center.reshape(center.shape + (1,) * (f.ndim - center.ndim)) if center.ndim else center
+    return c + wrap_angle(f - c)
+
+
+def _gauss_select(feats, laws, T, angular=None):
+    """Pick the features whose laws inform a Gaussian proposal at temperature T.
+
+    Returns ``(features, laws)``; flat laws and inequalities are left to the weights.
+    """
+    out, chosen = [], []
+    for i, (f, law) in enumerate(zip(feats, laws)):
+        if law.gaussian_approx(T) is None:
+            continue
+        if angular is not None and angular[i]:
+            f = _wrap_for(law, f)
+        out.append(f)
+        chosen.append(law)
+    return out, chosen
+
+
+class PointOnFace(Relation):
+    """A point (child) on a face (parent): ``tz`` follows ``law``, ``(tx, ty)`` in the polygon."""
+
+    kind = "point_on_face"
+
+    def __init__(self, face, law):
+        self.face = face
+        self.law = law
+
+    def exprs(self):
+        """Half sizes of a centred rectangle, else vertex coordinates x0, y0, x1, y1, ..."""
+        if self.face.half_sizes is not None:
+            return list(self.face.half_sizes)
+        return [e for v in self.face.vertices for e in v]
+
+    def signature(self):
+        """Rectangles and general polygons are evaluated in separate batches."""
+        return super().signature() + (self.face.half_sizes is not None,)
+
+    def laws(self):
+        """The distance law along the normal."""
+        return [self.law]
+
+    def inequality_count(self):
+        """One per polygon edge."""
+        return len(self.face.vertices)
+
+    def inequality_scale(self):
+        """The face size."""
+        return self.face.scale()
+
+    def default_params(self):
+        """Sampling laws when the point-on-face link is not closing (constant faces only)."""
+        if self.face.variables():
+            return None
+        p = np.array([[v[0].const, v[1].const] for v in self.face.vertices])
+        free = Uniform(-np.pi, np.pi)
+        return {"tx": Uniform(p[:, 0].min(), p[:, 0].max()), "ty": Uniform(p[:, 1].min(), p[:, 1].max()),
+                "tz": self.law, "rx": free, "ry": free, "rz": free}
+
+    def batch_log_terms(self, t, R, geom, laws, scale, T, tree=False):
+        """Distance law times relaxed in-polygon kernel."""
+        if self.face.half_sizes is not None:
+            ineq = _rectangle_log(t[..., 0], t[..., 1], geom, scale, T)
+        else:
+            ineq = _polygon_log(t[..., 0], t[..., 1], geom.reshape(geom.shape[:-1] + (-1, 2)), scale, T)
+        if tree:
+            return ineq
+        return laws[0].log_kernel(t[..., 2], T) + ineq
+
+    def batch_gauss(self, t, R, geom, laws, T):
+        """tz and its law's Gaussian approximation."""
+        return _gauss_select([t[..., 2]], laws, T)
+
+    def describe(self):
+        """Report dict."""
+        return {"kind": self.kind, "face": self.face.name, "law": self.law.to_spec()}
+
+
+class FaceOnFace(Relation):
+    """Face B (child) on face A (parent): laws on tz, rx, ry of B's mating frame in A's frame.
+
+    ``tx, ty`` (B's centroid in A's plane) must lie inside A's polygon (one inequality per
+    edge of A); ``rz`` is free.
+    """
+
+    kind = "face_on_face"
+    post = FLIP
+    rotation_features = True
+
+    def __init__(self, face_a, face_b, tz_law, rx_law, ry_law):
+        self.face_a = face_a
+        self.face_b = face_b
+        self._laws = [tz_law, rx_law, ry_law]
+
+    def exprs(self):
+        """Half sizes of face A if a centred rectangle, else its vertex coordinates."""
+        if self.face_a.half_sizes is not None:
+            return list(self.face_a.half_sizes)
+        return [e for v in self.face_a.vertices for e in v]
+
+    def signature(self):
+        """Rectangles and general polygons are evaluated in separate batches."""
+        return super().signature() + (self.face_a.half_sizes is not None,)
+
+    def laws(self):
+        """Laws on tz, rx, ry."""
+        return self._laws
+
+    def inequality_count(self):
+        """One per edge of face A."""
+        return len(self.face_a.vertices)
+
+    def inequality_scale(self):
+        """Face A's size."""
+        return self.face_a.scale()
+
+    @staticmethod
+    def mating(R):
+        """Rotation of B's mating frame (B turned by pi about x) in A's frame."""
+        M = R.copy()
+        M[..., :, 1:3] *= -1.0
+        return M
+
+    def batch_log_terms(self, t, R, geom, laws, scale, T, tree=False):
+        """Laws on tz, rx, ry and the overlap inequalities."""
+        if self.face_a.half_sizes is not None:
+            ineq = _rectangle_log(t[..., 0], t[..., 1], geom, scale, T)
+        else:
+            ineq = _polygon_log(t[..., 0], t[..., 1], geom.reshape(geom.shape[:-1] + (-1, 2)), scale, T)
+        if tree:
+            return ineq
+        rx, ry, _ = euler_from_matrix(self.mating(R))
+        return (laws[0].log_kernel(t[..., 2], T) + laws[1].log_kernel(_wrap_for(laws[1], rx), T)
+                + laws[2].log_kernel(_wrap_for(laws[2], ry), T) + ineq)
+
+    def batch_gauss(self, t, R, geom, laws, T):
+        """tz, rx, ry."""
+        rx, ry, _ = euler_from_matrix(self.mating(R))
+        return _gauss_select([t[..., 2], rx, ry], laws, T, angular=(False, True, True))
+
+    def describe(self):
+        """Report dict."""
+        return {"kind": self.kind, "face_a": self.face_a.name, "face_b": self.face_b.name,
+                "laws": {k: law.to_spec() for k, law in zip(("tz", "rx", "ry"), self._laws)}}
+
+
+class PointOnSphere(Relation):
+    """A point (child) on a sphere (parent): ``|t| - r`` follows ``law``."""
+
+    kind = "point_on_sphere"
+
+    def __init__(self, sphere, law):
+        self.sphere = sphere
+        self.law = law
+
+    def exprs(self):
+        """The radius."""
+        return [self.sphere.radius]
+
+    def laws(self):
+        """The distance law."""
+        return [self.law]
+
+    @staticmethod
+    def distance(t, geom):
+        """Signed distance of the point to the sphere surface."""
+        return np.sqrt(np.sum(t * t, axis=-1)) - geom[..., 0]
+
+    def batch_log_terms(self, t, R, geom, laws, scale, T, tree=False):
+        """Law on the distance to the surface."""
+        return laws[0].log_kernel(self.distance(t, geom), T)
+
+    def batch_gauss(self, t, R, geom, laws, T):
+        """The distance feature."""
+        return _gauss_select([self.distance(t, geom)], laws, T)
+
+    def describe(self):
+        """Report dict."""
+        return {"kind": self.kind, "sphere": self.sphere.name, "law": self.law.to_spec()}
+
+
+class PointOnCylinder(Relation):
+    """A point (child) on a cylinder's side (parent): radial distance follows ``law``, |tz| <= L/2."""
+
+    kind = "point_on_cylinder"
+
+    def __init__(self, cylinder, law):
+        self.cylinder = cylinder
+        self.law = law
+
+    def exprs(self):
+        """Radius and length."""
+        return [self.cylinder.radius, self.cylinder.length]
+
+    def laws(self):
+        """The radial distance law."""
+        return [self.law]
+
+    def inequality_count(self):
+        """Both ends of the cylinder."""
+        return 2
+
+    def inequality_scale(self):
+        """The length."""
+        return max(self.cylinder.length.const, 1e-3) if self.cylinder.length.is_const else 1.0
+
+    @staticmethod
+    def distance(t, geom):
+        """Signed radial distance of the point to the side."""
+        return np.hypot(t[..., 0], t[..., 1]) - geom[..., 0]
+
+    def batch_log_terms(self, t, R, geom, laws, scale, T, tree=False):
+        """Radial law and the two end inequalities."""
+        tz = t[..., 2]
+        half = 0.5 * geom[..., 1]
+        ineq = _ineq_log(np.stack([tz - half, -tz - half], axis=-1), scale[:, None], T)
+        return laws[0].log_kernel(self.distance(t, geom), T) + ineq
+
+    def batch_gauss(self, t, R, geom, laws, T):
+        """The radial distance feature."""
+        return _gauss_select([self.distance(t, geom)], laws, T)
+
+    def describe(self):
+        """Report dict."""
+        return {"kind": self.kind, "cylinder": self.cylinder.name, "law": self.law.to_spec()}
+
+
+def relation_for(parent, child, laws):
+    """The relation implied by attaching entity ``child`` to entity ``parent``.
+
+    ``laws`` maps law names to distributions: ``tz`` (point-on-face, face-on-face),
+    ``rx``, ``ry`` (face-on-face), ``distance`` (point-on-sphere, point-on-cylinder).
+    """
+    from .geometry import Cylinder, Face, Sphere, Vertex
+
+    def need(*names):
+        missing = [n for n in names if n not in laws]
+        if missing:
+            raise ValueError(f"relation {parent.kind}-{child.kind} needs laws {list(names)}; missing {missing}")
+        return [laws[n] for n in names]
+
+    if isinstance(parent, Face) and isinstance(child, Vertex):
+        return PointOnFace(parent, *need("tz"))
+    if isinstance(parent, Face) and isinstance(child, Face):
+        return FaceOnFace(parent, child, *need("tz", "rx", "ry"))
+    if isinstance(parent, Sphere) and isinstance(child, Vertex):
+        return PointOnSphere(parent, *need("distance"))
+    if isinstance(parent, Cylinder) and isinstance(child, Vertex):
+        return PointOnCylinder(parent, *need("distance"))
+    raise ValueError(f"no relation between a {parent.kind} (parent) and a {child.kind} (child); "
+                     "supported: face-vertex, face-face, sphere-vertex, cylinder-vertex")
+
+
+__all__ = ["Relation", "PoseLaws", "PointOnFace", "FaceOnFace", "PointOnSphere", "PointOnCylinder",
+           "relation_for", "polygon_inequalities", "FLIP", "Expr"]

@@ -1,0 +1,198 @@
+"""The whole solve: GA (paper 4.2), local refinement, posterior sampling, result.
+
+:class:`Solver` is a stepper: each ``step()`` runs one GA step, or the refinement, or the
+posterior sampling, and returns a progress record, so a ROS node can publish progress
+and stay responsive.  :func:`solve` runs it to the end.  Everything random comes from
+one ``numpy.random.Generator`` seeded by ``options.seed``.
+"""
+
+import time
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from .genetic import GAOptions, GeneticAlgorithm, Progress, SearchSpace
+from .model import Model
+from .objective import Objective
+from .posterior import sample_posterior
+from .refine import quadratic_mode, refine
+from .result import SolveResult
+
+
+@dataclass
+class SolverOptions:
+    """Options of one solve (GA options nested under ``ga``)."""
+
+    seed: int = 0
+    ga: GAOptions = field(default_factory=GAOptions)
+    sampler: str = "auto"            # 'auto' | 'prior' | 'laplace'
+    n_refine: int = 128              # samples per individual during refinement
+    refine_iterations: int = 10
+    refine_points: int = 0           # design points per refinement iteration (0: 3 x quadratic terms)
+    n_posterior: int = 64            # samples per individual for posterior draws
+    posterior_draws: int = 400       # X draws per importance round
+    posterior_rounds: int = 2
+    n_final: int = 1024              # fresh samples for the MAP's log posterior
+    keep_samples: int = 200          # equally weighted posterior draws kept in the result
+    time_budget: float = 0.0         # seconds; 0 = no limit (the GA stops early when exceeded)
+
+    @classmethod
+    def from_dict(cls, d, where="solver"):
+        """Build from a plain dict; unknown keys are errors naming ``where``."""
+        d = dict(d or {})
+        ga = d.pop("ga", {}) or {}
+        known = {f.name for f in fields(cls)} - {"ga"}
+        bad = set(d) - known
+        if bad:
+            raise ValueError(f"{where}: unknown option(s) {sorted(bad)}; expected {sorted(known | {'ga'})}")
+        ga_known = {f.name for f in fields(GAOptions)}
+        bad = set(ga) - ga_known
+        if bad:
+            raise ValueError(f"{where}.ga: unknown option(s) {sorted(bad)}; expected {sorted(ga_known)}")
+        opts = cls(**d, ga=GAOptions(**ga))
+        return opts.validate(where)
+
+    def validate(self, where="solver"):
+        """Raise ValueError naming the first bad option."""
+        try:
+            self.ga.validate()
+        except ValueError as exc:
+            raise ValueError(f"{where}.ga: {exc}") from None
+        if self.sampler not in ("auto", "prior", "laplace"):
+            raise ValueError(f"{where}.sampler: expected 'auto', 'prior' or 'laplace', got {self.sampler!r}")
+        if not isinstance(self.refine_points, int) or self.refine_points < 0:
+            raise ValueError(f"{where}.refine_points: expected an integer >= 0, got {self.refine_points!r}")
+        for name in ("n_refine", "n_posterior", "posterior_draws", "posterior_rounds", "n_final", "keep_samples"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{where}.{name}: expected a positive integer, got {v!r}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"{where}.seed: expected a non-negative integer, got {self.seed!r}")
+        if self.time_budget < 0:
+            raise ValueError(f"{where}.time_budget: expected >= 0 seconds, got {self.time_budget!r}")
+        return self
+
+
+class Solver:
+    """Stepper over GA generations, refinement and posterior sampling."""
+
+    def __init__(self, model, options=None, problem=""):
+        self.model = model if isinstance(model, Model) else Model(model)
+        self.opt = (options or SolverOptions()).validate()
+        self.problem = problem
+        self.rng = np.random.default_rng(self.opt.seed)
+        self.objective = Objective(self.model, self.rng, n_samples=self.opt.ga.n0, sampler=self.opt.sampler)
+        self.space = SearchSpace.from_model(self.model)
+        self.ga = GeneticAlgorithm(self.objective, self.space, self.opt.ga, self.rng)
+        self.stage = "ga"
+        self.result = None
+        self._t0 = None
+        self._elapsed = 0.0
+        self._refined = None
+        self._posterior = None
+
+    @property
+    def done(self):
+        """True when the result is ready."""
+        return self.stage == "done"
+
+    def step(self):
+        """Advance one step; returns a :class:`Progress`."""
+        t = time.perf_counter()
+        try:
+            if self.stage == "ga":
+                p = self.ga.step()
+                over = self.opt.time_budget > 0 and self._elapsed + time.perf_counter() - t > self.opt.time_budget
+                if self.ga.done or over:
+                    self.stage = "refine"
+                return p
+            if self.stage == "refine":
+                self._refine()
+                self.stage = "posterior"
+                return self._progress("refine", self._refined.log_value, self._refined.log_se)
+            if self.stage == "posterior":
+                self._sample_posterior()
+                self.stage = "done"
+                return self._progress("done", self.result.log_posterior, self.result.log_posterior_se)
+            raise RuntimeError("the solve is done")
+        finally:
+            self._elapsed += time.perf_counter() - t
+
+    def _progress(self, phase, best, se):
+        return Progress(phase, self.ga.generation, 0.0, int(self.objective.n), float(best), float(se),
+                        int(self.objective.evaluations), self.objective.mode)
+
+    def _refine(self):
+        ga = self.ga
+        x, _, _ = ga.best()
+        order = np.argsort(-np.where(np.isfinite(ga.val), ga.val, -np.inf))
+        top = ga.X[order[:max(5, len(order) // 5)]]
+        # design scale: the GA population's spread, floored at 1 mm / 1 mrad
+        scale = np.maximum(top.std(axis=0), np.maximum(1e-3, 10 * self.space.resolution))
+        self.objective.resample(self.opt.n_refine)
+        self._refined = refine(self.objective, x, scale, self.space.lo, self.space.hi, self.rng,
+                               iterations=self.opt.refine_iterations, n_points=self.opt.refine_points or None)
+
+    def _sample_posterior(self):
+        r = self._refined
+        obj = self.objective
+        obj.resample(self.opt.n_posterior)
+        ps = sample_posterior(obj, r.x, r.cov, self.space.lo, self.space.hi, self.rng,
+                              n=self.opt.posterior_draws, rounds=self.opt.posterior_rounds)
+        mode = quadratic_mode(ps.all_X, ps.all_logG, ps.mean, ps.cov, self.space.lo, self.space.hi)
+        obj.resample(self.opt.n_final)
+        x_map = r.x
+        cand = obj(np.stack([r.x, mode]) if mode is not None else r.x[None], 0.0)
+        final = cand
+        pick = 0
+        if mode is not None and cand.log_value[1] >= cand.log_value[0] - 3.0 * np.hypot(cand.log_se[0], cand.log_se[1]):
+            pick, x_map = 1, mode
+        final = type(cand)(cand.log_value[pick:pick + 1], cand.log_se[pick:pick + 1], cand.ess[pick:pick + 1],
+                           cand.n, cand.mode)
+        prior_ess = obj.prior_ess(x_map, 0.0) if self.model.dl else float(obj.n)
+        m = self.model
+        self.result = SolveResult(
+            problem=self.problem, seed=self.opt.seed, success=bool(np.isfinite(final.log_value[0])),
+            message="ok" if np.isfinite(final.log_value[0]) else "the MAP has zero estimated probability",
+            x=x_map, names=list(m.x_names), units=[v.unit for v in m.x_vars],
+            log_posterior=float(final.log_value[0]), log_posterior_se=float(final.log_se[0]),
+            mean=ps.mean, std=ps.std, ci95=ps.ci95, corr=ps.corr, cov=ps.cov,
+            samples=ps.resample(self.rng, self.opt.keep_samples),
+            nfev=int(obj.evaluations), draws=int(obj.draws),
+            history=[h.as_dict() for h in self.ga.history],
+            complexity=m.graph.complexity(),
+            solve_seconds=0.0,
+            diagnostics={
+                "sampler": obj.mode, "ess_at_map": float(final.ess[0]), "n_final": int(final.n),
+                "prior_ess_at_map": float(prior_ess), "posterior_ess": ps.ess, "posterior_ess_rounds": ps.history,
+                "ga_generations": int(self.ga.generation), "initial_temperature": self.ga.T0,
+                "ga_best_log": float(self.ga.best()[1]) if self.ga.val is not None else None,
+                "refine_iterations": int(r.iterations), "refine_history": [float(v) for v in r.history],
+                "map_from": "quadratic fit to the posterior draws" if pick else "refinement",
+                **{k: v for k, v in obj.diagnostics().items() if k == "arc_model"},
+            },
+        )
+
+    def run(self, callback=None, should_stop=None):
+        """Step to the end; ``callback(progress)`` after each step; ``should_stop()`` cancels."""
+        while not self.done:
+            p = self.step()
+            if callback is not None:
+                callback(p)
+            if should_stop is not None and should_stop():
+                raise Cancelled("solve cancelled")
+        self.result.solve_seconds = self._elapsed
+        return self.result
+
+
+class Cancelled(RuntimeError):
+    """Raised by :meth:`Solver.run` when ``should_stop()`` returns True."""
+
+
+def solve(graph, options=None, callback=None, should_stop=None, problem=""):
+    """Solve the problem of a :class:`~.graph.KinematicGraph`; returns a SolveResult."""
+    t = time.perf_counter()
+    solver = Solver(graph, options, problem=problem)
+    res = solver.run(callback, should_stop)
+    res.solve_seconds = time.perf_counter() - t
+    return res

@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Set-up and entry points (see README):
+#   ./dev.sh demo    the paper's calibration example end to end, on the shipped contacts
+#   ./dev.sh test    the whole test suite
+#   ./dev.sh bench   the benchmark tables (long)
+# Each creates or reuses the virtual environment (.venv, or $BAYES_CAD_VENV), installs the
+# pinned requirements when requirements.lock changed, and reinstalls this package.
+set -euo pipefail
+cd "$(dirname "$0")"
+VENV="${BAYES_CAD_VENV:-.venv}"
+PY="${PYTHON:-python3}"
+
+ensure_venv() {
+  if [ ! -x "$VENV/bin/python" ]; then
+    if ! "$PY" -m venv "$VENV" 2>/dev/null; then
+      # Debian ships venv/ensurepip separately
+      if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-venv python3-pip >/dev/null
+        rm -rf "$VENV"; "$PY" -m venv "$VENV"
+      else
+        echo "error: '$PY -m venv' failed; install python3-venv (Debian: sudo apt-get install python3-venv)" >&2
+        exit 1
+      fi
+    fi
+  fi
+  local stamp="$VENV/.requirements-$(sha256sum requirements.lock | cut -c1-16)"
+  if [ ! -f "$stamp" ]; then
+    "$VENV/bin/python" -m pip install -q --upgrade pip
+    "$VENV/bin/python" -m pip install -q -r requirements.lock
+    rm -f "$VENV"/.requirements-*; touch "$stamp"
+  fi
+  # non-editable: `pip install -e` would not install data files (config, msg_examples)
+  "$VENV/bin/python" -m pip install -q --no-deps --force-reinstall . >/dev/null
+  export AMENT_PREFIX_PATH="$(cd "$VENV" && pwd)${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
+}
+
+cmd="${1:-}"; shift || true
+case "$cmd" in
+  demo)  ensure_venv; exec "$VENV/bin/bayes-cad" demo "$@" ;;
+  test)  ensure_venv; exec "$VENV/bin/python" -m pytest test "$@" ;;
+  bench) ensure_venv; exec "$VENV/bin/bayes-cad" bench "$@" ;;
+  *) echo "usage: $0 demo|test|bench [args...]" >&2; exit 2 ;;
+esac
