@@ -5,7 +5,11 @@ Three phases (4.2.4):
 1. ``init``: random population; every individual whose value is 0.0 in double precision
    (log below :data:`~.objective.LOG_ZERO`) is redrawn and the temperature raised by
    ``dT`` until the whole population is non-null: the initial temperature adapts to the
-   problem.  One redraw round per step.
+   problem.  One redraw round per step.  Non-null still allows values that differ by
+   factors up to e^745, a landscape too steep for selection to follow from random
+   individuals (measured on the calibration: the GA then misses the basin in about one
+   session of ten).  So T is then raised further (x1.25 per round) until the population's
+   best and median log values differ by at most ``init_spread``.
 2. ``anneal``: ``nc1`` generations per temperature, then ``T *= alpha`` until
    ``T < t_eps``; then ``T = 0``.
 3. ``augment``: ``nc2`` generations per sample count, then ``N *= beta`` until ``N_max``.
@@ -46,6 +50,7 @@ class GAOptions:
     t_start: float = 0.0         # first temperature tried by the initialisation
     dT: float = 0.5              # initialisation temperature increment
     t_max: float = 1e6           # give up the initialisation beyond this temperature
+    init_spread: float = 50.0    # then raise T until max - median log value <= this (0: paper's rule only)
     mutation: float = 0.2        # probability of mutating a child
     tournament: int = 2
 
@@ -55,7 +60,7 @@ class GAOptions:
                   ("alpha", 0 < self.alpha < 1), ("beta", self.beta > 1), ("nc1", self.nc1 >= 1),
                   ("nc2", self.nc2 >= 1), ("t_eps", self.t_eps > 0), ("dT", self.dT > 0),
                   ("mutation", 0 <= self.mutation <= 1), ("tournament", self.tournament >= 1),
-                  ("t_start", self.t_start >= 0)]
+                  ("t_start", self.t_start >= 0), ("init_spread", self.init_spread >= 0)]
         for name, ok in checks:
             if not ok:
                 raise ValueError(f"GA option {name}={getattr(self, name)!r} is out of range")
@@ -224,6 +229,13 @@ class GeneticAlgorithm:
             self.pop[null] = fresh
             self.X[null] = self.space.decode(fresh)
             self.val[null], self.se[null] = self._evaluate(self.X[null])
+            return
+        spread = float(np.max(self.val) - np.median(self.val))
+        if self.opt.init_spread > 0 and spread > self.opt.init_spread and self.T < self.opt.t_max:
+            # every individual is non-null, but values still differ by e^spread: the relaxed
+            # landscape is too steep to guide the search; widen it further (no redraw needed)
+            self.T = max(self.T, self.opt.dT) * 1.25
+            self.val, self.se = self._evaluate(self.X)
             return
         # Re-evaluate(population) at T0, then anneal
         self.T0 = self.T
