@@ -86,7 +86,7 @@ class Objective:
     """Batched estimator of ``log G_N^T(X)`` for a compiled :class:`~.model.Model`."""
 
     def __init__(self, model, rng, n_samples=64, sampler="auto", defensive=0.1, inflate=1.25,
-                 gn_iters=1, ep_iters=2, ep_damping=0.8, fd_step=0.1, ess_switch=0.25,
+                 gn_iters=2, ep_iters=8, ep_damping=0.8, fd_step=0.1, ess_switch=0.25,
                  budget=1_000_000, arc_model=True):
         if sampler not in ("auto", "prior", "laplace"):
             raise ValueError(f"sampler must be 'auto', 'prior' or 'laplace', got {sampler!r}")
@@ -238,23 +238,30 @@ class Objective:
         P, dl = X.shape[0], self.model.dl
         lam0 = 1.0 / self.var0
         mu = np.broadcast_to(self.m0, (P, dl)).copy()
+        laws = None
         Lam = np.broadcast_to(np.diag(lam0), (P, dl, dl)).copy()
         h = self.fd_step * np.sqrt(self.var0)
         steps = np.concatenate([np.zeros((1, dl)), np.diag(h), -np.diag(h)])       # (S, dl)
         tau = nu = None
+        J = None
         for it in range(self.gn_iters):
             if it == 0:
                 # every individual starts at the prior mean: one stencil, exact cached arcs
                 feats, laws = self._stencil_features(X, steps, T)
+                if feats is None:
+                    break
+                feats = np.broadcast_to(feats, (P,) + feats.shape[1:])
+                J = np.swapaxes((feats[:, 1:1 + dl] - feats[:, 1 + dl:]) / (2.0 * h[None, :, None]), 1, 2)  # (P, F, dl)
+                phi = feats[:, 0]
             else:
-                feats, laws = self._gauss(X, mu[:, None, :] + steps[None], T)
-            if feats is None:
-                break
-            feats = np.broadcast_to(feats, (P,) + feats.shape[1:])
-            J = np.swapaxes((feats[:, 1:1 + dl] - feats[:, 1 + dl:]) / (2.0 * h[None, :, None]), 1, 2)  # (P, F, dl)
-            r = feats[:, 0] - (J @ mu[..., None])[..., 0]                          # z = r + J L
-            if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
-                ok = np.all(np.isfinite(J), axis=(1, 2)) & np.all(np.isfinite(r), axis=1)
+                # chord step: keep the Jacobian, re-evaluate the features at the new centre;
+                # the offset is what the nonlinearity moves most (the Jacobian changes by
+                # O(|delta|) relative, the offset by O(|delta|^2) absolute)
+                f1, _ = self._gauss(X, mu[:, None, :], T)
+                phi = np.broadcast_to(f1, (P,) + f1.shape[1:])[:, 0]
+            r = phi - (J @ mu[..., None])[..., 0]                                  # z = r + J L
+            ok = np.all(np.isfinite(J), axis=(1, 2)) & np.all(np.isfinite(r), axis=1)
+            if not np.all(ok):
                 J = np.where(ok[:, None, None], J, 0.0)
                 r = np.where(ok[:, None], r, 0.0)
             if tau is None:
@@ -322,7 +329,12 @@ class Objective:
             d = self.ep_damping
             tau = (1 - d) * tau + d * tau_new
             nu = (1 - d) * nu + d * nu_new
+            mu_old = mu
             mu, Lam, Sigma = posterior(tau, nu)
+            # converged when no centre moved by more than a tenth of its posterior std
+            sd = np.sqrt(np.maximum(np.diagonal(Sigma, axis1=1, axis2=2), 1e-300))
+            if np.all(np.abs(mu - mu_old) < 0.1 * sd):
+                break
             bad = ~(np.all(np.isfinite(Sigma), axis=(1, 2)) & np.all(np.isfinite(mu), axis=1))
             if np.any(bad):                      # restart those individuals from their initial sites
                 tau[bad], nu[bad] = tau0[bad], nu0[bad]

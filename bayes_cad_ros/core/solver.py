@@ -139,16 +139,19 @@ class Solver:
         obj.resample(self.opt.n_posterior)
         ps = sample_posterior(obj, r.x, r.cov, self.space.lo, self.space.hi, self.rng,
                               n=self.opt.posterior_draws, rounds=self.opt.posterior_rounds)
+        # final MAP: the refined point, the mode of a quadratic fitted to all posterior
+        # draws and the posterior mean compete on one fresh sample set (common random
+        # numbers make their comparison much sharper than each value's own s.e.)
         mode = quadratic_mode(ps.all_X, ps.all_logG, ps.mean, ps.cov, self.space.lo, self.space.hi)
+        names = ["refinement", "quadratic fit to the posterior draws", "posterior mean"]
+        cands = [r.x, mode, ps.mean if np.all((ps.mean >= self.space.lo) & (ps.mean <= self.space.hi)) else None]
+        keep = [i for i, c in enumerate(cands) if c is not None]
         obj.resample(self.opt.n_final)
-        x_map = r.x
-        cand = obj(np.stack([r.x, mode]) if mode is not None else r.x[None], 0.0)
-        final = cand
-        pick = 0
-        if mode is not None and cand.log_value[1] >= cand.log_value[0] - 3.0 * np.hypot(cand.log_se[0], cand.log_se[1]):
-            pick, x_map = 1, mode
-        final = type(cand)(cand.log_value[pick:pick + 1], cand.log_se[pick:pick + 1], cand.ess[pick:pick + 1],
-                           cand.n, cand.mode)
+        est = obj(np.stack([cands[i] for i in keep]), 0.0)
+        k = int(np.argmax(est.log_value))
+        pick = keep[k]
+        x_map = cands[pick]
+        final = type(est)(est.log_value[k:k + 1], est.log_se[k:k + 1], est.ess[k:k + 1], est.n, est.mode)
         prior_ess = obj.prior_ess(x_map, 0.0) if self.model.dl else float(obj.n)
         m = self.model
         self.result = SolveResult(
@@ -168,7 +171,8 @@ class Solver:
                 "ga_generations": int(self.ga.generation), "initial_temperature": self.ga.T0,
                 "ga_best_log": float(self.ga.best()[1]) if self.ga.val is not None else None,
                 "refine_iterations": int(r.iterations), "refine_history": [float(v) for v in r.history],
-                "map_from": "quadratic fit to the posterior draws" if pick else "refinement",
+                "map_from": names[pick],
+                "map_candidates": {names[i]: float(v) for i, v in zip(keep, est.log_value)},
                 **{k: v for k, v in obj.diagnostics().items() if k == "arc_model"},
             },
         )
