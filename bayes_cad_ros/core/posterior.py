@@ -55,15 +55,21 @@ class PosteriorSample:
         return self.X[np.minimum(idx, len(self.w) - 1)]
 
 
-def sample_posterior(objective, x_map, cov, lows, highs, rng, n=600, rounds=2, df=5.0, inflate=1.5):
-    """Adaptive importance sample of the posterior of X; returns a :class:`PosteriorSample`."""
+def sample_posterior(objective, x_map, cov, lows, highs, rng, n=600, rounds=2, df=5.0, inflate=1.5,
+                     max_rounds=5, target_ess=0.25):
+    """Adaptive importance sample of the posterior of X; returns a :class:`PosteriorSample`.
+
+    At least ``rounds`` rounds; more (up to ``max_rounds``) while the ESS of the last
+    round is below ``target_ess * n`` (the first proposal, from the refinement's
+    curvature, can be poor when the posterior is far from Gaussian).
+    """
     d = len(x_map)
     mean = np.asarray(x_map, dtype=float)
     cov = np.asarray(cov, dtype=float) * inflate ** 2
     history = []
     X = logw = None
     all_X, all_logG = [], []
-    for r in range(rounds):
+    for r in range(max(rounds, max_rounds)):
         cov = 0.5 * (cov + cov.T) + 1e-18 * np.eye(d)
         Lc = np.linalg.cholesky(cov)
         logdet = float(np.sum(np.log(np.diag(Lc))))
@@ -82,6 +88,8 @@ def sample_posterior(objective, x_map, cov, lows, highs, rng, n=600, rounds=2, d
         history.append(ps.ess)
         mean = ps.mean
         cov = ps.cov * inflate ** 2
+        if r + 1 >= rounds and ps.ess >= target_ess * n:
+            break
     ps.history = history
     ps.all_X = np.concatenate(all_X)
     ps.all_logG = np.concatenate(all_logG)

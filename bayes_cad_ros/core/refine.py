@@ -72,17 +72,22 @@ def _fit_quadratic(U, y):
     return g, H
 
 
-def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=10, trust=3.0, tol=0.05):
+def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=12, trust=3.0, tol=0.05,
+           window=30.0):
     """Quadratic-model trust-region ascent of ``log G`` from ``x0``.
 
     ``scale``: initial per-parameter design standard deviations; ``lows/highs``: the
-    search box (points are clipped into it).  Stops after ``iterations`` or when two
-    successive iterations gain less than ``tol`` (log units) and the step is small.  ``objective`` must already hold the
-    sample set to use.  Returns a :class:`RefineResult`.
+    search box (points are clipped into it).  Each iteration fits the quadratic to the
+    design points within ``window`` log units of the best one (far points would make
+    the fit global), steps to the model's maximum within the trust radius, and adapts
+    the radius by the ratio of actual to predicted gain.  Stops after ``iterations`` or
+    when two successive iterations gain less than ``tol`` with a small step.  The
+    ``objective`` must already hold the sample set to use.  Returns a RefineResult.
     """
     x = np.asarray(x0, dtype=float).copy()
     d = len(x)
-    n_points = n_points or max(3 * (d + 1) * (d + 2) // 2, 40)
+    n_quad = (d + 1) * (d + 2) // 2
+    n_points = n_points or max(3 * n_quad, 40)
     C = np.diag(np.asarray(scale, dtype=float) ** 2)
     est = objective(x[None], 0.0)
     fx, sx = float(est.log_value[0]), float(est.log_se[0])
@@ -98,9 +103,11 @@ def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=10,
         e = objective(Xs, 0.0)
         evals += n_points
         y = e.log_value
-        good = np.isfinite(y) & (y > np.max(y[np.isfinite(y)], initial=-np.inf) - 40.0)
-        if good.sum() < (d + 1) * (d + 2) // 2 + 2:
-            C = C * 0.25
+        top = np.max(y[np.isfinite(y)], initial=-np.inf)
+        good = np.isfinite(y) & (y > min(top, fx) - window)
+        if good.sum() < n_quad + 4:
+            C = C * 0.1                                          # design too wide for the peak
+            history.append(fx)
             continue
         U = np.linalg.solve(Lc, (Xs[good] - x).T).T          # standardised design coordinates
         g, H = _fit_quadratic(U, y[good])
@@ -109,33 +116,40 @@ def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=10,
         curved = w < -0.05
         # concave directions: Newton step and curvature-based scale; flat or convex ones
         # (typically the long ridge, seen at too small a scale): move along the gradient
-        # by the trust radius and double the design scale so the next fit sees curvature
+        # by the trust radius and widen the design so the next fit sees curvature
         step_v = np.where(curved, -gv / np.where(curved, w, -1.0), np.sign(gv) * trust * (np.abs(gv) > 0.2))
-        step_u = V @ step_v
         cov_u = V @ np.diag(np.where(curved, -1.0 / np.where(curved, w, -1.0), 4.0)) @ V.T
         flat = not np.all(curved)
-        norm = np.linalg.norm(step_u)
+        norm = np.linalg.norm(step_v)
         if norm > trust:
-            step_u *= trust / norm
+            step_v *= trust / norm
+        step_u = V @ step_v
+        predicted = float(gv @ step_v + 0.5 * np.sum(w * step_v ** 2))
         cand = np.clip(x + Lc @ step_u, lows, highs)
         ec = objective(np.stack([cand, x]), 0.0)
         evals += 2
         f_old = fx
+        fc, fx_now = float(ec.log_value[0]), float(ec.log_value[1])
+        rho = (fc - fx_now) / predicted if predicted > 1e-12 else 0.0
+        if rho > 0.75 and np.linalg.norm(step_v) > 0.9 * trust:
+            trust = min(trust * 2.0, 30.0)
+        elif rho < 0.25:
+            trust = max(trust * 0.5, 0.5)
         ib = int(np.argmax(np.where(good, y, -np.inf)))
         # the best sampled point competes with the model's maximiser: the model can be
         # wrong near the walls of the feasible region.  (The winner's-curse bias this
         # brings in flat directions is removed at the end, see quadratic_mode.)
-        options = [(float(ec.log_value[0]), cand, float(ec.log_se[0])),
-                   (float(ec.log_value[1]), x, float(ec.log_se[1])),
+        options = [(fc, cand, float(ec.log_se[0])), (fx_now, x, float(ec.log_se[1])),
                    (float(y[ib]), Xs[ib], float(e.log_se[ib]))]
         fx, x, sx = max(options, key=lambda t: t[0])
         x = x.copy()
         small = small + 1 if (fx - f_old < tol and np.linalg.norm(step_u) < 1.0 and not flat) else 0
         cov = Lc @ cov_u @ Lc.T
         cov = 0.5 * (cov + cov.T)
-        # next design: the model's covariance, kept between 1/4 and 4 times the previous one
+        # next design: the model's covariance (allowed to change fast: with many contacts
+        # the peak is 100 times narrower in some directions than in others)
         s_old = np.sqrt(np.diag(C))
-        s_new = np.clip(np.sqrt(np.maximum(np.diag(cov), 1e-300)), 0.1 * s_old, 10.0 * s_old)
+        s_new = np.clip(np.sqrt(np.maximum(np.diag(cov), 1e-300)), 0.01 * s_old, 100.0 * s_old)
         corr = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
         C = corr * np.outer(s_new, s_new) + 1e-18 * np.eye(d)
         history.append(fx)
