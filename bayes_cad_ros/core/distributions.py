@@ -253,7 +253,7 @@ class HalfGaussian(Distribution):
             # 1 - beta lam - lam^2 cancels badly deep in the tail (beta << 0), where it
             # tends to 1 / beta^2; keep it positive and of that order there
             vf = 1.0 - beta * lam - lam * lam
-            vf = np.where(beta < -4.0, np.maximum(vf, 0.5 / (beta * beta)), vf)
+            vf = np.where(beta < -4.0, np.maximum(vf, 0.5 / np.maximum(beta * beta, 16.0)), vf)
             V.append(vp * np.maximum(vf, 1e-12))
             logZ.append(logC + logPhi)
         if len(pieces) == 1:

@@ -85,9 +85,9 @@ def log_mean_exp(lw, axis=-1):
 class Objective:
     """Batched estimator of ``log G_N^T(X)`` for a compiled :class:`~.model.Model`."""
 
-    def __init__(self, model, rng, n_samples=64, sampler="auto", defensive=0.1, inflate=1.25,
-                 gn_iters=2, ep_iters=8, ep_damping=0.8, fd_step=0.1, ess_switch=0.25,
-                 budget=1_000_000, arc_model=True):
+    def __init__(self, model, rng, n_samples=64, sampler="auto", defensive=0.1, inflate=1.1,
+                 gn_iters=3, ep_iters=20, ep_damping=0.8, fd_step=0.1, ess_switch=0.25,
+                 budget=500_000, arc_model=True):
         if sampler not in ("auto", "prior", "laplace"):
             raise ValueError(f"sampler must be 'auto', 'prior' or 'laplace', got {sampler!r}")
         self.model = model
