@@ -41,11 +41,11 @@ class GAOptions:
 
     population: int = 100
     n0: int = 16                 # samples per individual in phases 1-2
-    n_max: int = 128             # samples per individual at the end of phase 3
+    n_max: int = 64              # samples per individual at the end of phase 3
     alpha: float = 0.8           # temperature reduction factor
     beta: float = 2.0            # sample count growth factor
     nc1: int = 1                 # generations per temperature
-    nc2: int = 2                 # generations per sample count
+    nc2: int = 1                 # generations per sample count
     t_eps: float = 0.1           # below this, T is set to 0
     t_start: float = 0.0         # first temperature tried by the initialisation
     dT: float = 0.5              # initialisation temperature increment
@@ -172,14 +172,17 @@ class GeneticAlgorithm:
             self._stale = False
 
     def _new_stage(self, resample=None):
+        """T, N or the sample set changed: current values become stale.
+
+        They are re-evaluated together with the next generation's children (one
+        objective call per generation); selection meanwhile ranks by the stale values,
+        which a change of T by 0.8 or of N by 2 barely reorders.
+        """
         if resample is not None:
             self.obj.resample(resample)
-        self._stale = True
-        self._refresh()
         self.obj.adapt(self.X[int(np.argmax(self.val))], self.T)
-        if self._mode_changed():
-            self._stale = True
-            self._refresh()
+        self._mode_changed()
+        self._stale = True
 
     def _mode_changed(self):
         changed = getattr(self, "_last_mode", self.obj.mode) != self.obj.mode
@@ -193,6 +196,7 @@ class GeneticAlgorithm:
             self._init_round()
         elif self.phase == "anneal":
             self._generation()
+            p = self._record()
             self._count += 1
             if self._count >= self.opt.nc1:
                 self._count = 0
@@ -201,6 +205,7 @@ class GeneticAlgorithm:
                     self.T = 0.0
                     self.phase = "augment"
                 self._new_stage()
+            return p
         elif self.phase == "augment":
             self._generation()
             self._count += 1
@@ -208,9 +213,11 @@ class GeneticAlgorithm:
                 self._count = 0
                 if self.N >= self.opt.n_max:
                     self.phase = "done"
-                else:
-                    self.N = int(min(self.opt.n_max, math.ceil(self.N * self.opt.beta)))
-                    self._new_stage(resample=self.N)
+                    return self._record()
+                p = self._record()
+                self.N = int(min(self.opt.n_max, math.ceil(self.N * self.opt.beta)))
+                self._new_stage(resample=self.N)
+                return p
         else:
             raise RuntimeError("the GA is done")
         return self._record()
@@ -243,13 +250,17 @@ class GeneticAlgorithm:
         self._new_stage()
 
     def _generation(self):
-        self._refresh()
         P = self.opt.population
         parents = self._select(P)
         kids = self._crossover(self.pop[parents])
         kids = self._mutate(kids)
         Xk = self.space.decode(kids)
-        vk, sk = self._evaluate(Xk)
+        if self._stale:
+            v, s = self._evaluate(np.concatenate([self.X, Xk]))
+            self.val, self.se, vk, sk = v[:P], s[:P], v[P:], s[P:]
+            self._stale = False
+        else:
+            vk, sk = self._evaluate(Xk)
         pop = np.concatenate([self.pop, kids])
         X = np.concatenate([self.X, Xk])
         val = np.concatenate([self.val, vk])

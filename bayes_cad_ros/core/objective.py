@@ -242,31 +242,40 @@ class Objective:
         Lam = np.broadcast_to(np.diag(lam0), (P, dl, dl)).copy()
         h = self.fd_step * np.sqrt(self.var0)
         steps = np.concatenate([np.zeros((1, dl)), np.diag(h), -np.diag(h)])       # (S, dl)
-        tau = nu = None
-        J = None
-        for it in range(self.gn_iters):
-            if it == 0:
-                # every individual starts at the prior mean: one stencil, exact cached arcs
-                feats, laws = self._stencil_features(X, steps, T)
-                if feats is None:
+        feats, laws = self._stencil_features(X, steps, T)     # all start at the prior mean
+        if feats is not None:
+            feats = np.broadcast_to(feats, (P,) + feats.shape[1:])
+            J = np.swapaxes((feats[:, 1:1 + dl] - feats[:, 1 + dl:]) / (2.0 * h[None, :, None]), 1, 2)  # (P, F, dl)
+            phi = feats[:, 0]
+            ok = np.all(np.isfinite(J), axis=(1, 2)) & np.all(np.isfinite(phi), axis=1)
+            J = np.where(ok[:, None, None], J, 0.0)
+            phi = np.where(ok[:, None], phi, 0.0)
+            tau, nu = self._initial_sites(laws, T, P, phi.shape[1])
+            active = np.ones(P, dtype=bool)
+            # while annealing (T > 0) the laws are wide and the GA only ranks individuals:
+            # one linearisation and a few EP sweeps are enough; full accuracy at T = 0
+            gn_iters, ep_iters = (self.gn_iters, self.ep_iters) if T <= 0 else (1, 3)
+            for it in range(gn_iters):
+                idx = np.flatnonzero(active)
+                if it > 0:
+                    # chord step: keep the Jacobian, re-evaluate the features at the new
+                    # centre; the nonlinearity moves the offset most (the Jacobian changes
+                    # by O(|delta|) relative, the offset by O(|delta|^2) absolute)
+                    f1, _ = self._gauss(X[idx], mu[idx][:, None, :], T)
+                    f1 = np.broadcast_to(f1, (len(idx),) + f1.shape[1:])[:, 0]
+                    phi[idx] = np.where(np.isfinite(f1), f1, phi[idx])
+                r = phi[idx] - (J[idx] @ mu[idx][..., None])[..., 0]              # z = r + J L
+                mu_prev = mu[idx]
+                mu[idx], Lam[idx], tau[idx], nu[idx] = self._ep(J[idx], r, laws, T, tau[idx], nu[idx], lam0,
+                                                                ep_iters)
+                if it > 0:
+                    # an individual stops re-linearising once its centre moves by less
+                    # than a tenth of its posterior std (per individual, so that a
+                    # population gives the same proposals as a loop over its members)
+                    sd = np.sqrt(np.maximum(np.diagonal(_safe_inv(Lam[idx]), axis1=1, axis2=2), 1e-300))
+                    active[idx] = ~np.all(np.abs(mu[idx] - mu_prev) < 0.1 * sd, axis=1)
+                if not np.any(active):
                     break
-                feats = np.broadcast_to(feats, (P,) + feats.shape[1:])
-                J = np.swapaxes((feats[:, 1:1 + dl] - feats[:, 1 + dl:]) / (2.0 * h[None, :, None]), 1, 2)  # (P, F, dl)
-                phi = feats[:, 0]
-            else:
-                # chord step: keep the Jacobian, re-evaluate the features at the new centre;
-                # the offset is what the nonlinearity moves most (the Jacobian changes by
-                # O(|delta|) relative, the offset by O(|delta|^2) absolute)
-                f1, _ = self._gauss(X, mu[:, None, :], T)
-                phi = np.broadcast_to(f1, (P,) + f1.shape[1:])[:, 0]
-            r = phi - (J @ mu[..., None])[..., 0]                                  # z = r + J L
-            ok = np.all(np.isfinite(J), axis=(1, 2)) & np.all(np.isfinite(r), axis=1)
-            if not np.all(ok):
-                J = np.where(ok[:, None, None], J, 0.0)
-                r = np.where(ok[:, None], r, 0.0)
-            if tau is None:
-                tau, nu = self._initial_sites(laws, T, P, r.shape[1])
-            mu, Lam, tau, nu = self._ep(J, r, laws, T, tau, nu, lam0)
         cov = self.inflate ** 2 * _safe_inv(Lam)
         cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
         ok = np.all(np.isfinite(cov), axis=(1, 2)) & np.all(np.isfinite(mu), axis=1)
@@ -295,7 +304,7 @@ class Objective:
             nu[:, a:b] = np.broadcast_to(np.asarray(mean, dtype=float), (b - a,)) * tau[:, a:b]
         return tau, nu
 
-    def _ep(self, J, r, laws, T, tau, nu, lam0):
+    def _ep(self, J, r, laws, T, tau, nu, lam0, iters):
         """Parallel EP on sites in the projections ``z = r + J L``; returns (mu, Lambda, tau, nu)."""
         Jt = np.swapaxes(J, 1, 2)
         tau_cap = 1e4 * np.max(tau, axis=1, keepdims=True) + 1e-300
@@ -308,7 +317,8 @@ class Objective:
             return (Sigma @ eta[..., None])[..., 0], Lam, Sigma
 
         mu, Lam, Sigma = posterior(tau, nu)
-        for _ in range(self.ep_iters):
+        active = np.ones(len(mu), dtype=bool)
+        for _ in range(iters):
             s = np.sum((J @ Sigma) * J, axis=-1)                                    # marginal variances
             mk = r + (J @ mu[..., None])[..., 0]
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -326,14 +336,15 @@ class Objective:
                 good = v_ok & np.isfinite(t_new) & np.isfinite(n_new) & (t_new > 0) & (t_new < tau_cap)
                 tau_new[:, a:b] = np.where(good, t_new, tau[:, a:b])
                 nu_new[:, a:b] = np.where(good, n_new, nu[:, a:b])
-            d = self.ep_damping
+            d = self.ep_damping * active[:, None]       # converged individuals keep their sites
             tau = (1 - d) * tau + d * tau_new
             nu = (1 - d) * nu + d * nu_new
             mu_old = mu
             mu, Lam, Sigma = posterior(tau, nu)
-            # converged when no centre moved by more than a tenth of its posterior std
+            # an individual has converged when its centre moved by < 0.1 posterior std
             sd = np.sqrt(np.maximum(np.diagonal(Sigma, axis1=1, axis2=2), 1e-300))
-            if np.all(np.abs(mu - mu_old) < 0.1 * sd):
+            active &= ~np.all(np.abs(mu - mu_old) < 0.1 * sd, axis=1)
+            if not np.any(active):
                 break
             bad = ~(np.all(np.isfinite(Sigma), axis=(1, 2)) & np.all(np.isfinite(mu), axis=1))
             if np.any(bad):                      # restart those individuals from their initial sites

@@ -30,7 +30,7 @@ class SolverOptions:
     refine_iterations: int = 10
     refine_points: int = 0           # design points per refinement iteration (0: 3 x quadratic terms)
     n_posterior: int = 64            # samples per individual for posterior draws
-    posterior_draws: int = 400       # X draws per importance round
+    posterior_draws: int = 300       # X draws per importance round
     posterior_rounds: int = 2
     n_final: int = 1024              # fresh samples for the MAP's log posterior
     keep_samples: int = 200          # equally weighted posterior draws kept in the result

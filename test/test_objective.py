@@ -1,0 +1,133 @@
+"""The Monte Carlo objective: closed-form check, 1/sqrt(N), batching, partial updates, ESS."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from bayes_cad_ros.core.arcs import ArcModel
+from bayes_cad_ros.core.distributions import Fixed, Gaussian, Uniform
+from bayes_cad_ros.core.graph import KinematicGraph, Link
+from bayes_cad_ros.core.model import Model
+from bayes_cad_ros.core.objective import Objective
+from bayes_cad_ros.problems import calibration as cal
+
+S1, S2 = 0.02, 0.01      # free-link and closing-law standard deviations (m)
+
+
+def linear_gaussian_model():
+    """world -A-> (tx = a, a ~ N(0, S1)); world -B-> (tx = x); closing A->B with tx ~ N(0, S2).
+
+    I(x) = int N(a; 0, S1) N(x - a; 0, S2) da = N(x; 0, sqrt(S1^2 + S2^2)); p(x) = 1/2 on [-1, 1].
+    """
+    g = KinematicGraph()
+    g.add_unknown("x", Uniform(-1, 1))
+    g.add_free("a", Gaussian(0.0, S1), unit="m")
+    g.attach("world", "A", Link("wa", pose={"tx": "a"}))
+    g.attach("world", "B", Link("wb", pose={"tx": "x"}))
+    free = Uniform(-np.pi, np.pi)
+    g.attach("A", "B", Link("close", laws={"tx": Gaussian(0.0, S2), "ty": Fixed(0.0), "tz": Fixed(0.0),
+                                          "rx": free, "ry": free, "rz": free}))
+    return Model(g)
+
+
+def exact_log_g(x):
+    return np.log(0.5) + stats.norm(0, np.hypot(S1, S2)).logpdf(x)
+
+
+XS = np.array([[0.0], [0.015], [-0.04]])
+
+
+@pytest.mark.parametrize("mode", ["prior", "laplace"])
+def test_mean_matches_closed_form_within_three_standard_errors(mode):
+    model = linear_gaussian_model()
+    reps, N = 200, 64
+    vals = np.empty((reps, len(XS)))
+    for r in range(reps):
+        obj = Objective(model, np.random.default_rng(1000 + r), n_samples=N, sampler=mode)
+        vals[r] = np.exp(obj(XS).log_value)
+    exact = np.exp(exact_log_g(XS[:, 0]))
+    mean = vals.mean(axis=0)
+    se = vals.std(axis=0, ddof=1) / np.sqrt(reps)
+    assert np.all(np.abs(mean - exact) < 3 * se + 1e-12 * exact), (mean, exact, se)
+
+
+def test_error_shrinks_as_one_over_sqrt_n():
+    model = linear_gaussian_model()
+    sds = {}
+    for N in (64, 1024):
+        v = [np.exp(Objective(model, np.random.default_rng(s), n_samples=N, sampler="prior")(XS).log_value)
+             for s in range(150)]
+        sds[N] = np.std(v, axis=0, ddof=1)
+    ratio = sds[64] / sds[1024]
+    # 1/sqrt(N): ratio 4; the sd of an sd from 150 replicates is ~6 %, so allow 3.2 .. 5
+    assert np.all((ratio > 3.2) & (ratio < 5.0)), ratio
+
+
+def test_reported_standard_error_is_honest():
+    model = linear_gaussian_model()
+    logs, ses = [], []
+    for s in range(200):
+        e = Objective(model, np.random.default_rng(50 + s), n_samples=256, sampler="prior")(XS)
+        logs.append(e.log_value)
+        ses.append(e.log_se)
+    empirical = np.std(logs, axis=0, ddof=1)
+    reported = np.mean(ses, axis=0)
+    np.testing.assert_allclose(reported, empirical, rtol=0.25)
+
+
+def test_importance_sampling_beats_the_prior_when_the_data_are_narrow(paper_graph, truth):
+    model = Model(paper_graph)
+    x = truth + np.array([0.0003, 0.0012, 0.002, 0.0001, 0.0013, 0.0011])   # near the MAP
+    prior = Objective(model, np.random.default_rng(0), n_samples=512, sampler="prior")(x[None])
+    lap = Objective(model, np.random.default_rng(0), n_samples=512, sampler="laplace")(x[None])
+    assert prior.ess[0] < 0.02 * 512          # the paper's estimator degenerates here ...
+    assert lap.ess[0] > 0.10 * 512            # ... the adapted proposal does not
+    assert np.isfinite(lap.log_value[0])
+
+
+@pytest.mark.parametrize("mode", ["prior", "laplace"])
+def test_population_batch_equals_a_loop_of_single_evaluations(paper_graph, truth, mode):
+    model = Model(paper_graph)
+    rng = np.random.default_rng(3)
+    X = truth + rng.normal(0, [0.002, 0.002, 0.004, 0.001, 0.001, 0.001], (7, 6))
+    obj = Objective(model, np.random.default_rng(11), n_samples=64, sampler=mode)
+    batch = obj(X).log_value
+    single = np.array([obj(x[None]).log_value[0] for x in X])
+    np.testing.assert_allclose(batch, single, rtol=1e-10, atol=1e-9)
+    small = Objective(model, np.random.default_rng(11), n_samples=64, sampler=mode, budget=700)
+    np.testing.assert_allclose(small(X).log_value, batch, rtol=1e-10, atol=1e-9)   # chunked == unchunked
+
+
+def test_x_free_arcs_are_computed_once_per_sample_set(paper_graph, truth, monkeypatch):
+    model = Model(paper_graph)
+    calls = []
+    orig = model.eval_free_frames
+    monkeypatch.setattr(model, "eval_free_frames", lambda L: calls.append(L.shape) or orig(L))
+    obj = Objective(model, np.random.default_rng(0), n_samples=32, sampler="prior")
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        obj(truth + rng.normal(0, 0.001, (20, 6)))
+    assert calls == [(1, 32, 6)]                 # one arm-chain evaluation for 100 individuals
+    obj.resample(64)
+    obj(truth[None])
+    assert calls[-1] == (1, 64, 6) and len(calls) == 2
+
+
+def test_arc_polynomial_matches_exact_chains(paper_graph):
+    model = Model(paper_graph)
+    arc = ArcModel(model, np.random.default_rng(0))
+    assert arc.ok and arc.degree == 3
+    L = np.random.default_rng(1).normal(0, 0.01, (1, 300, 6)) * 1.5
+    exact = model._gather(model._gather_plan(arc.frames, model.loc), model.eval_free_frames(L), len(arc.frames))
+    _, t = arc.evaluate(L).get(arc.frames, False)
+    assert np.max(np.abs(t - exact[..., :3, 3])) < 2e-6          # m, vs sigma_c = 5e-4 m
+
+
+def test_relaxed_objective_tends_to_the_exact_one(paper_graph, truth):
+    model = Model(paper_graph)
+    obj = Objective(model, np.random.default_rng(0), n_samples=128, sampler="laplace")
+    x = truth + np.array([0.0003, 0.0012, 0.002, 0.0001, 0.0013, 0.0011])
+    v0 = obj(x[None], 0.0).log_value[0]
+    v = [obj(x[None], T).log_value[0] for T in (1e-2, 1e-3, 1e-4)]
+    assert abs(v[-1] - v0) < abs(v[0] - v0) + 1e-9
+    assert abs(v[-1] - v0) < 0.05
