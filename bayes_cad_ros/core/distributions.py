@@ -22,7 +22,7 @@ interval width, ``sigma``, or a constraint scale).  The paper writes the interva
 import math
 
 import numpy as np
-from scipy.special import log_ndtr
+from scipy.special import erfcx, log_ndtr
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -248,7 +248,7 @@ class HalfGaussian(Distribution):
             logC = 0.5 * np.log(vp / v) + 0.5 * (mp * mp / vp - z * z / v)
             beta = side * mp / sp                      # mass of the half-line is Phi(beta)
             logPhi = log_ndtr(beta)
-            lam = np.exp(-0.5 * beta * beta - _LOG_SQRT_2PI - logPhi)    # phi(beta) / Phi(beta)
+            lam = math.sqrt(2.0 / math.pi) / erfcx(-beta / math.sqrt(2.0))   # phi(beta) / Phi(beta), stable
             E.append(mp + side * sp * lam)
             # 1 - beta lam - lam^2 cancels badly deep in the tail (beta << 0), where it
             # tends to 1 / beta^2; keep it positive and of that order there

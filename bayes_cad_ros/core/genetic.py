@@ -194,6 +194,7 @@ class GeneticAlgorithm:
         """One initialisation round or one generation; returns its Progress."""
         if self.phase == "init":
             self._init_round()
+            return self._record(phase="init")
         elif self.phase == "anneal":
             self._generation()
             p = self._record()
@@ -310,13 +311,13 @@ class GeneticAlgorithm:
         i = int(np.argmax(self.val))
         return self.X[i].copy(), float(self.val[i]), float(self.se[i])
 
-    def _record(self):
+    def _record(self, phase=None):
         if self.val is not None and not self._stale:
             i = int(np.argmax(self.val))
             best, se = float(self.val[i]), float(self.se[i])
         else:
             best, se = float("nan"), float("nan")
-        p = Progress(self.phase, self.generation, float(self.T), int(self.obj.n), best, se,
+        p = Progress(phase or self.phase, self.generation, float(self.T), int(self.obj.n), best, se,
                      int(self.obj.evaluations), self.obj.mode)
         self.history.append(p)
         return p

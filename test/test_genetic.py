@@ -1,0 +1,99 @@
+"""The GA stepper: coding, schedule, determinism, and that it finds a known optimum."""
+
+import numpy as np
+import pytest
+
+from bayes_cad_ros.core.distributions import Fixed, Gaussian, Uniform
+from bayes_cad_ros.core.genetic import GAOptions, GeneticAlgorithm, SearchSpace
+from bayes_cad_ros.core.graph import KinematicGraph, Link
+from bayes_cad_ros.core.model import Model
+from bayes_cad_ros.core.objective import Objective
+from bayes_cad_ros.core.solver import Cancelled, Solver, SolverOptions, solve
+
+
+def test_coding_resolution_and_gray_neighbours():
+    sp = SearchSpace(["x", "a"], [0.8, 0.0], [1.0, 2 * np.pi], [1e-6, 1e-4])
+    assert list(sp.bits) == [18, 16]       # the paper: 16 bits for 0..2pi at 1e-4 rad
+    X = np.array([[0.9, 1.0], [0.812345, 6.0]])
+    np.testing.assert_allclose(sp.decode(sp.encode(X)), X, atol=np.max(sp.resolution))
+    k = np.arange(1000, 1100)
+    codes = sp.encode(np.c_[0.8 + k * sp.resolution[0], np.zeros(len(k))])
+    hamming = np.sum(codes[1:] != codes[:-1], axis=1)
+    assert np.all(hamming == 1)            # neighbouring values differ by one bit (Gray code)
+
+
+def two_unknowns_model():
+    """Unknowns x, y; a free offset a ~ N(0, 0.01); the closing law puts B at (0.3 + a, -0.2)."""
+    g = KinematicGraph()
+    g.add_unknown("x", Uniform(-1, 1))
+    g.add_unknown("y", Uniform(-1, 1))
+    g.add_free("a", Gaussian(0.0, 0.01), unit="m")
+    g.attach("world", "A", Link("wa", pose={"tx": 0.3, "ty": -0.2}))
+    g.attach("A", "A2", Link("aa", pose={"tx": "a"}))
+    g.attach("world", "B", Link("wb", pose={"tx": "x", "ty": "y"}))
+    free = Uniform(-np.pi, np.pi)
+    g.attach("A2", "B", Link("close", laws={"tx": Gaussian(0, 0.005), "ty": Gaussian(0, 0.005), "tz": Fixed(0.0),
+                                           "rx": free, "ry": free, "rz": free}))
+    return g
+
+
+def test_schedule_phases_temperature_and_sample_count():
+    model = Model(two_unknowns_model())
+    rng = np.random.default_rng(0)
+    opts = GAOptions(population=40, n0=8, n_max=32, nc2=2)
+    ga = GeneticAlgorithm(Objective(model, rng, n_samples=8), SearchSpace.from_model(model), opts, rng)
+    hist = []
+    while not ga.done:
+        hist.append(ga.step())
+    phases = [p.phase for p in hist]
+    assert phases[0] == "init" and phases[-1] == "done"
+    anneal = [p for p in hist if p.phase == "anneal"]
+    T = [p.temperature for p in anneal]
+    assert ga.T0 > 0 and T[0] == pytest.approx(ga.T0)
+    np.testing.assert_allclose(T[1:], np.array(T[:-1]) * opts.alpha)          # T *= alpha each nc1 = 1 step
+    assert min(T) >= opts.t_eps
+    Ns = [p.n_samples for p in hist if p.phase in ("augment", "done")]
+    assert Ns[0] == 8 and Ns[-1] == 32 and sorted(Ns) == Ns                     # N *= beta up to N_max
+    assert all(p.temperature == 0.0 for p in hist if p.phase in ("augment", "done"))
+    with pytest.raises(RuntimeError, match="done"):
+        ga.step()
+
+
+def test_ga_is_deterministic_for_a_seed():
+    g = two_unknowns_model()
+    a = solve(g, SolverOptions(seed=3, ga=GAOptions(population=30, n_max=16)))
+    b = solve(g, SolverOptions(seed=3, ga=GAOptions(population=30, n_max=16)))
+    np.testing.assert_array_equal(a.x, b.x)
+    assert a.log_posterior == b.log_posterior
+    c = solve(g, SolverOptions(seed=4, ga=GAOptions(population=30, n_max=16)))
+    assert not np.array_equal(a.x, c.x)
+
+
+def test_solver_finds_the_known_optimum_with_uncertainty():
+    res = solve(two_unknowns_model(), SolverOptions(seed=1))
+    # posterior of (x, y): N((0.3, -0.2), diag(0.01^2 + 0.005^2, 0.005^2))
+    np.testing.assert_allclose(res.x, [0.3, -0.2], atol=2e-3)
+    sd = np.array([np.hypot(0.01, 0.005), 0.005])
+    np.testing.assert_allclose(res.std, sd, rtol=0.25)
+    assert np.all((res.ci95[:, 0] < res.x) & (res.x < res.ci95[:, 1]))
+    np.testing.assert_allclose(res.ci95[:, 1] - res.ci95[:, 0], 2 * 1.96 * sd, rtol=0.3)
+    d = res.as_dict()
+    assert [p["name"] for p in d["parameters"]] == ["x", "y"]
+    assert d["complexity"]["optimization_dim"] == 2 and d["complexity"]["integration_dim"] == 1
+
+
+def test_solver_stepper_reports_progress_and_can_be_cancelled():
+    s = Solver(two_unknowns_model(), SolverOptions(seed=0))
+    seen = []
+    with pytest.raises(Cancelled):
+        s.run(callback=seen.append, should_stop=lambda: len(seen) >= 5)
+    assert len(seen) == 5 and all(np.isfinite(p.temperature) for p in seen)
+
+
+def test_bad_options_are_refused_with_their_name():
+    with pytest.raises(ValueError, match="alpha"):
+        GAOptions(alpha=1.5).validate()
+    with pytest.raises(ValueError, match=r"solver\.ga: unknown option\(s\) \['popsize'\]"):
+        SolverOptions.from_dict({"ga": {"popsize": 10}})
+    with pytest.raises(ValueError, match=r"solver: unknown option\(s\) \['speed'\]"):
+        SolverOptions.from_dict({"speed": 1})
