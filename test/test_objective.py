@@ -123,11 +123,11 @@ def test_arc_polynomial_matches_exact_chains(paper_graph):
     assert np.max(np.abs(t - exact[..., :3, 3])) < 2e-6          # m, vs sigma_c = 5e-4 m
 
 
-def test_relaxed_objective_tends_to_the_exact_one(paper_graph, truth):
-    model = Model(paper_graph)
-    obj = Objective(model, np.random.default_rng(0), n_samples=128, sampler="laplace")
-    x = truth + np.array([0.0003, 0.0012, 0.002, 0.0001, 0.0013, 0.0011])
-    v0 = obj(x[None], 0.0).log_value[0]
-    v = [obj(x[None], T).log_value[0] for T in (1e-2, 1e-3, 1e-4)]
-    assert abs(v[-1] - v0) < abs(v[0] - v0) + 1e-9
-    assert abs(v[-1] - v0) < 0.05
+def test_relaxed_objective_tends_to_the_exact_one():
+    # same samples (prior mode, common random numbers): only the kernels depend on T
+    model = linear_gaussian_model()
+    obj = Objective(model, np.random.default_rng(0), n_samples=256, sampler="prior")
+    v0 = obj(XS, 0.0).log_value
+    gaps = [np.max(np.abs(obj(XS, T).log_value - v0)) for T in (1e-1, 1e-2, 1e-3, 1e-4)]
+    assert gaps == sorted(gaps, reverse=True) and gaps[-1] < 1e-3
+    np.testing.assert_allclose(v0, exact_log_g(XS[:, 0]), atol=0.2)

@@ -34,6 +34,7 @@ class SolverOptions:
     posterior_rounds: int = 2
     n_final: int = 1024              # fresh samples for the MAP's log posterior
     keep_samples: int = 200          # equally weighted posterior draws kept in the result
+    min_posterior_ess: int = 30      # below this, intervals come from the curvature and a warning
     time_budget: float = 0.0         # seconds; 0 = no limit (the GA stops early when exceeded)
 
     @classmethod
@@ -62,7 +63,8 @@ class SolverOptions:
             raise ValueError(f"{where}.sampler: expected 'auto', 'prior' or 'laplace', got {self.sampler!r}")
         if not isinstance(self.refine_points, int) or self.refine_points < 0:
             raise ValueError(f"{where}.refine_points: expected an integer >= 0, got {self.refine_points!r}")
-        for name in ("n_refine", "n_posterior", "posterior_draws", "posterior_rounds", "n_final", "keep_samples"):
+        for name in ("n_refine", "n_posterior", "posterior_draws", "posterior_rounds", "n_final", "keep_samples",
+                     "min_posterior_ess"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{where}.{name}: expected a positive integer, got {v!r}")
@@ -153,19 +155,34 @@ class Solver:
         x_map = cands[pick]
         final = type(est)(est.log_value[k:k + 1], est.log_se[k:k + 1], est.ess[k:k + 1], est.n, est.mode)
         prior_ess = obj.prior_ess(x_map, 0.0) if self.model.dl else float(obj.n)
+        warnings = []
+        std, ci95, corr, cov = ps.std, ps.ci95, ps.corr, ps.cov
+        if ps.ess < self.opt.min_posterior_ess:
+            # too few effective draws for sample quantiles: report the curvature (Laplace)
+            # intervals instead, and say so
+            warnings.append(f"posterior importance sampling degenerate (ESS {ps.ess:.1f} < "
+                            f"{self.opt.min_posterior_ess}); intervals from the local curvature")
+            cov = 0.5 * (r.cov + r.cov.T)
+            std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+            ci95 = np.stack([x_map - 1.96 * std, x_map + 1.96 * std], axis=1)
+            s = np.where(std > 0, std, 1.0)
+            corr = cov / np.outer(s, s)
+        if final.ess[0] < 10:
+            warnings.append(f"Monte Carlo ESS at the MAP is {final.ess[0]:.1f}: its log posterior is unreliable")
         m = self.model
         self.result = SolveResult(
             problem=self.problem, seed=self.opt.seed, success=bool(np.isfinite(final.log_value[0])),
             message="ok" if np.isfinite(final.log_value[0]) else "the MAP has zero estimated probability",
             x=x_map, names=list(m.x_names), units=[v.unit for v in m.x_vars],
             log_posterior=float(final.log_value[0]), log_posterior_se=float(final.log_se[0]),
-            mean=ps.mean, std=ps.std, ci95=ps.ci95, corr=ps.corr, cov=ps.cov,
+            mean=ps.mean, std=std, ci95=ci95, corr=corr, cov=cov,
             samples=ps.resample(self.rng, self.opt.keep_samples),
             nfev=int(obj.evaluations), draws=int(obj.draws),
             history=[h.as_dict() for h in self.ga.history],
             complexity=m.graph.complexity(),
             solve_seconds=0.0,
             diagnostics={
+                "warnings": warnings,
                 "sampler": obj.mode, "ess_at_map": float(final.ess[0]), "n_final": int(final.n),
                 "prior_ess_at_map": float(prior_ess), "posterior_ess": ps.ess, "posterior_ess_rounds": ps.history,
                 "ga_generations": int(self.ga.generation), "initial_temperature": self.ga.T0,
