@@ -1,7 +1,8 @@
 """``bayes-cad``: the command line (also ``python -m bayes_cad_ros``).
 
-Subcommands: ``demo`` (the paper's calibration on the shipped contacts), ``bench`` (the
-benchmark tables).  Errors go to stderr with a non-zero exit status, never a traceback.
+Subcommands: ``solve`` (a scene, with contacts from YAML or MCAP), ``check`` (validate a
+scene), ``demo`` (the paper's calibration on the shipped data), ``bench`` (benchmark
+tables).  Errors go to stderr with a non-zero exit status, never a traceback.
 """
 
 import argparse
@@ -23,6 +24,82 @@ def _progress_printer(stream):
             stream.flush()
         last["phase"] = p.phase
     return show
+
+
+def load_contacts(path):
+    """Contacts from a YAML list of contact messages or an MCAP bag."""
+    from .io.bag import read_contacts
+    from .problems.contacts import load_contacts_yaml
+    with open(path, "rb") as f:
+        head = f.read(8)
+    if head.startswith(b"\x89MCAP") or path.endswith(".mcap") or __import__("os").path.isdir(path):
+        return read_contacts(path)
+    return load_contacts_yaml(path)
+
+
+def solve_scene(scene, contacts=(), seed=None, progress=None):
+    """Solve a loaded scene; returns (result, graph)."""
+    from dataclasses import replace
+    from .core.solver import solve
+    from .problems.estimates import frame_estimate
+    if scene.measurement is not None and not contacts:
+        raise CliError("this scene measures contacts: give them with --contacts FILE (YAML or MCAP)")
+    graph = scene.graph(contacts)
+    opts = scene.solver if seed is None else replace(scene.solver, seed=int(seed))
+    res = solve(graph, opts, callback=progress, problem=scene.name)
+    if scene.problem["estimate"]:
+        from .core.model import Model
+        model = Model(graph, extra_frames=scene.problem["estimate"])
+        res["frames"] = [frame_estimate(model, f, res.x, res.samples) for f in scene.problem["estimate"]]
+    if scene.problem["kind"] == "ik":
+        from .problems.ik import precision_report
+        res["precision"], res["extra"] = precision_report(scene, graph, res)
+    return res, graph
+
+
+def result_text(scene, res):
+    """The result table printed by ``solve``."""
+    lines = [f"{scene.name}: {res.message}", "", res.table(), "",
+             f"evaluations {res.nfev} individuals, {res.draws} Monte Carlo draws; solve {res.solve_seconds:.2f} s"]
+    c = res.complexity
+    lines.append("complexity: " + ", ".join(f"{k} {c[k]}" for k in ("integration_dim", "optimization_dim", "cycles",
+                                                                  "frames", "inequality_constraints")))
+    for w in res.diagnostics.get("warnings", []):
+        lines.append(f"warning: {w}")
+    if "precision" in res:
+        lines.append("predicted precision at the solution (Monte Carlo over the arms' uncertainties):")
+        for k, v in res["precision"].items():
+            lines.append(f"  {k:<4} mean {v['mean']:+.6f}  std {v['std']:.6f}")
+    return "\n".join(lines)
+
+
+def cmd_solve(args):
+    """Solve a scene (``--contacts`` for calibration scenes)."""
+    from .scene.loader import load_scene
+    scene = load_scene(args.scene)
+    contacts = load_contacts(args.contacts) if args.contacts else []
+    res, _ = solve_scene(scene, contacts, seed=args.seed,
+                         progress=None if args.quiet else _progress_printer(sys.stderr))
+    print(result_text(scene, res))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(res.as_dict(), f, indent=1)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_check(args):
+    """Validate a scene and print its complexity report."""
+    from .scene.loader import load_scene
+    scene = load_scene(args.scene)
+    contacts = load_contacts(args.contacts) if args.contacts else []
+    c = scene.graph(contacts).complexity()
+    print(f"{args.scene}: ok ({scene.name}, {scene.problem['kind']})")
+    for k in ("integration_dim", "optimization_dim", "cycles", "frames", "links", "inequality_constraints"):
+        print(f"  {k:<24}{c[k]:>6}")
+    if scene.measurement is not None:
+        print(f"  contacts: {len(contacts)} (joints {scene.joint_names}; faces {scene.measurement.faces})")
+    return 0
 
 
 def cmd_demo(args):
@@ -48,6 +125,19 @@ def build_parser():
     """The argument parser (subcommands)."""
     p = argparse.ArgumentParser(prog="bayes-cad", description="Bayesian CAD modeler (Mekhnacha et al. 2001) tools")
     sub = p.add_subparsers(dest="command", required=True)
+
+    so = sub.add_parser("solve", help="solve a scene and print (and write) the result")
+    so.add_argument("scene", help="scene YAML file")
+    so.add_argument("--contacts", help="contact messages: a YAML list or an MCAP bag")
+    so.add_argument("--seed", type=int, help="override the scene's solver seed")
+    so.add_argument("--json", help="write the JSON result here")
+    so.add_argument("--quiet", action="store_true", help="no progress lines")
+    so.set_defaults(func=cmd_solve)
+
+    ch = sub.add_parser("check", help="validate a scene and print its complexity report")
+    ch.add_argument("scene")
+    ch.add_argument("--contacts", help="also add these contacts")
+    ch.set_defaults(func=cmd_check)
 
     d = sub.add_parser("demo", help="the paper's calibration example on the shipped contacts")
     d.add_argument("--contacts", help="YAML contact file (default: msg_examples/paper_contacts.yaml)")
@@ -76,6 +166,7 @@ def main(argv=None):
         print("interrupted", file=sys.stderr)
         return 130
     except (CliError, OSError, ValueError, KeyError, RuntimeError) as exc:
+        # SceneError, ContactFileError, BagError, GraphError are ValueError/RuntimeError
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"bayes-cad: error: {msg}", file=sys.stderr)
         return 2

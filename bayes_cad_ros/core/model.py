@@ -78,8 +78,12 @@ class _Batch:
 class Model:
     """Batched evaluator of one compiled :class:`KinematicGraph`."""
 
-    def __init__(self, graph):
+    def __init__(self, graph, extra_frames=()):
         s = graph.compile()
+        self.extra_frames = [f for f in extra_frames if f != graph.root]
+        for f in self.extra_frames:
+            if f not in s.depth:
+                raise KeyError(f"frame {f!r} is not in the graph")
         self.graph = graph
         self.structure = s
         self.x_vars = list(s.x_vars)
@@ -98,7 +102,7 @@ class Model:
 
     # ------------------------------------------------------------------ compile
     def _build_groups(self, s):
-        needed = set()
+        needed = set(self.extra_frames)
         for lk in list(s.closing) + list(s.tree_relations):
             needed.update((lk.parent, lk.child))
         closure = set()
@@ -139,6 +143,7 @@ class Model:
             self.keep.update(gid for gid, _, _ in g.parents if gid == ROOT or cls_of[gid] != g.cls)
         for lk in list(s.closing) + list(s.tree_relations):
             self.keep.update((self.loc[lk.parent][0], self.loc[lk.child][0]))
+        self.keep.update(self.loc[f][0] for f in self.extra_frames)
 
     @staticmethod
     def _gather_plan(frames, loc):

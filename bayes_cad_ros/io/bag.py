@@ -1,0 +1,170 @@
+"""MCAP session files: ROS 2 schemas (``ros2msg``) and CDR messages, without rclpy.
+
+Written with ``mcap_ros2.writer.Writer`` (exact CDR, readable by ``ros2 bag``, Foxglove,
+``mcap`` and ``rosbags``), read with ``mcap`` + ``mcap_ros2``'s decoder.  Every failure
+is a :class:`BagError` with a message that names the file and says what is wrong.
+"""
+
+import os
+
+from ..problems.contacts import Contact, contact_from_msg_dict
+from .msgdefs import schema_text
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+ACCEPTED_TOPIC = "/bayes_cad/accepted_contacts"
+
+
+class BagError(RuntimeError):
+    """An MCAP file that cannot be used, with the reason."""
+
+
+class BagWriter:
+    """ROS 2 MCAP writer with small chunks (see the recorder for durability)."""
+
+    def __init__(self, path, chunk_size=4096):
+        from mcap_ros2.writer import Writer
+        self.path = path
+        self._f = open(path, "wb")
+        self._w = Writer(self._f, chunk_size=chunk_size)
+        self._schemas = {}
+        self.count = 0
+        self.closed = False
+
+    def schema(self, datatype):
+        """Register (once) and return the schema of ``pkg/msg/Type``."""
+        s = self._schemas.get(datatype)
+        if s is None:
+            s = self._w.register_msgdef(datatype, schema_text(datatype))
+            self._schemas[datatype] = s
+        return s
+
+    def write(self, topic, datatype, msg, log_time_ns, publish_time_ns=None):
+        """Write one message given as plain data (dicts, lists, numbers, strings)."""
+        self._w.write_message(topic, self.schema(datatype), msg, log_time=int(log_time_ns),
+                              publish_time=int(publish_time_ns if publish_time_ns is not None else log_time_ns),
+                              sequence=self.count)
+        self.count += 1
+
+    def flush(self):
+        """Push buffered bytes of completed chunks to the OS."""
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    def finish(self):
+        """Write the summary and close the file (idempotent)."""
+        if not self.closed:
+            self.closed = True
+            self._w.finish()
+            self._f.close()
+
+
+def joint_state_dict(contact):
+    """A Contact as JointState plain data (for BagWriter.write)."""
+    d = contact.to_msg_dict()
+    d.update(velocity=[], effort=[])
+    return d
+
+
+def _decoded(obj):
+    """Decoded dynamic ROS message -> plain data."""
+    if hasattr(obj, "__slots__") or hasattr(obj, "__dict__"):
+        names = getattr(obj, "__slots__", None) or list(vars(obj))
+        return {n: _decoded(getattr(obj, n)) for n in names}
+    if isinstance(obj, (list, tuple)):
+        return [_decoded(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    return obj
+
+
+def _open_reader(path):
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    if not os.path.exists(path):
+        raise BagError(f"{path}: no such file")
+    if os.path.isdir(path):
+        mcaps = sorted(p for p in os.listdir(path) if p.endswith(".mcap"))
+        if not mcaps:
+            raise BagError(f"{path}: a directory without .mcap files")
+        path = os.path.join(path, mcaps[0])
+    if os.path.getsize(path) == 0:
+        raise BagError(f"{path}: empty file")
+    with open(path, "rb") as f:
+        magic = f.read(8)
+    if magic != b"\x89MCAP0\r\n":
+        raise BagError(f"{path}: not an MCAP file (bad magic bytes)")
+    f = open(path, "rb")
+    try:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        reader.get_summary()
+    except (McapError, EOFError, ValueError, OSError) as exc:
+        f.close()
+        raise BagError(f"{path}: truncated or corrupted MCAP ({type(exc).__name__}: {exc}); "
+                       f"run 'bayes-cad recover {path}' to rewrite its complete part") from None
+    return f, reader, path
+
+
+def read_messages(path, topics=None):
+    """All messages as (topic, datatype, log_time_ns, plain data), in log-time order."""
+    from mcap.exceptions import McapError
+    f, reader, path = _open_reader(path)
+    out = []
+    try:
+        for schema, channel, message, decoded in reader.iter_decoded_messages(topics=topics):
+            out.append((channel.topic, schema.name if schema else "", message.log_time, _decoded(decoded)))
+    except (McapError, EOFError, ValueError) as exc:
+        raise BagError(f"{path}: corrupted MCAP data ({type(exc).__name__}: {exc}); "
+                       f"run 'bayes-cad recover {path}'") from None
+    finally:
+        f.close()
+    return out
+
+
+def topics(path):
+    """{topic: datatype} of an MCAP file."""
+    f, reader, path = _open_reader(path)
+    try:
+        s = reader.get_summary()
+        if s is None:
+            return {}
+        return {c.topic: s.schemas[c.schema_id].name if c.schema_id in s.schemas else "" for c in s.channels.values()}
+    finally:
+        f.close()
+
+
+def read_contacts(path):
+    """Contacts from a bag: the node's accepted contacts if recorded, else ``*contacts`` topics.
+
+    Accepted contacts carry the joint readings the node used (from the message or
+    interpolated from joint_states), so a replay reproduces the live solve.
+    """
+    tp = topics(path)
+    js = [t for t, d in tp.items() if d == JOINT_STATE]
+    chosen = [ACCEPTED_TOPIC] if ACCEPTED_TOPIC in js else [t for t in js if t.rstrip("/").endswith("contacts")]
+    if not chosen:
+        raise BagError(f"{path}: no contact messages (sensor_msgs/msg/JointState on a '*contacts' topic); "
+                       f"topics in the file: {sorted(tp) or 'none'}")
+    contacts = []
+    for topic, _, _, msg in read_messages(path, topics=chosen):
+        try:
+            contacts.append(contact_from_msg_dict(
+                {k: msg[k] for k in ("header", "name", "position")}, f"{path}: {topic} message {len(contacts)}"))
+        except ValueError as exc:
+            raise BagError(str(exc)) from None
+    if not contacts:
+        raise BagError(f"{path}: topic(s) {chosen} hold no messages")
+    return contacts
+
+
+def write_contacts(path, contacts, topic="/contacts"):
+    """Write contacts as JointState messages (log time = stamp) into a new MCAP file."""
+    w = BagWriter(path)
+    try:
+        for c in contacts:
+            w.write(topic, JOINT_STATE, joint_state_dict(c), int(round(c.stamp * 1e9)))
+    finally:
+        w.finish()
+
+
+__all__ = ["BagError", "BagWriter", "Contact", "read_contacts", "read_messages", "write_contacts", "topics"]

@@ -1,0 +1,196 @@
+"""Typed access to untrusted YAML with errors that name the file and the key path.
+
+Every value read from a scene goes through a :class:`Node`, which knows where it came
+from (``links.box_on_table.distribution.tz.sigma``), so any error is one message:
+``FILE: KEY.PATH: expected WHAT, got WHAT``.
+"""
+
+import math
+import numbers
+
+from ..core import distributions as D
+from ..core.expressions import Expr
+from ..core.poses import PARAMS
+from .exprs import ExprSyntaxError, parse_expr
+
+
+class SceneError(ValueError):
+    """A scene file that cannot be loaded; the message names the file and key path."""
+
+
+def _kind(v):
+    if v is None:
+        return "nothing"
+    if isinstance(v, bool):
+        return f"a boolean ({v})"
+    if isinstance(v, dict):
+        return "a mapping"
+    if isinstance(v, list):
+        return f"a list of {len(v)}"
+    if isinstance(v, str):
+        return f"the string {v!r}"
+    return f"{type(v).__name__} {v!r}"
+
+
+class Node:
+    """A value of the scene document with its key path."""
+
+    def __init__(self, value, file, path=""):
+        self.value = value
+        self.file = file
+        self.path = path
+
+    def error(self, expected, got=None):
+        """A SceneError at this node."""
+        where = self.path or "(top level)"
+        got = f", got {got}" if got is not None else f", got {_kind(self.value)}"
+        return SceneError(f"{self.file}: {where}: expected {expected}{got}")
+
+    def child(self, key, value):
+        """Node for ``key`` below this one."""
+        path = f"{self.path}.{key}" if self.path else str(key)
+        return Node(value, self.file, path)
+
+    # ---------------------------------------------------------------- containers
+    def mapping(self, allowed=None, required=()):
+        """Check this is a mapping with only ``allowed`` keys and all ``required`` ones."""
+        if not isinstance(self.value, dict):
+            raise self.error("a mapping")
+        for k in self.value:
+            if not isinstance(k, str):
+                raise self.child(k, None).error("string keys", got=_kind(k))
+        if allowed is not None:
+            bad = [k for k in self.value if k not in allowed]
+            if bad:
+                raise self.child(bad[0], self.value[bad[0]]).error(
+                    f"no key {bad[0]!r} here; allowed keys: {', '.join(sorted(allowed))}", got="an unknown key")
+        for k in required:
+            if k not in self.value:
+                raise self.child(k, None).error(f"a required key {k!r}", got="nothing")
+        return self
+
+    def items(self):
+        """(key, Node) pairs of a mapping."""
+        self.mapping()
+        return [(k, self.child(k, v)) for k, v in self.value.items()]
+
+    def get(self, key, default=None):
+        """Node of ``key`` (``default`` wrapped when missing)."""
+        self.mapping()
+        return self.child(key, self.value.get(key, default))
+
+    def has(self, key):
+        """Whether the mapping holds ``key``."""
+        return isinstance(self.value, dict) and key in self.value
+
+    def list(self, length=None, min_length=None):
+        """List of Nodes (with a length check)."""
+        if not isinstance(self.value, list):
+            raise self.error("a list" + (f" of {length}" if length else ""))
+        if length is not None and len(self.value) != length:
+            raise self.error(f"a list of {length}")
+        if min_length is not None and len(self.value) < min_length:
+            raise self.error(f"a list of at least {min_length}")
+        return [self.child(i, v) for i, v in enumerate(self.value)]
+
+    # ---------------------------------------------------------------- scalars
+    def number(self, positive=False, nonnegative=False):
+        """A finite float."""
+        v = self.value
+        if isinstance(v, str):
+            try:
+                e = parse_expr(v)
+            except ExprSyntaxError:
+                raise self.error("a number") from None
+            if not e.is_const:
+                raise self.error("a number (no variables)")
+            v = e.const
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+            raise self.error("a finite number")
+        v = float(v)
+        if positive and v <= 0:
+            raise self.error("a positive number")
+        if nonnegative and v < 0:
+            raise self.error("a number >= 0")
+        return v
+
+    def integer(self, minimum=None):
+        """An int."""
+        v = self.value
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.error("an integer")
+        if minimum is not None and v < minimum:
+            raise self.error(f"an integer >= {minimum}")
+        return v
+
+    def string(self, choices=None):
+        """A non-empty string (optionally one of ``choices``)."""
+        if not isinstance(self.value, str) or not self.value:
+            raise self.error("a non-empty string" if choices is None else f"one of {sorted(choices)}")
+        if choices is not None and self.value not in choices:
+            raise self.error(f"one of {sorted(choices)}")
+        return self.value
+
+    def boolean(self):
+        """A bool."""
+        if not isinstance(self.value, bool):
+            raise self.error("true or false")
+        return self.value
+
+    def expr(self, variables=None):
+        """An affine expression (number, variable name or text such as ``0.5*sx``)."""
+        v = self.value
+        if isinstance(v, bool) or not isinstance(v, (numbers.Real, str)):
+            raise self.error("a number or an affine expression such as '0.5*sx'")
+        if isinstance(v, numbers.Real):
+            if not math.isfinite(v):
+                raise self.error("a finite number")
+            return Expr(float(v))
+        try:
+            e = parse_expr(v)
+        except ExprSyntaxError as exc:
+            raise self.error(f"an affine expression ({exc})", got=repr(v)) from None
+        if variables is not None:
+            for name in e.variables():
+                if name not in variables:
+                    raise self.error(f"variables declared under unknowns/free (one of {sorted(variables)})",
+                                     got=f"unknown variable {name!r}")
+        return e
+
+    # ---------------------------------------------------------------- composites
+    def distribution(self):
+        """A law: ``{type: gaussian, mu: 0, sigma: 0.01}`` etc."""
+        self.mapping(required=("type",))
+        kind = self.get("type").string(choices=set(D.KINDS) - {"inequality"})
+        fields = {"gaussian": {"mu": (False, 0.0), "sigma": (True, None)},
+                  "uniform": {"low": (False, None), "high": (False, None)},
+                  "half_gaussian": {"sigma": (True, None), "lower": (False, 0.0)},
+                  "fixed": {"value": (False, None), "scale": (True, 1e-3)}}[kind]
+        self.mapping(allowed={"type"} | set(fields))
+        args = {}
+        for name, (positive, default) in fields.items():
+            if not self.has(name):
+                if default is None:
+                    raise self.child(name, None).error(f"a required key {name!r} for a {kind} law", got="nothing")
+                args[name] = default
+                continue
+            args[name] = self.get(name).number(positive=positive)
+        if kind == "uniform" and not args["low"] < args["high"]:
+            raise self.get("high").error(f"high > low ({args['low']})")
+        return D.KINDS[kind](**args)
+
+    def pose(self, variables=None):
+        """A pose: list of 6 (tx ty tz rx ry rz) or a mapping of some of those keys."""
+        if isinstance(self.value, list):
+            return dict(zip(PARAMS, (n.expr(variables) for n in self.list(length=6))))
+        self.mapping(allowed=set(PARAMS))
+        return {k: n.expr(variables) for k, n in self.items()}
+
+    def number_pose(self):
+        """A constant pose as a 6-vector."""
+        out = [0.0] * 6
+        for k, e in self.pose().items():
+            if not e.is_const:
+                raise self.child(k, self.value[k] if isinstance(self.value, dict) else None).error("a number")
+            out[PARAMS.index(k)] = e.const
+        return out

@@ -1,0 +1,164 @@
+"""URDF -> :class:`~bayes_cad_ros.core.robots.SerialChain`, parsed with urdf_parser_py.
+
+The chain runs from ``base_link`` to ``tip_link``.  URDF joints move about (along) an
+arbitrary ``axis`` (default x); our link parameterisation moves about (along) the local
+z axis, so each moving joint's origin is followed by a fixed rotation ``A`` taking z to
+the axis, and the next origin is preceded by ``A^T``: the frames between joints differ
+from the URDF link frames, but the tip frame (and every pose along the chain) is the
+same.  Revolute, continuous, prismatic and fixed joints are supported.
+"""
+
+import math
+import warnings
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..core.distributions import Gaussian
+from ..core.poses import mat, vect
+from ..core.robots import FIXED, PRISMATIC, REVOLUTE, ChainJoint, SerialChain
+
+
+class UrdfError(ValueError):
+    """A URDF that does not parse or has no usable chain."""
+
+
+def _origin(joint):
+    o = joint.origin
+    T = np.eye(4)
+    if o is not None:
+        if o.rpy is not None:
+            T[:3, :3] = Rotation.from_euler("xyz", o.rpy).as_matrix()     # URDF rpy: fixed axes x, y, z
+        if o.xyz is not None:
+            T[:3, 3] = o.xyz
+    return T
+
+
+def _align(axis):
+    """Rotation matrix taking e_z to the unit vector ``axis``."""
+    a = np.asarray(axis, dtype=float)
+    n = np.linalg.norm(a)
+    if n < 1e-12:
+        raise UrdfError("joint axis has zero length")
+    a = a / n
+    z = np.array([0.0, 0.0, 1.0])
+    v = np.cross(z, a)
+    s, c = np.linalg.norm(v), float(z @ a)
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    return Rotation.from_rotvec(v / s * math.atan2(s, c)).as_matrix()
+
+
+def parse_urdf(xml):
+    """Parse URDF XML text; raises UrdfError with the parser's complaint."""
+    try:
+        from urdf_parser_py.urdf import URDF
+    except ImportError as exc:            # pragma: no cover - a dependency of the package
+        raise UrdfError(f"urdf_parser_py is not installed ({exc})") from None
+    import io
+    import contextlib
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            robot = URDF.from_xml_string(xml.encode("utf-8") if isinstance(xml, str) else xml)
+    except Exception as exc:  # the parser raises many kinds (lxml, AssertionError, ...)
+        raise UrdfError(f"URDF does not parse: {exc}") from None
+    if robot is None or not robot.links:
+        raise UrdfError("URDF does not parse: no links")
+    return robot
+
+
+def chain_from_urdf(xml, name, base_link=None, tip_link=None, zero_priors=None, limits=None,
+                    base=(0, 0, 0, 0, 0, 0), tool=(0, 0, 0, 0, 0, 0), default_zero=None):
+    """The serial chain from ``base_link`` to ``tip_link`` of a URDF.
+
+    ``zero_priors``/``limits``: per-joint overrides (dicts by joint name); URDF limits
+    are used otherwise (continuous joints: +-pi).
+    """
+    robot = parse_urdf(xml)
+    by_child = {j.child: j for j in robot.joints}
+    base_link = base_link or robot.get_root()
+    if tip_link is None:
+        leaves = [lk.name for lk in robot.links if lk.name not in {j.parent for j in robot.joints}]
+        if len(leaves) != 1:
+            raise UrdfError(f"URDF has several leaf links {sorted(leaves)}: give tip_link")
+        tip_link = leaves[0]
+    names = {lk.name for lk in robot.links}
+    for label, link in (("base_link", base_link), ("tip_link", tip_link)):
+        if link not in names:
+            raise UrdfError(f"{label} {link!r} is not a link of the URDF (links: {sorted(names)})")
+    path = []
+    cur = tip_link
+    while cur != base_link:
+        if cur not in by_child:
+            raise UrdfError(f"no chain from {base_link!r} to {tip_link!r}")
+        j = by_child[cur]
+        path.append(j)
+        cur = j.parent
+    path.reverse()
+    zero_priors = zero_priors or {}
+    limits = limits or {}
+    joints = []
+    pre = np.eye(4)                     # A^T of the previous moving joint
+    for j in path:
+        kind = {"revolute": REVOLUTE, "continuous": REVOLUTE, "prismatic": PRISMATIC, "fixed": FIXED}.get(j.type)
+        if kind is None:
+            raise UrdfError(f"joint {j.name!r}: type {j.type!r} is not supported (revolute, continuous, prismatic, fixed)")
+        T = pre @ _origin(j)
+        if kind == FIXED:
+            joints.append(ChainJoint(j.name, FIXED, origin=vect(T)))
+            pre = np.eye(4)
+            continue
+        A = np.eye(4)
+        A[:3, :3] = _align(j.axis if j.axis is not None else (1.0, 0.0, 0.0))
+        if j.name in limits:
+            lim = limits[j.name]
+        elif j.type == "continuous" or j.limit is None:
+            lim = (-math.pi, math.pi) if kind == REVOLUTE else (-1.0, 1.0)
+        else:
+            lim = (float(j.limit.lower), float(j.limit.upper))
+        prior = zero_priors.get(j.name, default_zero)
+        if prior is None:
+            prior = Gaussian(0.0, 0.01 if kind == REVOLUTE else 1e-4)
+        joints.append(ChainJoint(j.name, kind, origin=vect(T @ A), zero_prior=prior, limits=lim))
+        pre = A.T
+    return SerialChain(name, joints, base=base, tool=vect(pre @ mat(tool)))
+
+
+def _xyz_rpy(T):
+    """URDF origin strings for a transform (rpy exact even at gimbal lock)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)      # gimbal lock: scipy still returns exact angles
+        rpy = Rotation.from_matrix(T[:3, :3]).as_euler("xyz")
+    assert np.allclose(Rotation.from_euler("xyz", rpy).as_matrix(), T[:3, :3], atol=1e-12)
+    fmt = " ".join(["{:.17g}"] * 3)
+    return fmt.format(*T[:3, 3]), fmt.format(*rpy)
+
+
+def dh_to_urdf(chain_name, dh_rows, tip_offset=None):
+    """URDF text realising a standard DH table (``d, a, alpha, offset`` rows), no meshes.
+
+    Joint i's origin is ``D_{i-1} Rz(offset_i)`` (the offset folded into the origin),
+    its axis z; an optional fixed joint carries the last ``D_n`` (and ``tip_offset``).
+    """
+    lines = [f'<?xml version="1.0"?>', f'<robot name="{chain_name}">', '  <link name="base_link"/>']
+    prev = np.zeros(6)
+    parent = "base_link"
+    for i, (d, a, alpha, offset, lo, hi) in enumerate(dh_rows, start=1):
+        xyz, rpy = _xyz_rpy(mat(prev) @ mat([0, 0, 0, 0, 0, offset]))
+        child = f"link{i}"
+        lines += [f'  <link name="{child}"/>',
+                  f'  <joint name="j{i}" type="revolute">',
+                  f'    <parent link="{parent}"/>', f'    <child link="{child}"/>',
+                  f'    <origin xyz="{xyz}" rpy="{rpy}"/>',
+                  '    <axis xyz="0 0 1"/>',
+                  f'    <limit lower="{float(lo):.17g}" upper="{float(hi):.17g}" effort="100" velocity="2"/>',
+                  '  </joint>']
+        parent = child
+        prev = np.array([a, 0.0, d, alpha, 0.0, 0.0])
+    xyz, rpy = _xyz_rpy(mat(prev) @ (mat(tip_offset) if tip_offset is not None else np.eye(4)))
+    lines += ['  <link name="flange"/>', '  <joint name="flange_joint" type="fixed">',
+              f'    <parent link="{parent}"/>', '    <child link="flange"/>',
+              f'    <origin xyz="{xyz}" rpy="{rpy}"/>',
+              '  </joint>', '</robot>']
+    return "\n".join(lines) + "\n"

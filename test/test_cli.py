@@ -1,0 +1,73 @@
+"""The command line: solve / check / demo, JSON schema, exit status on errors."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from bayes_cad_ros.io.bag import write_contacts
+from bayes_cad_ros.problems.contacts import load_contacts_yaml
+
+
+def run(*args, cwd=None):
+    env = os.environ.copy()
+    env["PYTHONPATH"] = os.path.dirname(os.path.dirname(os.path.abspath(__file__))) + os.pathsep + env.get("PYTHONPATH", "")
+    return subprocess.run([sys.executable, "-m", "bayes_cad_ros", *args], capture_output=True, text=True,
+                          env=env, cwd=cwd, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def paths(repo_root):
+    return {"scene": os.path.join(repo_root, "config", "scenes", "paper_calibration.yaml"),
+            "contacts": os.path.join(repo_root, "msg_examples", "paper_contacts.yaml")}
+
+
+def test_check_prints_the_complexity(paths):
+    out = run("check", paths["scene"], "--contacts", paths["contacts"])
+    assert out.returncode == 0, out.stderr
+    assert "cycles                      10" in out.stdout and "inequality_constraints      40" in out.stdout
+
+
+def test_solve_from_yaml_and_from_mcap_agree_and_write_the_json(paths, tmp_path):
+    bag = tmp_path / "contacts.mcap"
+    write_contacts(str(bag), load_contacts_yaml(paths["contacts"]))
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    ra = run("solve", paths["scene"], "--contacts", paths["contacts"], "--seed", "3", "--json", str(a))
+    rb = run("solve", paths["scene"], "--contacts", str(bag), "--seed", "3", "--json", str(b), "--quiet")
+    assert ra.returncode == 0 and rb.returncode == 0, ra.stderr + rb.stderr
+    assert "gen" in ra.stderr and "best log p" in ra.stderr          # progress on the terminal
+    assert "95% interval" in ra.stdout
+    da, db = json.loads(a.read_text()), json.loads(b.read_text())
+    assert [p["map"] for p in da["parameters"]] == [p["map"] for p in db["parameters"]]
+    assert da["problem"] == "paper_calibration" and da["seed"] == 3
+    for p in da["parameters"]:
+        assert set(p) >= {"name", "unit", "map", "std", "ci95"} and len(p["ci95"]) == 2
+    assert set(da["complexity"]) >= {"integration_dim", "optimization_dim", "cycles", "frames", "inequality_constraints"}
+    assert da["solve_seconds"] > 0 and da["evaluations"] > 0 and da["log_posterior_se"] > 0
+    assert da["frames"][0]["frame"] == "box" and len(da["frames"][0]["covariance"]) == 36
+
+
+@pytest.mark.parametrize("args,message", [
+    (("solve", "missing.yaml"), "missing.yaml: cannot read"),
+    (("check", "{scene}", "--contacts", "{bad_contacts}"), "position: expected a list of numbers"),
+    (("solve", "{scene}"), "give them with --contacts"),
+    (("solve", "{scene}", "--contacts", "{junk}"), "not an MCAP file"),
+])
+def test_errors_exit_non_zero_with_a_message(paths, tmp_path, args, message):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text('- header: {frame_id: "+x"}\n  name: [j1]\n  position: [abc]\n')
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap at all")
+    args = [a.format(scene=paths["scene"], bad_contacts=bad, junk=junk) for a in args]
+    out = run(*args)
+    assert out.returncode != 0
+    assert message in out.stderr and "Traceback" not in out.stderr
+
+
+def test_demo_runs_the_papers_calibration(tmp_path):
+    out = run("demo", "--quiet", "--json", str(tmp_path / "d.json"), cwd=str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    assert "Complexity beside the paper's Table 2" in out.stdout and "in CI" in out.stdout
+    assert json.loads((tmp_path / "d.json").read_text())["problem"] == "paper_calibration"
