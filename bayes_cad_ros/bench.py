@@ -104,6 +104,81 @@ def coverage_sessions(n_sessions, n_contacts, seed=0):
     return rows
 
 
+def ik_benchmark(runs=5, n_nominal=20, seed=0):
+    """The two-arm IK example: solves, the MAP against nominal IK solutions, arm metrics."""
+    from dataclasses import replace
+    from .cli import solve_scene
+    from .core.model import Model
+    from .core.objective import Objective
+    from .problems import ik
+    from .resources import find
+    from .scene.loader import load_scene
+    scene = load_scene(find("config/scenes/paper_two_arm_ik.yaml"))
+    graph = scene.graph()
+    results = []
+    for s in range(runs):
+        res, _ = solve_scene(scene, seed=seed + s)
+        results.append(res)
+    model = Model(graph)
+    t = time.perf_counter()
+    nominal = ik.nominal_ik_solutions(model, "task", n=n_nominal, rng=np.random.default_rng(seed))
+    t_nominal = time.perf_counter() - t
+    # one estimator and one sample set for every candidate (common random numbers)
+    judge = Objective(model, np.random.default_rng(seed + 99), n_samples=4096, sampler="laplace")
+    X = np.concatenate([np.stack([r.x for r in results]), nominal])
+    est = judge(X)
+    tz = [ik.predicted_precision(model, "task", x, np.random.default_rng(seed + 7), 10000) for x in X]
+    return {"results": results, "nominal": nominal, "log_posterior": est.log_value, "log_se": est.log_se,
+            "precision": tz, "t_nominal": t_nominal, "runs": runs, "scene": scene}
+
+
+def print_ik_benchmark(b):
+    """Print the IK tables."""
+    runs, res = b["runs"], b["results"]
+    lp, se, prec = b["log_posterior"], b["log_se"], b["precision"]
+    times = [r.solve_seconds for r in res]
+    print(f"4. Two-arm IK example (paper section 6): {runs} solves (seeds 0..{runs - 1})")
+    print(f"   median solve time {statistics.median(times):.2f} s (min {min(times):.2f}, max {max(times):.2f}; "
+          f"target <= 3 s; paper 13 s on a PowerPC G3/400)")
+    print(f"   {'solution':<14}{'log posterior':>16}{'tz std mm':>11}{'rx std':>9}{'ry std':>9}"
+          f"{'|tz| nom mm':>12}{'|rx|,|ry| nom':>14}{'L sh-wr m':>10}{'R sh-wr m':>10}{'L sh-face':>10}"
+          f"{'R sh-face':>10}{'R tz share':>11}")
+    for i, r in enumerate(res):
+        e = r["extra"]
+        a = e["arms"]
+        nt = e["nominal_task"]
+        print(f"   {'MAP seed ' + str(i):<14}{lp[i]:>10.3f} +-{se[i]:.3f}{prec[i]['tz']['std'] * 1e3:>11.3f}"
+              f"{prec[i]['rx']['std']:>9.4f}{prec[i]['ry']['std']:>9.4f}{abs(nt['tz']) * 1e3:>12.4f}"
+              f"{max(abs(nt['rx']), abs(nt['ry'])):>14.2e}{a['left']['shoulder_to_wrist_m']:>10.3f}"
+              f"{a['right']['shoulder_to_wrist_m']:>10.3f}{a['left']['shoulder_to_task_m']:>10.3f}"
+              f"{a['right']['shoulder_to_task_m']:>10.3f}{a['right']['tz_variance_share']:>11.2f}")
+    nom = range(runs, len(lp))
+    nom_tz = [prec[k]["tz"]["std"] for k in nom]
+    order = sorted(nom, key=lambda k: -lp[k])
+    for rank, k in enumerate(order):
+        if rank < 3 or rank == len(order) - 1:
+            print(f"   {'nominal #' + str(rank + 1):<14}{lp[k]:>10.3f} +-{se[k]:.3f}{prec[k]['tz']['std'] * 1e3:>11.3f}"
+                  f"{prec[k]['rx']['std']:>9.4f}{prec[k]['ry']['std']:>9.4f}")
+        elif rank == 3:
+            print(f"   {'...':<14}")
+    best_nom = max(lp[k] for k in nom)
+    med_nom = float(np.median(nom_tz))
+    wins = sum(lp[i] > best_nom for i in range(runs))
+    halves = sum(prec[i]["tz"]["std"] <= 0.5 * med_nom for i in range(runs))
+    print(f"   {len(nom_tz)} nominal IK solutions (scipy least squares from random starts, tz = rx = ry = 0, centres "
+          f"coincident, nominal arms; {b['t_nominal']:.1f} s): best log posterior {best_nom:.3f}, median tz std "
+          f"{med_nom * 1e3:.2f} mm")
+    print(f"   MAP beats every nominal solution in {wins}/{runs} solves; tz std <= half the nominal median in "
+          f"{halves}/{runs}")
+    coiled = sum(r["extra"]["arms"]["right"]["shoulder_to_task_m"] < r["extra"]["arms"]["left"]["shoulder_to_task_m"]
+                 for r in res)
+    print(f"   right (less accurate) arm the more coiled (shoulder closer to the faces) in {coiled}/{runs} solves")
+    from .core.result import complexity_table
+    from .problems.ik import PAPER_TABLE1
+    print("   complexity beside the paper's Table 1:")
+    print("   " + complexity_table(res[0].complexity, PAPER_TABLE1, statistics.median(times)).replace("\n", "\n   "))
+
+
 def main(args):
     """``bayes-cad bench``."""
     if args.child:
@@ -153,6 +228,11 @@ def main(args):
             r = json.loads(out.stdout.strip().splitlines()[-1])
             print(f"   {k:>9}{r['solve_seconds']:>10.2f}{r['solve_seconds'] / k:>11.4f}{r['peak_rss_mb']:>13.0f}"
                   f"{r['max_pos_err_mm']:>16.3f}{r['alpha_err_mrad']:>16.3f}{r['std_x_mm']:>10.3f}{r['ess_at_map']:>9.0f}")
+        print()
+
+    # --- IK
+    if args.ik:
+        print_ik_benchmark(ik_benchmark(args.ik))
         print()
 
     # --- honest uncertainty

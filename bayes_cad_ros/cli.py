@@ -150,6 +150,7 @@ def build_parser():
     b.add_argument("--runs", type=int, default=5, help="solves of the example for the median time")
     b.add_argument("--scaling", default="10,100,1000", help="contact counts for the scaling table ('' to skip)")
     b.add_argument("--coverage", type=int, default=0, help="simulated sessions for the coverage table (0 to skip)")
+    b.add_argument("--ik", type=int, default=5, help="solves of the two-arm IK example (0 to skip)")
     b.add_argument("--coverage-contacts", default="10", help="contacts per coverage session, comma separated")
     b.add_argument("--child", help=argparse.SUPPRESS)
     b.set_defaults(func=cmd_bench)

@@ -7,12 +7,15 @@ solver:
   n_refine: 128            # Monte Carlo samples per individual during the local refinement
   refine_iterations: 10
   refine_points: 0         # design points per refinement iteration (0: 3 x the quadratic's terms)
+  refine_starts: 2         # refine from the best individuals of up to this many basins of the final population
   n_posterior: 64          # samples per individual for the posterior draws
   posterior_draws: 300     # draws of the unknowns per importance round
   posterior_rounds: 2
   n_final: 1024            # fresh samples for the MAP's log posterior and its standard error
   keep_samples: 200        # equally weighted posterior samples kept in the result
   min_posterior_ess: 30    # below this the intervals come from the curvature, with a warning
+  repair: auto             # nominal-task repair of GA individuals (auto: when the task is redundant, e.g. IK)
+  posterior: auto          # sample the posterior of the unknowns (auto: not for redundant tasks; then curvature intervals)
   time_budget: 0.0         # seconds for the GA (0: no limit); the GA stops early when exceeded
   ga:
     population: 100        # paper 4.2.1

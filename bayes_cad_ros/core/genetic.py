@@ -53,6 +53,7 @@ class GAOptions:
     init_spread: float = 50.0    # then raise T until max - median log value <= this (0: paper's rule only)
     mutation: float = 0.2        # probability of mutating a child
     tournament: int = 2
+    init_factor: int = 1         # draw init_factor x population random individuals, keep the best
 
     def validate(self):
         """Raise ValueError naming the first bad option."""
@@ -60,7 +61,8 @@ class GAOptions:
                   ("alpha", 0 < self.alpha < 1), ("beta", self.beta > 1), ("nc1", self.nc1 >= 1),
                   ("nc2", self.nc2 >= 1), ("t_eps", self.t_eps > 0), ("dT", self.dT > 0),
                   ("mutation", 0 <= self.mutation <= 1), ("tournament", self.tournament >= 1),
-                  ("t_start", self.t_start >= 0), ("init_spread", self.init_spread >= 0)]
+                  ("t_start", self.t_start >= 0), ("init_spread", self.init_spread >= 0),
+                  ("init_factor", self.init_factor >= 1)]
         for name, ok in checks:
             if not ok:
                 raise ValueError(f"GA option {name}={getattr(self, name)!r} is out of range")
@@ -137,24 +139,32 @@ class SearchSpace:
 class GeneticAlgorithm:
     """Stepper over the three phases; see the module docstring."""
 
-    def __init__(self, objective, space, options, rng):
+    def __init__(self, objective, space, options, rng, repair=None):
         self.obj = objective
         self.space = space
         self.opt = options.validate()
         self.rng = rng
+        self.repair = repair
         self.phase = "init"
         self.generation = 0
         self.T = float(options.t_start)
         self.N = int(options.n0)
         self.obj.resample(self.N)
-        self.pop = space.random(rng, options.population)
-        self.X = space.decode(self.pop)
+        self.pop, self.X = self._fix(space.random(rng, options.population * options.init_factor))
         self.val = None
         self.se = None
         self._stale = True
         self._count = 0                 # generations at the current T or N
         self.history = []
         self.T0 = None
+
+    def _fix(self, bits):
+        """Decode; with a repair operator, repair and write the result back (Lamarckian)."""
+        X = self.space.decode(bits)
+        if self.repair is None:
+            return bits, X
+        bits = self.space.encode(self.repair(X))
+        return bits, self.space.decode(bits)
 
     @property
     def done(self):
@@ -233,9 +243,9 @@ class GeneticAlgorithm:
             if self.T > self.opt.t_max:
                 raise RuntimeError(f"GA initialisation: individuals still have zero probability at "
                                    f"T={self.T:g}; check the problem's laws and search box")
-            fresh = self.space.random(self.rng, int(null.sum()))
+            fresh, Xf = self._fix(self.space.random(self.rng, int(null.sum())))
             self.pop[null] = fresh
-            self.X[null] = self.space.decode(fresh)
+            self.X[null] = Xf
             self.val[null], self.se[null] = self._evaluate(self.X[null])
             return
         spread = float(np.max(self.val) - np.median(self.val))
@@ -245,6 +255,10 @@ class GeneticAlgorithm:
             self.T = max(self.T, self.opt.dT) * 1.25
             self.val, self.se = self._evaluate(self.X)
             return
+        if len(self.val) > self.opt.population:
+            # oversampled start: keep the best `population` of the init_factor x population draws
+            keep = np.argsort(-self.val, kind="stable")[:self.opt.population]
+            self.pop, self.X, self.val, self.se = self.pop[keep], self.X[keep], self.val[keep], self.se[keep]
         # Re-evaluate(population) at T0, then anneal
         self.T0 = self.T
         self.phase = "anneal" if self.T > 0 else "augment"
@@ -254,8 +268,7 @@ class GeneticAlgorithm:
         P = self.opt.population
         parents = self._select(P)
         kids = self._crossover(self.pop[parents])
-        kids = self._mutate(kids)
-        Xk = self.space.decode(kids)
+        kids, Xk = self._fix(self._mutate(kids))
         if self._stale:
             v, s = self._evaluate(np.concatenate([self.X, Xk]))
             self.val, self.se, vk, sk = v[:P], s[:P], v[P:], s[P:]

@@ -28,6 +28,41 @@ CLASS_NAMES = {F_CLS: "F", X_CLS: "X", L_CLS: "L", XL_CLS: "XL"}
 ROOT = "root"
 
 
+def _mat_rz(R_xy, p):
+    """mat(p) when rx, ry are the constant angles of R_xy (B, 4, 4): R = R_xy Rz(rz)."""
+    B = R_xy.shape[0]
+    Rb = R_xy.reshape((B,) + (1,) * (p.ndim - 2) + (4, 4))
+    c, s = np.cos(p[..., 5]), np.sin(p[..., 5])
+    M = np.zeros(p.shape[:-1] + (4, 4))
+    a0, a1 = Rb[..., :3, 0], Rb[..., :3, 1]
+    M[..., :3, 0] = a0 * c[..., None] + a1 * s[..., None]
+    M[..., :3, 1] = a1 * c[..., None] - a0 * s[..., None]
+    M[..., :3, 2] = np.broadcast_to(Rb[..., :3, 2], M[..., :3, 2].shape)
+    M[..., :3, 3] = p[..., :3]
+    M[..., 3, 3] = 1.0
+    return M
+
+
+def _compose_rz(parents, R_xy, t, theta):
+    """parents @ [R_xy Rz(theta), t] for B frames: parents (B, ..., 4, 4), theta (B, ...)."""
+    B = parents.shape[0]
+    shape = np.broadcast_shapes(parents.shape[:-2], theta.shape)
+    Rp = parents[..., :3, :3]
+    lead = Rp.shape[1:-2]
+    A = np.matmul(Rp.reshape(B, -1, 3), R_xy).reshape((B,) + lead + (3, 3))          # Rp R_xy
+    tt = np.matmul(Rp.reshape(B, -1, 3), t[:, :, None]).reshape((B,) + lead + (3,)) + parents[..., :3, 3]
+    c, s = np.cos(theta)[..., None], np.sin(theta)[..., None]
+    out = np.empty(shape + (4, 4))
+    a0, a1 = A[..., :, 0], A[..., :, 1]
+    out[..., :3, 0] = a0 * c + a1 * s
+    out[..., :3, 1] = a1 * c - a0 * s
+    out[..., :3, 2] = A[..., :, 2]
+    out[..., :3, 3] = tt
+    out[..., 3, :3] = 0.0
+    out[..., 3, 3] = 1.0
+    return out
+
+
 class _Group:
     """Frames of one depth and class, evaluated together."""
 
@@ -37,6 +72,17 @@ class _Group:
         self.frames = frames
         self.amap = AffineMap([e for p in params for e in p], x_index, l_index)
         self.reverse = np.array([d < 0 for d in directions])
+        # joints vary only rz (and maybe translations): R = R_xy(const) @ Rz(rz), far cheaper
+        # than a general Euler matrix on the (B, P, N) batch
+        rows = np.arange(len(frames)) * 6
+        varying = np.abs(self.amap.ax).sum(axis=1) + np.abs(self.amap.al).sum(axis=1) > 0
+        self.rz_only = not (varying[rows + 3].any() or varying[rows + 4].any())
+        self.fixed_t = self.rz_only and not (varying[rows].any() or varying[rows + 1].any() or varying[rows + 2].any())
+        if self.fixed_t:
+            self.t_const = self.amap.const.reshape(-1, 6)[:, :3].copy()
+        if self.rz_only:
+            c = self.amap.const.reshape(-1, 6)
+            self.R_xy = mat(np.concatenate([np.zeros((len(frames), 3)), c[:, 3:5], np.zeros((len(frames), 1))], axis=1))
         posts = [lk.relation.post if lk.relation is not None else None for lk in links]
         self.post = None
         if any(p is not None and not np.allclose(p, np.eye(4)) for p in posts):
@@ -191,17 +237,28 @@ class Model:
             if p.ndim == 1:
                 p = p[None, None, :]
             p = np.moveaxis(p.reshape(p.shape[:-1] + (B, 6)), -2, 0)
-            M = mat(p)
+            if g.fixed_t and g.post is None and not g.reverse.any() and p.shape[1:3] != (1, 1):
+                # revolute joint with a fixed origin: compose rotations and translations
+                # directly (two GEMMs and a column mix) instead of 4x4 products
+                parents = self._gather(g.parents, store, B)
+                store[g.gid] = _compose_rz(parents, g.R_xy[:, :3, :3], g.t_const, p[..., 5])
+                self._drop(g, i, last_use, store)
+                continue
+            M = _mat_rz(g.R_xy, p) if g.rz_only and p.shape[1:3] != (1, 1) else mat(p)
             if g.post is not None:
                 M = M @ g.post.reshape((B, 1, 1, 4, 4))
             if g.reverse.any():
                 M[g.reverse] = invert(M[g.reverse])
             parents = self._gather(g.parents, store, B)
             store[g.gid] = np.matmul(parents, M)
-            for gid, _, _ in g.parents:     # drop intermediate arrays nobody reads any more
-                if last_use.get(gid) == i and gid not in self.keep and gid in store:
-                    del store[gid]
+            self._drop(g, i, last_use, store)
         return store
+
+    def _drop(self, g, i, last_use, store):
+        """Drop intermediate arrays nobody reads any more."""
+        for gid, _, _ in g.parents:
+            if last_use.get(gid) == i and gid not in self.keep and gid in store:
+                del store[gid]
 
     def eval_free_frames(self, L):
         """Frames of class L for samples ``L`` (Pl, N, dl): the cache reused across X."""
@@ -319,6 +376,32 @@ class Model:
         shape = np.broadcast_shapes(*(f.shape[:-1] for f in feats))
         feats = np.concatenate([np.broadcast_to(f, shape + f.shape[-1:]) for f in feats], axis=-1)
         return feats, laws
+
+    def repair_residuals(self, X, L):
+        """Standardised nominal residuals of the closing relations: (P', N', F)."""
+        store = self.frames(X, L)
+        out = []
+        for b in self.batches:
+            if b.tree:
+                continue
+            t, R = self._relative(b, store)
+            feats, targets, scales = b.rep.batch_repair(t, R, b.geometry(X), b.laws)
+            for f, tg, sc in zip(feats, targets, scales):
+                tg = np.asarray(tg, dtype=float)
+                sc = np.asarray(sc, dtype=float)
+                tg = tg.reshape(tg.shape + (1,) * (f.ndim - tg.ndim))
+                sc = sc.reshape(sc.shape + (1,) * (f.ndim - sc.ndim)) if sc.ndim < f.ndim else sc
+                out.append(np.moveaxis((f - tg) / sc, 0, -1))
+        if not out:
+            return None
+        shape = np.broadcast_shapes(*(o.shape[:-1] for o in out))
+        return np.concatenate([np.broadcast_to(o, shape + o.shape[-1:]) for o in out], axis=-1)
+
+    def n_repair_features(self):
+        """How many standardised residuals the nominal repair would pull to zero."""
+        r = self.repair_residuals(np.array([[0.5 * (v.bounds[0] + v.bounds[1]) for v in self.x_vars]]),
+                                  self.l_moments()[0][None, None, :] if self.dl else np.zeros((1, 1, 0)))
+        return 0 if r is None else r.shape[-1]
 
     # ------------------------------------------------------------------ priors
     def log_prior_x(self, X, T=0.0):

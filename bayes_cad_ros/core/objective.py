@@ -85,9 +85,9 @@ def log_mean_exp(lw, axis=-1):
 class Objective:
     """Batched estimator of ``log G_N^T(X)`` for a compiled :class:`~.model.Model`."""
 
-    def __init__(self, model, rng, n_samples=64, sampler="auto", defensive=0.1, inflate=1.1,
+    def __init__(self, model, rng, n_samples=64, sampler="auto", defensive=0.1, inflate=1.2,
                  gn_iters=3, ep_iters=20, ep_damping=0.8, fd_step=0.1, ess_switch=0.25,
-                 budget=500_000, arc_model=True):
+                 budget=500_000, arc_model=True, relinearize=False):
         if sampler not in ("auto", "prior", "laplace"):
             raise ValueError(f"sampler must be 'auto', 'prior' or 'laplace', got {sampler!r}")
         self.model = model
@@ -97,6 +97,7 @@ class Objective:
         self.defensive = float(defensive)
         self.inflate = float(inflate)
         self.gn_iters = int(gn_iters)
+        self.relinearize = bool(relinearize)
         self.ep_iters = int(ep_iters)
         self.ep_damping = float(ep_damping)
         self.fd_step = float(fd_step)
@@ -241,14 +242,16 @@ class Objective:
         laws = None
         Lam = np.broadcast_to(np.diag(lam0), (P, dl, dl)).copy()
         h = self.fd_step * np.sqrt(self.var0)
-        steps = np.concatenate([np.zeros((1, dl)), np.diag(h), -np.diag(h)])       # (S, dl)
+        # forward differences (h = a tenth of the prior std): the Jacobian error is ~h times
+        # the curvature, 0.05 % here, and the stencil is half the size of a central one
+        steps = np.concatenate([np.zeros((1, dl)), np.diag(h)])                    # (S, dl)
         feats, laws = self._stencil_features(X, steps, T)     # all start at the prior mean
         if feats is not None:
             feats = np.broadcast_to(feats, (P,) + feats.shape[1:])
-            J = np.swapaxes((feats[:, 1:1 + dl] - feats[:, 1 + dl:]) / (2.0 * h[None, :, None]), 1, 2)  # (P, F, dl)
+            J = np.swapaxes((feats[:, 1:1 + dl] - feats[:, :1]) / h[None, :, None], 1, 2)  # (P, F, dl)
             phi = feats[:, 0]
             ok = np.all(np.isfinite(J), axis=(1, 2)) & np.all(np.isfinite(phi), axis=1)
-            J = np.where(ok[:, None, None], J, 0.0)
+            J = np.where(ok[:, None, None], J, 0.0).copy()
             phi = np.where(ok[:, None], phi, 0.0)
             tau, nu = self._initial_sites(laws, T, P, phi.shape[1])
             active = np.ones(P, dtype=bool)
@@ -257,7 +260,15 @@ class Objective:
             gn_iters, ep_iters = (self.gn_iters, self.ep_iters) if T <= 0 else (1, 3)
             for it in range(gn_iters):
                 idx = np.flatnonzero(active)
-                if it > 0:
+                if it > 0 and self.relinearize:
+                    # Gauss-Newton: new Jacobian and offset at the new centre
+                    f1, _ = self._gauss(X[idx], mu[idx][:, None, :] + steps[None], T)
+                    f1 = np.broadcast_to(f1, (len(idx),) + f1.shape[1:])
+                    Jn = np.swapaxes((f1[:, 1:1 + dl] - f1[:, :1]) / h[None, :, None], 1, 2)
+                    okn = np.all(np.isfinite(Jn), axis=(1, 2)) & np.all(np.isfinite(f1[:, 0]), axis=1)
+                    J[idx] = np.where(okn[:, None, None], Jn, J[idx])
+                    phi[idx] = np.where(okn[:, None], f1[:, 0], phi[idx])
+                elif it > 0:
                     # chord step: keep the Jacobian, re-evaluate the features at the new
                     # centre; the nonlinearity moves the offset most (the Jacobian changes
                     # by O(|delta|) relative, the offset by O(|delta|^2) absolute)

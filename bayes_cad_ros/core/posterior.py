@@ -23,6 +23,17 @@ def _t_logpdf(Z, df, logdet):
             - logdet - 0.5 * (df + d) * np.log1p(q / df))
 
 
+def positive_definite(cov, rel_floor=1e-10):
+    """Symmetric positive definite version of ``cov`` (eigenvalues floored)."""
+    cov = 0.5 * (cov + cov.T)
+    if not np.all(np.isfinite(cov)):
+        cov = np.diag(np.where(np.isfinite(np.diag(cov)) & (np.diag(cov) > 0), np.diag(cov), 1.0))
+    w, V = np.linalg.eigh(cov)
+    top = max(float(np.max(np.abs(w))), 1e-300)
+    w = np.maximum(w, top * rel_floor)
+    return (V * w) @ V.T
+
+
 def weighted_quantile(x, w, q):
     """Quantiles ``q`` of samples x (n,) with normalised weights w (n,)."""
     order = np.argsort(x)
@@ -69,8 +80,9 @@ def sample_posterior(objective, x_map, cov, lows, highs, rng, n=600, rounds=2, d
     history = []
     X = logw = None
     all_X, all_logG = [], []
-    for r in range(max(rounds, max_rounds)):
-        cov = 0.5 * (cov + cov.T) + 1e-18 * np.eye(d)
+    ps_last, shrink = None, 0
+    for r in range(max(rounds, max_rounds) + 4):
+        cov = positive_definite(cov)
         Lc = np.linalg.cholesky(cov)
         logdet = float(np.sum(np.log(np.diag(Lc))))
         Z = rng.standard_normal((n, d)) / np.sqrt(rng.chisquare(df, n) / df)[:, None]
@@ -83,13 +95,22 @@ def sample_posterior(objective, x_map, cov, lows, highs, rng, n=600, rounds=2, d
         all_X.append(X)
         all_logG.append(logG)
         if not np.any(np.isfinite(logw)):
-            raise RuntimeError("posterior sampling: every draw has zero probability")
-        ps = PosteriorSample(X, logw, r + 1)
+            if ps_last is not None or shrink >= 4:
+                break
+            # the proposal missed the posterior entirely: narrow it and draw again
+            cov = cov * 0.04
+            shrink += 1
+            continue
+        ps = PosteriorSample(X, logw, len(history) + 1)
+        ps_last = ps
         history.append(ps.ess)
         mean = ps.mean
         cov = ps.cov * inflate ** 2
-        if r + 1 >= rounds and ps.ess >= target_ess * n:
+        if len(history) >= max_rounds or (len(history) >= rounds and ps.ess >= target_ess * n):
             break
+    if ps_last is None:
+        raise RuntimeError("posterior sampling: every draw has zero probability")
+    ps = ps_last
     ps.history = history
     ps.all_X = np.concatenate(all_X)
     ps.all_logG = np.concatenate(all_logG)

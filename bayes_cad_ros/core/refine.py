@@ -73,7 +73,7 @@ def _fit_quadratic(U, y):
 
 
 def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=12, trust=3.0, tol=0.05,
-           window=30.0):
+           window=30.0, repair=None):
     """Quadratic-model trust-region ascent of ``log G`` from ``x0``.
 
     ``scale``: initial per-parameter design standard deviations; ``lows/highs``: the
@@ -82,24 +82,36 @@ def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=12,
     the fit global), steps to the model's maximum within the trust radius, and adapts
     the radius by the ratio of actual to predicted gain.  Stops after ``iterations`` or
     when two successive iterations gain less than ``tol`` with a small step.  The
-    ``objective`` must already hold the sample set to use.  Returns a RefineResult.
+    ``objective`` must already hold the sample set to use.
+
+    With ``repair`` (redundant tasks) the search runs in the tangent space of the
+    nominal task manifold (``repair.tangent(x)``, 7 of the 12 joint directions for two
+    arms and a face-on-face task) and every point is projected back onto the manifold:
+    the quadratic then has 36 terms instead of 91 and models the objective along it.
+    Returns a RefineResult.
     """
+    fix = repair if repair is not None else (lambda X: X)
     x = np.asarray(x0, dtype=float).copy()
     d = len(x)
-    n_quad = (d + 1) * (d + 2) // 2
-    n_points = n_points or max(3 * n_quad, 40)
-    C = np.diag(np.asarray(scale, dtype=float) ** 2)
+    basis = repair.tangent(x) if repair is not None else np.eye(d)
+    k = basis.shape[1]
+    n_quad = (k + 1) * (k + 2) // 2
+    # three points per quadratic term in low dimension; two in high dimension
+    n_points = n_points or max((3 if k <= 8 else 2) * n_quad, 40)
+    su = np.sqrt(np.maximum(np.diag(basis.T @ np.diag(np.asarray(scale, dtype=float) ** 2) @ basis), 1e-24))
+    C = np.diag(su ** 2)                                      # design covariance in tangent coordinates
     est = objective(x[None], 0.0)
     fx, sx = float(est.log_value[0]), float(est.log_se[0])
     history = [fx]
     evals = 1
-    cov = C
+    cov = basis @ C @ basis.T
     small = 0
+    stale = 0
     it = 0
     for it in range(iterations):
         Lc = np.linalg.cholesky(C)
-        Z = rng.standard_normal((n_points, d))
-        Xs = np.clip(x + Z @ Lc.T, lows, highs)
+        Z = rng.standard_normal((n_points, k))
+        Xs = fix(np.clip(x + (Z @ Lc.T) @ basis.T, lows, highs))
         e = objective(Xs, 0.0)
         evals += n_points
         y = e.log_value
@@ -109,8 +121,7 @@ def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=12,
             C = C * 0.1                                          # design too wide for the peak
             history.append(fx)
             continue
-        U = np.linalg.solve(Lc, (Xs[good] - x).T).T          # standardised design coordinates
-        g, H = _fit_quadratic(U, y[good])
+        g, H = _fit_quadratic(Z[good], y[good])
         w, V = np.linalg.eigh(H)
         gv = V.T @ g
         curved = w < -0.05
@@ -125,7 +136,7 @@ def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=12,
             step_v *= trust / norm
         step_u = V @ step_v
         predicted = float(gv @ step_v + 0.5 * np.sum(w * step_v ** 2))
-        cand = np.clip(x + Lc @ step_u, lows, highs)
+        cand = fix(np.clip(x + basis @ (Lc @ step_u), lows, highs)[None])[0]
         ec = objective(np.stack([cand, x]), 0.0)
         evals += 2
         f_old = fx
@@ -144,15 +155,22 @@ def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=12,
         fx, x, sx = max(options, key=lambda t: t[0])
         x = x.copy()
         small = small + 1 if (fx - f_old < tol and np.linalg.norm(step_u) < 1.0 and not flat) else 0
-        cov = Lc @ cov_u @ Lc.T
-        cov = 0.5 * (cov + cov.T)
+        cu = Lc @ cov_u @ Lc.T
+        cu = 0.5 * (cu + cu.T)
+        cov = basis @ cu @ basis.T
         # next design: the model's covariance (allowed to change fast: with many contacts
         # the peak is 100 times narrower in some directions than in others)
         s_old = np.sqrt(np.diag(C))
-        s_new = np.clip(np.sqrt(np.maximum(np.diag(cov), 1e-300)), 0.01 * s_old, 100.0 * s_old)
-        corr = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
-        C = corr * np.outer(s_new, s_new) + 1e-18 * np.eye(d)
+        s_new = np.clip(np.sqrt(np.maximum(np.diag(cu), 1e-300)), 0.01 * s_old, 100.0 * s_old)
+        corr = cu / np.sqrt(np.outer(np.diag(cu), np.diag(cu)))
+        C = corr * np.outer(s_new, s_new) + 1e-18 * np.eye(k)
+        if repair is not None:
+            # the manifold curves: new tangent basis at x, rotated to match the old one
+            new = repair.tangent(x)
+            Uo, _, Vt = np.linalg.svd(new.T @ basis)
+            basis = new @ (Uo @ Vt)
         history.append(fx)
-        if small >= 2:
+        stale = stale + 1 if fx <= f_old else 0
+        if small >= 2 or stale >= 3:
             break
     return RefineResult(x, fx, sx, cov, it + 1, evals, history)

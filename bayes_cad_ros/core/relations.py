@@ -130,6 +130,20 @@ class Relation:
         """A short dict for reports."""
         return {"kind": self.kind}
 
+    def batch_repair(self, t, R, geom, laws):
+        """(features, targets, scales) pulled to their targets by the nominal repair.
+
+        Default: the features whose laws inform the proposal, to the laws' means, in
+        units of their standard deviations.
+        """
+        feats, chosen = self.batch_gauss(t, R, geom, laws, 0.0)
+        targets, scales = [], []
+        for f, law in zip(feats, chosen):
+            mean, sd = law.gaussian_approx(0.0)
+            targets.append(np.asarray(mean, dtype=float))
+            scales.append(np.asarray(sd, dtype=float))
+        return feats, targets, scales
+
 
 class PoseLaws(Relation):
     """A plain link used as a closing link: one law per pose parameter."""
@@ -324,6 +338,16 @@ class FaceOnFace(Relation):
         """tz, rx, ry."""
         rx, ry, _ = euler_from_matrix(self.mating(R))
         return _gauss_select([t[..., 2], rx, ry], laws, T, angular=(False, True, True))
+
+    def batch_repair(self, t, R, geom, laws):
+        """tz, rx, ry to their means, and B's centroid softly towards A's centre (overlap)."""
+        feats, targets, scales = super().batch_repair(t, R, geom, laws)
+        size = np.max(np.abs(geom), axis=-1) + 1e-12          # (B, ...) half size of face A
+        for k in (0, 1):
+            feats.append(t[..., k])
+            targets.append(np.zeros(t.shape[0]))
+            scales.append(np.broadcast_to(size, t[..., k].shape))
+        return feats, targets, scales
 
     def describe(self):
         """Report dict."""

@@ -14,8 +14,9 @@ import numpy as np
 from .genetic import GAOptions, GeneticAlgorithm, Progress, SearchSpace
 from .model import Model
 from .objective import Objective
-from .posterior import sample_posterior
+from .posterior import PosteriorSample, positive_definite, sample_posterior
 from .refine import quadratic_mode, refine
+from .repair import NominalRepair
 from .result import SolveResult
 
 
@@ -29,12 +30,15 @@ class SolverOptions:
     n_refine: int = 128              # samples per individual during refinement
     refine_iterations: int = 10
     refine_points: int = 0           # design points per refinement iteration (0: 3 x quadratic terms)
+    refine_starts: int = 2           # refine from the best individuals of up to this many basins
     n_posterior: int = 64            # samples per individual for posterior draws
     posterior_draws: int = 300       # X draws per importance round
     posterior_rounds: int = 2
     n_final: int = 1024              # fresh samples for the MAP's log posterior
     keep_samples: int = 200          # equally weighted posterior draws kept in the result
     min_posterior_ess: int = 30      # below this, intervals come from the curvature and a warning
+    repair: str = "auto"             # nominal-task repair of GA individuals: auto | on | off
+    posterior: str = "auto"          # sample the posterior of X: auto (not for redundant tasks) | on | off
     time_budget: float = 0.0         # seconds; 0 = no limit (the GA stops early when exceeded)
 
     @classmethod
@@ -59,11 +63,15 @@ class SolverOptions:
             self.ga.validate()
         except ValueError as exc:
             raise ValueError(f"{where}.ga: {exc}") from None
+        if self.posterior not in ("auto", "on", "off"):
+            raise ValueError(f"{where}.posterior: expected 'auto', 'on' or 'off', got {self.posterior!r}")
+        if self.repair not in ("auto", "on", "off"):
+            raise ValueError(f"{where}.repair: expected 'auto', 'on' or 'off', got {self.repair!r}")
         if self.sampler not in ("auto", "prior", "laplace"):
             raise ValueError(f"{where}.sampler: expected 'auto', 'prior' or 'laplace', got {self.sampler!r}")
         if not isinstance(self.refine_points, int) or self.refine_points < 0:
             raise ValueError(f"{where}.refine_points: expected an integer >= 0, got {self.refine_points!r}")
-        for name in ("n_refine", "n_posterior", "posterior_draws", "posterior_rounds", "n_final", "keep_samples",
+        for name in ("refine_starts", "n_refine", "n_posterior", "posterior_draws", "posterior_rounds", "n_final", "keep_samples",
                      "min_posterior_ess"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
@@ -85,7 +93,12 @@ class Solver:
         self.rng = np.random.default_rng(self.opt.seed)
         self.objective = Objective(self.model, self.rng, n_samples=self.opt.ga.n0, sampler=self.opt.sampler)
         self.space = SearchSpace.from_model(self.model)
-        self.ga = GeneticAlgorithm(self.objective, self.space, self.opt.ga, self.rng)
+        # a redundant task (fewer constrained quantities than unknowns, e.g. IK) gets the
+        # nominal repair; an over-determined one (calibration) must not: repairing would
+        # collapse every individual onto the nominal least-squares fit
+        use = self.opt.repair == "on" or (self.opt.repair == "auto" and 0 < self.model.n_repair_features() < self.model.dx)
+        self.repair = NominalRepair(self.model) if use else None
+        self.ga = GeneticAlgorithm(self.objective, self.space, self.opt.ga, self.rng, repair=self.repair)
         self.stage = "ga"
         self.result = None
         self._t0 = None
@@ -124,29 +137,72 @@ class Solver:
         return Progress(phase, self.ga.generation, 0.0, int(self.objective.n), float(best), float(se),
                         int(self.objective.evaluations), self.objective.mode)
 
+    def _starts(self):
+        """The GA's best individual and the best ones of other basins (up to refine_starts).
+
+        Another basin: more than a quarter of the search box away (max over unknowns)
+        from every start already chosen.  The final population of a multimodal problem
+        (the two arms can meet near either base) often holds several.
+        """
+        ga = self.ga
+        order = np.argsort(-np.where(np.isfinite(ga.val), ga.val, -np.inf))
+        span = self.space.hi - self.space.lo
+        starts = [order[0]]
+        for i in order[1:]:
+            if len(starts) >= self.opt.refine_starts or not np.isfinite(ga.val[i]):
+                break
+            if all(np.max(np.abs(ga.X[i] - ga.X[j]) / span) > 0.25 for j in starts):
+                starts.append(i)
+        return starts, order
+
     def _refine(self):
         ga = self.ga
-        x, _, _ = ga.best()
-        order = np.argsort(-np.where(np.isfinite(ga.val), ga.val, -np.inf))
+        ga.best()
+        starts, order = self._starts()
         top = ga.X[order[:max(5, len(order) // 5)]]
         # design scale: the GA population's spread, floored at 1 mm / 1 mrad
         scale = np.maximum(top.std(axis=0), np.maximum(1e-3, 10 * self.space.resolution))
         self.objective.resample(self.opt.n_refine)
-        self._refined = refine(self.objective, x, scale, self.space.lo, self.space.hi, self.rng,
-                               iterations=self.opt.refine_iterations, n_points=self.opt.refine_points or None)
+        results = [refine(self.objective, ga.X[i], scale, self.space.lo, self.space.hi, self.rng,
+                          iterations=self.opt.refine_iterations, n_points=self.opt.refine_points or None,
+                          repair=self.repair) for i in starts]
+        if len(results) > 1:
+            # compare the refined points on one fresh sample set
+            self.objective.resample(self.opt.n_final)
+            v = self.objective(np.stack([r.x for r in results]), 0.0).log_value
+            results = [results[int(np.argmax(v))]] + [r for k, r in enumerate(results) if k != int(np.argmax(v))]
+        self._refined = results[0]
+        self._refine_starts = len(results)
 
     def _sample_posterior(self):
         r = self._refined
         obj = self.objective
         obj.resample(self.opt.n_posterior)
-        ps = sample_posterior(obj, r.x, r.cov, self.space.lo, self.space.hi, self.rng,
-                              n=self.opt.posterior_draws, rounds=self.opt.posterior_rounds)
+        # for a redundant task (IK) the posterior of the unknowns is a thin manifold of
+        # solutions: not sampled by default, the intervals come from the local curvature
+        sample = self.opt.posterior == "on" or (self.opt.posterior == "auto" and self.repair is None)
+        try:
+            if not sample:
+                raise RuntimeError("not sampled")
+            ps = sample_posterior(obj, r.x, r.cov, self.space.lo, self.space.hi, self.rng,
+                                  n=self.opt.posterior_draws, rounds=self.opt.posterior_rounds)
+        except RuntimeError:
+            ps = PosteriorSample(r.x[None], np.zeros(1), 0)       # degenerate: curvature fallback below
+            ps.history, ps.all_X, ps.all_logG = [0.0], r.x[None], np.array([r.log_value])
+            ps.ess = 0.0
         # final MAP: the refined point, the mode of a quadratic fitted to all posterior
         # draws and the posterior mean compete on one fresh sample set (common random
         # numbers make their comparison much sharper than each value's own s.e.)
         mode = quadratic_mode(ps.all_X, ps.all_logG, ps.mean, ps.cov, self.space.lo, self.space.hi)
         names = ["refinement", "quadratic fit to the posterior draws", "posterior mean"]
         cands = [r.x, mode, ps.mean if np.all((ps.mean >= self.space.lo) & (ps.mean <= self.space.hi)) else None]
+        if self.repair is not None:
+            # redundant task: the MAP lies within the estimator's noise of the nominal task
+            # manifold (the task residual costs r^2/S while the precision term changes
+            # slowly along it), so report the best candidate projected onto it
+            names = [n + " (on the task manifold)" for n in names]
+            cands = [self.repair(np.clip(c, self.space.lo, self.space.hi)[None])[0] if c is not None else None
+                     for c in cands]
         keep = [i for i, c in enumerate(cands) if c is not None]
         obj.resample(self.opt.n_final)
         est = obj(np.stack([cands[i] for i in keep]), 0.0)
@@ -160,11 +216,14 @@ class Solver:
         if ps.ess < self.opt.min_posterior_ess:
             # too few effective draws for sample quantiles: report the curvature (Laplace)
             # intervals instead, and say so
-            warnings.append(f"posterior importance sampling degenerate (ESS {ps.ess:.1f} < "
-                            f"{self.opt.min_posterior_ess}); intervals from the local curvature")
-            cov = 0.5 * (r.cov + r.cov.T)
+            if sample:
+                warnings.append(f"posterior importance sampling degenerate (ESS {ps.ess:.1f} < "
+                                f"{self.opt.min_posterior_ess}); intervals from the local curvature")
+            cov = positive_definite(r.cov)
             std = np.sqrt(np.maximum(np.diag(cov), 0.0))
-            ci95 = np.stack([x_map - 1.96 * std, x_map + 1.96 * std], axis=1)
+            ci95 = np.clip(np.stack([x_map - 1.96 * std, x_map + 1.96 * std], axis=1),
+                           self.space.lo[:, None], self.space.hi[:, None])
+            std = np.minimum(std, (self.space.hi - self.space.lo) / np.sqrt(12.0))
             s = np.where(std > 0, std, 1.0)
             corr = cov / np.outer(s, s)
         if final.ess[0] < 10:
@@ -186,8 +245,11 @@ class Solver:
                 "sampler": obj.mode, "ess_at_map": float(final.ess[0]), "n_final": int(final.n),
                 "prior_ess_at_map": float(prior_ess), "posterior_ess": ps.ess, "posterior_ess_rounds": ps.history,
                 "ga_generations": int(self.ga.generation), "initial_temperature": self.ga.T0,
+                "repair": self.repair is not None,
+                "intervals_from": "posterior samples" if ps.ess >= self.opt.min_posterior_ess else "local curvature",
                 "ga_best_log": float(self.ga.best()[1]) if self.ga.val is not None else None,
                 "refine_iterations": int(r.iterations), "refine_history": [float(v) for v in r.history],
+                "refine_starts": int(self._refine_starts),
                 "map_from": names[pick],
                 "map_candidates": {names[i]: float(v) for i, v in zip(keep, est.log_value)},
                 **{k: v for k, v in obj.diagnostics().items() if k == "arc_model"},

@@ -1,0 +1,88 @@
+"""A Lamarckian repair operator for redundant tasks (most-precise IK).
+
+When the closing laws constrain fewer quantities than there are unknowns (a face-on-face
+task with two 6-joint arms: 5 constrained quantities, 12 joint angles), the feasible set
+is a thin manifold and random bit strings almost never land near it.  The repair moves
+each new individual onto it: damped Gauss-Newton, batched over the population, on the
+nominal (free variables at their means) closing residuals in units of their laws' standard
+deviations (for face-on-face, the centroid offset in units of the face size, so that the
+faces overlap).  The GA then searches *along* the manifold, where the Monte Carlo
+objective ranks solutions by their precision under the free variables' uncertainty.
+The repaired values are written back into the genome.
+"""
+
+import numpy as np
+
+
+class NominalRepair:
+    """Batched Levenberg-Marquardt projection onto the nominal task manifold."""
+
+    def __init__(self, model, iterations=8, fd_step=1e-6, tol=1e-8):
+        self.model = model
+        self.iterations = int(iterations)
+        self.h = float(fd_step)
+        self.tol = float(tol)
+        self.lo = np.array([v.bounds[0] for v in model.x_vars])
+        self.hi = np.array([v.bounds[1] for v in model.x_vars])
+        self.L0 = model.l_moments()[0][None, None, :] if model.dl else np.zeros((1, 1, 0))
+        self.calls = 0
+
+    def residuals(self, X):
+        """(P, F) standardised residuals at nominal free values."""
+        return self.model.repair_residuals(X, self.L0)[:, 0, :]
+
+    def tangent(self, x):
+        """Orthonormal basis (d, d - F) of the directions that keep the residuals (null space)."""
+        d = len(x)
+        X = np.asarray(x, dtype=float)[None] + np.concatenate([np.zeros((1, d)), self.h * np.eye(d)])
+        r = self.residuals(X)
+        J = (r[1:] - r[:1]).T / self.h                                  # (F, d)
+        _, sv, Vt = np.linalg.svd(J)
+        rank = int(np.sum(sv > 1e-9 * max(sv.max(), 1e-300)))
+        return Vt[rank:].T
+
+    def __call__(self, X):
+        X = np.array(X, dtype=float, copy=True)
+        P, d = X.shape
+        lam = np.full(P, 1e-3)
+        r = self.residuals(X)
+        cost = np.sum(r * r, axis=1)
+        eye = np.eye(d)
+        active = cost > self.tol
+        J = None
+        for it in range(self.iterations):
+            idx = np.flatnonzero(active)
+            if len(idx) == 0:
+                break
+            Xa = X[idx]
+            if J is None:
+                # forward differences once; Broyden rank-one updates afterwards (one residual
+                # evaluation per iteration instead of d + 1)
+                stencil = Xa[:, None, :] + self.h * eye[None]
+                rs = self.residuals(stencil.reshape(-1, d)).reshape(len(idx), d, -1)
+                J = np.zeros((P, rs.shape[2], d))
+                J[idx] = np.swapaxes((rs - r[idx][:, None, :]) / self.h, 1, 2)          # (P, F, d)
+            Ja = J[idx]
+            JtJ = np.swapaxes(Ja, 1, 2) @ Ja
+            g = (np.swapaxes(Ja, 1, 2) @ r[idx][..., None])[..., 0]
+            la = lam[idx][:, None, None]
+            A = JtJ + la * (np.diagonal(JtJ, axis1=1, axis2=2)[:, :, None] * eye + 1e-9 * eye)
+            try:
+                step = -np.linalg.solve(A, g[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                step = -np.stack([np.linalg.lstsq(a, gg, rcond=None)[0] for a, gg in zip(A, g)])
+            Xn = np.clip(Xa + step, self.lo, self.hi)
+            rn = self.residuals(Xn)
+            cn = np.sum(rn * rn, axis=1)
+            dx = Xn - Xa
+            ok = np.isfinite(cn) & (np.sum(dx * dx, axis=1) > 0)
+            upd = ((rn - r[idx]) - (Ja @ dx[..., None])[..., 0])[:, :, None] * dx[:, None, :] / \
+                np.maximum(np.sum(dx * dx, axis=1), 1e-300)[:, None, None]
+            J[idx] = Ja + np.where(ok[:, None, None], upd, 0.0)
+            better = np.isfinite(cn) & (cn < cost[idx])
+            b = idx[better]
+            X[b], r[b], cost[b] = Xn[better], rn[better], cn[better]
+            lam[idx] = np.where(better, lam[idx] * 0.3, lam[idx] * 10.0)
+            active = cost > self.tol
+            self.calls += 1
+        return X
