@@ -15,7 +15,7 @@ solver:
   keep_samples: 200        # equally weighted posterior samples kept in the result
   min_posterior_ess: 30    # below this the intervals come from the curvature, with a warning
   repair: auto             # nominal-task repair of GA individuals (auto: when the task is redundant, e.g. IK)
-  posterior: auto          # sample the posterior of the unknowns (auto: not for redundant tasks; then curvature intervals)
+  posterior: auto          # sample the posterior of the unknowns (off: intervals from the local curvature)
   time_budget: 0.0         # seconds for the GA (0: no limit); the GA stops early when exceeded
   ga:
     population: 100        # paper 4.2.1

@@ -34,6 +34,42 @@ def positive_definite(cov, rel_floor=1e-10):
     return (V * w) @ V.T
 
 
+def laplace_cov_on_task(model, x, tangent_cov, tangent_basis, h=1e-6):
+    """Laplace covariance of the unknowns of a redundant (IK) task at ``x``.
+
+    Across the task manifold the curvature is ``J_X^T S^-1 J_X``, with ``J_X`` the
+    Jacobian of the task's law-constrained parameters in the unknowns and
+    ``S = J_L Sigma_L J_L^T + Sigma_law`` their spread under the free variables (the arms'
+    joint zeros); along it, the refinement's curvature ``tangent_cov^-1``.  Directions
+    with neither (a joint spinning the part about the face normal) get no curvature and
+    are bounded by the caller (the search box).
+    """
+    x = np.asarray(x, dtype=float)
+    d, dl = len(x), model.dl
+    m0, var0 = model.l_moments()
+    X = x[None] + np.concatenate([np.zeros((1, d)), h * np.eye(d)])
+    fx, laws = model.gauss_features(X, m0[None, None, :], 0.0)
+    if fx is None:
+        return None
+    fx = fx[:, 0, :]
+    JX = (fx[1:] - fx[:1]).T / h                                      # (F, d)
+    hl = 0.1 * np.sqrt(var0)
+    Ls = (m0[None] + np.concatenate([np.zeros((1, dl)), np.diag(hl)]))[None]
+    fl, _ = model.gauss_features(x[None], Ls, 0.0)
+    JL = (fl[0, 1:] - fl[0, :1]).T / hl                                # (F, dl)
+    sd = np.concatenate([np.broadcast_to(np.asarray(law.gaussian_approx(0.0)[1], dtype=float), (b - a,))
+                         for a, b, law in laws])
+    S = (JL * var0) @ JL.T + np.diag(sd ** 2)
+    Lam = JX.T @ np.linalg.solve(S, JX)
+    if tangent_basis is not None and tangent_basis.shape[1] > 0:
+        B = tangent_basis
+        ct = B.T @ tangent_cov @ B
+        Lam = Lam + B @ np.linalg.pinv(0.5 * (ct + ct.T)) @ B.T
+    w, V = np.linalg.eigh(0.5 * (Lam + Lam.T))
+    w = np.maximum(w, 1e-12 * max(w.max(), 1e-300))
+    return (V / w) @ V.T
+
+
 def weighted_quantile(x, w, q):
     """Quantiles ``q`` of samples x (n,) with normalised weights w (n,)."""
     order = np.argsort(x)

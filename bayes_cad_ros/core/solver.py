@@ -14,7 +14,7 @@ import numpy as np
 from .genetic import GAOptions, GeneticAlgorithm, Progress, SearchSpace
 from .model import Model
 from .objective import Objective
-from .posterior import PosteriorSample, positive_definite, sample_posterior
+from .posterior import PosteriorSample, laplace_cov_on_task, positive_definite, sample_posterior
 from .refine import quadratic_mode, refine
 from .repair import NominalRepair
 from .result import SolveResult
@@ -38,7 +38,7 @@ class SolverOptions:
     keep_samples: int = 200          # equally weighted posterior draws kept in the result
     min_posterior_ess: int = 30      # below this, intervals come from the curvature and a warning
     repair: str = "auto"             # nominal-task repair of GA individuals: auto | on | off
-    posterior: str = "auto"          # sample the posterior of X: auto (not for redundant tasks) | on | off
+    posterior: str = "auto"          # sample the posterior of X: auto | on | off (off: curvature intervals)
     time_budget: float = 0.0         # seconds; 0 = no limit (the GA stops early when exceeded)
 
     @classmethod
@@ -93,10 +93,11 @@ class Solver:
         self.rng = np.random.default_rng(self.opt.seed)
         self.objective = Objective(self.model, self.rng, n_samples=self.opt.ga.n0, sampler=self.opt.sampler)
         self.space = SearchSpace.from_model(self.model)
-        # a redundant task (fewer constrained quantities than unknowns, e.g. IK) gets the
+        # a redundant or exactly determined task (no more constrained quantities than
+        # unknowns: IK) gets the
         # nominal repair; an over-determined one (calibration) must not: repairing would
         # collapse every individual onto the nominal least-squares fit
-        use = self.opt.repair == "on" or (self.opt.repair == "auto" and 0 < self.model.n_repair_features() < self.model.dx)
+        use = self.opt.repair == "on" or (self.opt.repair == "auto" and 0 < self.model.n_repair_features() <= self.model.dx)
         self.repair = NominalRepair(self.model) if use else None
         self.ga = GeneticAlgorithm(self.objective, self.space, self.opt.ga, self.rng, repair=self.repair)
         self.stage = "ga"
@@ -178,9 +179,19 @@ class Solver:
         r = self._refined
         obj = self.objective
         obj.resample(self.opt.n_posterior)
-        # for a redundant task (IK) the posterior of the unknowns is a thin manifold of
-        # solutions: not sampled by default, the intervals come from the local curvature
-        sample = self.opt.posterior == "on" or (self.opt.posterior == "auto" and self.repair is None)
+        # for a redundant task (IK) the refinement searched along the task manifold only:
+        # complete its curvature with the across-manifold term of a Laplace approximation
+        redundancy = 0
+        if self.repair is not None:
+            basis = self.repair.tangent(r.x)
+            redundancy = basis.shape[1]
+            lc = laplace_cov_on_task(self.model, r.x, r.cov, basis)
+            if lc is not None:
+                r.cov = lc
+        # a strongly redundant task (two arms: 7 free directions) has a broad, flat
+        # posterior along its solutions that importance sampling cannot cover with a few
+        # hundred draws: curvature intervals (bounded by the joint limits) instead
+        sample = self.opt.posterior == "on" or (self.opt.posterior == "auto" and redundancy <= 3)
         try:
             if not sample:
                 raise RuntimeError("not sampled")
@@ -211,7 +222,7 @@ class Solver:
         x_map = cands[pick]
         final = type(est)(est.log_value[k:k + 1], est.log_se[k:k + 1], est.ess[k:k + 1], est.n, est.mode)
         prior_ess = obj.prior_ess(x_map, 0.0) if self.model.dl else float(obj.n)
-        warnings = []
+        warnings, notes = [], []
         std, ci95, corr, cov = ps.std, ps.ci95, ps.corr, ps.cov
         if ps.ess < self.opt.min_posterior_ess:
             # too few effective draws for sample quantiles: report the curvature (Laplace)
@@ -219,6 +230,9 @@ class Solver:
             if sample:
                 warnings.append(f"posterior importance sampling degenerate (ESS {ps.ess:.1f} < "
                                 f"{self.opt.min_posterior_ess}); intervals from the local curvature")
+            else:
+                notes.append(f"the task leaves {redundancy} directions of the unknowns free: the posterior is "
+                             "broad along its solutions; intervals from the local curvature, bounded by the limits")
             cov = positive_definite(r.cov)
             std = np.sqrt(np.maximum(np.diag(cov), 0.0))
             ci95 = np.clip(np.stack([x_map - 1.96 * std, x_map + 1.96 * std], axis=1),
@@ -242,6 +256,7 @@ class Solver:
             solve_seconds=0.0,
             diagnostics={
                 "warnings": warnings,
+                "notes": notes,
                 "sampler": obj.mode, "ess_at_map": float(final.ess[0]), "n_final": int(final.n),
                 "prior_ess_at_map": float(prior_ess), "posterior_ess": ps.ess, "posterior_ess_rounds": ps.history,
                 "ga_generations": int(self.ga.generation), "initial_temperature": self.ga.T0,
