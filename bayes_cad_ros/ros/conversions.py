@@ -1,0 +1,164 @@
+"""The one place where ROS messages meet arrays and plain data."""
+
+import json
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point, Pose, PoseArray, PoseWithCovarianceStamped, Quaternion
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+
+def stamp_to_sec(stamp):
+    """builtin_interfaces/Time -> float seconds."""
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+def sec_to_stamp(t):
+    """float seconds -> builtin_interfaces/Time."""
+    sec = int(math.floor(t))
+    ns = int(round((t - sec) * 1e9))
+    if ns >= 1_000_000_000:
+        sec, ns = sec + 1, ns - 1_000_000_000
+    return Time(sec=sec, nanosec=ns)
+
+
+def joint_state_arrays(msg):
+    """(names, positions, stamp seconds) of a JointState (positions as floats, may hold NaN)."""
+    return list(msg.name), [float(v) for v in msg.position], stamp_to_sec(msg.header.stamp)
+
+
+def contact_to_joint_state(contact):
+    """An accepted Contact as a JointState (frame_id: the face; readings used)."""
+    m = JointState()
+    m.header.stamp = sec_to_stamp(contact.stamp)
+    m.header.frame_id = contact.face
+    m.name = list(contact.joint_names)
+    m.position = [float(v) for v in contact.positions]
+    return m
+
+
+def msg_to_dict(msg):
+    """A rosidl message -> plain data (dicts, lists, numbers, strings), for recording."""
+    if hasattr(msg, "get_fields_and_field_types"):
+        out = {}
+        for f, t in msg.get_fields_and_field_types().items():
+            v = getattr(msg, f)
+            if t in ("octet", "byte") and isinstance(v, (bytes, bytearray)):
+                v = v[0]                      # a scalar byte field is a length-1 bytes object
+            out[f] = msg_to_dict(v)
+        return out
+    if isinstance(msg, (list, tuple)):
+        return [msg_to_dict(v) for v in msg]
+    if hasattr(msg, "tolist"):
+        return msg.tolist()
+    if isinstance(msg, (bytes, bytearray)):
+        return list(msg)
+    return msg
+
+
+def dict_to_joint_state(d):
+    """Plain data (as recorded) -> JointState."""
+    m = JointState()
+    h = d.get("header", {})
+    st = h.get("stamp", {})
+    m.header.stamp = Time(sec=int(st.get("sec", 0)), nanosec=int(st.get("nanosec", 0)))
+    m.header.frame_id = str(h.get("frame_id", ""))
+    m.name = [str(n) for n in d.get("name", [])]
+    m.position = [float(v) for v in d.get("position", [])]
+    m.velocity = [float(v) for v in d.get("velocity", [])]
+    m.effort = [float(v) for v in d.get("effort", [])]
+    return m
+
+
+def matrix_to_pose(T):
+    """4x4 -> geometry_msgs/Pose."""
+    q = Rotation.from_matrix(np.asarray(T)[:3, :3]).as_quat()
+    return Pose(position=Point(x=float(T[0][3]), y=float(T[1][3]), z=float(T[2][3])),
+                orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
+
+
+def estimate_to_msg(est, frame_id, stamp):
+    """A frame estimate dict (problems.estimates) -> PoseWithCovarianceStamped (REP 103 covariance)."""
+    m = PoseWithCovarianceStamped()
+    m.header.frame_id = frame_id
+    m.header.stamp = stamp
+    m.pose.pose = matrix_to_pose(np.asarray(est["matrix"]))
+    m.pose.covariance = [float(v) for v in est["covariance"]]
+    return m
+
+
+def poses_to_pose_array(Ts, frame_id, stamp):
+    """Stack of 4x4 poses -> PoseArray."""
+    m = PoseArray()
+    m.header.frame_id = frame_id
+    m.header.stamp = stamp
+    m.poses = [matrix_to_pose(T) for T in Ts]
+    return m
+
+
+def ik_solution_msg(names, values, stamp):
+    """Named joint angles -> JointState."""
+    m = JointState()
+    m.header.stamp = stamp
+    m.name = list(names)
+    m.position = [float(v) for v in values]
+    return m
+
+
+def json_msg(doc):
+    """A JSON document as std_msgs/String."""
+    return String(data=json.dumps(doc, allow_nan=False, default=_json_default))
+
+
+def _json_default(v):
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    raise TypeError(f"not JSON serialisable: {type(v).__name__}")
+
+
+def dumps(doc):
+    """JSON text (NaN/inf as null) for service responses."""
+    return json.dumps(_clean(doc), default=_json_default)
+
+
+def _clean(v):
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, (float, np.floating)) and not math.isfinite(float(v)):
+        return None
+    return v
+
+
+def diagnostic_status(name, level, message, values, hardware_id="bayes_cad"):
+    """A DiagnosticStatus with string key/values."""
+    st = DiagnosticStatus()
+    st.name = name
+    st.level = bytes([level]) if isinstance(DiagnosticStatus().level, bytes) else level
+    st.message = message
+    st.hardware_id = hardware_id
+    st.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+    return st
+
+
+def diagnostic_array(statuses, stamp):
+    """DiagnosticArray of statuses."""
+    m = DiagnosticArray()
+    m.header.stamp = stamp
+    m.status = list(statuses)
+    return m
+
+
+def progress_status(p):
+    """Solver Progress -> DiagnosticStatus."""
+    return diagnostic_status("bayes_cad: solve", 0, p.phase, {
+        "phase": p.phase, "generation": p.generation, "temperature": f"{p.temperature:.6g}",
+        "n_samples": p.n_samples, "best_log_posterior": f"{p.best_log:.6g}", "best_log_se": f"{p.best_se:.3g}",
+        "evaluations": p.evaluations, "sampler": p.sampler})

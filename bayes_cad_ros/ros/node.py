@@ -1,0 +1,359 @@
+"""``bayes_cad_node``: the ROS 2 shell around a :class:`~bayes_cad_ros.session.session.Session`.
+
+Inputs: ``joint_states`` and ``contacts`` (``sensor_msgs/JointState``; a contact's
+``header.frame_id`` is the touched face).  Services (``std_srvs/Trigger``, JSON in
+``message``): ``~/solve``, ``~/clear_measurements``, ``~/status``.  Latched outputs
+(``transient_local``): ``~/estimate`` (and ``~/estimate/<frame>``), ``~/uncertainty_samples``,
+``~/ik_solution``, ``~/result``, ``~/markers``; ``~/progress`` and ``diagnostics``.  Everything is
+recorded to an MCAP session file.  All names are relative, so they remap and namespace.
+"""
+
+import json
+import os
+import sys
+import threading
+import time
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+
+from ..io.bag import BagError, read_contacts
+from ..io.recorder import Recorder
+from ..resources import find
+from ..scene.loader import load_scene
+from ..scene.schema import SceneError
+from ..session.session import Session
+from . import conversions as cv
+
+LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE,
+                     history=HistoryPolicy.KEEP_LAST)
+INPUT_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+READ_ONLY = ("scene_file", "recording_path", "resume_from")
+
+
+def _desc(text, read_only=False, int_range=None, float_range=None):
+    d = ParameterDescriptor(description=text, read_only=read_only)
+    if int_range is not None:
+        d.integer_range = [IntegerRange(from_value=int_range[0], to_value=int_range[1], step=1)]
+    if float_range is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float_range[0], to_value=float_range[1], step=0.0)]
+    return d
+
+
+class BayesCadNode(Node):
+    """Measurements in, solves on request, estimates with their uncertainty out."""
+
+    def __init__(self, **kwargs):
+        super().__init__("bayes_cad_node", **kwargs)
+        self.declare_parameter("scene_file", "config/scenes/paper_calibration.yaml",
+                               _desc("scene YAML (path; relative paths also searched in the package share)", True))
+        self.declare_parameter("seed", 0, _desc("random seed of every solve", int_range=(0, 2 ** 31 - 1)))
+        self.declare_parameter("joint_state_buffer", 2000, _desc("joint-state samples kept per joint",
+                                                                 int_range=(2, 1_000_000)))
+        self.declare_parameter("time_tolerance", 0.05, _desc("max distance (s) from a contact's stamp to the "
+                                                             "bracketing joint states", float_range=(1e-6, 60.0)))
+        self.declare_parameter("pending_timeout", 1.0, _desc("how long (s, wall) a contact without readings waits "
+                                                             "for its bracketing joint states", float_range=(0.0, 600.0)))
+        self.declare_parameter("uncertainty_samples", 50, _desc("poses published on ~/uncertainty_samples",
+                                                                int_range=(0, 1000)))
+        self.declare_parameter("recording_path", "bayes_cad_sessions",
+                               _desc("directory (or .mcap file) of the session recording; empty: no recording", True))
+        self.declare_parameter("resume_from", "", _desc("MCAP bag whose accepted contacts are reloaded at start", True))
+        self.declare_parameter("solve_timeout", 600.0, _desc("max seconds a ~/solve call waits", float_range=(1.0, 1e6)))
+        self.declare_parameter("diagnostics_period", 1.0, _desc("seconds between diagnostics", float_range=(0.05, 3600.0)))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        path = self.get_parameter("scene_file").value
+        try:
+            self.scene = load_scene(find(path))
+        except (SceneError, FileNotFoundError) as exc:
+            raise RuntimeError(f"parameter scene_file: {exc}") from None
+        p = self._params()
+        self.session = Session(self.scene, seed=p["seed"], buffer_len=p["joint_state_buffer"],
+                               time_tolerance=p["time_tolerance"], pending_timeout=p["pending_timeout"],
+                               uncertainty_samples=p["uncertainty_samples"])
+        self.recorder = self._open_recorder(self.get_parameter("recording_path").value)
+
+        ingest = MutuallyExclusiveCallbackGroup()
+        services = ReentrantCallbackGroup()
+        timers = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(JointState, "joint_states", self._on_joint_state, INPUT_QOS, callback_group=ingest)
+        self.create_subscription(JointState, "contacts", self._on_contact, INPUT_QOS, callback_group=ingest)
+        self.pub_estimate = self.create_publisher(PoseWithCovarianceStamped, "~/estimate", LATCHED)
+        self.pub_estimates = {f: self.create_publisher(PoseWithCovarianceStamped, f"~/estimate/{_topic_name(f)}", LATCHED)
+                              for f in self.scene.problem["estimate"]}
+        self.pub_samples = self.create_publisher(PoseArray, "~/uncertainty_samples", LATCHED)
+        self.pub_ik = self.create_publisher(JointState, "~/ik_solution", LATCHED)
+        self.pub_result = self.create_publisher(String, "~/result", LATCHED)
+        self.pub_markers = self.create_publisher(MarkerArray, "~/markers", LATCHED)
+        self.pub_accepted = self.create_publisher(JointState, "~/accepted_contacts", 100)
+        self.pub_progress = self.create_publisher(DiagnosticArray, "~/progress", 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", 10)
+        self.create_service(Trigger, "~/solve", self._srv_solve, callback_group=services)
+        self.create_service(Trigger, "~/clear_measurements", self._srv_clear, callback_group=services)
+        self.create_service(Trigger, "~/status", self._srv_status, callback_group=services)
+        self.create_timer(self.get_parameter("diagnostics_period").value, self._on_timer, callback_group=timers)
+        self._markers = None
+        self._marker_state = None
+        self._resume(self.get_parameter("resume_from").value)
+        self.get_logger().info(f"scene {self.scene.name!r} ({self.scene.problem['kind']}) from {path}; "
+                               f"recording to {self.recorder.path if self.recorder else 'nothing'}")
+
+    # ------------------------------------------------------------------ parameters
+    def _params(self):
+        return {n: self.get_parameter(n).value for n in ("seed", "joint_state_buffer", "time_tolerance",
+                                                         "pending_timeout", "uncertainty_samples")}
+
+    def _on_set_parameters(self, params):
+        for prm in params:
+            if prm.name in READ_ONLY and hasattr(self, "session"):
+                return SetParametersResult(successful=False, reason=f"{prm.name} is read-only at runtime; restart the node")
+            if prm.name == "seed" and (not isinstance(prm.value, int) or prm.value < 0):
+                return SetParametersResult(successful=False, reason="seed must be an integer >= 0")
+            if prm.name == "joint_state_buffer" and (not isinstance(prm.value, int) or prm.value < 2):
+                return SetParametersResult(successful=False, reason="joint_state_buffer must be an integer >= 2")
+            if prm.name in ("time_tolerance", "solve_timeout", "diagnostics_period") and \
+                    (not isinstance(prm.value, (int, float)) or not prm.value > 0):
+                return SetParametersResult(successful=False, reason=f"{prm.name} must be a number > 0 (seconds)")
+            if prm.name == "pending_timeout" and (not isinstance(prm.value, (int, float)) or prm.value < 0):
+                return SetParametersResult(successful=False, reason="pending_timeout must be a number >= 0 (seconds)")
+            if prm.name == "uncertainty_samples" and (not isinstance(prm.value, int) or not 0 <= prm.value <= 1000):
+                return SetParametersResult(successful=False, reason="uncertainty_samples must be an integer in [0, 1000]")
+        if hasattr(self, "session"):
+            s = self.session
+            with s.lock:
+                for prm in params:
+                    if prm.name == "seed":
+                        s.seed = int(prm.value)
+                    elif prm.name == "joint_state_buffer":
+                        s.buffer.resize(int(prm.value))
+                    elif prm.name == "time_tolerance":
+                        s.time_tolerance = float(prm.value)
+                    elif prm.name == "pending_timeout":
+                        s.pending_timeout = float(prm.value)
+                    elif prm.name == "uncertainty_samples":
+                        s.uncertainty_samples = int(prm.value)
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ recording
+    def _open_recorder(self, path):
+        if not path:
+            return None
+        file = path if path.endswith(".mcap") else Recorder.session_path(path)
+        rec = Recorder(file)
+        rec.session({"scene": self.scene.name, "scene_file": self.get_parameter("scene_file").value,
+                     "node": self.get_fully_qualified_name(), "parameters": self._params(),
+                     "started": time.time()})
+        return rec
+
+    def _record(self, topic, datatype, msg):
+        if self.recorder is not None:
+            self.recorder.write(topic, datatype, cv.msg_to_dict(msg))
+
+    def _resume(self, bag):
+        if not bag:
+            return
+        try:
+            contacts = read_contacts(bag)
+        except BagError as exc:
+            raise RuntimeError(f"parameter resume_from: {exc}") from None
+        n = 0
+        for c in contacts:
+            out = self.session.on_contact(c.face, c.joint_names, list(c.positions), c.stamp)
+            if out.status == "accepted":
+                n += 1
+                self._accepted(out, log=False)
+            else:
+                self.get_logger().warning(f"resume_from {bag}: contact at {c.stamp:.6f} not reloaded: {out.reason}")
+        self.get_logger().info(f"resumed {n} of {len(contacts)} contacts from {bag}")
+
+    # ------------------------------------------------------------------ inputs
+    def _on_joint_state(self, msg):
+        names, pos, stamp = cv.joint_state_arrays(msg)
+        self._record(self._topic("joint_states"), "sensor_msgs/msg/JointState", msg)
+        reason = self.session.on_joint_state(names, pos, stamp)
+        if reason:
+            self._rejected("joint_states", reason, "joint_state", stamp)
+        for out in self.session.poll():
+            self._handle(out)
+
+    def _on_contact(self, msg):
+        names, pos, stamp = cv.joint_state_arrays(msg)
+        self._record(self._topic("contacts"), "sensor_msgs/msg/JointState", msg)
+        self._handle(self.session.on_contact(msg.header.frame_id, names, pos, stamp))
+
+    def _handle(self, out):
+        if out is None or out.status == "pending":
+            return
+        if out.status == "accepted":
+            self._accepted(out)
+        else:
+            self._rejected("contacts", out.reason, out.category, out.contact.stamp if out.contact else None)
+
+    def _accepted(self, out, log=True):
+        if self.recorder is not None:
+            self.recorder.accepted_contact(out.contact, out.index)      # durable before it is acknowledged
+        self.pub_accepted.publish(cv.contact_to_joint_state(out.contact))
+        if log:
+            src = " (joints from joint_states)" if out.contact.meta.get("from") == "joint_states" else ""
+            self.get_logger().info(f"contact {out.index} accepted on face {out.contact.face!r} at "
+                                   f"t={out.contact.stamp:.6f}{src}")
+
+    def _rejected(self, topic, reason, category, stamp=None):
+        if self.recorder is not None:
+            self.recorder.rejected(self._topic(topic), reason, category, stamp)
+        self.get_logger().warning(f"{topic} message rejected: {reason}", throttle_duration_sec=1.0)
+
+    def _topic(self, name):
+        return self.resolve_topic_name(name)
+
+    # ------------------------------------------------------------------ services
+    def _srv_solve(self, request, response):
+        ok, msg = self.session.start_solve(on_progress=self._on_progress, on_done=self._on_done)
+        if not ok:
+            response.success, response.message = False, msg
+            return response
+        self.get_logger().info(msg)
+        timeout = float(self.get_parameter("solve_timeout").value)
+        if not self.session.wait(timeout):
+            self.session.cancel()
+            response.success, response.message = False, f"solve did not finish within solve_timeout={timeout:g} s"
+            return response
+        if self.session.last_error:
+            response.success, response.message = False, f"solve failed: {self.session.last_error}"
+            return response
+        response.success = True
+        response.message = cv.dumps(self.session.last_result.doc)
+        return response
+
+    def _srv_clear(self, request, response):
+        n = self.session.clear_measurements()
+        response.success, response.message = True, json.dumps({"cleared": n})
+        self.get_logger().info(f"cleared {n} measurements")
+        return response
+
+    def _srv_status(self, request, response):
+        response.success, response.message = True, cv.dumps(self.session.status())
+        return response
+
+    # ------------------------------------------------------------------ outputs
+    def _on_progress(self, p):
+        msg = cv.diagnostic_array([cv.progress_status(p)], self.get_clock().now().to_msg())
+        self.pub_progress.publish(msg)
+        self._record(self._topic("~/progress"), "diagnostic_msgs/msg/DiagnosticArray", msg)
+
+    def _on_done(self, out, error):
+        stamp = self.get_clock().now().to_msg()
+        if out is None:
+            st = cv.diagnostic_status("bayes_cad: solve", 2, f"failed: {error}", {"error": error})
+            self.pub_progress.publish(cv.diagnostic_array([st], stamp))
+            self.get_logger().error(f"solve failed: {error}")
+            return
+        res = out.result
+        root = self.scene.root
+        for i, est in enumerate(out.estimates):
+            m = cv.estimate_to_msg(est, root, stamp)
+            if i == 0:
+                self.pub_estimate.publish(m)
+                self._record(self._topic("~/estimate"), "geometry_msgs/msg/PoseWithCovarianceStamped", m)
+            self.pub_estimates[est["frame"]].publish(m)
+        if out.samples:
+            first = next(iter(out.samples.values()))
+            pa = cv.poses_to_pose_array(first, root, stamp)
+            self.pub_samples.publish(pa)
+            self._record(self._topic("~/uncertainty_samples"), "geometry_msgs/msg/PoseArray", pa)
+        if self.scene.problem["kind"] == "ik":
+            js = cv.ik_solution_msg(res.names, res.x, stamp)
+            self.pub_ik.publish(js)
+            self._record(self._topic("~/ik_solution"), "sensor_msgs/msg/JointState", js)
+        doc = cv.json_msg(_finite(out.doc))
+        self.pub_result.publish(doc)
+        self._record(self._topic("~/result"), "std_msgs/msg/String", doc)
+        self._publish_markers(out)
+        st = cv.diagnostic_status("bayes_cad: solve", 0, "done", {
+            "log_posterior": res.log_posterior, "log_posterior_se": res.log_posterior_se,
+            "solve_seconds": f"{res.solve_seconds:.3f}", "contacts": len(out.contacts)})
+        self.pub_progress.publish(cv.diagnostic_array([st], stamp))
+        if self.recorder is not None:
+            self.recorder.flush()
+        self.get_logger().info(f"solve done in {res.solve_seconds:.2f} s: log posterior {res.log_posterior:.3f}")
+
+    def _publish_markers(self, out):
+        try:
+            from .markers import solution_markers
+        except ImportError:
+            return
+        ma = solution_markers(self.scene, out, self.get_clock().now().to_msg())
+        if ma is not None:
+            self.pub_markers.publish(ma)
+            self._record(self._topic("~/markers"), "visualization_msgs/msg/MarkerArray", ma)
+
+    def _on_timer(self):
+        for out in self.session.poll():
+            self._handle(out)
+        s = self.session.status()
+        values = {"contacts_accepted": s["contacts_accepted"], "contacts_pending": s["contacts_pending"],
+                  "contacts_rejected_total": s["contacts_rejected_total"], "joint_states": s["joint_states"],
+                  "solving": s["solving"], "solves": s["solves"]}
+        values.update({f"rejected.{k}": v for k, v in s["contacts_rejected"].items()})
+        values.update({f"joint_states_rejected.{k}": v for k, v in s["joint_states_rejected"].items()})
+        level = 1 if s["contacts_rejected_total"] else 0
+        st = cv.diagnostic_status(f"{self.get_name()}: measurements", level,
+                                  f"{s['contacts_accepted']} contacts accepted, {s['contacts_rejected_total']} rejected",
+                                  values)
+        self.pub_diag.publish(cv.diagnostic_array([st], self.get_clock().now().to_msg()))
+        if self.recorder is not None:
+            self.recorder.flush()
+
+    def shutdown(self):
+        """Stop a running solve and finish the recording."""
+        self.session.cancel()
+        self.session.wait(5.0)
+        if self.recorder is not None:
+            self.recorder.finish()
+
+
+def _topic_name(frame):
+    out = "".join(c if c.isalnum() or c == "_" else "_" for c in frame).strip("_")
+    return out or "frame"
+
+
+def _finite(doc):
+    return json.loads(cv.dumps(doc))
+
+
+def main(args=None):
+    """Entry point of ``bayes_cad_node`` (rclpy demos' shape)."""
+    rclpy.init(args=args)
+    node = None
+    status = 0
+    try:
+        node = BayesCadNode()
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RuntimeError as exc:
+        print(f"bayes_cad_node: error: {exc}", file=sys.stderr)
+        status = 1
+    finally:
+        if node is not None:
+            node.shutdown()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

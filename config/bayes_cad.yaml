@@ -1,0 +1,13 @@
+# Parameters of bayes_cad_node (ros2 run bayes_cad_ros bayes_cad_node --ros-args --params-file config/bayes_cad.yaml)
+bayes_cad_node:
+  ros__parameters:
+    scene_file: config/scenes/paper_calibration.yaml   # relative paths are also searched in the package share
+    seed: 0                     # seed of every solve: same seed, same result as `bayes-cad solve`
+    joint_state_buffer: 2000    # joint-state samples kept per joint (4 s at 500 Hz)
+    time_tolerance: 0.05        # s: a contact without readings needs joint states within this of its stamp
+    pending_timeout: 1.0        # s (wall): how long such a contact waits for the bracketing joint states
+    uncertainty_samples: 50     # poses on ~/uncertainty_samples
+    recording_path: bayes_cad_sessions   # directory (one MCAP per session) or a .mcap file; "" disables
+    resume_from: ""             # an MCAP session file whose accepted contacts are reloaded at start
+    solve_timeout: 600.0        # s a ~/solve call waits for the result
+    diagnostics_period: 1.0     # s between diagnostics messages

@@ -1,0 +1,155 @@
+"""Helpers for tests that start the real node: isolation, bounded waits, cleanup."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def isolated_env(domain):
+    """Environment for this test run's ROS graph: own domain, localhost-only discovery."""
+    env = os.environ.copy()
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def pick_domain():
+    """A domain id for this pytest process (concurrent runs must not share one)."""
+    return 1 + (os.getpid() * 7) % 100
+
+
+class NodeProcess:
+    """The real bayes_cad_node as a subprocess; always stopped by stop()."""
+
+    def __init__(self, env, log_dir, params=None, name="node"):
+        args = [sys.executable, "-m", "bayes_cad_ros.ros.node", "--ros-args"]
+        for k, v in (params or {}).items():
+            args += ["-p", f"{k}:={v}"]
+        self.out = open(os.path.join(log_dir, f"{name}.log"), "w")
+        self.proc = subprocess.Popen(args, env=env, stdout=self.out, stderr=subprocess.STDOUT, cwd=ROOT)
+        self.log_path = self.out.name
+
+    def log(self):
+        """The node's output so far."""
+        if not self.out.closed:
+            self.out.flush()
+        with open(self.log_path) as f:
+            return f.read()
+
+    def stop(self, sig=signal.SIGINT, timeout=15.0):
+        """Signal, wait (bounded), kill if needed; returns the exit status."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self.out.close()
+        return self.proc.returncode
+
+
+class Client:
+    """A test-side rclpy node spinning in a background thread."""
+
+    def __init__(self, node_name="bayes_cad_node"):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+        from std_srvs.srv import Trigger
+        self.rclpy = rclpy
+        self.node = rclpy.create_node(f"test_client_{os.getpid()}_{int(time.time() * 1000) % 100000}")
+        self.qos_latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                                      reliability=ReliabilityPolicy.RELIABLE)
+        self.pub_contacts = self.node.create_publisher(JointState, "contacts", 1000)
+        self.pub_joints = self.node.create_publisher(JointState, "joint_states", 1000)
+        self.srv = {n: self.node.create_client(Trigger, f"/{node_name}/{n}") for n in ("solve", "clear_measurements", "status")}
+        self.node_name = node_name
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def wait_for_services(self, timeout=20.0):
+        """Bounded wait until the node's services are discovered."""
+        end = time.time() + timeout
+        for c in self.srv.values():
+            if not c.wait_for_service(timeout_sec=max(0.1, end - time.time())):
+                return False
+        return True
+
+    def call(self, name, timeout=120.0):
+        """Call a Trigger service; returns the response (or raises TimeoutError)."""
+        from std_srvs.srv import Trigger
+        fut = self.srv[name].call_async(Trigger.Request())
+        end = time.time() + timeout
+        while not fut.done():
+            if time.time() > end:
+                raise TimeoutError(f"service {name} did not answer within {timeout} s")
+            time.sleep(0.01)
+        return fut.result()
+
+    def subscribe(self, msg_type, topic, latched=True):
+        """Collect messages of a topic into a list."""
+        box = []
+        qos = self.qos_latched if latched else 10
+        self.node.create_subscription(msg_type, topic, box.append, qos)
+        return box
+
+    def wait_for(self, predicate, timeout=20.0, period=0.02):
+        """Bounded wait for a condition."""
+        end = time.time() + timeout
+        while time.time() < end:
+            if predicate():
+                return True
+            time.sleep(period)
+        return predicate()
+
+    def wait_for_subscribers(self, publisher, n=1, timeout=20.0):
+        """Bounded wait until a publisher has matched subscribers (discovery)."""
+        return self.wait_for(lambda: publisher.get_subscription_count() >= n, timeout)
+
+    def close(self):
+        """Stop spinning and destroy the node."""
+        self._stop.set()
+        self._thread.join(5)
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def contact_msg(contact, with_readings=True):
+    """A JointState contact message."""
+    from bayes_cad_ros.ros.conversions import sec_to_stamp
+    from sensor_msgs.msg import JointState
+    m = JointState()
+    m.header.stamp = sec_to_stamp(contact.stamp)
+    m.header.frame_id = contact.face
+    if with_readings:
+        m.name = list(contact.joint_names)
+        m.position = [float(v) for v in contact.positions]
+    return m
+
+
+def joint_msg(names, positions, t):
+    """A JointState joint-state message at time t."""
+    from bayes_cad_ros.ros.conversions import sec_to_stamp
+    from sensor_msgs.msg import JointState
+    m = JointState()
+    m.header.stamp = sec_to_stamp(t)
+    m.name = list(names)
+    m.position = [float(v) for v in positions]
+    return m
