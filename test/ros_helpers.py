@@ -29,8 +29,10 @@ def pick_domain():
 class NodeProcess:
     """The real bayes_cad_node as a subprocess; always stopped by stop()."""
 
-    def __init__(self, env, log_dir, params=None, name="node"):
+    def __init__(self, env, log_dir, params=None, name="node", node_name=None):
         args = [sys.executable, "-m", "bayes_cad_ros.ros.node", "--ros-args"]
+        if node_name:
+            args += ["-r", f"__node:={node_name}"]
         for k, v in (params or {}).items():
             args += ["-p", f"{k}:={v}"]
         self.out = open(os.path.join(log_dir, f"{name}.log"), "w")

@@ -45,10 +45,17 @@ class BagWriter:
                               sequence=self.count)
         self.count += 1
 
-    def flush(self):
-        """Push buffered bytes of completed chunks to the OS."""
-        self._f.flush()
-        os.fsync(self._f.fileno())
+    def write_raw(self, topic, datatype, data, log_time_ns):
+        """Write an already CDR-serialised message (a raw subscription's bytes)."""
+        s = self.schema(datatype)
+        chans = self._w._channel_ids
+        cid = chans.get(topic)
+        if cid is None:
+            cid = self._w._writer.register_channel(topic=topic, message_encoding="cdr", schema_id=s.id)
+            chans[topic] = cid
+        self._w._writer.add_message(channel_id=cid, log_time=int(log_time_ns), data=bytes(data),
+                                    publish_time=int(log_time_ns), sequence=self.count)
+        self.count += 1
 
     def finish(self):
         """Write the summary and close the file (idempotent)."""

@@ -52,6 +52,19 @@ class Recorder:
                 self._flush_locked(fsync=durable)
                 self._last_flush = now
 
+    def write_raw(self, topic, datatype, data, t_ns=None):
+        """Record a raw (CDR bytes) message as received."""
+        t_ns = time.time_ns() if t_ns is None else int(t_ns)
+        with self._lock:
+            if self._w.closed:
+                return
+            self._w.write_raw(topic, datatype, data, t_ns)
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+            now = time.monotonic()
+            if now - self._last_flush > self.flush_period:
+                self._flush_locked()
+                self._last_flush = now
+
     def accepted_contact(self, contact, index, t_ns=None):
         """Record an accepted contact with the readings used; durable before returning."""
         d = joint_state_dict(contact)

@@ -22,6 +22,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -33,6 +34,7 @@ from ..resources import find
 from ..scene.loader import load_scene
 from ..scene.schema import SceneError
 from ..session.session import Session
+from ..session.worker import SolveWorker
 from . import conversions as cv
 
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE,
@@ -79,16 +81,21 @@ class BayesCadNode(Node):
         except (SceneError, FileNotFoundError) as exc:
             raise RuntimeError(f"parameter scene_file: {exc}") from None
         p = self._params()
+        # solves run in a separate process: ingestion at hundreds of Hz keeps the GIL here
+        self.worker = SolveWorker(find(path))
         self.session = Session(self.scene, seed=p["seed"], buffer_len=p["joint_state_buffer"],
                                time_tolerance=p["time_tolerance"], pending_timeout=p["pending_timeout"],
-                               uncertainty_samples=p["uncertainty_samples"])
+                               uncertainty_samples=p["uncertainty_samples"], worker=self.worker)
         self.recorder = self._open_recorder(self.get_parameter("recording_path").value)
 
         ingest = MutuallyExclusiveCallbackGroup()
         services = ReentrantCallbackGroup()
         timers = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(JointState, "joint_states", self._on_joint_state, INPUT_QOS, callback_group=ingest)
-        self.create_subscription(JointState, "contacts", self._on_contact, INPUT_QOS, callback_group=ingest)
+        # raw subscriptions: the CDR bytes are recorded as received (exact CDR, no Python
+        # re-serialisation) and deserialised once for processing
+        self.create_subscription(JointState, "joint_states", self._on_joint_state, INPUT_QOS, callback_group=ingest,
+                                 raw=True)
+        self.create_subscription(JointState, "contacts", self._on_contact, INPUT_QOS, callback_group=ingest, raw=True)
         self.pub_estimate = self.create_publisher(PoseWithCovarianceStamped, "~/estimate", LATCHED)
         self.pub_estimates = {f: self.create_publisher(PoseWithCovarianceStamped, f"~/estimate/{_topic_name(f)}", LATCHED)
                               for f in self.scene.problem["estimate"]}
@@ -103,8 +110,8 @@ class BayesCadNode(Node):
         self.create_service(Trigger, "~/clear_measurements", self._srv_clear, callback_group=services)
         self.create_service(Trigger, "~/status", self._srv_status, callback_group=services)
         self.create_timer(self.get_parameter("diagnostics_period").value, self._on_timer, callback_group=timers)
-        self._markers = None
-        self._marker_state = None
+        self._topic_js = self._topic("joint_states")
+        self._topic_contacts = self._topic("contacts")
         self._resume(self.get_parameter("resume_from").value)
         self.get_logger().info(f"scene {self.scene.name!r} ({self.scene.problem['kind']}) from {path}; "
                                f"recording to {self.recorder.path if self.recorder else 'nothing'}")
@@ -178,18 +185,22 @@ class BayesCadNode(Node):
         self.get_logger().info(f"resumed {n} of {len(contacts)} contacts from {bag}")
 
     # ------------------------------------------------------------------ inputs
-    def _on_joint_state(self, msg):
+    def _on_joint_state(self, data):
+        if self.recorder is not None:
+            self.recorder.write_raw(self._topic_js, "sensor_msgs/msg/JointState", data)
+        msg = deserialize_message(data, JointState)
         names, pos, stamp = cv.joint_state_arrays(msg)
-        self._record(self._topic("joint_states"), "sensor_msgs/msg/JointState", msg)
         reason = self.session.on_joint_state(names, pos, stamp)
         if reason:
             self._rejected("joint_states", reason, "joint_state", stamp)
         for out in self.session.poll():
             self._handle(out)
 
-    def _on_contact(self, msg):
+    def _on_contact(self, data):
+        if self.recorder is not None:
+            self.recorder.write_raw(self._topic_contacts, "sensor_msgs/msg/JointState", data)
+        msg = deserialize_message(data, JointState)
         names, pos, stamp = cv.joint_state_arrays(msg)
-        self._record(self._topic("contacts"), "sensor_msgs/msg/JointState", msg)
         self._handle(self.session.on_contact(msg.header.frame_id, names, pos, stamp))
 
     def _handle(self, out):
@@ -316,9 +327,10 @@ class BayesCadNode(Node):
             self.recorder.flush()
 
     def shutdown(self):
-        """Stop a running solve and finish the recording."""
+        """Stop a running solve, the solver process, and finish the recording."""
         self.session.cancel()
         self.session.wait(5.0)
+        self.worker.close()
         if self.recorder is not None:
             self.recorder.finish()
 
@@ -334,6 +346,7 @@ def _finite(doc):
 
 def main(args=None):
     """Entry point of ``bayes_cad_node`` (rclpy demos' shape)."""
+    sys.setswitchinterval(0.001)       # keep the executor threads responsive to ingestion
     rclpy.init(args=args)
     node = None
     status = 0

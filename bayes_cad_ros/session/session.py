@@ -36,8 +36,9 @@ class Session:
     """Measurements of one scene and the solves run on them."""
 
     def __init__(self, scene, seed=0, buffer_len=2000, time_tolerance=0.05, pending_timeout=1.0,
-                 uncertainty_samples=50):
+                 uncertainty_samples=50, worker=None):
         self.scene = scene
+        self.worker = worker             # a SolveWorker (separate process), or None: a thread here
         self.seed = int(seed)
         self.time_tolerance = float(time_tolerance)
         self.pending_timeout = float(pending_timeout)
@@ -215,9 +216,19 @@ class Session:
     def cancel(self):
         """Ask the running solve to stop at its next step."""
         self._stop.set()
+        if self.worker is not None:
+            self.worker.cancel()
 
     def _run(self, contacts, on_progress, on_done):
         result, error = None, None
+        if self.worker is not None:
+            def progress(p):
+                self.progress = p
+                if on_progress is not None:
+                    on_progress(p)
+            result, error = self.worker.solve(contacts, self.seed, self.uncertainty_samples, progress)
+            self._finish(result, error, on_done)
+            return
         try:
             graph = self.scene.graph(contacts)
             opts = replace(self.scene.solver, seed=self.seed)
@@ -236,6 +247,9 @@ class Session:
             error = "cancelled"
         except Exception as exc:   # a failed solve must not take the node down
             error = f"{type(exc).__name__}: {exc}"
+        self._finish(result, error, on_done)
+
+    def _finish(self, result, error, on_done):
         with self.lock:
             self.solving = False
             self.solves += 1

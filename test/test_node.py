@@ -1,0 +1,188 @@
+"""Integration tests: the real bayes_cad_node as a subprocess, on its own ROS domain."""
+
+import json
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from ros_helpers import Client, NodeProcess, contact_msg, isolated_env, joint_msg, pick_domain
+
+pytestmark = pytest.mark.ros
+
+DOMAIN = pick_domain()
+ENV = isolated_env(DOMAIN)
+
+
+@pytest.fixture(scope="module")
+def ros():
+    os.environ["ROS_DOMAIN_ID"] = ENV["ROS_DOMAIN_ID"]
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    import rclpy
+    rclpy.init()
+    yield rclpy
+    rclpy.shutdown()
+
+
+@pytest.fixture(scope="module")
+def node(ros, tmp_path_factory):
+    d = tmp_path_factory.mktemp("node")
+    proc = NodeProcess(ENV, str(d), {"recording_path": str(d / "session.mcap"), "seed": 0, "pending_timeout": 2.0})
+    client = Client()
+    try:
+        assert client.wait_for_services(20), proc.log()
+        assert client.wait_for_subscribers(client.pub_contacts, timeout=20)
+        assert client.wait_for_subscribers(client.pub_joints, timeout=20)
+        yield proc, client, d
+    finally:
+        client.close()
+        assert proc.stop() == 0, proc.log()
+
+
+def status(client):
+    return json.loads(client.call("status").message)
+
+
+@pytest.fixture(scope="module")
+def cli_result(paper_contacts, repo_root):
+    from bayes_cad_ros.cli import solve_scene
+    from bayes_cad_ros.scene.loader import load_scene
+    scene = load_scene(os.path.join(repo_root, "config", "scenes", "paper_calibration.yaml"))
+    res, _ = solve_scene(scene, paper_contacts, seed=0)
+    return res
+
+
+def test_contacts_with_readings_give_the_command_line_map(node, paper_contacts, cli_result):
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    proc, client, _ = node
+    est = client.subscribe(PoseWithCovarianceStamped, "/bayes_cad_node/estimate")
+    for c in paper_contacts:
+        client.pub_contacts.publish(contact_msg(c))
+    assert client.wait_for(lambda: status(client)["contacts_accepted"] == 10, 20), proc.log()
+    r = client.call("solve")
+    assert r.success, r.message
+    doc = json.loads(r.message)
+    np.testing.assert_array_equal([p["map"] for p in doc["parameters"]], cli_result.x)
+    assert doc["log_posterior"] == pytest.approx(cli_result.log_posterior)
+    assert client.wait_for(lambda: len(est) > 0, 20)
+    m = est[-1]
+    assert m.header.frame_id == "world"
+    assert (m.pose.pose.position.x, m.pose.pose.position.y) == pytest.approx(tuple(cli_result.x[:2]), abs=1e-12)
+    cov = np.array(m.pose.covariance).reshape(6, 6)
+    assert cov[0, 0] > 0 and cov[5, 5] > 0 and np.allclose(cov, cov.T)
+    # a subscriber that connects after the solve still gets the latched estimate
+    late = client.subscribe(PoseWithCovarianceStamped, "/bayes_cad_node/estimate")
+    assert client.wait_for(lambda: len(late) > 0, 20)
+
+
+def test_readings_from_joint_states_by_stamp_give_the_same_map(node, paper_contacts, cli_result):
+    proc, client, _ = node
+    assert client.call("clear_measurements").success
+    assert status(client)["contacts_accepted"] == 0
+    for k, c in enumerate(paper_contacts):
+        t = 100.0 + k
+        client.pub_joints.publish(joint_msg(c.joint_names, c.positions, t - 0.004))
+        client.pub_contacts.publish(contact_msg(type(c)(c.face, [], np.zeros(0), t), with_readings=False))
+        client.pub_joints.publish(joint_msg(c.joint_names, c.positions, t + 0.006))
+    assert client.wait_for(lambda: status(client)["contacts_accepted"] == 10, 20), proc.log()
+    r = client.call("solve")
+    assert r.success, r.message
+    np.testing.assert_allclose([p["map"] for p in json.loads(r.message)["parameters"]], cli_result.x, atol=1e-12)
+
+
+def test_streaming_during_a_solve_loses_nothing_and_busy_is_immediate(node, paper_contacts):
+    proc, client, _ = node
+    before = status(client)["contacts_accepted"]
+    stop = threading.Event()
+    sent = {"n": 0}
+
+    def stream():
+        t0 = 1000.0
+        while not stop.is_set():
+            client.pub_joints.publish(joint_msg(["j1", "j2", "j3", "j4", "j5", "j6"], np.zeros(6), t0 + 0.002 * sent["n"]))
+            sent["n"] += 1
+            time.sleep(0.002)
+    th = threading.Thread(target=stream, daemon=True)
+    th.start()
+    from std_srvs.srv import Trigger
+    fut = client.srv["solve"].call_async(Trigger.Request())
+    assert client.wait_for(lambda: status(client)["solving"], 10)
+    t = time.time()
+    busy = client.call("solve", timeout=10)
+    assert not busy.success and "busy" in busy.message and time.time() - t < 2.0
+    extra = [type(c)(c.face, c.joint_names, c.positions + 1e-5 * (i + 1), 500.0 + i) for i, c in enumerate(paper_contacts[:5])]
+    for c in extra:
+        client.pub_contacts.publish(contact_msg(c))
+    assert client.wait_for(fut.done, 120)
+    stop.set()
+    th.join(5)
+    assert fut.result().success
+    st = status(client)
+    assert st["contacts_accepted"] == before + 5                          # none lost during the solve
+    assert st["joint_states"] >= 0.5 * sent["n"]                           # the stream was ingested meanwhile
+
+
+def test_bad_inputs_are_rejected_counted_and_the_node_keeps_answering(node, paper_contacts):
+    proc, client, _ = node
+    c = paper_contacts[2]
+    before = status(client)["contacts_rejected"]
+    bad = {
+        "non_finite": type(c)(c.face, c.joint_names, np.r_[np.nan, c.positions[1:]], 700.0),
+        "length_mismatch": None,
+        "unknown_joint": type(c)(c.face, c.joint_names[:5] + ["wrist_x"], c.positions, 702.0),
+        "missing_joint": type(c)(c.face, c.joint_names[:5], c.positions[:5], 703.0),
+        "unknown_face": type(c)("bottom", c.joint_names, c.positions, 704.0),
+        "duplicate": paper_contacts[2],
+    }
+    for cat, bc in bad.items():
+        if cat == "length_mismatch":
+            m = contact_msg(c)
+            m.position = [0.1, 0.2]
+            client.pub_contacts.publish(m)
+        else:
+            if cat == "duplicate":
+                client.pub_contacts.publish(contact_msg(bc))        # accepted once ...
+                time.sleep(0.3)
+            client.pub_contacts.publish(contact_msg(bc))
+    stale = contact_msg(type(c)(c.face, [], np.zeros(0), 1.0), with_readings=False)   # older than the buffer
+    client.pub_contacts.publish(stale)
+    want = {k: before.get(k, 0) + 1 for k in list(bad) + ["outside_buffer"]}
+    assert client.wait_for(lambda: all(status(client)["contacts_rejected"].get(k, 0) >= v for k, v in want.items()), 20), \
+        (status(client), proc.log()[-3000:])
+    assert proc.proc.poll() is None and client.call("status").success
+    assert "rejected" in proc.log()
+
+
+def test_invalid_parameters_are_refused_with_a_reason(node):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    proc, client, _ = node
+    cli = client.node.create_client(SetParameters, "/bayes_cad_node/set_parameters")
+    assert cli.wait_for_service(timeout_sec=10)
+    bad = Parameter(name="time_tolerance", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=-1.0))
+    ro = Parameter(name="scene_file", value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="x.yaml"))
+    for p, why in ((bad, "time_tolerance"), (ro, "read-only")):
+        fut = cli.call_async(SetParameters.Request(parameters=[p]))
+        assert client.wait_for(fut.done, 10)
+        res = fut.result().results[0]
+        assert not res.successful and why in res.reason
+    ok = Parameter(name="time_tolerance", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.1))
+    fut = cli.call_async(SetParameters.Request(parameters=[ok]))
+    assert client.wait_for(fut.done, 10) and fut.result().results[0].successful
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_clean_exit_on_signals(ros, tmp_path, sig):
+    name = f"sig{int(sig)}_node"
+    proc = NodeProcess(ENV, str(tmp_path), {"recording_path": str(tmp_path / "s.mcap")}, name=name, node_name=name)
+    client = Client(node_name=name)
+    try:
+        assert client.wait_for_services(20), proc.log()
+    finally:
+        client.close()
+    assert proc.stop(sig) == 0, proc.log()
+    from bayes_cad_ros.io.bag import topics
+    assert "/bayes_cad/session" in topics(str(tmp_path / "s.mcap"))          # finished, readable file
