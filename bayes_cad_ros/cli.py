@@ -102,6 +102,34 @@ def cmd_check(args):
     return 0
 
 
+def cmd_recover(args):
+    """Rewrite the complete part of a cut-off MCAP session into a valid file."""
+    from .io.bag import read_contacts, recover
+    out = args.output or (args.bag[:-5] if args.bag.endswith(".mcap") else args.bag) + ".recovered.mcap"
+    info = recover(args.bag, out)
+    print(f"{args.bag}: {'complete' if info['complete'] else 'cut off (no summary)'}; "
+          f"recovered {info['messages']} messages into {out}")
+    for t, n in sorted(info["topics"].items()):
+        print(f"  {t:<40}{n:>8}")
+    if not info["complete"]:
+        print(f"  lost: the messages of the last, incomplete chunk ({info['unreadable_tail'] or 'cut off'}); "
+              "accepted contacts are flushed on acceptance, so none of those is lost")
+    try:
+        print(f"  accepted contacts in the recovered file: {len(read_contacts(out))}")
+    except ValueError:
+        pass
+    except RuntimeError:
+        print("  no contact messages in the recovered file")
+    return 0
+
+
+def cmd_play(args):
+    """Publish a bag's contact and joint-state messages into a running ROS graph."""
+    from .ros.player import play
+    return play(args.bag, realtime=args.realtime, rate=args.rate, topics=args.topics, wait=args.wait,
+                remap=args.remap)
+
+
 def cmd_demo(args):
     """The paper's calibration example, end to end, on msg_examples/paper_contacts.yaml."""
     from .bench import calibration_report
@@ -138,6 +166,20 @@ def build_parser():
     ch.add_argument("scene")
     ch.add_argument("--contacts", help="also add these contacts")
     ch.set_defaults(func=cmd_check)
+
+    rc = sub.add_parser("recover", help="rewrite a cut-off MCAP session file into a valid one")
+    rc.add_argument("bag")
+    rc.add_argument("-o", "--output", help="output file (default BAG.recovered.mcap)")
+    rc.set_defaults(func=cmd_recover)
+
+    pl = sub.add_parser("play", help="publish a bag's contacts and joint states into a running ROS graph")
+    pl.add_argument("bag")
+    pl.add_argument("--realtime", action="store_true", help="keep the recorded timing (default: as fast as possible)")
+    pl.add_argument("--rate", type=float, default=1.0, help="time scale with --realtime")
+    pl.add_argument("--topics", nargs="*", help="topics to play (default: *contacts and *joint_states inputs)")
+    pl.add_argument("--remap", nargs="*", default=[], help="FROM:=TO topic remappings")
+    pl.add_argument("--wait", type=float, default=10.0, help="seconds to wait for subscribers")
+    pl.set_defaults(func=cmd_play)
 
     d = sub.add_parser("demo", help="the paper's calibration example on the shipped contacts")
     d.add_argument("--contacts", help="YAML contact file (default: msg_examples/paper_contacts.yaml)")

@@ -16,6 +16,8 @@ def isolated_env(domain):
     env["ROS_DOMAIN_ID"] = str(domain)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_LOCALHOST_ONLY", None)
+    # UDP only: a node killed with SIGKILL leaves no Fast DDS shared-memory segments behind
+    env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
     env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
     env["PYTHONUNBUFFERED"] = "1"
     return env
@@ -34,7 +36,7 @@ class NodeProcess:
         if node_name:
             args += ["-r", f"__node:={node_name}"]
         for k, v in (params or {}).items():
-            args += ["-p", f"{k}:={v}"]
+            args += ["-p", f"{k}:={v}" if v != "" else f"{k}:=''"]
         self.out = open(os.path.join(log_dir, f"{name}.log"), "w")
         self.proc = subprocess.Popen(args, env=env, stdout=self.out, stderr=subprocess.STDOUT, cwd=ROOT)
         self.log_path = self.out.name

@@ -21,6 +21,7 @@ ENV = isolated_env(DOMAIN)
 def ros():
     os.environ["ROS_DOMAIN_ID"] = ENV["ROS_DOMAIN_ID"]
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
     import rclpy
     rclpy.init()
     yield rclpy

@@ -175,3 +175,81 @@ def write_contacts(path, contacts, topic="/contacts"):
 
 
 __all__ = ["BagError", "BagWriter", "Contact", "read_contacts", "read_messages", "write_contacts", "topics"]
+
+
+# ---------------------------------------------------------------------- raw records, recovery
+def iter_raw(path, topics_=None, tolerate_truncation=False):
+    """(schema, channel, message) records; with ``tolerate_truncation`` a cut-off file yields its
+    complete chunks (and stops at the first broken record) instead of failing."""
+    from mcap.exceptions import McapError
+    from mcap.reader import NonSeekingReader
+    if not tolerate_truncation:
+        f, reader, path = _open_reader(path)
+        try:
+            for rec in reader.iter_messages(topics=topics_):
+                yield rec
+        except (McapError, EOFError, ValueError) as exc:
+            raise BagError(f"{path}: corrupted MCAP data ({type(exc).__name__}: {exc}); run 'bayes-cad recover {path}'") from None
+        finally:
+            f.close()
+        return
+    _check_magic(path)
+    with open(path, "rb") as f:
+        reader = NonSeekingReader(f, validate_crcs=False)
+        try:
+            for rec in reader.iter_messages(topics=topics_, log_time_order=False):
+                yield rec
+        except (McapError, EOFError, ValueError, AssertionError, Exception) as exc:   # noqa: B902 - any cut
+            _last_error[path] = f"{type(exc).__name__}: {exc}"
+            return
+
+
+_last_error = {}
+
+
+def _check_magic(path):
+    if not os.path.exists(path):
+        raise BagError(f"{path}: no such file")
+    if os.path.getsize(path) == 0:
+        raise BagError(f"{path}: empty file")
+    with open(path, "rb") as f:
+        if f.read(8) != b"\x89MCAP0\r\n":
+            raise BagError(f"{path}: not an MCAP file (bad magic bytes)")
+
+
+def recover(path, out):
+    """Rewrite the complete chunks of a (possibly cut-off) MCAP into a valid file ``out``.
+
+    Returns a dict: messages recovered per topic, total, whether the input was complete,
+    and how many bytes at the end could not be read.
+    """
+    from mcap.writer import Writer
+    _last_error.pop(path, None)
+    _check_magic(path)
+    complete = True
+    try:
+        f, reader, _ = _open_reader(path)
+        f.close()
+    except BagError:
+        complete = False
+    per_topic, total = {}, 0
+    with open(out, "wb") as fo:
+        w = Writer(fo, chunk_size=64 * 1024)
+        w.start(profile="ros2", library="bayes_cad_ros recover")
+        schemas, channels = {}, {}
+        last_end = 0
+        for schema, channel, message in iter_raw(path, tolerate_truncation=True):
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
+                                                          schemas.get(channel.schema_id, 0), channel.metadata)
+            w.add_message(channels[channel.id], message.log_time, message.data, message.publish_time,
+                          message.sequence)
+            per_topic[channel.topic] = per_topic.get(channel.topic, 0) + 1
+            total += 1
+        w.finish()
+    if total == 0 and not complete:
+        raise BagError(f"{path}: no complete chunk could be read ({_last_error.get(path, 'truncated')})")
+    return {"input": path, "output": out, "complete": complete, "messages": total, "topics": per_topic,
+            "unreadable_tail": _last_error.get(path)}

@@ -87,7 +87,15 @@ class BayesCadNode(Node):
                                time_tolerance=p["time_tolerance"], pending_timeout=p["pending_timeout"],
                                uncertainty_samples=p["uncertainty_samples"], worker=self.worker)
         self.recorder = self._open_recorder(self.get_parameter("recording_path").value)
+        try:
+            self._setup(p, path)
+        except BaseException:
+            # interrupted or failed half-way (SIGINT during start-up, a bad resume bag):
+            # still stop the solver process and finish the recording
+            self.shutdown()
+            raise
 
+    def _setup(self, p, path):
         ingest = MutuallyExclusiveCallbackGroup()
         services = ReentrantCallbackGroup()
         timers = MutuallyExclusiveCallbackGroup()
