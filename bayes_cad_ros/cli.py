@@ -130,6 +130,19 @@ def cmd_play(args):
                 remap=args.remap)
 
 
+def cmd_render(args):
+    """Draw a solution (or two, side by side) with its uncertainty clouds."""
+    from .render import load_result, render
+    from .scene.loader import load_scene
+    scene = load_scene(args.scene)
+    contacts = load_contacts(args.contacts) if args.contacts else []
+    graph = scene.graph(contacts) if scene.measurement is not None else scene.graph()
+    docs = [load_result(args.result)] + ([load_result(args.compare)] if args.compare else [])
+    render(scene, graph, docs, args.output, n_ghosts=args.ghosts, contacts=contacts)
+    print(f"wrote {args.output}")
+    return 0
+
+
 def cmd_demo(args):
     """The paper's calibration example, end to end, on msg_examples/paper_contacts.yaml."""
     from .bench import calibration_report
@@ -180,6 +193,15 @@ def build_parser():
     pl.add_argument("--remap", nargs="*", default=[], help="FROM:=TO topic remappings")
     pl.add_argument("--wait", type=float, default=10.0, help="seconds to wait for subscribers")
     pl.set_defaults(func=cmd_play)
+
+    rn = sub.add_parser("render", help="draw a solution with its uncertainty clouds (PNG, headless)")
+    rn.add_argument("scene")
+    rn.add_argument("--result", required=True, help="result JSON of `solve`")
+    rn.add_argument("--compare", help="a second result JSON, drawn beside the first on the same scale")
+    rn.add_argument("--contacts", help="the contacts (calibration scenes), to draw the contact points")
+    rn.add_argument("--ghosts", type=int, default=30, help="sampled copies drawn per panel")
+    rn.add_argument("-o", "--output", required=True, help="PNG file")
+    rn.set_defaults(func=cmd_render)
 
     d = sub.add_parser("demo", help="the paper's calibration example on the shipped contacts")
     d.add_argument("--contacts", help="YAML contact file (default: msg_examples/paper_contacts.yaml)")

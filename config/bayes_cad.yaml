@@ -11,3 +11,6 @@ bayes_cad_node:
     resume_from: ""             # an MCAP session file whose accepted contacts are reloaded at start
     solve_timeout: 600.0        # s a ~/solve call waits for the result
     diagnostics_period: 1.0     # s between diagnostics messages
+    ghost_count: 30             # uncertainty "ghosts" (sampled copies of the uncertain parts) on ~/markers
+    ghost_mode: all             # all: every ghost at once on ~/markers; cycle: one set at a time on ~/ghosts
+    ghost_rate: 10.0            # ghost sets per second in cycle mode (the paper's display)

@@ -157,6 +157,24 @@ def test_bad_inputs_are_rejected_counted_and_the_node_keeps_answering(node, pape
     assert "rejected" in proc.log()
 
 
+def test_markers_are_latched_and_everything_is_recorded(node):
+    from visualization_msgs.msg import MarkerArray
+    from bayes_cad_ros.io.bag import iter_raw
+    proc, client, d = node
+    markers = client.subscribe(MarkerArray, "/bayes_cad_node/markers")
+    assert client.wait_for(lambda: len(markers) > 0, 20)
+    ma = markers[-1]
+    assert {"geometry", "ghosts", "contacts"} <= {m.ns for m in ma.markers}
+    assert all(m.header.frame_id == "world" for m in ma.markers)
+    seen = {}
+    for _, channel, _ in iter_raw(str(d / "session.mcap"), tolerate_truncation=True):   # live file, flushed
+        seen[channel.topic] = seen.get(channel.topic, 0) + 1
+    for topic in ("/contacts", "/joint_states", "/bayes_cad/accepted_contacts", "/bayes_cad/rejected",
+                  "/bayes_cad_node/estimate", "/bayes_cad_node/uncertainty_samples", "/bayes_cad_node/result",
+                  "/bayes_cad_node/markers", "/bayes_cad_node/progress"):
+        assert seen.get(topic, 0) > 0, (topic, seen)
+
+
 def test_invalid_parameters_are_refused_with_a_reason(node):
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters

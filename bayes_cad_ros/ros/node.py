@@ -73,6 +73,10 @@ class BayesCadNode(Node):
         self.declare_parameter("resume_from", "", _desc("MCAP bag whose accepted contacts are reloaded at start", True))
         self.declare_parameter("solve_timeout", 600.0, _desc("max seconds a ~/solve call waits", float_range=(1.0, 1e6)))
         self.declare_parameter("diagnostics_period", 1.0, _desc("seconds between diagnostics", float_range=(0.05, 3600.0)))
+        self.declare_parameter("ghost_count", 30, _desc("uncertainty ghosts drawn on ~/markers", int_range=(0, 500)))
+        self.declare_parameter("ghost_mode", "all", _desc("'all': every ghost at once on ~/markers; 'cycle': one ghost "
+                                                          "set at a time on ~/ghosts at ghost_rate (the paper's display)"))
+        self.declare_parameter("ghost_rate", 10.0, _desc("ghost sets per second in cycle mode", float_range=(0.1, 100.0)))
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         path = self.get_parameter("scene_file").value
@@ -118,6 +122,10 @@ class BayesCadNode(Node):
         self.create_service(Trigger, "~/clear_measurements", self._srv_clear, callback_group=services)
         self.create_service(Trigger, "~/status", self._srv_status, callback_group=services)
         self.create_timer(self.get_parameter("diagnostics_period").value, self._on_timer, callback_group=timers)
+        self.pub_ghosts = self.create_publisher(MarkerArray, "~/ghosts", 10)
+        self._ghosts = None
+        self._ghost_i = 0
+        self.create_timer(1.0 / float(self.get_parameter("ghost_rate").value), self._on_ghost_timer, callback_group=timers)
         self._topic_js = self._topic("joint_states")
         self._topic_contacts = self._topic("contacts")
         self._resume(self.get_parameter("resume_from").value)
@@ -142,6 +150,10 @@ class BayesCadNode(Node):
                 return SetParametersResult(successful=False, reason=f"{prm.name} must be a number > 0 (seconds)")
             if prm.name == "pending_timeout" and (not isinstance(prm.value, (int, float)) or prm.value < 0):
                 return SetParametersResult(successful=False, reason="pending_timeout must be a number >= 0 (seconds)")
+            if prm.name == "ghost_mode" and prm.value not in ("all", "cycle"):
+                return SetParametersResult(successful=False, reason="ghost_mode must be 'all' or 'cycle'")
+            if prm.name == "ghost_count" and (not isinstance(prm.value, int) or not 0 <= prm.value <= 500):
+                return SetParametersResult(successful=False, reason="ghost_count must be an integer in [0, 500]")
             if prm.name == "uncertainty_samples" and (not isinstance(prm.value, int) or not 0 <= prm.value <= 1000):
                 return SetParametersResult(successful=False, reason="uncertainty_samples must be an integer in [0, 1000]")
         if hasattr(self, "session"):
@@ -298,7 +310,10 @@ class BayesCadNode(Node):
         doc = cv.json_msg(_finite(out.doc))
         self.pub_result.publish(doc)
         self._record(self._topic("~/result"), "std_msgs/msg/String", doc)
-        self._publish_markers(out)
+        try:
+            self._publish_markers(out)
+        except Exception as exc:      # a display problem must not lose the result
+            self.get_logger().error(f"markers: {type(exc).__name__}: {exc}")
         st = cv.diagnostic_status("bayes_cad: solve", 0, "done", {
             "log_posterior": res.log_posterior, "log_posterior_se": res.log_posterior_se,
             "solve_seconds": f"{res.solve_seconds:.3f}", "contacts": len(out.contacts)})
@@ -308,14 +323,30 @@ class BayesCadNode(Node):
         self.get_logger().info(f"solve done in {res.solve_seconds:.2f} s: log posterior {res.log_posterior:.3f}")
 
     def _publish_markers(self, out):
-        try:
-            from .markers import solution_markers
-        except ImportError:
+        import numpy as np
+        from .markers import MarkerBuilder
+        graph = self.scene.graph(out.contacts) if self.scene.measurement is not None else self.scene.graph()
+        b = MarkerBuilder(self.scene, graph, np.asarray(out.result.x), np.asarray(out.doc.get("samples") or []),
+                          out.contacts, n_ghosts=int(self.get_parameter("ghost_count").value))
+        if not b.solid:
             return
-        ma = solution_markers(self.scene, out, self.get_clock().now().to_msg())
+        stamp = self.get_clock().now().to_msg()
+        cycle = self.get_parameter("ghost_mode").value == "cycle"
+        ma = b.all_markers(stamp) if not cycle else MarkerArray(
+            markers=b.all_markers(stamp).markers[:len(b.solid)])
+        self.pub_markers.publish(ma)
+        self._record(self._topic("~/markers"), "visualization_msgs/msg/MarkerArray", ma)
+        self._ghosts = b if cycle else None
+        self._ghost_i = 0
+
+    def _on_ghost_timer(self):
+        b = self._ghosts
+        if b is None:
+            return
+        ma = b.ghost_markers(self._ghost_i, self.get_clock().now().to_msg())
+        self._ghost_i += 1
         if ma is not None:
-            self.pub_markers.publish(ma)
-            self._record(self._topic("~/markers"), "visualization_msgs/msg/MarkerArray", ma)
+            self.pub_ghosts.publish(ma)
 
     def _on_timer(self):
         for out in self.session.poll():

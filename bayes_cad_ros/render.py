@@ -1,0 +1,92 @@
+"""``bayes-cad render``: pictures of a solution with its uncertainty clouds (headless matplotlib).
+
+For a calibration: the box at the estimate, outlines of the box at posterior samples, and
+the contact points.  For IK: the arms at the solution and outlines of the held parts at
+poses drawn from the arms' joint-zero uncertainty.  ``--compare`` draws two solutions side
+by side on the same axes, as the paper compares solutions (5.2.2).
+"""
+
+import json
+
+import numpy as np
+
+from .problems.display import SceneGeometry, bounds
+
+
+def result_x(doc, names):
+    """Unknowns in model order from a result JSON document."""
+    by = {p["name"]: p["map"] for p in doc["parameters"]}
+    missing = [n for n in names if n not in by]
+    if missing:
+        raise ValueError(f"result has no values for unknowns {missing}: not a result of this scene")
+    return np.array([by[n] for n in names])
+
+
+def _draw(ax, geo, x, samples, contacts, title, n_ghosts, kind, rng):
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+    solid = geo.primitives(x, contacts=contacts)
+    ghosts = geo.ghosts(x, samples, rng, n_ghosts, kind)
+    polys = [p["points"] for p in solid if p["kind"] == "polygon"]
+    if polys:
+        ax.add_collection3d(Poly3DCollection(polys, facecolor=(0.25, 0.55, 0.85, 0.55), edgecolor="k", linewidths=0.6))
+    segs = []
+    for g in ghosts:
+        for p in g:
+            if p["kind"] == "polygon":
+                P = np.asarray(p["points"])
+                segs += [np.stack([P[i], P[(i + 1) % len(P)]]) for i in range(len(P))]
+    if segs:
+        ax.add_collection3d(Line3DCollection(segs, colors=[(0.95, 0.45, 0.1, 0.25)], linewidths=0.6))
+    for p in solid:
+        P = np.asarray(p.get("points", np.zeros((0, 3))))
+        if p["kind"] == "points" and len(P):
+            ax.scatter(P[:, 0], P[:, 1], P[:, 2], color="red", s=12, depthshade=False)
+        elif p["kind"] == "chain":
+            ax.plot(P[:, 0], P[:, 1], P[:, 2], "-o", color="0.25", lw=3, ms=3)
+        elif p["kind"] == "sphere":
+            ax.scatter(*p["center"], color="green", s=40)
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    return solid + [q for g in ghosts for q in g]
+
+
+def render(scene, graph, docs, out, n_ghosts=30, contacts=(), size=(8.0, 6.0), dpi=100, seed=0):
+    """Draw one or two result documents side by side into ``out`` (PNG)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    geo = SceneGeometry(scene, graph)
+    kind = "free" if scene.problem["kind"] == "ik" else "posterior"
+    fig = plt.figure(figsize=(size[0] * len(docs), size[1]), dpi=dpi)
+    axes, drawn = [], []
+    for i, doc in enumerate(docs):
+        ax = fig.add_subplot(1, len(docs), i + 1, projection="3d")
+        x = result_x(doc, geo.model.x_names)
+        samples = np.asarray(doc.get("samples") or np.zeros((0, len(x))))
+        title = f"{doc.get('problem', scene.name)}  log p = {doc.get('log_posterior') or float('nan'):.2f}"
+        if "precision" in doc and "tz" in doc["precision"]:
+            title += f"\n predicted tz std {doc['precision']['tz']['std'] * 1e3:.2f} mm"
+        drawn.append(_draw(ax, geo, x, samples, contacts, title, n_ghosts, kind, np.random.default_rng(seed)))
+        axes.append(ax)
+    b = bounds([p for d in drawn for p in d])
+    c, half = b.mean(axis=0), max(float(np.max(b[1] - b[0])) / 2.0, 0.05) * 1.1
+    for ax in axes:                                   # one scale for every panel
+        ax.set_xlim(c[0] - half, c[0] + half)
+        ax.set_ylim(c[1] - half, c[1] + half)
+        ax.set_zlim(c[2] - half, c[2] + half)
+        ax.set_box_aspect((1, 1, 1))
+    fig.tight_layout()
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out
+
+
+def load_result(path):
+    """A result JSON document."""
+    with open(path, encoding="utf-8") as f:
+        doc = json.load(f)
+    if not isinstance(doc, dict) or "parameters" not in doc:
+        raise ValueError(f"{path}: not a bayes-cad result (no 'parameters')")
+    return doc
