@@ -21,6 +21,10 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>urdfdom_py</exec_depend>
+  <!-- mcap, mcap-ros2-support and rosbags (MCAP recording, replay, recovery) have no rosdep
+       keys: pip install them (they are pinned in requirements.lock). -->
 
   <test_depend>python3-pytest</test_depend>
 

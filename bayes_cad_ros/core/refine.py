@@ -95,6 +95,12 @@ def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=12,
     d = len(x)
     basis = repair.tangent(x) if repair is not None else np.eye(d)
     k = basis.shape[1]
+    if k == 0:
+        # an exactly determined task: the repaired point is the only candidate
+        x = fix(x[None])[0]
+        est = objective(x[None], 0.0)
+        return RefineResult(x, float(est.log_value[0]), float(est.log_se[0]), np.diag(np.asarray(scale) ** 2 * 1e-6),
+                            0, 1, [float(est.log_value[0])])
     n_quad = (k + 1) * (k + 2) // 2
     # three points per quadratic term in low dimension; two in high dimension
     n_points = n_points or max((3 if k <= 8 else 2) * n_quad, 40)
