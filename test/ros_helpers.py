@@ -1,5 +1,6 @@
 """Helpers for tests that start the real node: isolation, bounded waits, cleanup."""
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -21,6 +22,19 @@ def isolated_env(domain):
     env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
     env["PYTHONUNBUFFERED"] = "1"
     return env
+
+
+@contextlib.contextmanager
+def ros_context(env):
+    """rclpy initialised in this process on ``env``'s isolated graph."""
+    for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS"):
+        os.environ[k] = env[k]
+    import rclpy
+    rclpy.init()
+    try:
+        yield rclpy
+    finally:
+        rclpy.shutdown()
 
 
 def pick_domain():

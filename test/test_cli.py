@@ -54,6 +54,9 @@ def test_solve_from_yaml_and_from_mcap_agree_and_write_the_json(paths, tmp_path)
     (("check", "{scene}", "--contacts", "{bad_contacts}"), "position: expected a list of numbers"),
     (("solve", "{scene}"), "give them with --contacts"),
     (("solve", "{scene}", "--contacts", "{junk}"), "not an MCAP file"),
+    (("play", "{junk}"), "not an MCAP file"),
+    (("recover", "{junk}"), "not an MCAP file"),
+    (("play", "{bad_contacts}"), "not an MCAP file"),
 ])
 def test_errors_exit_non_zero_with_a_message(paths, tmp_path, args, message):
     bad = tmp_path / "bad.yaml"

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_helpers import Client, NodeProcess, contact_msg, isolated_env, joint_msg, pick_domain
+from ros_helpers import ros_context, Client, NodeProcess, contact_msg, isolated_env, joint_msg, pick_domain
 
 pytestmark = pytest.mark.ros
 
@@ -19,13 +19,8 @@ ENV = isolated_env(DOMAIN)
 
 @pytest.fixture(scope="module")
 def ros():
-    os.environ["ROS_DOMAIN_ID"] = ENV["ROS_DOMAIN_ID"]
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
-    import rclpy
-    rclpy.init()
-    yield rclpy
-    rclpy.shutdown()
+    with ros_context(ENV) as rclpy:
+        yield rclpy
 
 
 @pytest.fixture(scope="module")

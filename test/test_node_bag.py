@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_helpers import ROOT, Client, NodeProcess, contact_msg, isolated_env, pick_domain
+from ros_helpers import ros_context, ROOT, Client, NodeProcess, contact_msg, isolated_env, pick_domain
 
 pytestmark = pytest.mark.ros
 
@@ -19,13 +19,8 @@ ENV = isolated_env(pick_domain() + 1 if pick_domain() < 100 else 1)
 
 @pytest.fixture(scope="module")
 def ros():
-    os.environ["ROS_DOMAIN_ID"] = ENV["ROS_DOMAIN_ID"]
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
-    import rclpy
-    rclpy.init()
-    yield rclpy
-    rclpy.shutdown()
+    with ros_context(ENV) as rclpy:
+        yield rclpy
 
 
 @pytest.fixture(scope="module")

@@ -182,14 +182,17 @@ class Objective:
         li = self._integrand(X, L, T)
         return li + m.log_prior_l(L) - self._log_q(L, mu, C)
 
-    def _integrand(self, X, L, T):
-        m = self.model
+    def _frames_kw(self, X, L):
+        """Frame store and lookups for per-individual free samples L (arc model when it fits)."""
         arc = self._arc()
-        if arc is not None:
-            poly = arc.evaluate(L)
-            store = m.frames_modelled(X, L, poly)
-            return m.log_integrand(X, L, T, store=store, lookup=m.lookup_modelled(store, poly), poly=poly)
-        return m.log_integrand(X, L, T)
+        if arc is None:
+            return {"store": self.model.frames(X, L)}
+        poly = arc.evaluate(L)
+        store = self.model.frames_modelled(X, L, poly)
+        return {"store": store, "lookup": self.model.lookup_modelled(store, poly), "poly": poly}
+
+    def _integrand(self, X, L, T):
+        return self.model.log_integrand(X, L, T, **self._frames_kw(X, L))
 
     def _log_q(self, L, mu, C):
         """Log density of the defensive mixture proposal at L (P, N, dl).
@@ -219,13 +222,9 @@ class Objective:
         return m.gauss_features(X, self._stencil_L, T, store=store)
 
     def _gauss(self, X, L, T):
-        m = self.model
-        arc = self._arc()
-        if arc is not None:
-            poly = arc.evaluate(L)
-            store = m.frames_modelled(X, L, poly)
-            return m.gauss_features(X, L, T, store=store, lookup=m.lookup_modelled(store, poly))
-        return m.gauss_features(X, L, T)
+        kw = self._frames_kw(X, L)
+        kw.pop("poly", None)
+        return self.model.gauss_features(X, L, T, **kw)
 
     def proposal(self, X, T):
         """Per-individual Gaussian proposal around the conditional law of L: (mu, chol).

@@ -76,6 +76,13 @@ def _rectangle_log(x, y, half, scale, T):
     return -0.5 * (dx * dx + dy * dy) / (w * w)
 
 
+def _in_face_log(face, t, geom, scale, T):
+    """Relaxed kernel of ``(tx, ty)`` inside a face (rectangle fast path or convex polygon)."""
+    if face.half_sizes is not None:
+        return _rectangle_log(t[..., 0], t[..., 1], geom, scale, T)
+    return _polygon_log(t[..., 0], t[..., 1], geom.reshape(geom.shape[:-1] + (-1, 2)), scale, T)
+
+
 def _ineq_log(c, scale, T):
     """Sum over the last axis of relaxed ``c <= 0`` kernels with per-batch scale (B,)."""
     return Inequality(scale).log_kernel(c, T).sum(axis=-1)
@@ -260,10 +267,7 @@ class PointOnFace(Relation):
 
     def batch_log_terms(self, t, R, geom, laws, scale, T, tree=False):
         """Distance law times relaxed in-polygon kernel."""
-        if self.face.half_sizes is not None:
-            ineq = _rectangle_log(t[..., 0], t[..., 1], geom, scale, T)
-        else:
-            ineq = _polygon_log(t[..., 0], t[..., 1], geom.reshape(geom.shape[:-1] + (-1, 2)), scale, T)
+        ineq = _in_face_log(self.face, t, geom, scale, T)
         if tree:
             return ineq
         return laws[0].log_kernel(t[..., 2], T) + ineq
@@ -324,10 +328,7 @@ class FaceOnFace(Relation):
 
     def batch_log_terms(self, t, R, geom, laws, scale, T, tree=False):
         """Laws on tz, rx, ry and the overlap inequalities."""
-        if self.face_a.half_sizes is not None:
-            ineq = _rectangle_log(t[..., 0], t[..., 1], geom, scale, T)
-        else:
-            ineq = _polygon_log(t[..., 0], t[..., 1], geom.reshape(geom.shape[:-1] + (-1, 2)), scale, T)
+        ineq = _in_face_log(self.face_a, t, geom, scale, T)
         if tree:
             return ineq
         rx, ry, _ = euler_from_matrix(self.mating(R))

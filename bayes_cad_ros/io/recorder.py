@@ -41,28 +41,22 @@ class Recorder:
 
     def write(self, topic, datatype, msg, t_ns=None, durable=False):
         """Record one message (plain data); ``durable`` flushes the chunk at once."""
+        self._put(self._w.write, topic, datatype, msg, t_ns, durable)
+
+    def write_raw(self, topic, datatype, data, t_ns=None):
+        """Record a raw (CDR bytes) message as received."""
+        self._put(self._w.write_raw, topic, datatype, data, t_ns, False)
+
+    def _put(self, write, topic, datatype, payload, t_ns, durable):
         t_ns = time.time_ns() if t_ns is None else int(t_ns)
         with self._lock:
             if self._w.closed:
                 return
-            self._w.write(topic, datatype, msg, t_ns)
+            write(topic, datatype, payload, t_ns)
             self.counts[topic] = self.counts.get(topic, 0) + 1
             now = time.monotonic()
             if durable or now - self._last_flush > self.flush_period:
                 self._flush_locked(fsync=durable)
-                self._last_flush = now
-
-    def write_raw(self, topic, datatype, data, t_ns=None):
-        """Record a raw (CDR bytes) message as received."""
-        t_ns = time.time_ns() if t_ns is None else int(t_ns)
-        with self._lock:
-            if self._w.closed:
-                return
-            self._w.write_raw(topic, datatype, data, t_ns)
-            self.counts[topic] = self.counts.get(topic, 0) + 1
-            now = time.monotonic()
-            if now - self._last_flush > self.flush_period:
-                self._flush_locked()
                 self._last_flush = now
 
     def accepted_contact(self, contact, index, t_ns=None):
