@@ -106,7 +106,6 @@ def coverage_sessions(n_sessions, n_contacts, seed=0):
 
 def ik_benchmark(runs=5, n_nominal=20, seed=0):
     """The two-arm IK example: solves, the MAP against nominal IK solutions, arm metrics."""
-    from dataclasses import replace
     from .cli import solve_scene
     from .core.model import Model
     from .core.objective import Objective

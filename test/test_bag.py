@@ -9,7 +9,7 @@ import yaml
 
 from bayes_cad_ros.io.bag import BagError, BagWriter, read_contacts, read_messages, recover, topics, write_contacts
 from bayes_cad_ros.io.recorder import Recorder
-from bayes_cad_ros.problems.contacts import contact_from_msg_dict, load_contacts_yaml
+from bayes_cad_ros.problems.contacts import contact_from_msg_dict
 
 
 def rosbags_messages(path):

@@ -9,7 +9,6 @@ from bayes_cad_ros.core.distributions import Fixed, Gaussian, Uniform
 from bayes_cad_ros.core.graph import KinematicGraph, Link
 from bayes_cad_ros.core.model import Model
 from bayes_cad_ros.core.objective import Objective
-from bayes_cad_ros.problems import calibration as cal
 
 S1, S2 = 0.02, 0.01      # free-link and closing-law standard deviations (m)
 

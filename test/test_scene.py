@@ -1,7 +1,6 @@
 """Scene files: the paper's examples as YAML, URDF and DH robots, and bad input."""
 
 import os
-import textwrap
 
 import numpy as np
 import pytest
@@ -14,7 +13,7 @@ from bayes_cad_ros.problems import calibration as cal
 from bayes_cad_ros.scene.exprs import ExprSyntaxError, parse_expr
 from bayes_cad_ros.scene.loader import load_scene
 from bayes_cad_ros.scene.schema import SceneError
-from bayes_cad_ros.scene.urdf import UrdfError, chain_from_urdf
+from bayes_cad_ros.scene.urdf import chain_from_urdf
 
 
 @pytest.fixture(scope="module")

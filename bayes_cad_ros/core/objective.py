@@ -87,7 +87,7 @@ class Objective:
 
     def __init__(self, model, rng, n_samples=64, sampler="auto", defensive=0.1, inflate=1.2,
                  gn_iters=3, ep_iters=20, ep_damping=0.8, fd_step=0.1, ess_switch=0.25,
-                 budget=500_000, arc_model=True, relinearize=False):
+                 budget=500_000, arc_model=True):
         if sampler not in ("auto", "prior", "laplace"):
             raise ValueError(f"sampler must be 'auto', 'prior' or 'laplace', got {sampler!r}")
         self.model = model
@@ -97,7 +97,6 @@ class Objective:
         self.defensive = float(defensive)
         self.inflate = float(inflate)
         self.gn_iters = int(gn_iters)
-        self.relinearize = bool(relinearize)
         self.ep_iters = int(ep_iters)
         self.ep_damping = float(ep_damping)
         self.fd_step = float(fd_step)
@@ -259,15 +258,7 @@ class Objective:
             gn_iters, ep_iters = (self.gn_iters, self.ep_iters) if T <= 0 else (1, 3)
             for it in range(gn_iters):
                 idx = np.flatnonzero(active)
-                if it > 0 and self.relinearize:
-                    # Gauss-Newton: new Jacobian and offset at the new centre
-                    f1, _ = self._gauss(X[idx], mu[idx][:, None, :] + steps[None], T)
-                    f1 = np.broadcast_to(f1, (len(idx),) + f1.shape[1:])
-                    Jn = np.swapaxes((f1[:, 1:1 + dl] - f1[:, :1]) / h[None, :, None], 1, 2)
-                    okn = np.all(np.isfinite(Jn), axis=(1, 2)) & np.all(np.isfinite(f1[:, 0]), axis=1)
-                    J[idx] = np.where(okn[:, None, None], Jn, J[idx])
-                    phi[idx] = np.where(okn[:, None], f1[:, 0], phi[idx])
-                elif it > 0:
+                if it > 0:
                     # chord step: keep the Jacobian, re-evaluate the features at the new
                     # centre; the nonlinearity moves the offset most (the Jacobian changes
                     # by O(|delta|) relative, the offset by O(|delta|^2) absolute)

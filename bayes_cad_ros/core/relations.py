@@ -20,7 +20,6 @@ expressions evaluated); laws are stacked with parameters of shape (B,).
 import numpy as np
 
 from .distributions import Inequality, Uniform
-from .expressions import Expr
 from .poses import PARAMS, euler_from_matrix, wrap_angle
 
 FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -464,4 +463,4 @@ def relation_for(parent, child, laws):
 
 
 __all__ = ["Relation", "PoseLaws", "PointOnFace", "FaceOnFace", "PointOnSphere", "PointOnCylinder",
-           "relation_for", "polygon_inequalities", "FLIP", "Expr"]
+           "relation_for", "polygon_inequalities", "FLIP"]

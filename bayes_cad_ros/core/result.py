@@ -2,7 +2,6 @@
 
 import math
 
-import numpy as np
 from scipy.optimize import OptimizeResult
 
 
@@ -76,7 +75,3 @@ def complexity_table(ours, paper, seconds=None, paper_label="paper"):
         lines.append(f"{'computation time (s)':<32}{seconds:>10.2f}{paper['seconds']:>12.1f}")
     return "\n".join(lines)
 
-
-def as_array(values):
-    """Helper for consumers: list -> float array."""
-    return np.asarray(values, dtype=float)

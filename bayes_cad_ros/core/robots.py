@@ -189,5 +189,3 @@ def rx90(name="rx90", base=(0, 0, 0, 0, 0, 0), tool=(0, 0, 0, 0, 0, 0), zero_sig
              for i, (d, a, al, off) in enumerate(RX90_DH)]
     return SerialChain.from_dh(name, table, base=base, tool=tool)
 
-
-DHRobot = SerialChain

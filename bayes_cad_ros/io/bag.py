@@ -237,7 +237,6 @@ def recover(path, out):
         w = Writer(fo, chunk_size=64 * 1024)
         w.start(profile="ros2", library="bayes_cad_ros recover")
         schemas, channels = {}, {}
-        last_end = 0
         for schema, channel, message in iter_raw(path, tolerate_truncation=True):
             if schema is not None and schema.id not in schemas:
                 schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)

@@ -22,7 +22,7 @@ import math
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..core.distributions import Gaussian, HalfGaussian, Uniform
+from ..core.distributions import HalfGaussian, Uniform
 from ..core.geometry import Face, Vertex
 from ..core.graph import KinematicGraph, Link
 from ..core.poses import mat, vect

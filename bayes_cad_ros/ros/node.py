@@ -9,9 +9,7 @@ recorded to an MCAP session file.  All names are relative, so they remap and nam
 """
 
 import json
-import os
 import sys
-import threading
 import time
 
 import rclpy

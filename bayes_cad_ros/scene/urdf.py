@@ -141,7 +141,7 @@ def dh_to_urdf(chain_name, dh_rows, tip_offset=None):
     Joint i's origin is ``D_{i-1} Rz(offset_i)`` (the offset folded into the origin),
     its axis z; an optional fixed joint carries the last ``D_n`` (and ``tip_offset``).
     """
-    lines = [f'<?xml version="1.0"?>', f'<robot name="{chain_name}">', '  <link name="base_link"/>']
+    lines = ['<?xml version="1.0"?>', f'<robot name="{chain_name}">', '  <link name="base_link"/>']
     prev = np.zeros(6)
     parent = "base_link"
     for i, (d, a, alpha, offset, lo, hi) in enumerate(dh_rows, start=1):
