@@ -31,7 +31,6 @@ setup(
     maintainer_email='maintainers@users.noreply.bayescadros.example',
     description='Bayesian CAD modeler for ROS 2: calibration and most-precise IK under uncertainty',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'bayes-cad = bayes_cad_ros.cli:main',
