@@ -334,13 +334,3 @@ class GeneticAlgorithm:
                      int(self.obj.evaluations), self.obj.mode)
         self.history.append(p)
         return p
-
-    def run(self, callback=None, should_stop=None):
-        """Step until done (or ``should_stop()``); ``callback(progress)`` after each step."""
-        while not self.done:
-            p = self.step()
-            if callback is not None:
-                callback(p)
-            if should_stop is not None and should_stop():
-                break
-        return self.best()
