@@ -178,14 +178,17 @@ def test_invalid_parameters_are_refused_with_a_reason(node):
     assert cli.wait_for_service(timeout_sec=10)
     bad = Parameter(name="time_tolerance", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=-1.0))
     ro = Parameter(name="scene_file", value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="x.yaml"))
-    for p, why in ((bad, "time_tolerance"), (ro, "read-only")):
+    pop = Parameter(name="solver.ga.population", value=ParameterValue(type=ParameterType.PARAMETER_INTEGER,
+                                                                      integer_value=2))
+    for p, why in ((bad, "time_tolerance"), (ro, "read-only"), (pop, "population")):
         fut = cli.call_async(SetParameters.Request(parameters=[p]))
         assert client.wait_for(fut.done, 10)
         res = fut.result().results[0]
         assert not res.successful and why in res.reason
     ok = Parameter(name="time_tolerance", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.1))
-    fut = cli.call_async(SetParameters.Request(parameters=[ok]))
-    assert client.wait_for(fut.done, 10) and fut.result().results[0].successful
+    ok2 = Parameter(name="solver.n_refine", value=ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=96))
+    fut = cli.call_async(SetParameters.Request(parameters=[ok, ok2]))
+    assert client.wait_for(fut.done, 10) and all(r.successful for r in fut.result().results)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])

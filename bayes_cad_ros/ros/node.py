@@ -82,12 +82,18 @@ class BayesCadNode(Node):
             self.scene = load_scene(find(path))
         except (SceneError, FileNotFoundError) as exc:
             raise RuntimeError(f"parameter scene_file: {exc}") from None
+        self._declare_solver_parameters(self.scene.solver)
         p = self._params()
         # solves run in a separate process: ingestion at hundreds of Hz keeps the GIL here
         self.worker = SolveWorker(find(path))
         self.session = Session(self.scene, seed=p["seed"], buffer_len=p["joint_state_buffer"],
                                time_tolerance=p["time_tolerance"], pending_timeout=p["pending_timeout"],
                                uncertainty_samples=p["uncertainty_samples"], worker=self.worker)
+        try:
+            self.session.solver_options = self._solver_options()
+        except (TypeError, ValueError) as exc:
+            self.worker.close()
+            raise RuntimeError(f"parameters: {exc}") from None
         self.recorder = self._open_recorder(self.get_parameter("recording_path").value)
         try:
             self._setup(p, path)
@@ -131,6 +137,33 @@ class BayesCadNode(Node):
                                f"recording to {self.recorder.path if self.recorder else 'nothing'}")
 
     # ------------------------------------------------------------------ parameters
+    def _declare_solver_parameters(self, opts):
+        """``solver.<option>`` and ``solver.ga.<option>``, defaulting to the scene's solver block."""
+        from dataclasses import fields
+        self._solver_names = []
+        for prefix, obj in (("solver.", opts), ("solver.ga.", opts.ga)):
+            for f in fields(obj):
+                if f.name in ("ga", "seed"):
+                    continue
+                v = getattr(obj, f.name)
+                v = float(v) if f.type in (float, "float") else v
+                self.declare_parameter(prefix + f.name, v, _desc(f"solver option {f.name} (see config/solver.yaml)"))
+                self._solver_names.append(prefix + f.name)
+
+    def _solver_options(self, changes=None):
+        """SolverOptions from the solver.* parameters (``changes``: candidate values); ValueError if bad."""
+        from ..core.solver import SolverOptions
+        d, ga = {}, {}
+        for name in self._solver_names:
+            v = (changes or {}).get(name, self.get_parameter(name).value)
+            if name.startswith("solver.ga."):
+                ga[name[len("solver.ga."):]] = v
+            else:
+                d[name[len("solver."):]] = v
+        d["ga"] = ga
+        d["seed"] = int((changes or {}).get("seed", self.get_parameter("seed").value))
+        return SolverOptions.from_dict(d, where="solver")
+
     def _params(self):
         return {n: self.get_parameter(n).value for n in ("seed", "joint_state_buffer", "time_tolerance",
                                                          "pending_timeout", "uncertainty_samples")}
@@ -154,6 +187,13 @@ class BayesCadNode(Node):
                 return SetParametersResult(successful=False, reason="ghost_count must be an integer in [0, 500]")
             if prm.name == "uncertainty_samples" and (not isinstance(prm.value, int) or not 0 <= prm.value <= 1000):
                 return SetParametersResult(successful=False, reason="uncertainty_samples must be an integer in [0, 1000]")
+        solver_changes = {prm.name: prm.value for prm in params if prm.name.startswith("solver.")}
+        if solver_changes and hasattr(self, "session"):
+            try:
+                new_opts = self._solver_options(solver_changes)
+            except (TypeError, ValueError) as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+            self.session.solver_options = new_opts
         if hasattr(self, "session"):
             s = self.session
             with s.lock:

@@ -39,6 +39,7 @@ class Session:
                  uncertainty_samples=50, worker=None):
         self.scene = scene
         self.worker = worker             # a SolveWorker (separate process), or None: a thread here
+        self.solver_options = scene.solver  # SolverOptions of the next solve (the seed is self.seed)
         self.seed = int(seed)
         self.time_tolerance = float(time_tolerance)
         self.pending_timeout = float(pending_timeout)
@@ -213,6 +214,10 @@ class Session:
         """Block until the running solve ends; True if it did."""
         return self._done.wait(timeout)
 
+    def options(self):
+        """The options of the next solve: ``solver_options`` with this session's seed."""
+        return replace(self.solver_options, seed=self.seed)
+
     def cancel(self):
         """Ask the running solve to stop at its next step."""
         self._stop.set()
@@ -226,12 +231,12 @@ class Session:
                 self.progress = p
                 if on_progress is not None:
                     on_progress(p)
-            result, error = self.worker.solve(contacts, self.seed, self.uncertainty_samples, progress)
+            result, error = self.worker.solve(contacts, self.options(), self.uncertainty_samples, progress)
             self._finish(result, error, on_done)
             return
         try:
             graph = self.scene.graph(contacts)
-            opts = replace(self.scene.solver, seed=self.seed)
+            opts = self.options()
             solver = Solver(graph, opts, problem=self.scene.name)
 
             def progress(p):

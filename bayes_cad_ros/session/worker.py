@@ -3,7 +3,7 @@
 The node streams joint states at hundreds of Hz while a solve runs for seconds of numpy
 and Python; in one process the two fight for the interpreter lock and messages back up.
 The worker is a ``spawn``-ed process (no inherited ROS threads or sockets) that loads the
-scene once and solves jobs sent through a pipe: ``(contacts, seed, uncertainty_samples)``
+scene once and solves jobs sent through a pipe: ``(contacts, SolverOptions, uncertainty_samples)``
 in; progress records and then ``("done", payload)`` or ``("error", text)`` out.
 """
 
@@ -15,8 +15,6 @@ from ..core.genetic import Progress
 
 
 def _serve(scene_file, conn, cancel):
-    from dataclasses import replace
-
     from ..core.solver import Cancelled, Solver
     from ..scene.loader import load_scene
     from .session import SolveOutput
@@ -29,11 +27,11 @@ def _serve(scene_file, conn, cancel):
             return
         if job is None:
             return
-        contacts, seed, k = job
+        contacts, options, k = job
         cancel.clear()
         try:
             graph = scene.graph(contacts)
-            solver = Solver(graph, replace(scene.solver, seed=seed), problem=scene.name)
+            solver = Solver(graph, options, problem=scene.name)
             import time
             t = time.perf_counter()
             res = solver.run(lambda p: conn.send(("progress", p.as_dict())), cancel.is_set)
@@ -93,11 +91,11 @@ class SolveWorker:
             self._ready = payload
         return self._ready
 
-    def solve(self, contacts, seed, uncertainty_samples, on_progress=None):
-        """Run one solve; returns (WorkerResult or None, error or None)."""
+    def solve(self, contacts, options, uncertainty_samples, on_progress=None):
+        """Run one solve with ``options`` (SolverOptions); returns (WorkerResult or None, error or None)."""
         with self._lock:
             self.wait_ready()
-            self._conn.send((list(contacts), int(seed), int(uncertainty_samples)))
+            self._conn.send((list(contacts), options, int(uncertainty_samples)))
             while True:
                 if not self._proc.is_alive() and not self._conn.poll():
                     return None, "solver process died"
