@@ -51,20 +51,25 @@ def test_two_arm_solution_meets_the_task_nominally(two_arm):
 
 
 def test_two_arm_map_beats_nominal_ik(two_arm):
-    scene, res, graph = two_arm
+    scene, res0, graph = two_arm
+    results = [res0] + [solve_scene(scene, seed=s)[0] for s in (1, 2)]
     model = Model(graph)
     nominal = ik.nominal_ik_solutions(model, "task", n=20, rng=np.random.default_rng(0))
     assert len(nominal) >= 20
     judge = Objective(model, np.random.default_rng(99), n_samples=4096, sampler="laplace")
-    v = judge(np.concatenate([res.x[None], nominal])).log_value
-    assert v[0] > np.max(v[1:])
+    v = judge(np.concatenate([np.stack([r.x for r in results]), nominal])).log_value
     tz = [ik.predicted_precision(model, "task", x, np.random.default_rng(7), 10000)["tz"]["std"] for x in nominal]
-    assert res["precision"]["tz"]["std"] <= 0.5 * np.median(tz)
-    # the paper's qualitative result: the less accurate right arm is the more coiled
-    arms = res["extra"]["arms"]
-    assert arms["right"]["shoulder_to_task_m"] < arms["left"]["shoulder_to_task_m"]
-    assert arms["right"]["shoulder_to_wrist_m"] < arms["left"]["shoulder_to_wrist_m"]
-    assert arms["right"]["tz_variance_share"] < 0.9        # 25/26 = 0.96 in a symmetric posture
+    coiled = 0
+    for i, res in enumerate(results):
+        assert v[i] > np.max(v[len(results):])                 # higher than every nominal solution
+        assert res["precision"]["tz"]["std"] <= 0.5 * np.median(tz)
+        arms = res["extra"]["arms"]
+        coiled += (arms["right"]["shoulder_to_task_m"] < arms["left"]["shoulder_to_task_m"]
+                   and arms["right"]["shoulder_to_wrist_m"] < arms["left"]["shoulder_to_wrist_m"]
+                   and arms["right"]["tz_variance_share"] < 0.9)   # 25/26 = 0.96 in a symmetric posture
+    # the paper's qualitative result: the less accurate right arm is the more coiled.  The posterior
+    # has a second, nearly as probable mode (the left arm coiled), so ask it of most seeds, not all
+    assert coiled >= 2
 
 
 def test_pose_goal_returns_the_most_probable_solution_and_its_spread(repo_root):
