@@ -122,6 +122,26 @@ def test_arc_polynomial_matches_exact_chains(paper_graph):
     assert np.max(np.abs(t - exact[..., :3, 3])) < 2e-6          # m, vs sigma_c = 5e-4 m
 
 
+@pytest.mark.parametrize("n", [8, 96])          # below and above the folding threshold
+def test_modelled_closing_poses_match_exact_chains(paper_graph, truth, n):
+    model = Model(paper_graph)
+    arc = ArcModel(model, np.random.default_rng(0))
+    rng = np.random.default_rng(2)
+    X = truth + rng.normal(0, 0.002, (3, 6))
+    L = rng.normal(0, 0.01, (3, n, 6))
+    poly = arc.evaluate(L)
+    store = model.frames_modelled(X, L, poly)
+    lookup = model.lookup_modelled(store, poly)
+    exact_store = model.frames(X, L)
+    fused = [b for b in model.batches if not b.need_R and all(f in arc.index for f in b.children)]
+    assert fused
+    for b in fused:
+        t, _ = poly.relative(model, b, store, lookup)
+        t_exact, _ = model._relative(b, exact_store)
+        assert t.shape == (len(b.children), 3, n, 3)
+        assert np.max(np.abs(t - t_exact)) < 2e-6                  # the arc model's fit error
+
+
 def test_relaxed_objective_tends_to_the_exact_one():
     # same samples (prior mode, common random numbers): only the kernels depend on T
     model = linear_gaussian_model()

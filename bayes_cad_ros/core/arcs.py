@@ -152,8 +152,13 @@ class _PolyFrames:
     ``t_tip = Phi W``, the pose of the tip in the face frame is
     ``R_face^T (Phi W - t_face) = Phi W'`` with the rotation and offset folded into
     per-individual coefficients ``W'``: one batched matrix product, no per-sample
-    transform.
+    transform.  With few samples per individual, building ``W'`` costs more than the
+    per-sample rotation it saves, so the plain product is used instead.
     """
+
+    # below this many samples per individual the rotation is applied per sample instead
+    # (measured: 200 individuals x 16 samples 1.3 ms vs 5.7 ms folded; equal near 64)
+    FOLD_MIN_SAMPLES = 48
 
     def __init__(self, arc, Phi, lead):
         self.arc = arc
@@ -203,14 +208,20 @@ class _PolyFrames:
         Ru, tu = Ru[:, :, 0], tu[:, :, 0]                                # (B, P', 3, 3), (B, P', 3)
         cols = np.array([[3 * self.arc.index[f] + i for i in range(3)] for f in batch.children])
         Wv = self.arc.W[:, cols]                                         # (F, B, 3)
+        Pl, N = self.lead if len(self.lead) == 2 else (1,) + tuple(self.lead)
+        Pw = Ru.shape[1]
+        F = self.Phi.shape[1]
+        if N < self.FOLD_MIN_SAMPLES:
+            # few samples per individual (GA generations): one product for every sample,
+            # then a per-sample rotation into the face frame, is cheaper than folding
+            # the rotation into per-individual coefficients
+            Y = (self.Phi @ Wv.reshape(F, -1)).reshape(Pl, N, B, 3)
+            return (np.moveaxis(Y, 2, 0) - tu[:, :, None, :]) @ Ru, None          # (B, P, N, 3)
         # W'[p, f, b, i] = sum_j Wv[f, b, j] Ru[b, p, j, i]; offset folded into the constant feature
         Wp = np.matmul(np.swapaxes(Wv, 0, 1)[:, None], Ru)                # (B, P', F, 3)
         off = (tu[..., None, :] @ Ru)[..., 0, :]                         # (B, P', 3): Ru^T tu
         Wp[:, :, 0] -= off
         Wp = np.ascontiguousarray(np.transpose(Wp, (1, 2, 0, 3)))         # (P', F, B, 3)
-        Pl, N = self.lead if len(self.lead) == 2 else (1,) + tuple(self.lead)
-        Pw = Wp.shape[0]
-        F = self.Phi.shape[1]
         Phi = self.Phi.reshape(Pl, N, F)
         out = np.matmul(Phi, Wp.reshape(Pw, F, B * 3))                   # (P, N, 3B)
         t = np.moveaxis(out.reshape(out.shape[:2] + (B, 3)), 2, 0)       # (B, P, N, 3)
