@@ -178,6 +178,30 @@ def print_ik_benchmark(b):
     print("   " + complexity_table(res[0].complexity, PAPER_TABLE1, statistics.median(times)).replace("\n", "\n   "))
 
 
+def host_reference_ms(repeats=5):
+    """Median wall time (ms) of a fixed numpy workload shaped like one GA generation.
+
+    This VM's speed changes by up to 2x over a day (CPU steal); printing this beside the
+    solve times lets figures taken at different times be compared.
+    """
+    rng = np.random.default_rng(0)
+    A = rng.standard_normal((200, 6, 6))
+    A = A @ np.swapaxes(A, 1, 2) + 6.0 * np.eye(6)
+    Phi = rng.standard_normal((3200, 84))
+    W = rng.standard_normal((84, 30))
+    R = rng.standard_normal((10, 200, 3, 3))
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(20):
+            np.linalg.inv(A)
+            Y = (Phi @ W).reshape(200, 16, 10, 3)
+            np.moveaxis(Y, 2, 0) @ R
+            np.exp(-0.5 * Phi * Phi).sum(axis=1)
+        times.append((time.perf_counter() - t) * 1e3)
+    return statistics.median(times)
+
+
 def main(args):
     """``bayes-cad bench``."""
     if args.child:
@@ -185,7 +209,8 @@ def main(args):
         return 0
     from .resources import find
     contacts = load_contacts_yaml(find("msg_examples/paper_contacts.yaml"))
-    print(f"bayes_cad_ros benchmark  (machine: {os.cpu_count()} cores, python {sys.version.split()[0]})\n")
+    print(f"bayes_cad_ros benchmark  (machine: {os.cpu_count()} cores, python {sys.version.split()[0]}; "
+          f"host reference workload {host_reference_ms():.1f} ms: compare it when comparing times)\n")
 
     # --- the example: median time of `runs` solves, errors, uncertainty; and the LS baseline
     times, errs, stds = [], [], []
@@ -247,4 +272,5 @@ def main(args):
                   f"{inside.mean() * 100:.1f}% of parameters (LS +-1.96 s.e.: {ls_inside.mean() * 100:.1f}%); "
                   f"mean position error Bayes {pe.mean():.2f} mm, LS {lpe.mean():.2f} mm; "
                   f"median solve {np.median([r['seconds'] for r in rows]):.2f} s")
+    print(f"\nhost reference workload at the end: {host_reference_ms():.1f} ms")
     return 0

@@ -74,3 +74,13 @@ def test_demo_runs_the_papers_calibration(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "Complexity beside the paper's Table 2" in out.stdout and "in CI" in out.stdout
     assert json.loads((tmp_path / "d.json").read_text())["problem"] == "paper_calibration"
+
+
+def test_bench_prints_the_example_table_and_a_scaling_row():
+    out = run("bench", "--runs", "1", "--scaling", "10", "--coverage", "0", "--ik", "0")
+    assert out.returncode == 0, out.stderr
+    text = out.stdout
+    assert "host reference workload" in text and "median solve time" in text
+    assert "Bayes MAP |error|, max" in text and "LS fit error" in text
+    row = [ln.split() for ln in text.splitlines() if ln.strip().startswith("10 ")]
+    assert row and float(row[0][1]) > 0 and float(row[0][3]) < 1024      # seconds, peak RSS MB
