@@ -84,7 +84,7 @@ def scaling_child(n_contacts, seed=0):
 
 
 def coverage_sessions(n_sessions, n_contacts, seed=0):
-    """Simulated sessions with the arm's joint zeros drawn once from their prior.
+    """Simulate sessions with the arm's joint zeros drawn once from their prior.
 
     Returns per-session dicts: inside (6 bools), Bayesian and least-squares position
     errors (mm), and the reported standard deviations.
@@ -105,7 +105,7 @@ def coverage_sessions(n_sessions, n_contacts, seed=0):
 
 
 def ik_benchmark(runs=5, n_nominal=20, seed=0):
-    """The two-arm IK example: solves, the MAP against nominal IK solutions, arm metrics."""
+    """Return the two-arm IK example: solves, the MAP against nominal IK solutions, arm metrics."""
     from .cli import solve_scene
     from .core.model import Model
     from .core.objective import Objective

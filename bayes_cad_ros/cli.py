@@ -58,12 +58,12 @@ def solve_scene(scene, contacts=(), seed=None, progress=None):
 
 
 def result_text(scene, res):
-    """The result table printed by ``solve``."""
+    """Return the result table printed by ``solve``."""
     lines = [f"{scene.name}: {res.message}", "", res.table(), "",
              f"evaluations {res.nfev} individuals, {res.draws} Monte Carlo draws; solve {res.solve_seconds:.2f} s"]
     c = res.complexity
-    lines.append("complexity: " + ", ".join(f"{k} {c[k]}" for k in ("integration_dim", "optimization_dim", "cycles",
-                                                                  "frames", "inequality_constraints")))
+    keys = ("integration_dim", "optimization_dim", "cycles", "frames", "inequality_constraints")
+    lines.append("complexity: " + ", ".join(f"{k} {c[k]}" for k in keys))
     for w in res.diagnostics.get("warnings", []):
         lines.append(f"warning: {w}")
     if "precision" in res:
@@ -144,7 +144,7 @@ def cmd_render(args):
 
 
 def cmd_demo(args):
-    """The paper's calibration example, end to end, on msg_examples/paper_contacts.yaml."""
+    """Return the paper's calibration example, end to end, on msg_examples/paper_contacts.yaml."""
     from .bench import calibration_report
     from .resources import find
     contacts = args.contacts or find("msg_examples/paper_contacts.yaml")
@@ -163,7 +163,7 @@ def cmd_bench(args):
 
 
 def build_parser():
-    """The argument parser (subcommands)."""
+    """Return the argument parser (subcommands)."""
     p = argparse.ArgumentParser(prog="bayes-cad", description="Bayesian CAD modeler (Mekhnacha et al. 2001) tools")
     sub = p.add_subparsers(dest="command", required=True)
 

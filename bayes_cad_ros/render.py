@@ -84,7 +84,7 @@ def render(scene, graph, docs, out, n_ghosts=30, contacts=(), size=(8.0, 6.0), d
 
 
 def load_result(path):
-    """A result JSON document."""
+    """Return a result JSON document."""
     with open(path, encoding="utf-8") as f:
         doc = json.load(f)
     if not isinstance(doc, dict) or "parameters" not in doc:

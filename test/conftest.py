@@ -13,23 +13,23 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 @pytest.fixture(scope="session")
 def repo_root():
-    """The repository root (config/, msg_examples/)."""
+    """Return the repository root (config/, msg_examples/)."""
     return ROOT
 
 
 @pytest.fixture(scope="session")
 def paper_contacts():
-    """The ten contacts shipped in msg_examples/paper_contacts.yaml."""
+    """Return the ten contacts shipped in msg_examples/paper_contacts.yaml."""
     return load_contacts_yaml(os.path.join(ROOT, "msg_examples", "paper_contacts.yaml"))
 
 
 @pytest.fixture(scope="session")
 def paper_graph(paper_contacts):
-    """The calibration graph of the paper's example."""
+    """Return the calibration graph of the paper's example."""
     return cal.build_graph(paper_contacts)
 
 
 @pytest.fixture(scope="session")
 def truth():
-    """The box's true parameters in NAMES order."""
+    """Return the box's true parameters in NAMES order."""
     return np.array([cal.TRUTH[n] for n in cal.NAMES])

@@ -26,7 +26,7 @@ def isolated_env(domain):
 
 @contextlib.contextmanager
 def ros_context(env):
-    """rclpy initialised in this process on ``env``'s isolated graph."""
+    """Provide an rclpy initialised in this process on ``env``'s isolated graph."""
     for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS"):
         os.environ[k] = env[k]
     import rclpy
@@ -38,7 +38,7 @@ def ros_context(env):
 
 
 def pick_domain():
-    """A domain id for this pytest process (concurrent runs must not share one)."""
+    """Return a domain id for this pytest process (concurrent runs must not share one)."""
     return 1 + (os.getpid() * 7) % 100
 
 
@@ -56,7 +56,7 @@ class NodeProcess:
         self.log_path = self.out.name
 
     def log(self):
-        """The node's output so far."""
+        """Return the node's output so far."""
         if not self.out.closed:
             self.out.flush()
         with open(self.log_path) as f:
@@ -90,7 +90,8 @@ class Client:
                                       reliability=ReliabilityPolicy.RELIABLE)
         self.pub_contacts = self.node.create_publisher(JointState, "contacts", 1000)
         self.pub_joints = self.node.create_publisher(JointState, "joint_states", 1000)
-        self.srv = {n: self.node.create_client(Trigger, f"/{node_name}/{n}") for n in ("solve", "clear_measurements", "status")}
+        self.srv = {n: self.node.create_client(Trigger, f"/{node_name}/{n}")
+                    for n in ("solve", "clear_measurements", "status")}
         self.node_name = node_name
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
@@ -150,7 +151,7 @@ class Client:
 
 
 def contact_msg(contact, with_readings=True):
-    """A JointState contact message."""
+    """Return a JointState contact message."""
     from bayes_cad_ros.ros.conversions import sec_to_stamp
     from sensor_msgs.msg import JointState
     m = JointState()
@@ -163,7 +164,7 @@ def contact_msg(contact, with_readings=True):
 
 
 def joint_msg(names, positions, t):
-    """A JointState joint-state message at time t."""
+    """Return a JointState joint-state message at time t."""
     from bayes_cad_ros.ros.conversions import sec_to_stamp
     from sensor_msgs.msg import JointState
     m = JointState()

@@ -59,8 +59,8 @@ def test_record_then_read_back_with_mcap_and_rosbags(tmp_path, paper_contacts):
         if d1 == "sensor_msgs/msg/JointState":
             assert m1["header"]["frame_id"] == m2.header.frame_id and m1["name"] == list(m2.name)
             np.testing.assert_array_equal(m1["position"], m2.position)
-            assert (m1["header"]["stamp"]["sec"], m1["header"]["stamp"]["nanosec"]) == (m2.header.stamp.sec,
-                                                                                       m2.header.stamp.nanosec)
+            stamp = m1["header"]["stamp"]
+            assert (stamp["sec"], stamp["nanosec"]) == (m2.header.stamp.sec, m2.header.stamp.nanosec)
         elif d1 == "geometry_msgs/msg/PoseWithCovarianceStamped":
             np.testing.assert_array_equal(m1["pose"]["covariance"], m2.pose.covariance)
             assert m1["pose"]["pose"]["orientation"]["z"] == m2.pose.pose.orientation.z == 0.38

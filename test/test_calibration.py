@@ -58,7 +58,7 @@ def test_example_complexity_report_beside_the_paper(example_result):
     assert c["integration_dim"] == 6 and c["frames"] == 78     # paper: 30 and 77, see README
     d = example_result.as_dict()
     assert set(d["complexity"]) >= {"integration_dim", "optimization_dim", "cycles", "frames",
-                                     "inequality_constraints"}
+                                    "inequality_constraints"}
     assert d["evaluations"] > 0 and d["solve_seconds"] > 0
 
 

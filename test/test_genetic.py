@@ -32,8 +32,8 @@ def two_unknowns_model():
     g.attach("A", "A2", Link("aa", pose={"tx": "a"}))
     g.attach("world", "B", Link("wb", pose={"tx": "x", "ty": "y"}))
     free = Uniform(-np.pi, np.pi)
-    g.attach("A2", "B", Link("close", laws={"tx": Gaussian(0, 0.005), "ty": Gaussian(0, 0.005), "tz": Fixed(0.0),
-                                           "rx": free, "ry": free, "rz": free}))
+    laws = {"tx": Gaussian(0, 0.005), "ty": Gaussian(0, 0.005), "tz": Fixed(0.0), "rx": free, "ry": free, "rz": free}
+    g.attach("A2", "B", Link("close", laws=laws))
     return g
 
 

@@ -109,7 +109,8 @@ def test_streaming_during_a_solve_loses_nothing_and_busy_is_immediate(node, pape
     t = time.time()
     busy = client.call("solve", timeout=10)
     assert not busy.success and "busy" in busy.message and time.time() - t < 2.0
-    extra = [type(c)(c.face, c.joint_names, c.positions + 1e-5 * (i + 1), 500.0 + i) for i, c in enumerate(paper_contacts[:5])]
+    extra = [type(c)(c.face, c.joint_names, c.positions + 1e-5 * (i + 1), 500.0 + i)
+             for i, c in enumerate(paper_contacts[:5])]
     for c in extra:
         client.pub_contacts.publish(contact_msg(c))
     assert client.wait_for(fut.done, 120)

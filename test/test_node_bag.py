@@ -130,7 +130,8 @@ def test_bad_resume_bag_is_a_clear_error(ros, tmp_path, content):
             bad.write_bytes(f.read()[:150])                       # truncated
     else:
         bad.write_bytes(content)
-    proc = NodeProcess(ENV, str(tmp_path), {"resume_from": str(bad), "recording_path": ""}, name="bad", node_name="bad_resume")
+    proc = NodeProcess(ENV, str(tmp_path), {"resume_from": str(bad), "recording_path": ""}, name="bad",
+                       node_name="bad_resume")
     try:
         proc.proc.wait(30)
     except subprocess.TimeoutExpired:

@@ -24,8 +24,8 @@ def linear_gaussian_model():
     g.attach("world", "A", Link("wa", pose={"tx": "a"}))
     g.attach("world", "B", Link("wb", pose={"tx": "x"}))
     free = Uniform(-np.pi, np.pi)
-    g.attach("A", "B", Link("close", laws={"tx": Gaussian(0.0, S2), "ty": Fixed(0.0), "tz": Fixed(0.0),
-                                          "rx": free, "ry": free, "rz": free}))
+    laws = {"tx": Gaussian(0.0, S2), "ty": Fixed(0.0), "tz": Fixed(0.0), "rx": free, "ry": free, "rz": free}
+    g.attach("A", "B", Link("close", laws=laws))
     return Model(g)
 
 

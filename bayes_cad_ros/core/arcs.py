@@ -139,7 +139,7 @@ class ArcModel:
         return _PolyFrames(self, Phi, L.shape[:-1])
 
     def report(self):
-        """What was fitted and how well (for the result's diagnostics)."""
+        """Report what was fitted and how well (for the result's diagnostics)."""
         return {"frames": len(self.frames), "degree": self.degree, "used": bool(self.ok),
                 "fit_errors": self.errors}
 
@@ -198,7 +198,7 @@ class _PolyFrames:
         return T
 
     def relative(self, model, batch, store, lookup):
-        """Closing pose (t, R) of a relation batch; fused when the batch allows it."""
+        """Compute the closing pose (t, R) of a relation batch; fused when the batch allows it."""
         fusable = (not batch.need_R and all(f in self.arc.index for f in batch.children)
                    and not any(f in self.arc.index for f in batch.parents))
         if not fusable:

@@ -113,7 +113,7 @@ class Distribution:
         return -np.inf, np.inf
 
     def search_range(self, k=6.0):
-        """A finite interval holding practically all the mass (for the GA's search box)."""
+        """Return a finite interval holding practically all the mass (for the GA's search box)."""
         lo, hi = self.support()
         mean, var = self.moments()
         sd = float(np.sqrt(var))
@@ -173,11 +173,11 @@ class Uniform(Distribution):
         return 0.5 * (self.low + self.high), (self.high - self.low) ** 2 / 12.0
 
     def gaussian_approx(self, T=0.0):
-        """A flat law gives no information to a Laplace proposal."""
+        """Return None: a flat law gives no information to a Laplace proposal."""
         return None
 
     def support(self):
-        """The interval."""
+        """Return the interval."""
         return float(self.low), float(self.high)
 
 
@@ -223,7 +223,7 @@ class HalfGaussian(Distribution):
         return mean, var
 
     def gaussian_approx(self, T=0.0):
-        """The law's Gaussian factor ``N(lower, sigma (1 + T))``, which dominates the kernel.
+        """Return the law's Gaussian factor ``N(lower, sigma (1 + T))``, which dominates the kernel.
 
         The half-Gaussian is that Gaussian times the indicator of ``x >= lower`` (at T = 0;
         below the edge the relaxed tail is narrower still).  A proposal built from it
@@ -279,7 +279,7 @@ class Fixed(Distribution):
         super().__init__(value=value, scale=scale)
 
     def sample(self, rng, size=None):
-        """The value, repeated."""
+        """Return the value, repeated."""
         return np.full(size if size is not None else (), self.value, dtype=float)
 
     def log_kernel(self, x, T=0.0):
@@ -291,11 +291,11 @@ class Fixed(Distribution):
         return self.value, (self.scale * T) ** 2
 
     def gaussian_approx(self, T=0.0):
-        """An equality informs the proposal only once relaxed."""
+        """Return the relaxed equality as a Gaussian (None at T = 0: it informs the proposal only once relaxed)."""
         return (self.value, self.scale * T) if T > 0 else None
 
     def support(self):
-        """The point."""
+        """Return the point."""
         return float(self.value), float(self.value)
 
 
@@ -348,7 +348,7 @@ class Custom(Distribution):
     __hash__ = object.__hash__
 
     def to_spec(self):
-        """Custom laws hold code and cannot be written to a file."""
+        """Refuse: custom laws hold code and cannot be written to a file."""
         raise TypeError("a custom law cannot be serialised")
 
     def sample(self, rng, size=None):

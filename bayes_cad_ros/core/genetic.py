@@ -132,7 +132,7 @@ class SearchSpace:
         return out
 
     def random(self, rng, n):
-        """n random codes."""
+        """Return n random codes."""
         return rng.integers(0, 2, size=(n, self.n_bits), dtype=np.uint8)
 
 

@@ -128,7 +128,7 @@ class Face(Entity):
         return set().union(*(e.variables() for v in self.vertices for e in v))
 
     def scale(self):
-        """A nominal size (m) used to relax the in-polygon inequalities."""
+        """Return a nominal size (m) used to relax the in-polygon inequalities."""
         p = np.array([[v[0].const, v[1].const] for v in self.vertices])
         ext = p.max(axis=0) - p.min(axis=0)
         size = float(np.max(ext))

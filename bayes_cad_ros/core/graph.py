@@ -98,7 +98,7 @@ class Link:
 
     @classmethod
     def from_status(cls, name, status, values):
-        """The paper's ``New_Link(status_vector, distribution)``.
+        """Return the paper's ``New_Link(status_vector, distribution)``.
 
         ``status`` is six letters X/L/F (a string or list); ``values`` six entries: the
         prior of an X parameter, the law of an L parameter, the number of an F one.  X
@@ -182,7 +182,7 @@ class KinematicGraph:
         return Expr.of(name)
 
     def add_constraint(self, name, expr, low, high):
-        """An inequality ``low <= expr <= high`` on unknowns (e.g. a joint limit)."""
+        """Return an inequality ``low <= expr <= high`` on unknowns (e.g. a joint limit)."""
         expr = Expr.of(expr)
         if not low < high:
             raise GraphError(f"constraint {name!r}: needs low < high, got [{low}, {high}]")
@@ -235,7 +235,7 @@ class KinematicGraph:
 
     # ----------------------------------------------------------------- structure
     def closable(self, link):
-        """Can this link be the computed pose O_i of a cycle?"""
+        """Tell whether this link can be the computed pose O_i of a cycle."""
         if link.relation is not None:
             return not link.pose and not link.laws
         return not link.pose and all(p in link.laws for p in PARAMS)
@@ -328,7 +328,7 @@ class KinematicGraph:
         return links
 
     def _tree_params(self, lk, s):
-        """The six expressions of a tree link; local laws become local L variables."""
+        """Return the six expressions of a tree link; local laws become local L variables."""
         defaults = lk.relation.default_params() if lk.relation is not None else None
         exprs = []
         for p in PARAMS:
@@ -370,7 +370,7 @@ class KinematicGraph:
                     raise GraphError(f"constraint {name!r}: {v!r} is not a declared unknown")
 
     def complexity(self):
-        """The paper's Table 1/2 figures for this graph."""
+        """Return the paper's Table 1/2 figures for this graph."""
         s = self.compile()
         ineq = sum(lk.relation.inequality_count() for lk in list(s.closing) + list(s.tree_relations))
         return {

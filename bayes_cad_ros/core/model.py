@@ -44,7 +44,7 @@ def _mat_rz(R_xy, p):
 
 
 def _compose_rz(parents, R_xy, t, theta):
-    """parents @ [R_xy Rz(theta), t] for B frames: parents (B, ..., 4, 4), theta (B, ...)."""
+    """Return parents @ [R_xy Rz(theta), t] for B frames: parents (B, ..., 4, 4), theta (B, ...)."""
     B = parents.shape[0]
     shape = np.broadcast_shapes(parents.shape[:-2], theta.shape)
     Rp = parents[..., :3, :3]
@@ -322,7 +322,7 @@ class Model:
 
     # ------------------------------------------------------------------ relations
     def _relative(self, batch, store, lookup=None):
-        """Closing poses of a batch: translation (B, ..., 3) and rotation or None."""
+        """Compute the closing poses of a batch: translation (B, ..., 3) and rotation or None."""
         lookup = lookup or self._lookup_exact(store)
         Ru, tu = lookup(batch.parents, True)
         Rv, tv = lookup(batch.children, batch.need_R)
@@ -355,7 +355,7 @@ class Model:
         return total
 
     def gauss_features(self, X, L, T, free_store=None, lookup=None, store=None):
-        """Closing features that inform the proposal: (P', N', F) and their laws.
+        """Compute the closing features that inform the proposal: (P', N', F) and their laws.
 
         The laws come as a list of ``(start, stop, stacked law)`` over the feature axis.
         """
@@ -422,7 +422,7 @@ class Model:
         return np.asarray(out) + np.zeros(L.shape[:-1])
 
     def sample_l(self, rng, n):
-        """n samples (n, dl) from the free variables' priors."""
+        """Return n samples (n, dl) from the free variables' priors."""
         if self.dl == 0:
             return np.zeros((n, 0))
         return np.stack([v.prior.sample(rng, n) for v in self.l_vars], axis=-1)
@@ -434,5 +434,5 @@ class Model:
         return m, var
 
     def n_cycles(self):
-        """Number of relation links evaluated per sample (closing and tree)."""
+        """Return the number of relation links evaluated per sample (closing and tree)."""
         return sum(len(b.links) for b in self.batches)

@@ -377,7 +377,7 @@ class Objective:
         return ess
 
     def diagnostics(self):
-        """Counts and the arc model's fit, for the result."""
+        """Return the counts and the arc model's fit, for the result."""
         out = {"evaluations": int(self.evaluations), "draws": int(self.draws), "mode": self.mode,
                "samples": int(self.N)}
         if self.arc is not None:

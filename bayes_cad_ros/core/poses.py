@@ -80,7 +80,7 @@ def invert(T):
 
 
 def compose(*transforms):
-    """Product of broadcastable transform stacks, left to right: ``compose(B2A, C2B) = C2A``."""
+    """Multiply broadcastable transform stacks left to right (B2A then C2B gives C2A)."""
     out = np.asarray(transforms[0], dtype=float)
     for T in transforms[1:]:
         out = np.matmul(out, T)

@@ -96,7 +96,7 @@ class PosteriorSample:
         self.rounds = rounds
 
     def resample(self, rng, n):
-        """n equally weighted draws (systematic resampling)."""
+        """Return n equally weighted draws (systematic resampling)."""
         u = (rng.random() + np.arange(n)) / n
         idx = np.searchsorted(np.cumsum(self.w), u)
         return self.X[np.minimum(idx, len(self.w) - 1)]

@@ -99,11 +99,11 @@ class Relation:
         return []
 
     def laws(self):
-        """The relation's laws, in a fixed order."""
+        """Return the relation's laws, in a fixed order."""
         return []
 
     def inequality_count(self):
-        """Number of scalar inequality constraints."""
+        """Return the number of scalar inequality constraints."""
         return 0
 
     def inequality_scale(self):
@@ -119,7 +119,7 @@ class Relation:
         return set().union(*(e.variables() for e in self.exprs())) if self.exprs() else set()
 
     def default_params(self):
-        """Sampling laws of the link parameters when the link is not a closing link."""
+        """Return the sampling laws of the link parameters when the link is not a closing link."""
         return {}
 
     # Batched evaluation: called on one representative of a batch with the batch's stacked
@@ -133,7 +133,7 @@ class Relation:
         raise NotImplementedError
 
     def describe(self):
-        """A short dict for reports."""
+        """Return a short dict for reports."""
         return {"kind": self.kind}
 
     def batch_repair(self, t, R, geom, laws):
@@ -173,7 +173,7 @@ class PoseLaws(Relation):
 
     @staticmethod
     def features(t, R):
-        """The six pose parameters (rotations only if R is given), list of arrays."""
+        """Return the six pose parameters (rotations only if R is given), list of arrays."""
         feats = [t[..., 0], t[..., 1], t[..., 2]]
         if R is not None:
             feats.extend(euler_from_matrix(R))
@@ -244,7 +244,7 @@ class PointOnFace(Relation):
         return super().signature() + (self.face.half_sizes is not None,)
 
     def laws(self):
-        """The distance law along the normal."""
+        """Return the distance law along the normal."""
         return [self.law]
 
     def inequality_count(self):
@@ -252,11 +252,11 @@ class PointOnFace(Relation):
         return len(self.face.vertices)
 
     def inequality_scale(self):
-        """The face size."""
+        """Return the face size."""
         return self.face.scale()
 
     def default_params(self):
-        """Sampling laws when the point-on-face link is not closing (constant faces only)."""
+        """Return the sampling laws when the point-on-face link is not closing (constant faces only)."""
         if self.face.variables():
             return None
         p = np.array([[v[0].const, v[1].const] for v in self.face.vertices])
@@ -272,7 +272,7 @@ class PointOnFace(Relation):
         return laws[0].log_kernel(t[..., 2], T) + ineq
 
     def batch_gauss(self, t, R, geom, laws, T):
-        """tz and its law's Gaussian approximation."""
+        """Return tz and its law's Gaussian approximation."""
         return _gauss_select([t[..., 2]], laws, T)
 
     def describe(self):
@@ -365,11 +365,11 @@ class PointOnSphere(Relation):
         self.law = law
 
     def exprs(self):
-        """The radius."""
+        """Return the radius."""
         return [self.sphere.radius]
 
     def laws(self):
-        """The distance law."""
+        """Return the distance law."""
         return [self.law]
 
     @staticmethod
@@ -382,7 +382,7 @@ class PointOnSphere(Relation):
         return laws[0].log_kernel(self.distance(t, geom), T)
 
     def batch_gauss(self, t, R, geom, laws, T):
-        """The distance feature."""
+        """Return the distance feature."""
         return _gauss_select([self.distance(t, geom)], laws, T)
 
     def describe(self):
@@ -404,7 +404,7 @@ class PointOnCylinder(Relation):
         return [self.cylinder.radius, self.cylinder.length]
 
     def laws(self):
-        """The radial distance law."""
+        """Return the radial distance law."""
         return [self.law]
 
     def inequality_count(self):
@@ -412,7 +412,7 @@ class PointOnCylinder(Relation):
         return 2
 
     def inequality_scale(self):
-        """The length."""
+        """Return the length."""
         return max(self.cylinder.length.const, 1e-3) if self.cylinder.length.is_const else 1.0
 
     @staticmethod
@@ -428,7 +428,7 @@ class PointOnCylinder(Relation):
         return laws[0].log_kernel(self.distance(t, geom), T) + ineq
 
     def batch_gauss(self, t, R, geom, laws, T):
-        """The radial distance feature."""
+        """Return the radial distance feature."""
         return _gauss_select([self.distance(t, geom)], laws, T)
 
     def describe(self):
@@ -437,7 +437,7 @@ class PointOnCylinder(Relation):
 
 
 def relation_for(parent, child, laws):
-    """The relation implied by attaching entity ``child`` to entity ``parent``.
+    """Return the relation implied by attaching entity ``child`` to entity ``parent``.
 
     ``laws`` maps law names to distributions: ``tz`` (point-on-face, face-on-face),
     ``rx``, ``ry`` (face-on-face), ``distance`` (point-on-sphere, point-on-cylinder).

@@ -29,7 +29,7 @@ class SolveResult(OptimizeResult):
                 "std": float(self.std[j]), "ci95": [float(self.ci95[j, 0]), float(self.ci95[j, 1])]}
 
     def as_dict(self, samples=100):
-        """The documented JSON document (see README, "Result JSON")."""
+        """Return the documented JSON document (see README, "Result JSON")."""
         out = {
             "problem": self.get("problem", ""),
             "success": bool(self.success),
@@ -53,7 +53,7 @@ class SolveResult(OptimizeResult):
         return out
 
     def table(self):
-        """A plain-text table of the parameters."""
+        """Return a plain-text table of the parameters."""
         lines = [f"{'parameter':<14}{'unit':<6}{'MAP':>14}{'std':>12}{'95% interval':>30}"]
         for n in self.names:
             p = self.parameter(n)
@@ -74,4 +74,3 @@ def complexity_table(ours, paper, seconds=None, paper_label="paper"):
     if seconds is not None:
         lines.append(f"{'computation time (s)':<32}{seconds:>10.2f}{paper['seconds']:>12.1f}")
     return "\n".join(lines)
-

@@ -50,7 +50,7 @@ class ChainJoint:
         return float(math.sqrt(self.zero_prior.moments()[1]))
 
     def pose_exprs(self, theta):
-        """The joint's link parameters for a joint value expression ``theta``."""
+        """Return the joint's link parameters for a joint value expression ``theta``."""
         o = self.origin
         pose = dict(zip(PARAMS, (float(v) for v in o)))
         if self.kind == REVOLUTE:
@@ -62,7 +62,7 @@ class ChainJoint:
         return pose
 
     def transform(self, theta):
-        """Numeric link transform(s) for joint values theta (...,) -> (..., 4, 4)."""
+        """Return the numeric link transforms for joint values theta: (...,) -> (..., 4, 4)."""
         theta = np.asarray(theta, dtype=float)
         v = np.broadcast_to(self.origin, theta.shape + (6,)).copy()
         if self.kind == REVOLUTE:
@@ -188,4 +188,3 @@ def rx90(name="rx90", base=(0, 0, 0, 0, 0, 0), tool=(0, 0, 0, 0, 0, 0), zero_sig
                   zero_prior=Gaussian(0.0, zero_sigma), limits=(-limit, limit))
              for i, (d, a, al, off) in enumerate(RX90_DH)]
     return SerialChain.from_dh(name, table, base=base, tool=tool)
-

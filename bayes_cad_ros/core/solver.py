@@ -71,8 +71,8 @@ class SolverOptions:
             raise ValueError(f"{where}.sampler: expected 'auto', 'prior' or 'laplace', got {self.sampler!r}")
         if not isinstance(self.refine_points, int) or self.refine_points < 0:
             raise ValueError(f"{where}.refine_points: expected an integer >= 0, got {self.refine_points!r}")
-        for name in ("refine_starts", "n_refine", "n_posterior", "posterior_draws", "posterior_rounds", "n_final", "keep_samples",
-                     "min_posterior_ess"):
+        for name in ("refine_starts", "n_refine", "n_posterior", "posterior_draws", "posterior_rounds", "n_final",
+                     "keep_samples", "min_posterior_ess"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{where}.{name}: expected a positive integer, got {v!r}")
@@ -139,7 +139,7 @@ class Solver:
                         int(self.objective.evaluations), self.objective.mode)
 
     def _starts(self):
-        """The GA's best individual and the best ones of other basins (up to refine_starts).
+        """Return the GA's best individual and the best ones of other basins (up to refine_starts).
 
         Another basin: more than a quarter of the search box away (max over unknowns)
         from every start already chosen.  The final population of a multimodal problem

@@ -66,14 +66,14 @@ class BagWriter:
 
 
 def joint_state_dict(contact):
-    """A Contact as JointState plain data (for BagWriter.write)."""
+    """Convert a Contact to JointState plain data (for BagWriter.write)."""
     d = contact.to_msg_dict()
     d.update(velocity=[], effort=[])
     return d
 
 
 def _decoded(obj):
-    """Decoded dynamic ROS message -> plain data."""
+    """Convert a decoded dynamic ROS message to plain data."""
     if hasattr(obj, "__slots__") or hasattr(obj, "__dict__"):
         names = getattr(obj, "__slots__", None) or list(vars(obj))
         return {n: _decoded(getattr(obj, n)) for n in names}
@@ -179,8 +179,11 @@ __all__ = ["BagError", "BagWriter", "Contact", "read_contacts", "read_messages",
 
 # ---------------------------------------------------------------------- raw records, recovery
 def iter_raw(path, topics_=None, tolerate_truncation=False):
-    """(schema, channel, message) records; with ``tolerate_truncation`` a cut-off file yields its
-    complete chunks (and stops at the first broken record) instead of failing."""
+    """Yield the (schema, channel, message) records of an MCAP file.
+
+    With ``tolerate_truncation`` a cut-off file yields its complete chunks (and stops at the
+    first broken record) instead of failing.
+    """
     from mcap.exceptions import McapError
     from mcap.reader import NonSeekingReader
     if not tolerate_truncation:
@@ -189,7 +192,8 @@ def iter_raw(path, topics_=None, tolerate_truncation=False):
             for rec in reader.iter_messages(topics=topics_):
                 yield rec
         except (McapError, EOFError, ValueError) as exc:
-            raise BagError(f"{path}: corrupted MCAP data ({type(exc).__name__}: {exc}); run 'bayes-cad recover {path}'") from None
+            raise BagError(f"{path}: corrupted MCAP data ({type(exc).__name__}: {exc}); "
+                           f"run 'bayes-cad recover {path}'") from None
         finally:
             f.close()
         return

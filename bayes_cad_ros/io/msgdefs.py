@@ -24,7 +24,7 @@ def _prefixes():
 
 @functools.lru_cache(maxsize=None)
 def msg_text(pkg, name):
-    """The .msg text of ``pkg/msg/name``; FileNotFoundError naming where it looked."""
+    """Return the .msg text of ``pkg/msg/name``; FileNotFoundError naming where it looked."""
     tried = []
     for prefix in _prefixes():
         path = os.path.join(prefix, "share", pkg, "msg", f"{name}.msg")

@@ -36,7 +36,7 @@ class Recorder:
 
     @staticmethod
     def session_path(directory, prefix="bayes_cad"):
-        """A new file name ``<directory>/<prefix>_YYYYmmdd_HHMMSS_<pid>.mcap``."""
+        """Return a new file name ``<directory>/<prefix>_YYYYmmdd_HHMMSS_<pid>.mcap``."""
         return os.path.join(directory, f"{prefix}_{time.strftime('%Y%m%d_%H%M%S')}_{os.getpid()}.mcap")
 
     def write(self, topic, datatype, msg, t_ns=None, durable=False):

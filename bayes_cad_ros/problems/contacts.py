@@ -40,7 +40,7 @@ class Contact:
         return np.array([self.positions[index[n]] for n in joint_names], dtype=float)
 
     def to_msg_dict(self):
-        """The JointState layout as plain data."""
+        """Return the JointState layout as plain data."""
         sec = int(math.floor(self.stamp))
         return {"header": {"stamp": {"sec": sec, "nanosec": int(round((self.stamp - sec) * 1e9))},
                            "frame_id": self.face},

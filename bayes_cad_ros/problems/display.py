@@ -34,7 +34,7 @@ class SceneGeometry:
         self.model = Model(graph, extra_frames=self.frames) if self.frames else None
 
     def poses(self, X, L):
-        """Entity frame poses (E, P', N', 4, 4) for X (P, dx) and L (Pl, N, dl)."""
+        """Return the entity frames' poses, shape (E, P', N', 4, 4), for X (P, dx) and L (Pl, N, dl)."""
         return self.model.frame_poses(self.frames, np.atleast_2d(X), L)
 
     def nominal_L(self):
@@ -62,7 +62,7 @@ class SceneGeometry:
         return out
 
     def ghosts(self, x, samples=None, rng=None, n=30, kind="posterior"):
-        """Lists of primitives for ``n`` uncertainty samples.
+        """Return the primitives of ``n`` uncertainty samples.
 
         ``kind='posterior'``: unknowns from ``samples`` (k, dx), free values nominal.
         ``kind='free'``: unknowns at ``x``, free variables drawn from their priors.
@@ -101,7 +101,7 @@ def contact_points(scene, contacts):
 
 
 def bounds(prims):
-    """Axis-aligned bounds (2, 3) of a primitive list."""
+    """Return the axis-aligned bounds of a primitive list, shape (2, 3)."""
     pts = []
     for p in prims:
         if p["kind"] in ("polygon", "points", "chain"):

@@ -39,7 +39,7 @@ def paper_arms():
 
 
 def two_arm_graph():
-    """The example's kinematic graph, built in Python (the YAML scene builds the same)."""
+    """Return the example's kinematic graph, built in Python (the YAML scene builds the same)."""
     g = KinematicGraph("world")
     arms = paper_arms()
     zeros = {}
@@ -153,7 +153,8 @@ def precision_report(scene, graph, res, n=10000, seed=1):
         var = {}
         for r in robots:
             zs = set(r.zero_vars)
-            var[r.name] = predicted_precision(model, task, res.x, np.random.default_rng(seed + 1), n, only=zs)["tz"]["std"] ** 2
+            pred = predicted_precision(model, task, res.x, np.random.default_rng(seed + 1), n, only=zs)
+            var[r.name] = pred["tz"]["std"] ** 2
         tot = sum(var.values())
         for r in robots:
             extra["arms"][r.name]["tz_variance_share"] = float(var[r.name] / tot) if tot > 0 else float("nan")
@@ -162,8 +163,11 @@ def precision_report(scene, graph, res, n=10000, seed=1):
 
 # ---------------------------------------------------------------------- nominal IK baseline
 def nominal_ik_solutions(model, task_link, n=20, rng=None, max_tries=400):
-    """What a user would write today: least squares on tz = rx = ry = 0 and coincident face
-    centres (tx = ty = 0), nominal arms, from random starts within the limits."""
+    """Solve the task as a user would today, with nominal arms: up to ``n`` distinct solutions.
+
+    Least squares on tz = rx = ry = 0 and coincident face centres (tx = ty = 0), from random
+    starts within the limits.
+    """
     rng = rng or np.random.default_rng(0)
     lk = next(k for k in model.structure.closing if k.name == task_link)
     lo = np.array([v.bounds[0] for v in model.x_vars])

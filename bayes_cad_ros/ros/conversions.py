@@ -18,7 +18,7 @@ def stamp_to_sec(stamp):
 
 
 def sec_to_stamp(t):
-    """float seconds -> builtin_interfaces/Time."""
+    """Convert float seconds to builtin_interfaces/Time."""
     sec = int(math.floor(t))
     ns = int(round((t - sec) * 1e9))
     if ns >= 1_000_000_000:
@@ -32,7 +32,7 @@ def joint_state_arrays(msg):
 
 
 def contact_to_joint_state(contact):
-    """An accepted Contact as a JointState (frame_id: the face; readings used)."""
+    """Convert an accepted Contact to a JointState (frame_id: the face; readings used)."""
     m = JointState()
     m.header.stamp = sec_to_stamp(contact.stamp)
     m.header.frame_id = contact.face
@@ -42,7 +42,7 @@ def contact_to_joint_state(contact):
 
 
 def msg_to_dict(msg):
-    """A rosidl message -> plain data (dicts, lists, numbers, strings), for recording."""
+    """Convert a rosidl message to plain data (dicts, lists, numbers, strings), for recording."""
     if hasattr(msg, "get_fields_and_field_types"):
         out = {}
         for f, t in msg.get_fields_and_field_types().items():
@@ -82,7 +82,7 @@ def matrix_to_pose(T):
 
 
 def estimate_to_msg(est, frame_id, stamp):
-    """A frame estimate dict (problems.estimates) -> PoseWithCovarianceStamped (REP 103 covariance)."""
+    """Convert a frame estimate dict (problems.estimates) to PoseWithCovarianceStamped (REP 103 covariance)."""
     m = PoseWithCovarianceStamped()
     m.header.frame_id = frame_id
     m.header.stamp = stamp
@@ -110,7 +110,7 @@ def ik_solution_msg(names, values, stamp):
 
 
 def json_msg(doc):
-    """A JSON document as std_msgs/String."""
+    """Return a JSON document as std_msgs/String."""
     return String(data=json.dumps(doc, allow_nan=False, default=_json_default))
 
 
@@ -138,7 +138,7 @@ def _clean(v):
 
 
 def diagnostic_status(name, level, message, values, hardware_id="bayes_cad"):
-    """A DiagnosticStatus with string key/values."""
+    """Return a DiagnosticStatus with string key/values."""
     st = DiagnosticStatus()
     st.name = name
     st.level = bytes([level]) if isinstance(DiagnosticStatus().level, bytes) else level
@@ -149,7 +149,7 @@ def diagnostic_status(name, level, message, values, hardware_id="bayes_cad"):
 
 
 def diagnostic_array(statuses, stamp):
-    """DiagnosticArray of statuses."""
+    """Return DiagnosticArray of statuses."""
     m = DiagnosticArray()
     m.header.stamp = stamp
     m.status = list(statuses)

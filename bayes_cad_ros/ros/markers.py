@@ -102,7 +102,7 @@ class MarkerBuilder:
         return MarkerArray(markers=ms)
 
     def ghost_markers(self, i, stamp):
-        """The i-th ghost set alone (cycle mode: same ids each time, so it replaces the last)."""
+        """Return the i-th ghost set alone (cycle mode: same ids each time, so it replaces the last)."""
         if not self.ghost_sets:
             return None
         g = self.ghost_sets[i % len(self.ghost_sets)]
@@ -110,7 +110,7 @@ class MarkerBuilder:
 
 
 def solution_markers(scene, out, stamp, n_ghosts=30):
-    """MarkerArray for a finished solve (SolveOutput or WorkerResult), or None without geometry."""
+    """Return MarkerArray for a finished solve (SolveOutput or WorkerResult), or None without geometry."""
     graph = scene.graph(out.contacts) if scene.measurement is not None else scene.graph()
     samples = np.asarray(out.doc.get("samples") or [])
     b = MarkerBuilder(scene, graph, np.asarray(out.result.x), samples, out.contacts, n_ghosts)

@@ -151,7 +151,7 @@ class BayesCadNode(Node):
                 self._solver_names.append(prefix + f.name)
 
     def _solver_options(self, changes=None):
-        """SolverOptions from the solver.* parameters (``changes``: candidate values); ValueError if bad."""
+        """Return SolverOptions from the solver.* parameters (``changes``: candidate values); ValueError if bad."""
         from ..core.solver import SolverOptions
         d, ga = {}, {}
         for name in self._solver_names:

@@ -12,7 +12,7 @@ from ..io.bag import ACCEPTED_TOPIC, JOINT_STATE, BagError, iter_raw, topics
 
 
 def input_topics(path):
-    """The JointState input topics of a bag: ``*contacts`` and ``*joint_states``."""
+    """Return the JointState input topics of a bag: ``*contacts`` and ``*joint_states``."""
     tp = topics(path)
     return sorted(t for t, d in tp.items() if d == JOINT_STATE and t != ACCEPTED_TOPIC
                   and (t.rstrip("/").endswith("contacts") or t.rstrip("/").endswith("joint_states"))

@@ -78,7 +78,7 @@ class Scene:
 
     # ------------------------------------------------------------------ graphs
     def graph(self, contacts=()):
-        """The kinematic graph of the scene with ``contacts`` added (SceneError on bad ones)."""
+        """Return the kinematic graph of the scene with ``contacts`` added (SceneError on bad ones)."""
         g = self._static_graph()
         for k, c in enumerate(contacts):
             reason = self.contact_problem(c)
@@ -276,7 +276,8 @@ def _build(root, base_dir):
     if len(items) > 1:
         raise meas.error("at most one measurement kind")
     for name, n in items:
-        n.mapping(allowed={"kind", "robot", "faces", "distribution", "prefix"}, required=("kind", "robot", "faces", "distribution"))
+        n.mapping(allowed={"kind", "robot", "faces", "distribution", "prefix"},
+                  required=("kind", "robot", "faces", "distribution"))
         kind = n.get("kind").string(choices={"touch_probe"})
         robot = n.get("robot").string()
         if robot not in sc.robots:
@@ -342,7 +343,7 @@ def _declared_children(root):
 
 
 def _status_link(name, n, variables, sc):
-    """The paper's New_Link(status, values): X values are priors, L laws, F numbers."""
+    """Return the paper's New_Link(status, values): X values are priors, L laws, F numbers."""
     status = n.get("status").string()
     if len(status) != 6 or set(status) - set("XLF"):
         raise n.get("status").error("six letters of X, L, F (tx ty tz rx ry rz), e.g. 'XXFFFX'",
@@ -438,7 +439,8 @@ def _entity(name, n, variables):
             return Vertex(name)
         if kind == "edge":
             n.mapping(allowed={"type", "a", "b"}, required=("a", "b"))
-            return Edge(name, [v.number() for v in n.get("a").list(length=3)], [v.number() for v in n.get("b").list(length=3)])
+            a, b = ([v.number() for v in n.get(k).list(length=3)] for k in ("a", "b"))
+            return Edge(name, a, b)
         if kind == "face":
             n.mapping(allowed={"type", "rectangle", "vertices"})
             if n.has("rectangle") == n.has("vertices"):

@@ -41,7 +41,7 @@ class Node:
         self.path = path
 
     def error(self, expected, got=None):
-        """A SceneError at this node."""
+        """Return a SceneError at this node."""
         where = self.path or "(top level)"
         got = f", got {got}" if got is not None else f", got {_kind(self.value)}"
         return SceneError(f"{self.file}: {where}: expected {expected}{got}")
@@ -95,7 +95,7 @@ class Node:
 
     # ---------------------------------------------------------------- scalars
     def number(self, positive=False, nonnegative=False):
-        """A finite float."""
+        """Return a finite float."""
         v = self.value
         if isinstance(v, str):
             try:
@@ -115,7 +115,7 @@ class Node:
         return v
 
     def integer(self, minimum=None):
-        """An int."""
+        """Return an int."""
         v = self.value
         if isinstance(v, bool) or not isinstance(v, int):
             raise self.error("an integer")
@@ -124,7 +124,7 @@ class Node:
         return v
 
     def string(self, choices=None):
-        """A non-empty string (optionally one of ``choices``)."""
+        """Return a non-empty text value, optionally one of ``choices``."""
         if not isinstance(self.value, str) or not self.value:
             raise self.error("a non-empty string" if choices is None else f"one of {sorted(choices)}")
         if choices is not None and self.value not in choices:
@@ -132,13 +132,13 @@ class Node:
         return self.value
 
     def boolean(self):
-        """A bool."""
+        """Return a bool."""
         if not isinstance(self.value, bool):
             raise self.error("true or false")
         return self.value
 
     def expr(self, variables=None):
-        """An affine expression (number, variable name or text such as ``0.5*sx``)."""
+        """Return an affine expression (number, variable name or text such as ``0.5*sx``)."""
         v = self.value
         if isinstance(v, bool) or not isinstance(v, (numbers.Real, str)):
             raise self.error("a number or an affine expression such as '0.5*sx'")
@@ -159,7 +159,7 @@ class Node:
 
     # ---------------------------------------------------------------- composites
     def distribution(self):
-        """A law: ``{type: gaussian, mu: 0, sigma: 0.01}`` etc."""
+        """Return a law: ``{type: gaussian, mu: 0, sigma: 0.01}`` etc."""
         self.mapping(required=("type",))
         kind = self.get("type").string(choices=set(D.KINDS) - {"inequality"})
         fields = {"gaussian": {"mu": (False, 0.0), "sigma": (True, None)},
@@ -180,14 +180,14 @@ class Node:
         return D.KINDS[kind](**args)
 
     def pose(self, variables=None):
-        """A pose: list of 6 (tx ty tz rx ry rz) or a mapping of some of those keys."""
+        """Return a pose: list of 6 (tx ty tz rx ry rz) or a mapping of some of those keys."""
         if isinstance(self.value, list):
             return dict(zip(PARAMS, (n.expr(variables) for n in self.list(length=6))))
         self.mapping(allowed=set(PARAMS))
         return {k: n.expr(variables) for k, n in self.items()}
 
     def number_pose(self):
-        """A constant pose as a 6-vector."""
+        """Return a constant pose as a 6-vector."""
         out = [0.0] * 6
         for k, e in self.pose().items():
             if not e.is_const:

@@ -70,7 +70,7 @@ def parse_urdf(xml):
 
 def chain_from_urdf(xml, name, base_link=None, tip_link=None, zero_priors=None, limits=None,
                     base=(0, 0, 0, 0, 0, 0), tool=(0, 0, 0, 0, 0, 0), default_zero=None):
-    """The serial chain from ``base_link`` to ``tip_link`` of a URDF.
+    """Return the serial chain from ``base_link`` to ``tip_link`` of a URDF.
 
     ``zero_priors``/``limits``: per-joint overrides (dicts by joint name); URDF limits
     are used otherwise (continuous joints: +-pi).

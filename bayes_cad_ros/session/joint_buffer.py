@@ -60,7 +60,7 @@ class JointBuffer:
         return None
 
     def latest_stamp(self, names):
-        """The oldest of the newest stamps of ``names`` (None if a joint was never seen)."""
+        """Return the oldest of the newest stamps of ``names`` (None if a joint was never seen)."""
         out = None
         for n in names:
             ts = self._t.get(n)

@@ -119,7 +119,8 @@ class Session:
                 if reason:
                     outcomes.append(self._reject(reason, _category(reason)))
                 else:
-                    outcomes.append(self._accept_or_reject(Contact(c.face, list(want), q, c.stamp, {"from": "joint_states"})))
+                    contact = Contact(c.face, list(want), q, c.stamp, {"from": "joint_states"})
+                    outcomes.append(self._accept_or_reject(contact))
             elif now - t0 > self.pending_timeout:
                 newest = "none" if latest is None else f"{latest:.6f}"
                 outcomes.append(self._reject(f"no joint states bracket the stamp {c.stamp:.6f} within "
@@ -215,7 +216,7 @@ class Session:
         return self._done.wait(timeout)
 
     def options(self):
-        """The options of the next solve: ``solver_options`` with this session's seed."""
+        """Return the options of the next solve: ``solver_options`` with this session's seed."""
         return replace(self.solver_options, seed=self.seed)
 
     def cancel(self):
@@ -266,7 +267,7 @@ class Session:
 
     # ------------------------------------------------------------------ reports
     def status(self):
-        """Counts and solve state (the ~/status JSON)."""
+        """Return the counts and solve state (the ~/status JSON)."""
         with self.lock:
             c = self.graph.complexity()
             p = self.progress
