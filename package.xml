@@ -27,6 +27,8 @@
        keys: pip install them (they are pinned in requirements.lock). -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-flake8</test_depend>
+  <test_depend>python3-pydocstyle</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -58,7 +58,8 @@ def test_urdf_and_dh_arms_agree(repo_root):
 URDF_MIXED = """<robot name="m">
   <link name="a"/><link name="b"/><link name="c"/><link name="d"/>
   <joint name="r" type="revolute"><parent link="a"/><child link="b"/>
-    <origin xyz="0.1 0 0.2" rpy="0.1 0.2 0.3"/><axis xyz="1 1 0"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+    <origin xyz="0.1 0 0.2" rpy="0.1 0.2 0.3"/><axis xyz="1 1 0"/>
+    <limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
   <joint name="p" type="prismatic"><parent link="b"/><child link="c"/>
     <origin xyz="0 0.3 0" rpy="0 0 0.5"/><axis xyz="0 1 0"/><limit lower="0" upper="0.5" effort="1" velocity="1"/></joint>
   <joint name="f" type="fixed"><parent link="c"/><child link="d"/><origin xyz="0 0 0.1" rpy="0 0.3 0"/></joint>
