@@ -18,15 +18,25 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <!-- optional: estimated frames go to /tf_static when tf2_msgs is importable -->
+  <exec_depend>tf2_msgs</exec_depend>
+  <!-- launch/bayes_cad.launch.xml -->
+  <exec_depend>launch_xml</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>urdfdom_py</exec_depend>
-  <!-- mcap, mcap-ros2-support and rosbags (MCAP recording, replay, recovery) have no rosdep
-       keys: pip install them (they are pinned in requirements.lock). -->
+  <!-- mcap, mcap-ros2-support and rosbags (MCAP recording, replay, recovery), numba (fused kernels)
+       and dask/distributed (design sweeps) have no rosdep keys: pip install them (they are pinned
+       in requirements.lock). -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>python3-flake8</test_depend>
   <test_depend>python3-pydocstyle</test_depend>
 

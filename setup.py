@@ -23,9 +23,12 @@ setup(
     packages=find_packages(exclude=['test']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
-        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name, ['package.xml', 'LICENSE']),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.xml')),
     ] + tree('config') + tree('msg_examples'),
     install_requires=['setuptools'],
+    # colcon test runs pytest only when the package declares it as a test dependency
+    extras_require={'test': ['pytest', 'pytest-timeout']},
     zip_safe=True,
     maintainer='bayes_cad_ros maintainers',
     maintainer_email='maintainers@users.noreply.bayescadros.example',
