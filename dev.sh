@@ -29,6 +29,22 @@ ensure_venv() {
     "$VENV/bin/python" -m pip install -q -r requirements.lock
     rm -f "$VENV"/.requirements-*; touch "$stamp"
   fi
+  # tf2_msgs has no PyPI wheel: build its TFMessage from tools/tf2_msgs so /tf_static is tested
+  local tf_stamp="$VENV/.tf2_msgs-$(cat tools/build_tf2_msgs.sh tools/tf2_msgs/CMakeLists.txt tools/tf2_msgs/package.xml tools/tf2_msgs/msg/*.msg requirements.lock | sha256sum | cut -c1-16)"
+  if [ ! -f "$tf_stamp" ]; then
+    if ! command -v cmake >/dev/null || ! command -v c++ >/dev/null; then
+      if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq cmake g++ >/dev/null
+      fi
+    fi
+    if tools/build_tf2_msgs.sh "$VENV"; then
+      rm -f "$VENV"/.tf2_msgs-*; touch "$tf_stamp"
+    elif [ "$cmd" = test ]; then
+      exit 1                      # the suite tests /tf_static: it needs tf2_msgs
+    else
+      echo "warning: tf2_msgs not built: the node will not publish /tf_static" >&2
+    fi
+  fi
   # non-editable: `pip install -e` would not install data files (config, msg_examples)
   "$VENV/bin/python" -m pip install -q --no-deps --force-reinstall . >/dev/null
   export AMENT_PREFIX_PATH="$(cd "$VENV" && pwd)${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"

@@ -129,3 +129,29 @@ def test_colcon_build_and_test_run_the_suite(tmp_path):
     n_tests = int(summary[-1].split()[1])
     n_poses = sum(1 for line in _read("test", "test_poses.py").splitlines() if line.startswith("def test_"))
     assert n_tests >= n_poses > 0 and " 0 errors, 0 failures" in summary[-1], summary[-1]
+
+
+# tf2_msgs/msg/TFMessage's type hash as every ROS 2 (Jazzy and later) graph announces it, e.g. for
+# robot_state_publisher's /tf: equal hashes mean the subset built by tools/build_tf2_msgs.sh is the same
+# type on the wire as an apt install's tf2_msgs
+TF_MESSAGE_HASH = "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
+
+
+def test_tf2_msgs_built_here_is_the_ros_type():
+    from rclpy.serialization import serialize_message
+    from rosbags.typesys import Stores, get_typestore
+    from tf2_msgs.msg import TFMessage
+    from geometry_msgs.msg import TransformStamped
+
+    import tf2_msgs
+    share = pathlib.Path(tf2_msgs.__file__).parents[4] / "share" / "tf2_msgs" / "msg" / "TFMessage.json"
+    if share.is_file():      # built here (an apt install ships the real package and its own index)
+        import json
+        hashes = {h["type_name"]: h["hash_string"] for h in json.loads(share.read_text())["type_hashes"]}
+        assert hashes["tf2_msgs/msg/TFMessage"] == TF_MESSAGE_HASH
+    t = TransformStamped()
+    t.header.frame_id, t.child_frame_id = "world", "box"
+    t.transform.translation.x, t.transform.rotation.w = 0.9, 1.0
+    back = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(serialize_message(TFMessage(transforms=[t])),
+                                                            "tf2_msgs/msg/TFMessage")
+    assert back.transforms[0].child_frame_id == "box" and back.transforms[0].transform.translation.x == 0.9
