@@ -11,6 +11,7 @@ import statistics
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -106,7 +107,7 @@ def coverage_sessions(n_sessions, n_contacts, seed=0):
 
 def ik_benchmark(runs=5, n_nominal=20, seed=0):
     """Return the two-arm IK example: solves, the MAP against nominal IK solutions, arm metrics."""
-    from .cli import solve_scene
+    from .api import solve_scene
     from .core.model import Model
     from .core.objective import Objective
     from .problems import ik
@@ -114,10 +115,7 @@ def ik_benchmark(runs=5, n_nominal=20, seed=0):
     from .scene.loader import load_scene
     scene = load_scene(find("config/scenes/paper_two_arm_ik.yaml"))
     graph = scene.graph()
-    results = []
-    for s in range(runs):
-        res, _ = solve_scene(scene, seed=seed + s)
-        results.append(res)
+    results = [solve_scene(scene, options=replace(scene.solver, seed=seed + s)) for s in range(runs)]
     model = Model(graph)
     t = time.perf_counter()
     nominal = ik.nominal_ik_solutions(model, "task", n=n_nominal, rng=np.random.default_rng(seed))
@@ -135,7 +133,7 @@ def print_ik_benchmark(b):
     """Print the IK tables."""
     runs, res = b["runs"], b["results"]
     lp, se, prec = b["log_posterior"], b["log_se"], b["precision"]
-    times = [r.solve_seconds for r in res]
+    times = [r.result.solve_seconds for r in res]
     print(f"4. Two-arm IK example (paper section 6): {runs} solves (seeds 0..{runs - 1})")
     print(f"   median solve time {statistics.median(times):.2f} s (min {min(times):.2f}, max {max(times):.2f}; "
           f"target <= 3 s; paper 13 s on a PowerPC G3/400)")
@@ -143,7 +141,7 @@ def print_ik_benchmark(b):
           f"{'|tz| nom mm':>12}{'|rx|,|ry| nom':>14}{'L sh-wr m':>10}{'R sh-wr m':>10}{'L sh-face':>10}"
           f"{'R sh-face':>10}{'R tz share':>11}")
     for i, r in enumerate(res):
-        e = r["extra"]
+        e = r.extra
         a = e["arms"]
         nt = e["nominal_task"]
         print(f"   {'MAP seed ' + str(i):<14}{lp[i]:>10.3f} +-{se[i]:.3f}{prec[i]['tz']['std'] * 1e3:>11.3f}"
@@ -169,13 +167,12 @@ def print_ik_benchmark(b):
           f"{med_nom * 1e3:.2f} mm")
     print(f"   MAP beats every nominal solution in {wins}/{runs} solves; tz std <= half the nominal median in "
           f"{halves}/{runs}")
-    coiled = sum(r["extra"]["arms"]["right"]["shoulder_to_task_m"] < r["extra"]["arms"]["left"]["shoulder_to_task_m"]
+    coiled = sum(r.extra["arms"]["right"]["shoulder_to_task_m"] < r.extra["arms"]["left"]["shoulder_to_task_m"]
                  for r in res)
     print(f"   right (less accurate) arm the more coiled (shoulder closer to the faces) in {coiled}/{runs} solves")
-    from .core.result import complexity_table
     from .problems.ik import PAPER_TABLE1
     print("   complexity beside the paper's Table 1:")
-    print("   " + complexity_table(res[0].complexity, PAPER_TABLE1, statistics.median(times)).replace("\n", "\n   "))
+    print("   " + complexity_table(res[0].result.complexity, PAPER_TABLE1, statistics.median(times)).replace("\n", "\n   "))
 
 
 def host_reference_ms(repeats=5):
@@ -202,19 +199,10 @@ def host_reference_ms(repeats=5):
     return statistics.median(times)
 
 
-def main(args):
-    """``bayes-cad bench``."""
-    if args.child:
-        print(json.dumps(scaling_child(int(args.child))))
-        return 0
-    from .resources import find
-    contacts = load_contacts_yaml(find("msg_examples/paper_contacts.yaml"))
-    print(f"bayes_cad_ros benchmark  (machine: {os.cpu_count()} cores, python {sys.version.split()[0]}; "
-          f"host reference workload {host_reference_ms():.1f} ms: compare it when comparing times)\n")
-
-    # --- the example: median time of `runs` solves, errors, uncertainty; and the LS baseline
+def print_example(runs, contacts):
+    """Section 1: the example's median solve time, errors and reported std, beside the LS baseline."""
     times, errs, stds = [], [], []
-    for seed in range(args.runs):
+    for seed in range(runs):
         res, _ = solve_calibration(contacts, seed)
         times.append(res.solve_seconds)
         errs.append((res.x - TRUTH) * SCALE)
@@ -223,7 +211,7 @@ def main(args):
     for _ in range(20):
         ls_x, ls_std = cal.least_squares_fit(contacts)
     ls_t = (time.perf_counter() - t) / 20
-    print(f"1. Paper calibration example, {len(contacts)} contacts: {args.runs} solves (seeds 0..{args.runs - 1})")
+    print(f"1. Paper calibration example, {len(contacts)} contacts: {runs} solves (seeds 0..{runs - 1})")
     print(f"   median solve time {statistics.median(times):.3f} s  (min {min(times):.3f}, max {max(times):.3f}; "
           f"target <= 1 s; paper 23 s on a PowerPC G3/400)")
     hdr = "".join(f"{n + ' (' + u + ')':>14}" for n, u in zip(cal.NAMES, SHOW_UNIT))
@@ -237,40 +225,55 @@ def main(args):
     print(f"   {'LS fit reported std':<26}" + "".join(f"{v:>14.3f}" for v in ls_std * SCALE))
     print(f"   LS fit time {ls_t * 1e3:.1f} ms (scipy least_squares, nominal arm, point-to-plane distances)\n")
 
-    # --- scaling
-    if args.scaling:
-        counts = [int(c) for c in args.scaling.split(",") if c]
-        print("2. Scaling with the number of contacts (synthetic, same protocol; one child process each)")
-        print(f"   {'contacts':>9}{'solve s':>10}{'s/contact':>11}{'peak RSS MB':>13}{'max pos err mm':>16}"
-              f"{'alpha err mrad':>16}{'std x mm':>10}{'ESS@MAP':>9}")
-        for k in counts:
-            out = subprocess.run([sys.executable, "-m", "bayes_cad_ros", "bench", "--child", str(k)],
-                                 capture_output=True, text=True, env=os.environ.copy())
-            if out.returncode != 0:
-                print(f"   {k:>9}  failed: {out.stderr.strip().splitlines()[-1] if out.stderr else out.returncode}")
-                continue
-            r = json.loads(out.stdout.strip().splitlines()[-1])
-            print(f"   {k:>9}{r['solve_seconds']:>10.2f}{r['solve_seconds'] / k:>11.4f}{r['peak_rss_mb']:>13.0f}"
-                  f"{r['max_pos_err_mm']:>16.3f}{r['alpha_err_mrad']:>16.3f}{r['std_x_mm']:>10.3f}{r['ess_at_map']:>9.0f}")
-        print()
 
-    # --- IK
+def print_scaling(counts):
+    """Section 2: one child process per contact count (its peak RSS is that of one solve)."""
+    print("2. Scaling with the number of contacts (synthetic, same protocol; one child process each)")
+    print(f"   {'contacts':>9}{'solve s':>10}{'s/contact':>11}{'peak RSS MB':>13}{'max pos err mm':>16}"
+          f"{'alpha err mrad':>16}{'std x mm':>10}{'ESS@MAP':>9}")
+    for k in counts:
+        out = subprocess.run([sys.executable, "-m", "bayes_cad_ros", "bench", "--child", str(k)],
+                             capture_output=True, text=True, env=os.environ.copy())
+        if out.returncode != 0:
+            print(f"   {k:>9}  failed: {out.stderr.strip().splitlines()[-1] if out.stderr else out.returncode}")
+            continue
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        print(f"   {k:>9}{r['solve_seconds']:>10.2f}{r['solve_seconds'] / k:>11.4f}{r['peak_rss_mb']:>13.0f}"
+              f"{r['max_pos_err_mm']:>16.3f}{r['alpha_err_mrad']:>16.3f}{r['std_x_mm']:>10.3f}{r['ess_at_map']:>9.0f}")
+    print()
+
+
+def print_coverage(sessions, contact_counts):
+    """Section 3: interval coverage over simulated sessions, beside the LS intervals."""
+    print("3. Honest uncertainty: joint zeros drawn once per session from their prior, random half-Gaussian distances")
+    for k in contact_counts:
+        rows = coverage_sessions(sessions, k)
+        inside = np.array([r["inside"] for r in rows])
+        ls_inside = np.array([r["ls_inside"] for r in rows])
+        pe = np.array([r["pos_err_mm"] for r in rows])
+        lpe = np.array([r["ls_pos_err_mm"] for r in rows])
+        print(f"   {k} contacts, {len(rows)} sessions: 95% intervals contain the truth for "
+              f"{inside.mean() * 100:.1f}% of parameters (LS +-1.96 s.e.: {ls_inside.mean() * 100:.1f}%); "
+              f"mean position error Bayes {pe.mean():.2f} mm, LS {lpe.mean():.2f} mm; "
+              f"median solve {np.median([r['seconds'] for r in rows]):.2f} s")
+
+
+def main(args):
+    """``bayes-cad bench``."""
+    if args.child:
+        print(json.dumps(scaling_child(int(args.child))))
+        return 0
+    from .resources import find
+    contacts = load_contacts_yaml(find("msg_examples/paper_contacts.yaml"))
+    print(f"bayes_cad_ros benchmark  (machine: {os.cpu_count()} cores, python {sys.version.split()[0]}; "
+          f"host reference workload {host_reference_ms():.1f} ms: compare it when comparing times)\n")
+    print_example(args.runs, contacts)
+    if args.scaling:
+        print_scaling([int(c) for c in args.scaling.split(",") if c])
     if args.ik:
         print_ik_benchmark(ik_benchmark(args.ik))
         print()
-
-    # --- honest uncertainty
     if args.coverage:
-        print("3. Honest uncertainty: joint zeros drawn once per session from their prior, random half-Gaussian distances")
-        for k in [int(c) for c in args.coverage_contacts.split(",") if c]:
-            rows = coverage_sessions(args.coverage, k)
-            inside = np.array([r["inside"] for r in rows])
-            ls_inside = np.array([r["ls_inside"] for r in rows])
-            pe = np.array([r["pos_err_mm"] for r in rows])
-            lpe = np.array([r["ls_pos_err_mm"] for r in rows])
-            print(f"   {k} contacts, {len(rows)} sessions: 95% intervals contain the truth for "
-                  f"{inside.mean() * 100:.1f}% of parameters (LS +-1.96 s.e.: {ls_inside.mean() * 100:.1f}%); "
-                  f"mean position error Bayes {pe.mean():.2f} mm, LS {lpe.mean():.2f} mm; "
-                  f"median solve {np.median([r['seconds'] for r in rows]):.2f} s")
+        print_coverage(args.coverage, [int(c) for c in args.coverage_contacts.split(",") if c])
     print(f"\nhost reference workload at the end: {host_reference_ms():.1f} ms")
     return 0

@@ -1,23 +1,35 @@
 """``bayes-cad``: the command line (also ``python -m bayes_cad_ros``).
 
 Subcommands: ``solve`` (a scene, with contacts from YAML or MCAP), ``check`` (validate a
-scene), ``demo`` (the paper's calibration on the shipped data), ``bench`` (benchmark
-tables).  Errors go to stderr with a non-zero exit status, never a traceback.
+scene), ``recover``/``play`` (MCAP session files), ``render`` (pictures), ``demo`` (the
+paper's calibration on the shipped data), ``bench`` (benchmark tables).  The work is done
+by :mod:`bayes_cad_ros.api`; this module translates arguments and prints.  Errors the
+input causes (:class:`~bayes_cad_ros.errors.BayesCadError`, the engine's ``GraphError``, a
+file that cannot be read or written) go to stderr as one line with exit status 2; any
+other exception is a bug and keeps its traceback, with a line asking to report it.
 """
 
 import argparse
 import json
 import sys
+from dataclasses import replace
+from typing import Any, Callable, TextIO
+
+from .core.graph import GraphError
+from .errors import BayesCadError
+
+BUG_HINT = ("bayes-cad: internal error (a bug, not a problem with your input); please report it with the command "
+            "and the traceback below")
 
 
-class CliError(Exception):
+class CliError(BayesCadError):
     """An error to report on stderr (exit status 2)."""
 
 
-def _progress_printer(stream):
+def _progress_printer(stream: TextIO) -> Callable[[Any], None]:
     last = {"phase": None}
 
-    def show(p):
+    def show(p: Any) -> None:
         if p.phase != last["phase"] or p.generation % 5 == 0:
             stream.write(f"  {p.phase:<8} gen {p.generation:>3}  T={p.temperature:8.3f}  N={p.n_samples:>5}  "
                          f"best log p={p.best_log:10.3f}  [{p.sampler}]\n")
@@ -26,85 +38,73 @@ def _progress_printer(stream):
     return show
 
 
-def load_contacts(path):
-    """Contacts from a YAML list of contact messages or an MCAP bag."""
-    from .io.bag import read_contacts
-    from .problems.contacts import load_contacts_yaml
-    with open(path, "rb") as f:
-        head = f.read(8)
-    if head.startswith(b"\x89MCAP") or path.endswith(".mcap") or __import__("os").path.isdir(path):
-        return read_contacts(path)
-    return load_contacts_yaml(path)
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return v
 
 
-def solve_scene(scene, contacts=(), seed=None, progress=None):
-    """Solve a loaded scene; returns (result, graph)."""
-    from dataclasses import replace
-    from .core.solver import solve
-    from .problems.estimates import frame_estimate
-    if scene.measurement is not None and not contacts:
-        raise CliError("this scene measures contacts: give them with --contacts FILE (YAML or MCAP)")
-    graph = scene.graph(contacts)
-    opts = scene.solver if seed is None else replace(scene.solver, seed=int(seed))
-    res = solve(graph, opts, callback=progress, problem=scene.name)
-    if scene.problem["estimate"]:
-        from .core.model import Model
-        model = Model(graph, extra_frames=scene.problem["estimate"])
-        res["frames"] = [frame_estimate(model, f, res.x, res.samples) for f in scene.problem["estimate"]]
-    if scene.problem["kind"] == "ik":
-        from .problems.ik import precision_report
-        res["precision"], res["extra"] = precision_report(scene, graph, res)
-    return res, graph
+def _scene_and_contacts(args: argparse.Namespace) -> tuple[Any, list]:
+    from .api import load_contacts
+    from .scene.loader import load_scene
+    scene = load_scene(args.scene)
+    return scene, load_contacts(args.contacts) if args.contacts else []
 
 
-def result_text(scene, res):
-    """Return the result table printed by ``solve``."""
-    lines = [f"{scene.name}: {res.message}", "", res.table(), "",
+def result_text(out: Any, name: str) -> str:
+    """Return the result table printed by ``solve`` for a :class:`~bayes_cad_ros.api.SceneResult`."""
+    res = out.result
+    lines = [f"{name}: {res.message}", "", res.table(), "",
              f"evaluations {res.nfev} individuals, {res.draws} Monte Carlo draws; solve {res.solve_seconds:.2f} s"]
     c = res.complexity
     keys = ("integration_dim", "optimization_dim", "cycles", "frames", "inequality_constraints")
     lines.append("complexity: " + ", ".join(f"{k} {c[k]}" for k in keys))
     for w in res.diagnostics.get("warnings", []):
         lines.append(f"warning: {w}")
-    if "precision" in res:
+    if out.precision is not None:
         lines.append("predicted precision at the solution (Monte Carlo over the arms' uncertainties):")
-        for k, v in res["precision"].items():
+        for k, v in out.precision.items():
             lines.append(f"  {k:<4} mean {v['mean']:+.6f}  std {v['std']:.6f}")
     return "\n".join(lines)
 
 
-def cmd_solve(args):
+def cmd_solve(args: argparse.Namespace) -> int:
     """Solve a scene (``--contacts`` for calibration scenes)."""
-    from .scene.loader import load_scene
-    scene = load_scene(args.scene)
-    contacts = load_contacts(args.contacts) if args.contacts else []
-    res, _ = solve_scene(scene, contacts, seed=args.seed,
-                         progress=None if args.quiet else _progress_printer(sys.stderr))
-    print(result_text(scene, res))
+    from .api import solve_scene
+    scene, contacts = _scene_and_contacts(args)
+    if scene.measurements is not None and not contacts:
+        raise CliError("this scene measures contacts: give them with --contacts FILE (YAML or MCAP)")
+    opts = scene.solver if args.seed is None else replace(scene.solver, seed=args.seed)
+    out = solve_scene(scene, contacts, opts, progress=None if args.quiet else _progress_printer(sys.stderr))
+    for k, why in out.skipped:
+        print(f"bayes-cad: warning: contact {k} skipped: {why.reason}", file=sys.stderr)
+    print(result_text(out, scene.name))
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
-            json.dump(res.as_dict(), f, indent=1)
+            json.dump(out.as_dict(), f, indent=1)
         print(f"wrote {args.json}")
     return 0
 
 
-def cmd_check(args):
+def cmd_check(args: argparse.Namespace) -> int:
     """Validate a scene and print its complexity report."""
-    from .scene.loader import load_scene
-    scene = load_scene(args.scene)
-    contacts = load_contacts(args.contacts) if args.contacts else []
+    scene, contacts = _scene_and_contacts(args)
     c = scene.graph(contacts).complexity()
-    print(f"{args.scene}: ok ({scene.name}, {scene.problem['kind']})")
+    print(f"{args.scene}: ok ({scene.name}, {scene.problem.kind})")
     for k in ("integration_dim", "optimization_dim", "cycles", "frames", "links", "inequality_constraints"):
         print(f"  {k:<24}{c[k]:>6}")
-    if scene.measurement is not None:
-        print(f"  contacts: {len(contacts)} (joints {scene.joint_names}; faces {scene.measurement.faces})")
+    if scene.measurements is not None:
+        print(f"  contacts: {len(contacts)} (joints {scene.joint_names}; faces {list(scene.measurements.artefacts)})")
     return 0
 
 
-def cmd_recover(args):
+def cmd_recover(args: argparse.Namespace) -> int:
     """Rewrite the complete part of a cut-off MCAP session into a valid file."""
-    from .io.bag import read_contacts, recover
+    from .io.bag import BagError, read_contacts, recover
     out = args.output or (args.bag[:-5] if args.bag.endswith(".mcap") else args.bag) + ".recovered.mcap"
     info = recover(args.bag, out)
     print(f"{args.bag}: {'complete' if info['complete'] else 'cut off (no summary)'}; "
@@ -116,34 +116,30 @@ def cmd_recover(args):
               "accepted contacts are flushed on acceptance, so none of those is lost")
     try:
         print(f"  accepted contacts in the recovered file: {len(read_contacts(out))}")
-    except ValueError:
-        pass
-    except RuntimeError:
+    except BagError:
         print("  no contact messages in the recovered file")
     return 0
 
 
-def cmd_play(args):
+def cmd_play(args: argparse.Namespace) -> int:
     """Publish a bag's contact and joint-state messages into a running ROS graph."""
     from .ros.player import play
     return play(args.bag, realtime=args.realtime, rate=args.rate, topics=args.topics, wait=args.wait,
                 remap=args.remap)
 
 
-def cmd_render(args):
+def cmd_render(args: argparse.Namespace) -> int:
     """Draw a solution (or two, side by side) with its uncertainty clouds."""
     from .render import load_result, render
-    from .scene.loader import load_scene
-    scene = load_scene(args.scene)
-    contacts = load_contacts(args.contacts) if args.contacts else []
-    graph = scene.graph(contacts) if scene.measurement is not None else scene.graph()
+    scene, contacts = _scene_and_contacts(args)
+    graph = scene.graph(contacts)
     docs = [load_result(args.result)] + ([load_result(args.compare)] if args.compare else [])
     render(scene, graph, docs, args.output, n_ghosts=args.ghosts, contacts=contacts)
     print(f"wrote {args.output}")
     return 0
 
 
-def cmd_demo(args):
+def cmd_demo(args: argparse.Namespace) -> int:
     """Return the paper's calibration example, end to end, on msg_examples/paper_contacts.yaml."""
     from .bench import calibration_report
     from .resources import find
@@ -156,13 +152,13 @@ def cmd_demo(args):
     return 0
 
 
-def cmd_bench(args):
+def cmd_bench(args: argparse.Namespace) -> int:
     """Benchmark tables (not a test): timing, accuracy, uncertainty, scaling."""
     from . import bench
     return bench.main(args)
 
 
-def build_parser():
+def build_parser() -> argparse.ArgumentParser:
     """Return the argument parser (subcommands)."""
     p = argparse.ArgumentParser(prog="bayes-cad", description="Bayesian CAD modeler (Mekhnacha et al. 2001) tools")
     sub = p.add_subparsers(dest="command", required=True)
@@ -170,7 +166,7 @@ def build_parser():
     so = sub.add_parser("solve", help="solve a scene and print (and write) the result")
     so.add_argument("scene", help="scene YAML file")
     so.add_argument("--contacts", help="contact messages: a YAML list or an MCAP bag")
-    so.add_argument("--seed", type=int, help="override the scene's solver seed")
+    so.add_argument("--seed", type=_seed, help="override the scene's solver seed")
     so.add_argument("--json", help="write the JSON result here")
     so.add_argument("--quiet", action="store_true", help="no progress lines")
     so.set_defaults(func=cmd_solve)
@@ -205,7 +201,7 @@ def build_parser():
 
     d = sub.add_parser("demo", help="the paper's calibration example on the shipped contacts")
     d.add_argument("--contacts", help="YAML contact file (default: msg_examples/paper_contacts.yaml)")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--seed", type=_seed, default=0)
     d.add_argument("--json", help="write the JSON result here")
     d.add_argument("--quiet", action="store_true", help="no progress lines")
     d.set_defaults(func=cmd_demo)
@@ -221,7 +217,7 @@ def build_parser():
     return p
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -230,11 +226,13 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (CliError, OSError, ValueError, KeyError, RuntimeError) as exc:
-        # SceneError, ContactFileError, BagError, GraphError are ValueError/RuntimeError
-        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"bayes-cad: error: {msg}", file=sys.stderr)
+    except (BayesCadError, GraphError, OSError) as exc:
+        # the input's fault (a scene, contacts, a bag, a result, a file named here): one line
+        print(f"bayes-cad: error: {exc}", file=sys.stderr)
         return 2
+    except Exception:
+        print(BUG_HINT, file=sys.stderr)
+        raise
 
 
 if __name__ == "__main__":

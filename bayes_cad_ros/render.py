@@ -7,22 +7,35 @@ by side on the same axes, as the paper compares solutions (5.2.2).
 """
 
 import json
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
+from .api import ghost_kind, scene_geometry
+from .core.graph import KinematicGraph
+from .errors import BayesCadError
+from .problems.contacts import Contact
 from .problems.display import SceneGeometry, bounds
+from .scene.scene import Scene
+from .scene.schema import SceneError
 
 
-def result_x(doc, names):
-    """Unknowns in model order from a result JSON document."""
+class ResultFileError(BayesCadError, ValueError):
+    """A result document that cannot be drawn (not JSON, not a result, another scene's)."""
+
+
+def result_x(doc: dict[str, Any], names: Sequence[str]) -> np.ndarray:
+    """Return the unknowns in model order from a result JSON document."""
     by = {p["name"]: p["map"] for p in doc["parameters"]}
     missing = [n for n in names if n not in by]
     if missing:
-        raise ValueError(f"result has no values for unknowns {missing}: not a result of this scene")
+        raise ResultFileError(f"result has no values for unknowns {missing}: not a result of this scene")
     return np.array([by[n] for n in names])
 
 
-def _draw(ax, geo, x, samples, contacts, title, n_ghosts, kind, rng):
+def _draw(ax: Any, geo: SceneGeometry, x: np.ndarray, samples: np.ndarray, contacts: Sequence[Contact], title: str,
+          n_ghosts: int, kind: str, rng: np.random.Generator) -> list[dict[str, Any]]:
     from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
     solid = geo.primitives(x, contacts=contacts)
     ghosts = geo.ghosts(x, samples, rng, n_ghosts, kind)
@@ -52,13 +65,17 @@ def _draw(ax, geo, x, samples, contacts, title, n_ghosts, kind, rng):
     return solid + [q for g in ghosts for q in g]
 
 
-def render(scene, graph, docs, out, n_ghosts=30, contacts=(), size=(8.0, 6.0), dpi=100, seed=0):
-    """Draw one or two result documents side by side into ``out`` (PNG)."""
+def render(scene: Scene, graph: KinematicGraph, docs: Sequence[dict[str, Any]], out: str, n_ghosts: int = 30,
+           contacts: Sequence[Contact] = (), size: tuple[float, float] = (8.0, 6.0), dpi: int = 100,
+           seed: int = 0) -> str:
+    """Draw one or two result documents side by side into ``out`` (PNG); returns ``out``."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    geo = SceneGeometry(scene, graph)
-    kind = "free" if scene.problem["kind"] == "ik" else "posterior"
+    geo = scene_geometry(scene, graph)
+    if geo.model is None:
+        raise SceneError(f"{scene.file}: the scene has no faces, spheres or cylinders to draw")
+    kind = ghost_kind(scene)
     fig = plt.figure(figsize=(size[0] * len(docs), size[1]), dpi=dpi)
     axes, drawn = [], []
     for i, doc in enumerate(docs):
@@ -83,10 +100,13 @@ def render(scene, graph, docs, out, n_ghosts=30, contacts=(), size=(8.0, 6.0), d
     return out
 
 
-def load_result(path):
-    """Return a result JSON document."""
-    with open(path, encoding="utf-8") as f:
-        doc = json.load(f)
+def load_result(path: str) -> dict[str, Any]:
+    """Return a result JSON document (ResultFileError if it is not one)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            doc = json.load(f)
+    except json.JSONDecodeError as exc:
+        raise ResultFileError(f"{path}: not JSON ({exc})") from None
     if not isinstance(doc, dict) or "parameters" not in doc:
-        raise ValueError(f"{path}: not a bayes-cad result (no 'parameters')")
+        raise ResultFileError(f"{path}: not a bayes-cad result (no 'parameters')")
     return doc

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from bayes_cad_ros.cli import solve_scene
+from bayes_cad_ros.api import solve_scene
 from bayes_cad_ros.core.model import Model
 from bayes_cad_ros.problems import ik
 from bayes_cad_ros.scene.loader import load_scene
@@ -19,14 +19,15 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 @pytest.fixture(scope="module")
 def calib(paper_contacts):
     scene = load_scene(os.path.join(ROOT, "config", "scenes", "paper_calibration.yaml"))
-    res, graph = solve_scene(scene, paper_contacts, seed=0)
-    return scene, res, graph
+    out = solve_scene(scene, paper_contacts)
+    return scene, out, out.graph
 
 
 def test_markers_are_valid_and_stable(calib, paper_contacts):
     from builtin_interfaces.msg import Time
     from bayes_cad_ros.ros.markers import MarkerBuilder
-    scene, res, graph = calib
+    scene, out, graph = calib
+    res = out.result
     b = MarkerBuilder(scene, graph, res.x, res.samples, paper_contacts, n_ghosts=20)
     a1 = b.all_markers(Time(sec=1)).markers
     a2 = MarkerBuilder(scene, graph, res.x, res.samples, paper_contacts, n_ghosts=20).all_markers(Time(sec=2)).markers
@@ -52,9 +53,9 @@ def png(path):
 
 
 def test_render_calibration_and_ik_comparison(calib, paper_contacts, tmp_path):
-    scene, res, _ = calib
+    scene, out, _ = calib
     rj = tmp_path / "cal.json"
-    rj.write_text(json.dumps(res.as_dict()))
+    rj.write_text(json.dumps(out.as_dict()))
     env = os.environ.copy()
     env["MPLBACKEND"] = "Agg"
     env.pop("DISPLAY", None)
@@ -71,11 +72,11 @@ def test_render_calibration_and_ik_comparison(calib, paper_contacts, tmp_path):
 
     # the most precise IK solution beside a nominal one, on one scale
     s2 = load_scene(os.path.join(ROOT, "config", "scenes", "paper_two_arm_ik.yaml"))
-    res2, graph2 = solve_scene(s2, seed=0)
-    model = Model(graph2)
+    out2 = solve_scene(s2)
+    model = Model(out2.graph)
     nominal = ik.nominal_ik_solutions(model, "task", n=1, rng=np.random.default_rng(0))[0]
     a, b = tmp_path / "map.json", tmp_path / "nominal.json"
-    a.write_text(json.dumps(res2.as_dict()))
+    a.write_text(json.dumps(out2.as_dict()))
     b.write_text(json.dumps({"problem": "nominal IK", "parameters": [{"name": n, "map": float(v)}
                                                                      for n, v in zip(model.x_names, nominal)]}))
     outs = {}

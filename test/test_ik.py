@@ -1,11 +1,12 @@
 """Most-precise inverse kinematics (paper section 6) and pose goals."""
 
 import os
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from bayes_cad_ros.cli import solve_scene
+from bayes_cad_ros.api import solve_scene
 from bayes_cad_ros.core.model import Model
 from bayes_cad_ros.core.objective import Objective
 from bayes_cad_ros.problems import ik
@@ -15,8 +16,11 @@ from bayes_cad_ros.scene.loader import load_scene
 @pytest.fixture(scope="module")
 def two_arm(repo_root):
     scene = load_scene(os.path.join(repo_root, "config", "scenes", "paper_two_arm_ik.yaml"))
-    res, graph = solve_scene(scene, seed=0)
-    return scene, res, graph
+    return scene, solve_scene(scene, options=seeded(scene, 0))
+
+
+def seeded(scene, seed):
+    return replace(scene.solver, seed=seed)
 
 
 def test_yaml_two_arm_scene_is_the_python_graph(repo_root):
@@ -33,27 +37,28 @@ def test_yaml_two_arm_scene_is_the_python_graph(repo_root):
 
 
 def test_two_arm_solution_meets_the_task_nominally(two_arm):
-    scene, res, graph = two_arm
+    scene, out = two_arm
+    res, graph = out.result, out.graph
     c = res.complexity
     assert (c["optimization_dim"], c["cycles"], c["inequality_constraints"]) == (12, 1, 16)
-    nom = res["extra"]["nominal_task"]
+    nom = out.extra["nominal_task"]
     assert abs(nom["tz"]) < 0.5e-3 and abs(nom["rx"]) < 0.01 and abs(nom["ry"]) < 0.01
     model = Model(graph, extra_frames=["left_cube/+z", "right_cube/+z"])
     T = model.frame_poses(["left_cube/+z", "right_cube/+z"], res.x[None], model.l_moments()[0][None, None, :])
     from bayes_cad_ros.core.poses import relative
     O = relative(T[0], T[1]).reshape(4, 4)
     assert abs(O[0, 3]) < 0.05 and abs(O[1, 3]) < 0.05                  # the faces overlap
-    assert res["extra"]["precision_draws"] >= 10000
-    assert set(res["precision"]) == {"tz", "rx", "ry"}
+    assert out.extra["precision_draws"] >= 10000
+    assert set(out.precision) == {"tz", "rx", "ry"}
     assert res.names == [f"{a}_j{i}" for a in ("left", "right") for i in range(1, 7)]
-    d = res.as_dict()
+    d = out.as_dict()
     assert set(d["precision"]["tz"]) == {"mean", "std"}
 
 
 def test_two_arm_map_beats_nominal_ik(two_arm):
-    scene, res0, graph = two_arm
-    results = [res0] + [solve_scene(scene, seed=s)[0] for s in (1, 2)]
-    model = Model(graph)
+    scene, out0 = two_arm
+    results = [out0] + [solve_scene(scene, options=seeded(scene, s)) for s in (1, 2)]
+    model = Model(out0.graph)
     nominal = ik.nominal_ik_solutions(model, "task", n=20, rng=np.random.default_rng(0))
     assert len(nominal) >= 20
     judge = Objective(model, np.random.default_rng(99), n_samples=4096, sampler="laplace")
@@ -62,8 +67,8 @@ def test_two_arm_map_beats_nominal_ik(two_arm):
     coiled = 0
     for i, res in enumerate(results):
         assert v[i] > np.max(v[len(results):])                 # higher than every nominal solution
-        assert res["precision"]["tz"]["std"] <= 0.5 * np.median(tz)
-        arms = res["extra"]["arms"]
+        assert res.precision["tz"]["std"] <= 0.5 * np.median(tz)
+        arms = res.extra["arms"]
         coiled += (arms["right"]["shoulder_to_task_m"] < arms["left"]["shoulder_to_task_m"]
                    and arms["right"]["shoulder_to_wrist_m"] < arms["left"]["shoulder_to_wrist_m"]
                    and arms["right"]["tz_variance_share"] < 0.9)   # 25/26 = 0.96 in a symmetric posture
@@ -74,9 +79,9 @@ def test_two_arm_map_beats_nominal_ik(two_arm):
 
 def test_pose_goal_returns_the_most_probable_solution_and_its_spread(repo_root):
     scene = load_scene(os.path.join(repo_root, "config", "scenes", "pose_goal.yaml"))
-    res, graph = solve_scene(scene, seed=0)
-    nom = res["extra"]["nominal_task"]
+    out = solve_scene(scene, options=seeded(scene, 0))
+    nom = out.extra["nominal_task"]
     assert max(abs(nom[k]) for k in ("tx", "ty", "tz")) < 1e-3 and max(abs(nom["rx"]), abs(nom["ry"])) < 0.01
-    assert set(res["precision"]) == {"tx", "ty", "tz", "rx", "ry"}
-    assert all(0 < v["std"] < 0.05 for v in res["precision"].values())
-    assert np.all(res.std[:5] < 0.1)                         # joints 1-5 determined; j6 spins the tool
+    assert set(out.precision) == {"tx", "ty", "tz", "rx", "ry"}
+    assert all(0 < v["std"] < 0.05 for v in out.precision.values())
+    assert np.all(out.result.std[:5] < 0.1)                         # joints 1-5 determined; j6 spins the tool

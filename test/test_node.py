@@ -44,11 +44,10 @@ def status(client):
 
 @pytest.fixture(scope="module")
 def cli_result(paper_contacts, repo_root):
-    from bayes_cad_ros.cli import solve_scene
+    from bayes_cad_ros.api import solve_scene
     from bayes_cad_ros.scene.loader import load_scene
     scene = load_scene(os.path.join(repo_root, "config", "scenes", "paper_calibration.yaml"))
-    res, _ = solve_scene(scene, paper_contacts, seed=0)
-    return res
+    return solve_scene(scene, paper_contacts).result
 
 
 def test_contacts_with_readings_give_the_command_line_map(node, paper_contacts, cli_result):

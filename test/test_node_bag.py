@@ -25,10 +25,10 @@ def ros():
 
 @pytest.fixture(scope="module")
 def cli_map(paper_contacts, repo_root):
-    from bayes_cad_ros.cli import solve_scene
+    from bayes_cad_ros.api import solve_scene
     from bayes_cad_ros.scene.loader import load_scene
     scene = load_scene(os.path.join(repo_root, "config", "scenes", "paper_calibration.yaml"))
-    return solve_scene(scene, paper_contacts, seed=0)[0].x
+    return solve_scene(scene, paper_contacts).x
 
 
 def clean_shm():

@@ -9,7 +9,9 @@ import yaml
 from bayes_cad_ros.core.model import Model
 from bayes_cad_ros.core.objective import Objective
 from bayes_cad_ros.core.robots import rx90
+from bayes_cad_ros.errors import BayesCadError
 from bayes_cad_ros.problems import calibration as cal
+from bayes_cad_ros.problems.contacts import ContactError, Rejected, Rejection, screen_contacts
 from bayes_cad_ros.scene.exprs import ExprSyntaxError, parse_expr
 from bayes_cad_ros.scene.loader import load_scene
 from bayes_cad_ros.scene.schema import SceneError
@@ -175,12 +177,36 @@ def test_yaml_is_loaded_safely(tmp_path):
 
 def test_contacts_are_validated_against_the_scene(scene_path, paper_contacts):
     sc = load_scene(scene_path)
+    v = sc.validator
     c = paper_contacts[0]
-    bad = type(c)("bottom", c.joint_names, c.positions)
-    assert "unknown face 'bottom'" in sc.contact_problem(bad)
-    bad = type(c)("+x", c.joint_names[:5], c.positions[:5])
-    assert "missing joints ['j6']" in sc.contact_problem(bad)
-    bad = type(c)("+x", c.joint_names, c.positions * np.nan)
-    assert "finite" in sc.contact_problem(bad)
-    with pytest.raises(SceneError, match="contact 0: unknown face"):
+    cases = [
+        (type(c)("bottom", c.joint_names, c.positions), Rejection.UNKNOWN_FACE, "unknown face 'bottom'"),
+        (type(c)("+x", c.joint_names[:5], c.positions[:5]), Rejection.MISSING_JOINT, "missing joints ['j6']"),
+        (type(c)("+x", c.joint_names, c.positions * np.nan), Rejection.NON_FINITE, "finite"),
+        (type(c)("+x", c.joint_names + ["j1"], np.r_[c.positions, 0.0]), Rejection.DUPLICATE_JOINT, "['j1']"),
+        (type(c)("+x", c.joint_names[:5] + ["grip"], c.positions), Rejection.UNKNOWN_JOINT, "'grip'"),
+        (type(c)("+x", c.joint_names, c.positions[:5]), Rejection.LENGTH_MISMATCH, "6 entries"),
+        (type(c)("+x", c.joint_names, c.positions, float("nan")), Rejection.NON_FINITE, "stamp"),
+    ]
+    for contact, category, words in cases:
+        out = v.check(contact)
+        assert isinstance(out, Rejected) and out.category == category and words in out.reason, (contact, out)
+    # readings come back in the arm's joint order, whatever the message's order
+    flipped = type(c)(c.face, c.joint_names[::-1], c.positions[::-1], c.stamp)
+    ok = v.check(flipped)
+    assert ok.joint_names == c.joint_names and np.array_equal(ok.positions, c.positions)
+    assert v.check(c, accepted=[ok]).category == Rejection.DUPLICATE
+    with pytest.raises(ContactError, match="contact 0: unknown face") as err:
         sc.graph([type(c)("bottom", c.joint_names, c.positions)])
+    assert err.value.rejected.category == Rejection.UNKNOWN_FACE and isinstance(err.value, BayesCadError)
+    ik = load_scene(os.path.join(os.path.dirname(scene_path), "paper_two_arm_ik.yaml"))
+    assert ik.validator.check(c).category == Rejection.NO_MEASUREMENTS
+
+
+def test_duplicates_are_skipped_offline_as_the_node_skips_them(scene_path, paper_contacts):
+    sc = load_scene(scene_path)
+    twice = list(paper_contacts[:3]) + [paper_contacts[1]] + list(paper_contacts[3:])
+    accepted, skipped = screen_contacts(twice, sc.validator)
+    assert [k for k, _ in skipped] == [3] and skipped[0][1].category == Rejection.DUPLICATE
+    assert len(accepted) == len(paper_contacts)
+    assert sc.graph(twice).complexity() == sc.graph(paper_contacts).complexity()

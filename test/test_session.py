@@ -1,10 +1,13 @@
 """The node's pure core: validation, joint-state buffer, deferred contacts, counts, solves."""
 
+import json
 import os
 
 import numpy as np
 import pytest
 
+from bayes_cad_ros.api import solve_scene
+from bayes_cad_ros.problems.contacts import Rejection
 from bayes_cad_ros.scene.loader import load_scene
 from bayes_cad_ros.session.joint_buffer import JointBuffer
 from bayes_cad_ros.session.session import Session
@@ -29,10 +32,12 @@ def test_joint_buffer_merges_publishers_and_interpolates():
     assert reason is None
     np.testing.assert_allclose(q[:3], [0.0455, 0.091, 0.1365], atol=1e-12)
     np.testing.assert_allclose(q[3:], [-0.0445, -0.089, -0.1335], atol=1e-12)
-    assert "older than" in b.at(NAMES, -1.0, 0.05)[1]
-    assert "after the stamp" in b.at(NAMES, 1.0, 0.05)[1]
-    assert "within 0.001 s" in b.at(NAMES, 0.0455, 0.001)[1]
-    assert b.add(["j1"], [1.0, 2.0], 0.5) is not None and b.add(["j1"], [np.nan], 0.5) is not None
+    assert b.at(NAMES, -1.0, 0.05)[1].category == Rejection.OUTSIDE_BUFFER
+    assert "after the stamp" in b.at(NAMES, 1.0, 0.05)[1].reason
+    assert "within 0.001 s" in b.at(NAMES, 0.0455, 0.001)[1].reason
+    assert b.add(["j1"], [1.0, 2.0], 0.5).category == Rejection.LENGTH_MISMATCH
+    assert b.add(["j1"], [np.nan], 0.5).category == Rejection.NON_FINITE
+    assert b.add(["j1", "j1"], [1.0, 2.0], 0.5).category == Rejection.DUPLICATE_JOINT
     b.add(["j1"], [5.0], 0.015)                                       # out of order: inserted in place
     assert b.at(["j1"], 0.015, 0.05)[0][0] == 5.0
 
@@ -48,6 +53,7 @@ def test_contacts_with_readings_are_accepted_and_bad_ones_rejected(session, pape
         (("+x", NAMES[:5] + ["gripper"], list(c.positions), 1.0), "unknown_joint"),
         (("+x", NAMES[:5], list(c.positions[:5]), 1.0), "missing_joint"),
         (("bottom", NAMES, list(c.positions), 1.0), "unknown_face"),
+        (("+x", NAMES[:5] + ["j1"], list(c.positions), 1.0), "duplicate_joint"),
         ((c.face, c.joint_names, list(c.positions), c.stamp), "duplicate"),
         (("+x", [], [], -100.0), None),
     ]
@@ -56,7 +62,8 @@ def test_contacts_with_readings_are_accepted_and_bad_ones_rejected(session, pape
         assert out.status == "rejected" and out.category == cat, (args, out)
     assert len(session.contacts) == 1
     st = session.status()
-    assert st["contacts_rejected_total"] == 6 and st["contacts_rejected"]["duplicate"] == 1
+    assert st["contacts_rejected_total"] == 7 and st["contacts_rejected"]["duplicate"] == 1
+    assert json.loads(json.dumps(st))["contacts_rejected"] == {c: 1 for _, c in bad[:-1]}   # categories as plain text
 
 
 def test_contact_without_readings_takes_the_joint_states_at_its_stamp(session, paper_contacts):
@@ -100,6 +107,8 @@ def test_solve_runs_in_a_worker_and_refuses_when_it_cannot(session, paper_contac
     assert session.wait(120)
     assert session.last_error is None and seen
     out = session.last_result
-    assert out.doc["contacts"] == 10 and len(session.contacts) == 11
+    assert out.as_dict()["contacts"] == 10 and len(session.contacts) == 11
     assert out.estimates[0]["frame"] == "box" and len(out.estimates[0]["covariance"]) == 36
-    assert out.samples["box"].shape == (50, 4, 4)
+    assert out.frame_samples["box"].shape == (len(out.result.samples), 4, 4)
+    # the thread solve is the library's: the same result as solve_scene on the same contacts
+    np.testing.assert_array_equal(out.x, solve_scene(session.scene, paper_contacts).x)

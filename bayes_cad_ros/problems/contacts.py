@@ -1,46 +1,123 @@
-"""Touch-probe contacts: the measurement record, and its YAML layout.
+"""Touch-probe contacts: the measurement record, its validation, and its YAML layout.
 
 A contact is what the node's ``contacts`` topic carries (``sensor_msgs/JointState``):
-the touched face in ``header.frame_id``, the time of contact in ``header.stamp``, and the
-arm's joint readings in ``name``/``position`` (rad).  The YAML layout is that message
-written out, one list item per contact::
+the touched artefact (a face of the scene) in ``header.frame_id``, the time of contact in
+``header.stamp``, and the arm's joint readings in ``name``/``position`` (rad).  The YAML
+layout is that message written out, one list item per contact::
 
     - header: {stamp: {sec: 0, nanosec: 0}, frame_id: "+x"}
       name: [j1, j2, j3, j4, j5, j6]
       position: [0.1, -0.2, 0.3, 0.0, 0.5, 0.0]
+
+Validation lives here, once, for every path a contact takes (a file solved by the command
+line, a message received by the node, a bag resumed): :class:`ContactValidator` answers
+each contact with the normalised contact or a :class:`Rejected` value whose
+:class:`Rejection` category is what the node counts; :func:`screen_contacts` applies the
+node's policy to a whole list (duplicates are skipped, anything else is an error).
 """
 
 import math
+from collections import Counter
+from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
 
 import numpy as np
 import yaml
 
+from ..errors import BayesCadError
 
-class ContactFileError(ValueError):
+
+class ContactFileError(BayesCadError, ValueError):
     """A contact file that cannot be read, with the file and item named."""
+
+
+class Rejection(StrEnum):
+    """Why an input (a contact or a joint-state message) was refused: the counted category."""
+
+    NO_MEASUREMENTS = "no_measurements"          # the scene takes no contacts (an IK task)
+    UNKNOWN_FACE = "unknown_face"                # header.frame_id names no measured artefact
+    NON_FINITE = "non_finite"                    # NaN or inf in a stamp or a reading
+    LENGTH_MISMATCH = "length_mismatch"          # name and position differ in length
+    DUPLICATE_JOINT = "duplicate_joint"          # a joint name twice in one message
+    UNKNOWN_JOINT = "unknown_joint"              # a joint the measuring arm does not have
+    MISSING_JOINT = "missing_joint"              # a joint of the arm without a reading
+    DUPLICATE = "duplicate"                      # the same contact as one already accepted
+    OUTSIDE_BUFFER = "outside_buffer"            # stamp older than the joint-state buffer
+    NO_JOINT_STATE_BRACKET = "no_joint_state_bracket"   # no joint states around the stamp
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """A refused input: its category (counted) and a sentence saying why (logged)."""
+
+    category: Rejection
+    reason: str
+
+
+class ContactError(BayesCadError, ValueError):
+    """A contact that does not fit the scene, raised where a list of contacts must all be used."""
+
+    def __init__(self, rejected: Rejected, index: int | None = None) -> None:
+        where = f"contact {index}: " if index is not None else ""
+        super().__init__(f"{where}{rejected.reason}")
+        self.rejected = rejected
+        self.index = index
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.rejected, self.index))
 
 
 @dataclass
 class Contact:
-    """One touch-probe contact."""
+    """One touch-probe contact.
+
+    Attributes
+    ----------
+    face : str
+        The touched artefact (``header.frame_id``), a face entity of the scene.
+    joint_names : list of str
+        Names of the joint readings, in message order (empty: take them from joint states).
+    positions : ndarray, shape (n,)
+        The joint readings (rad, m for prismatic joints).
+    stamp : float
+        Time of contact (s).
+    meta : dict
+        Provenance, e.g. ``{"from": "joint_states"}`` when the readings were interpolated.
+    """
 
     face: str
-    joint_names: list
+    joint_names: list[str]
     positions: np.ndarray
     stamp: float = 0.0
-    meta: dict = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
 
-    def reading(self, joint_names):
-        """Joint readings in the order of ``joint_names`` (KeyError naming a missing joint)."""
+    def reading(self, joint_names: Sequence[str]) -> np.ndarray:
+        """Return the joint readings in the order of ``joint_names``.
+
+        Parameters
+        ----------
+        joint_names : sequence of str
+            The order wanted (a robot's moving joints).
+
+        Returns
+        -------
+        ndarray, shape (len(joint_names),)
+
+        Raises
+        ------
+        KeyError
+            Naming the joints the contact lacks (validate first to get a :class:`Rejected`).
+        """
         index = {n: i for i, n in enumerate(self.joint_names)}
         missing = [n for n in joint_names if n not in index]
         if missing:
             raise KeyError(f"contact on {self.face!r} lacks joints {missing}")
         return np.array([self.positions[index[n]] for n in joint_names], dtype=float)
 
-    def to_msg_dict(self):
-        """Return the JointState layout as plain data."""
+    def to_msg_dict(self) -> dict[str, Any]:
+        """Return the JointState layout as plain data (header, name, position)."""
         sec = int(math.floor(self.stamp))
         return {"header": {"stamp": {"sec": sec, "nanosec": int(round((self.stamp - sec) * 1e9))},
                            "frame_id": self.face},
@@ -48,23 +125,164 @@ class Contact:
                 "position": [float(v) for v in self.positions]}
 
 
-def contact_from_msg_dict(d, where="contact"):
-    """Validate one message-layout dict into a Contact; errors name ``where`` and the key."""
-    if not isinstance(d, dict):
-        raise ContactFileError(f"{where}: expected a mapping with header/name/position, got {type(d).__name__}")
-    unknown = set(d) - {"header", "name", "position", "velocity", "effort"}
-    if unknown:
-        raise ContactFileError(f"{where}: unknown keys {sorted(unknown)}")
-    header = d.get("header")
-    if not isinstance(header, dict) or not isinstance(header.get("frame_id"), str) or not header["frame_id"]:
-        raise ContactFileError(f"{where}.header.frame_id: expected the touched face name (a string)")
+# ---------------------------------------------------------------------- validation
+def check_readings(names: Sequence[str], positions: Sequence[float] | np.ndarray) -> Rejected | None:
+    """Check the shape of one message's readings: equal lengths, unique names, finite values.
+
+    Shared by contacts and joint-state messages (:class:`~bayes_cad_ros.session.joint_buffer.JointBuffer`).
+
+    Parameters
+    ----------
+    names : sequence of str
+        ``JointState.name``.
+    positions : sequence of float, shape (len(names),)
+        ``JointState.position``.
+
+    Returns
+    -------
+    Rejected or None
+        None when the readings are usable.
+    """
+    if len(names) != len(positions):
+        return Rejected(Rejection.LENGTH_MISMATCH, f"name has {len(names)} entries but position has {len(positions)}")
+    if len(set(names)) != len(names):
+        dups = sorted(n for n, k in Counter(names).items() if k > 1)
+        return Rejected(Rejection.DUPLICATE_JOINT, f"duplicate joint names {dups}")
+    if not np.all(np.isfinite(np.asarray(positions, dtype=float))):
+        return Rejected(Rejection.NON_FINITE, "non-finite joint positions (NaN or inf)")
+    return None
+
+
+class ContactValidator:
+    """What a contact must be for one scene: a known artefact, the arm's joints, finite values.
+
+    Parameters
+    ----------
+    artefacts : collection of str or None
+        Names a contact may touch (``header.frame_id``); None for a scene that takes no
+        contacts (an IK task): every contact is then rejected ``no_measurements``.
+    joint_names : sequence of str
+        The measuring arm's moving joints; readings are reordered to this order.
+    """
+
+    def __init__(self, artefacts: Collection[str] | None, joint_names: Sequence[str] = ()) -> None:
+        self.artefacts = None if artefacts is None else list(artefacts)
+        self.joint_names = list(joint_names)
+
+    @property
+    def takes_contacts(self) -> bool:
+        """False for a scene without measurements."""
+        return self.artefacts is not None
+
+    def header(self, artefact: object, stamp: float) -> Rejected | None:
+        """Check the header of a contact message (its artefact and stamp); None when usable."""
+        if self.artefacts is None:
+            return Rejected(Rejection.NO_MEASUREMENTS, "the scene has no touch-probe measurements (an IK task)")
+        if not isinstance(artefact, str) or artefact not in self.artefacts:
+            return Rejected(Rejection.UNKNOWN_FACE, f"unknown face {artefact!r} in header.frame_id; the scene's "
+                                                    f"faces are {self.artefacts}")
+        if not math.isfinite(stamp):
+            return Rejected(Rejection.NON_FINITE, "non-finite stamp")
+        return None
+
+    def readings(self, contact: Contact) -> Contact | Rejected:
+        """Check a contact's readings against the arm; returns it with readings in the arm's order."""
+        bad = check_readings(contact.joint_names, contact.positions)
+        if bad is not None and bad.category != Rejection.NON_FINITE:
+            return bad                    # non-finite readings of joints we do not use are reported below
+        unknown = [n for n in contact.joint_names if n not in self.joint_names]
+        if unknown:
+            return Rejected(Rejection.UNKNOWN_JOINT,
+                            f"unknown joint names {unknown} (the arm's joints are {self.joint_names})")
+        missing = [n for n in self.joint_names if n not in contact.joint_names]
+        if missing:
+            return Rejected(Rejection.MISSING_JOINT, f"missing joints {missing} (expected {self.joint_names})")
+        q = contact.reading(self.joint_names)
+        if not np.all(np.isfinite(q)):
+            return Rejected(Rejection.NON_FINITE, "non-finite joint positions (NaN or inf)")
+        return Contact(contact.face, list(self.joint_names), q, contact.stamp, dict(contact.meta))
+
+    def novel(self, contact: Contact, accepted: Iterable[Contact]) -> Rejected | None:
+        """Reject a normalised contact equal to an accepted one (same face, stamp and readings)."""
+        for i, old in enumerate(accepted):
+            if old.face == contact.face and old.stamp == contact.stamp and \
+                    np.allclose(old.positions, contact.positions, atol=1e-12, rtol=0):
+                return Rejected(Rejection.DUPLICATE, f"duplicate of accepted contact {i} on {contact.face!r} "
+                                                     f"at {contact.stamp:.6f}")
+        return None
+
+    def check(self, contact: Contact, accepted: Iterable[Contact] = ()) -> Contact | Rejected:
+        """Return the normalised contact, or why it cannot be used (header, readings, duplicate).
+
+        Parameters
+        ----------
+        contact : Contact
+            With its readings (a contact still waiting for joint states is the session's business).
+        accepted : iterable of Contact
+            Contacts accepted so far (normalised), for the duplicate check.
+
+        Returns
+        -------
+        Contact or Rejected
+        """
+        bad = self.header(contact.face, contact.stamp)
+        if bad is not None:
+            return bad
+        out = self.readings(contact)
+        if isinstance(out, Rejected):
+            return out
+        return self.novel(out, accepted) or out
+
+
+def screen_contacts(contacts: Iterable[Contact], validator: ContactValidator
+                    ) -> tuple[list[Contact], list[tuple[int, Rejected]]]:
+    """Validate a list of contacts as the node validates them one by one.
+
+    The node skips a duplicate of an accepted contact and keeps going, so does this: a
+    recorded raw stream that carries one message twice solves to the node's result.  Any
+    other problem is an error (a file is fixed, not half used).
+
+    Parameters
+    ----------
+    contacts : iterable of Contact
+    validator : ContactValidator
+
+    Returns
+    -------
+    accepted : list of Contact
+        Normalised (readings in the arm's joint order), in input order.
+    skipped : list of (int, Rejected)
+        Input index and rejection of each duplicate skipped.
+
+    Raises
+    ------
+    ContactError
+        For the first contact that is not usable for another reason, with its index.
+    """
+    accepted: list[Contact] = []
+    skipped: list[tuple[int, Rejected]] = []
+    for k, c in enumerate(contacts):
+        out = validator.check(c, accepted)
+        if isinstance(out, Contact):
+            accepted.append(out)
+        elif out.category == Rejection.DUPLICATE:
+            skipped.append((k, out))
+        else:
+            raise ContactError(out, index=k)
+    return accepted, skipped
+
+
+# ---------------------------------------------------------------------- message layout and YAML files
+def _stamp(header: dict[str, Any], where: str) -> float:
     stamp = header.get("stamp", {"sec": 0, "nanosec": 0})
     try:
-        t = float(stamp.get("sec", 0)) + 1e-9 * float(stamp.get("nanosec", 0))
+        return float(stamp.get("sec", 0)) + 1e-9 * float(stamp.get("nanosec", 0))
     except (AttributeError, TypeError, ValueError):
         raise ContactFileError(f"{where}.header.stamp: expected {{sec: int, nanosec: int}}") from None
-    names = d.get("name", [])
-    pos = d.get("position", [])
+
+
+def _names_positions(d: dict[str, Any], where: str) -> tuple[list[str], list[float]]:
+    names, pos = d.get("name", []), d.get("position", [])
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
         raise ContactFileError(f"{where}.name: expected a list of joint names")
     if not isinstance(pos, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pos):
@@ -73,11 +291,58 @@ def contact_from_msg_dict(d, where="contact"):
         raise ContactFileError(f"{where}: name has {len(names)} entries but position has {len(pos)}")
     if not all(math.isfinite(v) for v in pos):
         raise ContactFileError(f"{where}.position: values must be finite")
+    return names, pos
+
+
+def contact_from_msg_dict(d: object, where: str = "contact") -> Contact:
+    """Read one message-layout mapping into a Contact.
+
+    Parameters
+    ----------
+    d : object
+        The plain data of one ``sensor_msgs/JointState`` (header, name, position; velocity
+        and effort are allowed and ignored).
+    where : str
+        Prefix of error messages (file and item).
+
+    Returns
+    -------
+    Contact
+
+    Raises
+    ------
+    ContactFileError
+        Naming ``where`` and the bad key.
+    """
+    if not isinstance(d, dict):
+        raise ContactFileError(f"{where}: expected a mapping with header/name/position, got {type(d).__name__}")
+    unknown = set(d) - {"header", "name", "position", "velocity", "effort"}
+    if unknown:
+        raise ContactFileError(f"{where}: unknown keys {sorted(unknown)}")
+    header = d.get("header")
+    if not isinstance(header, dict) or not isinstance(header.get("frame_id"), str) or not header["frame_id"]:
+        raise ContactFileError(f"{where}.header.frame_id: expected the touched face name (a string)")
+    t = _stamp(header, where)
+    names, pos = _names_positions(d, where)
     return Contact(header["frame_id"], list(names), np.array(pos, dtype=float), t)
 
 
-def load_contacts_yaml(path):
-    """Read a YAML list of contact messages (safe loader)."""
+def load_contacts_yaml(path: str) -> list[Contact]:
+    """Read a YAML list of contact messages (safe loader).
+
+    Parameters
+    ----------
+    path : str
+
+    Returns
+    -------
+    list of Contact
+
+    Raises
+    ------
+    ContactFileError
+        The file cannot be read, is not YAML, or an item is not a contact message.
+    """
     try:
         with open(path, encoding="utf-8") as f:
             data = yaml.safe_load(f)
@@ -90,8 +355,16 @@ def load_contacts_yaml(path):
     return [contact_from_msg_dict(item, f"{path}: [{i}]") for i, item in enumerate(data)]
 
 
-def save_contacts_yaml(path, contacts, comment=None):
-    """Write contacts in the message layout, one flow-style header per item."""
+def save_contacts_yaml(path: str, contacts: Iterable[Contact], comment: str | None = None) -> None:
+    """Write contacts in the message layout, one flow-style header per item.
+
+    Parameters
+    ----------
+    path : str
+    contacts : iterable of Contact
+    comment : str, optional
+        Written first, each line as a ``#`` comment.
+    """
     lines = []
     if comment:
         lines.extend(f"# {c}" for c in comment.splitlines())

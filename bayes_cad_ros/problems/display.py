@@ -13,94 +13,124 @@ calibration, the posterior samples of the unknowns; for an IK solution, the arms
 joint-zero errors drawn from their priors (the spread of the held parts).
 """
 
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
 import numpy as np
 
-from ..core.geometry import Cylinder, Face, Sphere
+from ..core.geometry import Cylinder, Entity, Face, Sphere
+from ..core.graph import KinematicGraph
 from ..core.model import Model
+from ..core.robots import SerialChain
+from .contacts import Contact
+from .ik import Arm
 
-
-def _entity_frames(scene, graph):
-    return [n for n, e in scene.entities.items() if isinstance(e, (Face, Sphere, Cylinder)) and n in graph.frames]
+Primitive = dict[str, Any]
 
 
 class SceneGeometry:
-    """Evaluates entity poses of one graph for unknowns X and free values L."""
+    """Evaluates entity poses of one graph for unknowns X and free values L.
 
-    def __init__(self, scene, graph):
-        self.scene = scene
+    Parameters
+    ----------
+    graph : KinematicGraph
+        The problem solved.
+    entities : mapping of str to Entity
+        The scene's entities; faces, spheres and cylinders in the graph are drawn.
+    arms : sequence of Arm
+        Robots whose joint angles are unknowns (drawn as chains at the solution).
+    probe : SerialChain, optional
+        The measuring arm: contact points are its tool tip at each contact's readings.
+    """
+
+    def __init__(self, graph: KinematicGraph, entities: Mapping[str, Entity], arms: Sequence[Arm] = (),
+                 probe: SerialChain | None = None) -> None:
         self.graph = graph
-        self.frames = _entity_frames(scene, graph)
-        self.robots = [r for r in scene.robots.values() if r.mode == "unknown"]
+        self.entities = dict(entities)
+        self.frames = [n for n, e in self.entities.items() if isinstance(e, (Face, Sphere, Cylinder)) and n in graph.frames]
+        self.arms = list(arms)
+        self.probe = probe
         self.model = Model(graph, extra_frames=self.frames) if self.frames else None
 
-    def poses(self, X, L):
+    def poses(self, X: np.ndarray, L: np.ndarray) -> np.ndarray:
         """Return the entity frames' poses, shape (E, P', N', 4, 4), for X (P, dx) and L (Pl, N, dl)."""
+        assert self.model is not None
         return self.model.frame_poses(self.frames, np.atleast_2d(X), L)
 
-    def nominal_L(self):
+    def nominal_L(self) -> np.ndarray:
         """Free variables at their means, shaped (1, 1, dl)."""
+        assert self.model is not None
         return self.model.l_moments()[0][None, None, :] if self.model.dl else np.zeros((1, 1, 0))
 
-    def primitives(self, x, L=None, contacts=()):
-        """Primitives at unknowns x (dx,) and free values L (1, 1, dl) (default: nominal)."""
+    def primitives(self, x: np.ndarray, L: np.ndarray | None = None, contacts: Sequence[Contact] = ()) -> list[Primitive]:
+        """Return the primitives at unknowns x (dx,) and free values L (1, 1, dl) (default: nominal)."""
         out = []
         if self.model is not None:
             L = self.nominal_L() if L is None else L
             T = self.poses(np.asarray(x)[None], L).reshape(len(self.frames), 4, 4)
-            X = {n: i for i, n in enumerate(self.model.x_names)}
-            values = {n: float(x[i]) for n, i in X.items()}
+            values = {n: float(x[i]) for i, n in enumerate(self.model.x_names)}
             for name, Ti in zip(self.frames, T):
-                out.append(_primitive(name, self.scene.entities[name], Ti, values))
-        if contacts:
-            out.append({"kind": "points", "name": "contacts", "points": contact_points(self.scene, contacts)})
-        for r in self.robots:
-            q = np.array([x[self.model.x_index[j]] for j in r.chain.joint_names]) if self.model else None
-            if q is not None:
-                pts = [r.chain.fk(q, upto=k)[:3, 3] for k in range(1, r.chain.n + 1)] + [r.chain.fk(q)[:3, 3]]
-                base = r.chain.fk(q, upto=0)[:3, 3]
-                out.append({"kind": "chain", "name": r.name, "points": np.array([base] + pts)})
+                out.append(_primitive(name, self.entities[name], Ti, values))
+        if contacts and self.probe is not None:
+            out.append({"kind": "points", "name": "contacts", "points": contact_points(self.probe, contacts)})
+        if self.model is not None:
+            out += [_chain(r, np.array([x[self.model.x_index[j]] for j in r.chain.joint_names])) for r in self.arms]
         return out
 
-    def ghosts(self, x, samples=None, rng=None, n=30, kind="posterior"):
+    def ghosts(self, x: np.ndarray, samples: np.ndarray | None = None, rng: np.random.Generator | None = None,
+               n: int = 30, kind: str = "posterior") -> list[list[Primitive]]:
         """Return the primitives of ``n`` uncertainty samples.
 
-        ``kind='posterior'``: unknowns from ``samples`` (k, dx), free values nominal.
-        ``kind='free'``: unknowns at ``x``, free variables drawn from their priors.
+        Parameters
+        ----------
+        x : ndarray, shape (dx,)
+            The solution.
+        samples : ndarray, shape (k, dx), optional
+            Posterior samples of the unknowns.
+        rng : numpy.random.Generator, optional
+            For ``kind='free'`` (default seed 0).
+        n : int
+            Ghosts wanted.
+        kind : str
+            ``'posterior'``: unknowns from ``samples``, free values nominal;
+            ``'free'``: unknowns at ``x``, free variables drawn from their priors.
+
+        Returns
+        -------
+        list of list of dict
+            One primitive list per ghost.
         """
-        out = []
         if self.model is None:
-            return out
+            return []
         if kind == "posterior" and samples is not None and len(samples):
-            for s in np.asarray(samples)[:n]:
-                out.append(self.primitives(s))
-        else:
-            rng = rng or np.random.default_rng(0)
-            Ls = self.model.sample_l(rng, n)
-            for l in Ls:
-                out.append(self.primitives(x, l[None, None, :]))
-        return out
+            return [self.primitives(s) for s in np.asarray(samples)[:n]]
+        Ls = self.model.sample_l(rng or np.random.default_rng(0), n)
+        return [self.primitives(x, l[None, None, :]) for l in Ls]
 
 
-def _primitive(name, ent, T, values):
+def _chain(arm: Arm, q: np.ndarray) -> Primitive:
+    c = arm.chain
+    pts = [c.fk(q, upto=k)[:3, 3] for k in range(1, c.n + 1)] + [c.fk(q)[:3, 3]]
+    return {"kind": "chain", "name": arm.name, "points": np.array([c.fk(q, upto=0)[:3, 3]] + pts)}
+
+
+def _primitive(name: str, ent: Entity, T: np.ndarray, values: dict[str, float]) -> Primitive:
     if isinstance(ent, Face):
         local = np.array([[vx.evaluate(values), vy.evaluate(values), 0.0] for vx, vy in ent.vertices])
         return {"kind": "polygon", "name": name, "points": local @ T[:3, :3].T + T[:3, 3], "normal": T[:3, 2]}
     if isinstance(ent, Sphere):
         return {"kind": "sphere", "name": name, "center": T[:3, 3], "radius": ent.radius.evaluate(values)}
+    assert isinstance(ent, Cylinder)
     return {"kind": "cylinder", "name": name, "pose": T, "radius": ent.radius.evaluate(values),
             "length": ent.length.evaluate(values)}
 
 
-def contact_points(scene, contacts):
+def contact_points(probe: SerialChain, contacts: Iterable[Contact]) -> np.ndarray:
     """Nominal probe tip positions (n, 3) of contacts in the root frame."""
-    m = scene.measurement
-    if m is None:
-        return np.zeros((0, 3))
-    r = scene.robots[m.robot]
-    return np.array([r.chain.fk(c.reading(r.chain.joint_names))[:3, 3] for c in contacts]).reshape(-1, 3)
+    return np.array([probe.fk(c.reading(probe.joint_names))[:3, 3] for c in contacts]).reshape(-1, 3)
 
 
-def bounds(prims):
+def bounds(prims: Iterable[Primitive]) -> np.ndarray:
     """Return the axis-aligned bounds of a primitive list, shape (2, 3)."""
     pts = []
     for p in prims:

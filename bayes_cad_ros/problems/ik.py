@@ -10,6 +10,9 @@ highest probability given the arms' errors, i.e. the most precise one.
 """
 
 import math
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -18,9 +21,10 @@ from ..core.distributions import Gaussian, Uniform
 from ..core.geometry import Face
 from ..core.graph import KinematicGraph, Link
 from ..core.model import Model
-from ..core.poses import PARAMS, relative
+from ..core.poses import PARAMS, euler_from_matrix, relative, vect
 from ..core.relations import FaceOnFace, PoseLaws
-from ..core.robots import rx90
+from ..core.result import SolveResult
+from ..core.robots import SerialChain, rx90
 
 LIMIT = math.radians(170.0)
 PAPER_TABLE1 = {"integration_dim": 50, "optimization_dim": 12, "cycles": 1, "frames": 28,
@@ -31,14 +35,32 @@ CUBE_FACES = {"+z": {"tz": 0.05}, "-z": {"tz": -0.05, "rx": math.pi}, "+x": {"tx
 TASK_LAWS = {"tz": Gaussian(0.0, 0.0005), "rx": Gaussian(0.0, 0.01), "ry": Gaussian(0.0, 0.01)}
 
 
-def paper_arms():
-    """(left, right) RX90 chains of the example."""
+@dataclass(frozen=True)
+class Arm:
+    """A robot whose joint angles are unknowns, as the IK reports see it.
+
+    Attributes
+    ----------
+    name : str
+        Its frames are ``<name>/...`` (and its held parts ``<name>_...``).
+    chain : SerialChain
+    zero_vars : tuple of str
+        Names of its joint-zero free variables in the graph (for the variance shares).
+    """
+
+    name: str
+    chain: SerialChain
+    zero_vars: tuple[str, ...] = ()
+
+
+def paper_arms() -> tuple[SerialChain, SerialChain]:
+    """Return the (left, right) RX90 chains of the example."""
     left = rx90("left", base=(0, 0, 0, 0, 0, 0), zero_sigma=0.01, joint_prefix="left_j", limit=LIMIT)
     right = rx90("right", base=(1.2, 0, 0, 0, 0, math.pi), zero_sigma=0.05, joint_prefix="right_j", limit=LIMIT)
     return left, right
 
 
-def two_arm_graph():
+def two_arm_graph() -> KinematicGraph:
     """Return the example's kinematic graph, built in Python (the YAML scene builds the same)."""
     g = KinematicGraph("world")
     arms = paper_arms()
@@ -65,10 +87,31 @@ def two_arm_graph():
 
 
 # ---------------------------------------------------------------------- reports
-def task_features(model, task_link, X, L):
-    """Constrained parameters of the task link (names, array (..., F)) for X (P, dx), L (Pl, N, dl)."""
-    s = model.structure
-    lk = next(k for k in s.closing if k.name == task_link)
+def _task_link(model: Model, task_link: str) -> Any:
+    return next(k for k in model.structure.closing if k.name == task_link)
+
+
+def task_features(model: Model, task_link: str, X: np.ndarray, L: np.ndarray) -> tuple[list[str], np.ndarray]:
+    """Return the constrained parameters of the task link.
+
+    Parameters
+    ----------
+    model : Model
+        Compiled with the task link's two frames among its extra frames.
+    task_link : str
+        A closing link: face-on-face (tz, rx, ry of the mating frame) or a pose link (the
+        parameters carrying laws).
+    X : ndarray, shape (P, dx)
+        Unknowns.
+    L : ndarray, shape (Pl, N, dl)
+        Free variables.
+
+    Returns
+    -------
+    names : list of str
+    values : ndarray, shape (P', N', F)
+    """
+    lk = _task_link(model, task_link)
     T = model.frame_poses([lk.parent, lk.child], X, L)
     O = relative(T[0], T[1])
     rel = lk.relation
@@ -76,21 +119,35 @@ def task_features(model, task_link, X, L):
         M = O.copy()
         M[..., :3, 1:3] *= -1.0
         t, R = M[..., :3, 3], M[..., :3, :3]
-        from ..core.poses import euler_from_matrix
         rx, ry, _ = euler_from_matrix(R)
         return ["tz", "rx", "ry"], np.stack([t[..., 2], rx, ry], axis=-1)
     if isinstance(rel, PoseLaws):
-        from ..core.poses import vect
         v = vect(O)
         names = [p for p, law in zip(PARAMS, rel.laws()) if law.gaussian_approx(0.0) is not None]
         return names, v[..., [PARAMS.index(p) for p in names]]
     raise ValueError(f"task link {task_link!r}: precision is reported for face-on-face and pose links")
 
 
-def predicted_precision(model, task_link, x, rng, n=10000, only=None):
-    """Mean and std of the task's constrained parameters under the free variables' priors.
+def predicted_precision(model: Model, task_link: str, x: np.ndarray, rng: np.random.Generator, n: int = 10000,
+                        only: Collection[str] | None = None) -> dict[str, dict[str, float]]:
+    """Mean and standard deviation of the task's constrained parameters under the free variables' priors.
 
-    ``only``: restrict the sampling to these free variables (others at their means).
+    Parameters
+    ----------
+    model : Model
+    task_link : str
+    x : ndarray, shape (dx,)
+        The solution.
+    rng : numpy.random.Generator
+    n : int
+        Draws of the free variables.
+    only : collection of str, optional
+        Restrict the sampling to these free variables (the others at their means).
+
+    Returns
+    -------
+    dict
+        ``{parameter: {"mean": float, "std": float}}``.
     """
     L = model.sample_l(rng, n)[None]
     if only is not None:
@@ -102,32 +159,46 @@ def predicted_precision(model, task_link, x, rng, n=10000, only=None):
     return {nm: {"mean": float(F[:, i].mean()), "std": float(F[:, i].std(ddof=1))} for i, nm in enumerate(names)}
 
 
-def nominal_task(model, task_link, x):
-    """Task parameters at the nominal free values (delta = 0)."""
+def nominal_task(model: Model, task_link: str, x: np.ndarray) -> dict[str, float]:
+    """Task parameters at the nominal free values (delta = 0) for the solution ``x`` (dx,)."""
     m0 = model.l_moments()[0][None, None, :]
     names, F = task_features(model, task_link, np.asarray(x)[None], m0)
     return dict(zip(names, F.reshape(-1).tolist()))
 
 
-def arm_metrics(scene, x, names, model=None, task_link=None):
-    """How coiled each unknown-joint robot is at the solution.
+def arm_metrics(arms: Sequence[Arm], x: np.ndarray, names: Sequence[str], model: Model | None = None,
+                task_link: str | None = None) -> dict[str, dict[str, float]]:
+    """How coiled each arm is at the solution.
 
     ``shoulder_to_wrist_m``: distance from the shoulder (origin of joint 2's axis, DH
     frame 1) to the wrist centre (origin of joint 5's axis, DH frame 4, where the
     spherical wrist's axes meet).  ``shoulder_to_task_m``: from the shoulder to the task
     link's end on that arm (the lever arm of the first joints).
+
+    Parameters
+    ----------
+    arms : sequence of Arm
+    x : ndarray, shape (dx,)
+        The solution, in the order of ``names``.
+    names : sequence of str
+        Names of the unknowns (the arms' joint names among them).
+    model, task_link : optional
+        To measure ``shoulder_to_task_m``.
+
+    Returns
+    -------
+    dict
+        ``{arm name: {metric: float}}``.
     """
     out = {}
     idx = {n: i for i, n in enumerate(names)}
     points = {}
     if model is not None and task_link is not None:
-        lk = next(k for k in model.structure.closing if k.name == task_link)
+        lk = _task_link(model, task_link)
         L = model.l_moments()[0][None, None, :]
         T = model.frame_poses([lk.parent, lk.child], np.asarray(x)[None], L)
         points = {lk.parent: T[0].reshape(-1, 4, 4)[0, :3, 3], lk.child: T[1].reshape(-1, 4, 4)[0, :3, 3]}
-    for r in scene.robots.values():
-        if r.mode != "unknown":
-            continue
+    for r in arms:
         q = np.array([x[idx[j]] for j in r.chain.joint_names])
         shoulder = r.chain.fk(q, upto=2)[:3, 3]
         wrist = r.chain.fk(q, upto=min(5, r.chain.n))[:3, 3]
@@ -138,48 +209,86 @@ def arm_metrics(scene, x, names, model=None, task_link=None):
     return out
 
 
-def precision_report(scene, graph, res, n=10000, seed=1):
-    """(precision dict, extra dict) for an IK result: predicted precision, per-arm metrics."""
-    task = scene.problem["task"]
+def precision_report(graph: KinematicGraph, result: SolveResult, task: str, arms: Sequence[Arm], n: int = 10000,
+                     seed: int = 1) -> tuple[dict[str, dict[str, float]], dict[str, Any]]:
+    """Return the predicted precision of an IK solution and per-arm metrics.
+
+    Parameters
+    ----------
+    graph : KinematicGraph
+        The problem solved.
+    result : SolveResult
+        Its ``x`` and ``names`` are used.
+    task : str
+        The task link (``problem.task``).
+    arms : sequence of Arm
+        The robots whose joints are unknowns; with several, each one's share of the tz
+        variance is reported (its joint zeros sampled alone).
+    n : int
+        Draws of the free variables.
+    seed : int
+        Seed of those draws.
+
+    Returns
+    -------
+    precision : dict
+        ``{parameter: {"mean", "std"}}`` (see :func:`predicted_precision`).
+    extra : dict
+        ``nominal_task``, ``arms`` (see :func:`arm_metrics`, plus ``tz_variance_share``)
+        and ``precision_draws``.
+    """
     lk = next(k for k in graph.compile().closing if k.name == task)
     model = Model(graph, extra_frames=[lk.parent, lk.child])
-    rng = np.random.default_rng(seed)
-    prec = predicted_precision(model, task, res.x, rng, n)
-    extra = {"nominal_task": nominal_task(model, task, res.x),
-             "arms": arm_metrics(scene, res.x, res.names, model, task),
-             "precision_draws": n}
-    robots = [r for r in scene.robots.values() if r.mode == "unknown"]
-    if len(robots) > 1 and "tz" in prec:
+    prec = predicted_precision(model, task, result.x, np.random.default_rng(seed), n)
+    extra: dict[str, Any] = {"nominal_task": nominal_task(model, task, result.x),
+                             "arms": arm_metrics(arms, result.x, result.names, model, task), "precision_draws": n}
+    if len(arms) > 1 and "tz" in prec:
         var = {}
-        for r in robots:
-            zs = set(r.zero_vars)
-            pred = predicted_precision(model, task, res.x, np.random.default_rng(seed + 1), n, only=zs)
+        for r in arms:
+            pred = predicted_precision(model, task, result.x, np.random.default_rng(seed + 1), n, only=set(r.zero_vars))
             var[r.name] = pred["tz"]["std"] ** 2
         tot = sum(var.values())
-        for r in robots:
+        for r in arms:
             extra["arms"][r.name]["tz_variance_share"] = float(var[r.name] / tot) if tot > 0 else float("nan")
     return prec, extra
 
 
 # ---------------------------------------------------------------------- nominal IK baseline
-def nominal_ik_solutions(model, task_link, n=20, rng=None, max_tries=400):
+def nominal_ik_solutions(model: Model, task_link: str, n: int = 20, rng: np.random.Generator | None = None,
+                         max_tries: int = 400) -> np.ndarray:
     """Solve the task as a user would today, with nominal arms: up to ``n`` distinct solutions.
 
     Least squares on tz = rx = ry = 0 and coincident face centres (tx = ty = 0), from random
     starts within the limits.
+
+    Parameters
+    ----------
+    model : Model
+    task_link : str
+        A face-on-face closing link.
+    n : int
+        Solutions wanted.
+    rng : numpy.random.Generator, optional
+        Random starts (default seed 0).
+    max_tries : int
+        Starts tried at most.
+
+    Returns
+    -------
+    ndarray, shape (k, dx)
+        ``k <= n`` solutions that meet the task to 1e-8.
     """
     rng = rng or np.random.default_rng(0)
-    lk = next(k for k in model.structure.closing if k.name == task_link)
+    lk = _task_link(model, task_link)
     lo = np.array([v.bounds[0] for v in model.x_vars])
     hi = np.array([v.bounds[1] for v in model.x_vars])
     m0 = model.l_moments()[0][None, None, :]
 
-    def residual(x):
+    def residual(x: np.ndarray) -> np.ndarray:
         T = model.frame_poses([lk.parent, lk.child], x[None], m0)
         O = relative(T[0], T[1]).reshape(4, 4)
         M = O.copy()
         M[:3, 1:3] *= -1.0
-        from ..core.poses import euler_from_matrix
         rx, ry, _ = euler_from_matrix(M[:3, :3])
         return np.array([M[0, 3], M[1, 3], M[2, 3], rx, ry])
 

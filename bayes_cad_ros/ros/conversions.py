@@ -60,20 +60,6 @@ def msg_to_dict(msg):
     return msg
 
 
-def dict_to_joint_state(d):
-    """Plain data (as recorded) -> JointState."""
-    m = JointState()
-    h = d.get("header", {})
-    st = h.get("stamp", {})
-    m.header.stamp = Time(sec=int(st.get("sec", 0)), nanosec=int(st.get("nanosec", 0)))
-    m.header.frame_id = str(h.get("frame_id", ""))
-    m.name = [str(n) for n in d.get("name", [])]
-    m.position = [float(v) for v in d.get("position", [])]
-    m.velocity = [float(v) for v in d.get("velocity", [])]
-    m.effort = [float(v) for v in d.get("effort", [])]
-    return m
-
-
 def matrix_to_pose(T):
     """4x4 -> geometry_msgs/Pose."""
     q = Rotation.from_matrix(np.asarray(T)[:3, :3]).as_quat()

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from ..problems.display import SceneGeometry
+from ..api import ghost_kind, scene_geometry
 
 SOLID = (0.25, 0.55, 0.85, 0.9)
 GHOST = (0.95, 0.45, 0.1, 0.15)
@@ -86,11 +86,11 @@ class MarkerBuilder:
     """Builds the solution's MarkerArray and the ghost sets (kept for cycling)."""
 
     def __init__(self, scene, graph, x, samples, contacts=(), n_ghosts=30, seed=0):
-        self.geo = SceneGeometry(scene, graph)
+        self.geo = scene_geometry(scene, graph)
         self.frame_id = scene.root
-        self.solid = self.geo.primitives(x, contacts=contacts)
-        kind = "free" if scene.problem["kind"] == "ik" else "posterior"
-        self.ghost_sets = self.geo.ghosts(x, samples, np.random.default_rng(seed), n_ghosts, kind)
+        self.solid = self.geo.primitives(np.asarray(x), contacts=contacts)
+        self.ghost_sets = self.geo.ghosts(np.asarray(x), np.asarray(samples), np.random.default_rng(seed), n_ghosts,
+                                          ghost_kind(scene))
 
     def all_markers(self, stamp):
         """Solid geometry and every ghost at once."""
@@ -107,13 +107,3 @@ class MarkerBuilder:
             return None
         g = self.ghost_sets[i % len(self.ghost_sets)]
         return MarkerArray(markers=primitive_markers(g, "ghost_cycle", GHOST[:3] + (0.5,), self.frame_id, stamp))
-
-
-def solution_markers(scene, out, stamp, n_ghosts=30):
-    """Return MarkerArray for a finished solve (SolveOutput or WorkerResult), or None without geometry."""
-    graph = scene.graph(out.contacts) if scene.measurement is not None else scene.graph()
-    samples = np.asarray(out.doc.get("samples") or [])
-    b = MarkerBuilder(scene, graph, np.asarray(out.result.x), samples, out.contacts, n_ghosts)
-    if not b.solid:
-        return None
-    return b.all_markers(stamp)

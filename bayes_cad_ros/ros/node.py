@@ -38,7 +38,10 @@ from . import conversions as cv
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE,
                      history=HistoryPolicy.KEEP_LAST)
 INPUT_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-READ_ONLY = ("scene_file", "recording_path", "resume_from")
+GHOST_MODES = ("all", "cycle")
+# session attribute (and its type) each runtime-changeable parameter sets; the descriptors check the values
+SESSION_PARAMETERS = {"seed": ("seed", int), "time_tolerance": ("time_tolerance", float),
+                      "pending_timeout": ("pending_timeout", float), "uncertainty_samples": ("uncertainty_samples", int)}
 
 
 def _desc(text, read_only=False, int_range=None, float_range=None):
@@ -50,60 +53,64 @@ def _desc(text, read_only=False, int_range=None, float_range=None):
     return d
 
 
+# name, default, descriptor: ranges and read_only are enforced by rclpy before any callback runs
+PARAMETERS = (
+    ("scene_file", "config/scenes/paper_calibration.yaml",
+     _desc("scene YAML (a path; shipped scenes are found in the package share)", read_only=True)),
+    ("seed", 0, _desc("random seed of every solve", int_range=(0, 2 ** 31 - 1))),
+    ("joint_state_buffer", 2000, _desc("joint-state samples kept per joint", int_range=(2, 1_000_000))),
+    ("time_tolerance", 0.05, _desc("max distance (s) from a contact's stamp to the bracketing joint states",
+                                   float_range=(1e-6, 60.0))),
+    ("pending_timeout", 1.0, _desc("how long (s, wall) a contact without readings waits for its bracketing joint "
+                                   "states", float_range=(0.0, 600.0))),
+    ("uncertainty_samples", 50, _desc("poses published on ~/uncertainty_samples", int_range=(0, 1000))),
+    ("recording_path", "bayes_cad_sessions",
+     _desc("directory (or .mcap file) of the session recording; empty: no recording", read_only=True)),
+    ("resume_from", "", _desc("MCAP bag whose accepted contacts are reloaded at start", read_only=True)),
+    ("solve_timeout", 600.0, _desc("max seconds a ~/solve call waits", float_range=(1.0, 1e6))),
+    ("diagnostics_period", 1.0, _desc("seconds between diagnostics", float_range=(0.05, 3600.0))),
+    ("ghost_count", 30, _desc("uncertainty ghosts drawn on ~/markers", int_range=(0, 500))),
+    ("ghost_mode", "all", _desc("'all': every ghost at once on ~/markers; 'cycle': one ghost set at a time on "
+                                "~/ghosts at ghost_rate (the paper's display)")),
+    ("ghost_rate", 10.0, _desc("ghost sets per second in cycle mode", float_range=(0.1, 100.0))),
+)
+
+
 class BayesCadNode(Node):
     """Measurements in, solves on request, estimates with their uncertainty out."""
 
     def __init__(self, **kwargs):
         super().__init__("bayes_cad_node", **kwargs)
-        self.declare_parameter("scene_file", "config/scenes/paper_calibration.yaml",
-                               _desc("scene YAML (path; relative paths also searched in the package share)", True))
-        self.declare_parameter("seed", 0, _desc("random seed of every solve", int_range=(0, 2 ** 31 - 1)))
-        self.declare_parameter("joint_state_buffer", 2000, _desc("joint-state samples kept per joint",
-                                                                 int_range=(2, 1_000_000)))
-        self.declare_parameter("time_tolerance", 0.05, _desc("max distance (s) from a contact's stamp to the "
-                                                             "bracketing joint states", float_range=(1e-6, 60.0)))
-        self.declare_parameter("pending_timeout", 1.0, _desc("how long (s, wall) a contact without readings waits "
-                                                             "for its bracketing joint states", float_range=(0.0, 600.0)))
-        self.declare_parameter("uncertainty_samples", 50, _desc("poses published on ~/uncertainty_samples",
-                                                                int_range=(0, 1000)))
-        self.declare_parameter("recording_path", "bayes_cad_sessions",
-                               _desc("directory (or .mcap file) of the session recording; empty: no recording", True))
-        self.declare_parameter("resume_from", "", _desc("MCAP bag whose accepted contacts are reloaded at start", True))
-        self.declare_parameter("solve_timeout", 600.0, _desc("max seconds a ~/solve call waits", float_range=(1.0, 1e6)))
-        self.declare_parameter("diagnostics_period", 1.0, _desc("seconds between diagnostics", float_range=(0.05, 3600.0)))
-        self.declare_parameter("ghost_count", 30, _desc("uncertainty ghosts drawn on ~/markers", int_range=(0, 500)))
-        self.declare_parameter("ghost_mode", "all", _desc("'all': every ghost at once on ~/markers; 'cycle': one ghost "
-                                                          "set at a time on ~/ghosts at ghost_rate (the paper's display)"))
-        self.declare_parameter("ghost_rate", 10.0, _desc("ghost sets per second in cycle mode", float_range=(0.1, 100.0)))
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-
+        for name, default, desc in PARAMETERS:
+            self.declare_parameter(name, default, desc)
         path = self.get_parameter("scene_file").value
         try:
             self.scene = load_scene(find(path))
         except (SceneError, FileNotFoundError) as exc:
             raise RuntimeError(f"parameter scene_file: {exc}") from None
         self._declare_solver_parameters(self.scene.solver)
+        bad = self._refusal(self.get_parameters([name for name, _, _ in PARAMETERS] + self._solver_names))
+        if bad:
+            raise RuntimeError(f"parameters: {bad}")
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         p = self._params()
         # solves run in a separate process: ingestion at hundreds of Hz keeps the GIL here
         self.worker = SolveWorker(find(path))
         self.session = Session(self.scene, seed=p["seed"], buffer_len=p["joint_state_buffer"],
                                time_tolerance=p["time_tolerance"], pending_timeout=p["pending_timeout"],
                                uncertainty_samples=p["uncertainty_samples"], worker=self.worker)
-        try:
-            self.session.solver_options = self._solver_options()
-        except (TypeError, ValueError) as exc:
-            self.worker.close()
-            raise RuntimeError(f"parameters: {exc}") from None
+        self.session.solver_options = self._solver_options()
+        self.add_post_set_parameters_callback(self._apply_parameters)
         self.recorder = self._open_recorder(self.get_parameter("recording_path").value)
         try:
-            self._setup(p, path)
+            self._setup(path)
         except BaseException:
             # interrupted or failed half-way (SIGINT during start-up, a bad resume bag):
             # still stop the solver process and finish the recording
             self.shutdown()
             raise
 
-    def _setup(self, p, path):
+    def _setup(self, path):
         ingest = MutuallyExclusiveCallbackGroup()
         services = ReentrantCallbackGroup()
         timers = MutuallyExclusiveCallbackGroup()
@@ -114,7 +121,7 @@ class BayesCadNode(Node):
         self.create_subscription(JointState, "contacts", self._on_contact, INPUT_QOS, callback_group=ingest, raw=True)
         self.pub_estimate = self.create_publisher(PoseWithCovarianceStamped, "~/estimate", LATCHED)
         self.pub_estimates = {f: self.create_publisher(PoseWithCovarianceStamped, f"~/estimate/{_topic_name(f)}", LATCHED)
-                              for f in self.scene.problem["estimate"]}
+                              for f in self.scene.problem.estimate}
         self.pub_samples = self.create_publisher(PoseArray, "~/uncertainty_samples", LATCHED)
         self.pub_ik = self.create_publisher(JointState, "~/ik_solution", LATCHED)
         self.pub_result = self.create_publisher(String, "~/result", LATCHED)
@@ -133,7 +140,7 @@ class BayesCadNode(Node):
         self._topic_js = self._topic("joint_states")
         self._topic_contacts = self._topic("contacts")
         self._resume(self.get_parameter("resume_from").value)
-        self.get_logger().info(f"scene {self.scene.name!r} ({self.scene.problem['kind']}) from {path}; "
+        self.get_logger().info(f"scene {self.scene.name!r} ({self.scene.problem.kind}) from {path}; "
                                f"recording to {self.recorder.path if self.recorder else 'nothing'}")
 
     # ------------------------------------------------------------------ parameters
@@ -153,62 +160,47 @@ class BayesCadNode(Node):
     def _solver_options(self, changes=None):
         """Return SolverOptions from the solver.* parameters (``changes``: candidate values); ValueError if bad."""
         from ..core.solver import SolverOptions
-        d, ga = {}, {}
-        for name in self._solver_names:
-            v = (changes or {}).get(name, self.get_parameter(name).value)
-            if name.startswith("solver.ga."):
-                ga[name[len("solver.ga."):]] = v
-            else:
-                d[name[len("solver."):]] = v
-        d["ga"] = ga
-        d["seed"] = int((changes or {}).get("seed", self.get_parameter("seed").value))
+        values = {name: self.get_parameter(name).value for name in self._solver_names + ["seed"]}
+        values.update(changes or {})
+        d = {name[len("solver."):]: v for name, v in values.items() if name.startswith("solver.")
+             and not name.startswith("solver.ga.")}
+        d["ga"] = {name[len("solver.ga."):]: v for name, v in values.items() if name.startswith("solver.ga.")}
+        d["seed"] = int(values["seed"])
         return SolverOptions.from_dict(d, where="solver")
 
     def _params(self):
         return {n: self.get_parameter(n).value for n in ("seed", "joint_state_buffer", "time_tolerance",
                                                          "pending_timeout", "uncertainty_samples")}
 
-    def _on_set_parameters(self, params):
+    def _refusal(self, params):
+        """Why a set of parameter values is refused, beyond what the descriptors check (None: accepted)."""
         for prm in params:
-            if prm.name in READ_ONLY and hasattr(self, "session"):
-                return SetParametersResult(successful=False, reason=f"{prm.name} is read-only at runtime; restart the node")
-            if prm.name == "seed" and (not isinstance(prm.value, int) or prm.value < 0):
-                return SetParametersResult(successful=False, reason="seed must be an integer >= 0")
-            if prm.name == "joint_state_buffer" and (not isinstance(prm.value, int) or prm.value < 2):
-                return SetParametersResult(successful=False, reason="joint_state_buffer must be an integer >= 2")
-            if prm.name in ("time_tolerance", "solve_timeout", "diagnostics_period") and \
-                    (not isinstance(prm.value, (int, float)) or not prm.value > 0):
-                return SetParametersResult(successful=False, reason=f"{prm.name} must be a number > 0 (seconds)")
-            if prm.name == "pending_timeout" and (not isinstance(prm.value, (int, float)) or prm.value < 0):
-                return SetParametersResult(successful=False, reason="pending_timeout must be a number >= 0 (seconds)")
-            if prm.name == "ghost_mode" and prm.value not in ("all", "cycle"):
-                return SetParametersResult(successful=False, reason="ghost_mode must be 'all' or 'cycle'")
-            if prm.name == "ghost_count" and (not isinstance(prm.value, int) or not 0 <= prm.value <= 500):
-                return SetParametersResult(successful=False, reason="ghost_count must be an integer in [0, 500]")
-            if prm.name == "uncertainty_samples" and (not isinstance(prm.value, int) or not 0 <= prm.value <= 1000):
-                return SetParametersResult(successful=False, reason="uncertainty_samples must be an integer in [0, 1000]")
-        solver_changes = {prm.name: prm.value for prm in params if prm.name.startswith("solver.")}
-        if solver_changes and hasattr(self, "session"):
+            if prm.name == "ghost_mode" and prm.value not in GHOST_MODES:
+                return f"ghost_mode must be one of {list(GHOST_MODES)}, got {prm.value!r}"
+        solver = {prm.name: prm.value for prm in params if prm.name.startswith("solver.")}
+        if solver:
             try:
-                new_opts = self._solver_options(solver_changes)
+                self._solver_options(solver)
             except (TypeError, ValueError) as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
-            self.session.solver_options = new_opts
-        if hasattr(self, "session"):
-            s = self.session
-            with s.lock:
-                for prm in params:
-                    if prm.name == "seed":
-                        s.seed = int(prm.value)
-                    elif prm.name == "joint_state_buffer":
-                        s.buffer.resize(int(prm.value))
-                    elif prm.name == "time_tolerance":
-                        s.time_tolerance = float(prm.value)
-                    elif prm.name == "pending_timeout":
-                        s.pending_timeout = float(prm.value)
-                    elif prm.name == "uncertainty_samples":
-                        s.uncertainty_samples = int(prm.value)
-        return SetParametersResult(successful=True)
+                return str(exc)
+        return None
+
+    def _on_set_parameters(self, params):
+        bad = self._refusal(params)
+        return SetParametersResult(successful=bad is None, reason=bad or "")
+
+    def _apply_parameters(self, params):
+        """Apply accepted changes (rclpy calls this once per successful set)."""
+        s = self.session
+        with s.lock:
+            for prm in params:
+                if prm.name in SESSION_PARAMETERS:
+                    attr, kind = SESSION_PARAMETERS[prm.name]
+                    setattr(s, attr, kind(prm.value))
+                elif prm.name == "joint_state_buffer":
+                    s.buffer.resize(int(prm.value))
+            if any(prm.name.startswith("solver.") for prm in params):
+                s.solver_options = self._solver_options()
 
     # ------------------------------------------------------------------ recording
     def _open_recorder(self, path):
@@ -248,9 +240,9 @@ class BayesCadNode(Node):
             self.recorder.write_raw(self._topic_js, "sensor_msgs/msg/JointState", data)
         msg = deserialize_message(data, JointState)
         names, pos, stamp = cv.joint_state_arrays(msg)
-        reason = self.session.on_joint_state(names, pos, stamp)
-        if reason:
-            self._rejected("joint_states", reason, "joint_state", stamp)
+        bad = self.session.on_joint_state(names, pos, stamp)
+        if bad is not None:
+            self._rejected("joint_states", bad.reason, bad.category, stamp)
         for out in self.session.poll():
             self._handle(out)
 
@@ -302,7 +294,7 @@ class BayesCadNode(Node):
             response.success, response.message = False, f"solve failed: {self.session.last_error}"
             return response
         response.success = True
-        response.message = cv.dumps(self.session.last_result.doc)
+        response.message = cv.dumps(self.session.last_result.as_dict())
         return response
 
     def _srv_clear(self, request, response):
@@ -329,23 +321,12 @@ class BayesCadNode(Node):
             self.get_logger().error(f"solve failed: {error}")
             return
         res = out.result
-        root = self.scene.root
-        for i, est in enumerate(out.estimates):
-            m = cv.estimate_to_msg(est, root, stamp)
-            if i == 0:
-                self.pub_estimate.publish(m)
-                self._record(self._topic("~/estimate"), "geometry_msgs/msg/PoseWithCovarianceStamped", m)
-            self.pub_estimates[est["frame"]].publish(m)
-        if out.samples:
-            first = next(iter(out.samples.values()))
-            pa = cv.poses_to_pose_array(first, root, stamp)
-            self.pub_samples.publish(pa)
-            self._record(self._topic("~/uncertainty_samples"), "geometry_msgs/msg/PoseArray", pa)
-        if self.scene.problem["kind"] == "ik":
+        self._publish_estimates(out, stamp)
+        if self.scene.problem.kind == "ik":
             js = cv.ik_solution_msg(res.names, res.x, stamp)
             self.pub_ik.publish(js)
             self._record(self._topic("~/ik_solution"), "sensor_msgs/msg/JointState", js)
-        doc = cv.json_msg(_finite(out.doc))
+        doc = cv.json_msg(_finite(out.as_dict()))
         self.pub_result.publish(doc)
         self._record(self._topic("~/result"), "std_msgs/msg/String", doc)
         try:
@@ -360,12 +341,24 @@ class BayesCadNode(Node):
             self.recorder.flush()
         self.get_logger().info(f"solve done in {res.solve_seconds:.2f} s: log posterior {res.log_posterior:.3f}")
 
+    def _publish_estimates(self, out, stamp):
+        root = self.scene.root
+        for i, est in enumerate(out.estimates):
+            m = cv.estimate_to_msg(est, root, stamp)
+            if i == 0:
+                self.pub_estimate.publish(m)
+                self._record(self._topic("~/estimate"), "geometry_msgs/msg/PoseWithCovarianceStamped", m)
+            self.pub_estimates[est["frame"]].publish(m)
+        if out.frame_samples:
+            first = next(iter(out.frame_samples.values()))[:self.session.uncertainty_samples]
+            pa = cv.poses_to_pose_array(first, root, stamp)
+            self.pub_samples.publish(pa)
+            self._record(self._topic("~/uncertainty_samples"), "geometry_msgs/msg/PoseArray", pa)
+
     def _publish_markers(self, out):
-        import numpy as np
         from .markers import MarkerBuilder
-        graph = self.scene.graph(out.contacts) if self.scene.measurement is not None else self.scene.graph()
-        b = MarkerBuilder(self.scene, graph, np.asarray(out.result.x), np.asarray(out.doc.get("samples") or []),
-                          out.contacts, n_ghosts=int(self.get_parameter("ghost_count").value))
+        b = MarkerBuilder(self.scene, self.scene.graph(out.contacts), out.result.x, out.result.samples, out.contacts,
+                          n_ghosts=int(self.get_parameter("ghost_count").value))
         if not b.solid:
             return
         stamp = self.get_clock().now().to_msg()

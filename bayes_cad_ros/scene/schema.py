@@ -7,14 +7,17 @@ from (``links.box_on_table.distribution.tz.sigma``), so any error is one message
 
 import math
 import numbers
+from dataclasses import dataclass, field
+from typing import Any
 
 from ..core import distributions as D
 from ..core.expressions import Expr
 from ..core.poses import PARAMS
+from ..errors import BayesCadError
 from .exprs import ExprSyntaxError, parse_expr
 
 
-class SceneError(ValueError):
+class SceneError(BayesCadError, ValueError):
     """A scene file that cannot be loaded; the message names the file and key path."""
 
 
@@ -194,3 +197,33 @@ class Node:
                 raise self.child(k, self.value[k] if isinstance(self.value, dict) else None).error("a number")
             out[PARAMS.index(k)] = e.const
         return out
+
+
+@dataclass
+class ParseContext:
+    """What the sections parsed so far declared, for the checks of the later ones.
+
+    Attributes
+    ----------
+    file : str
+        The scene file (error messages).
+    base_dir : str
+        Directory relative paths in the scene (URDF files) are resolved against.
+    variables : set of str
+        Names of unknowns and free variables declared so far (expressions may use them).
+    frames : set of str
+        Frames and entities declared so far, plus every link's child (a link may hang
+        below a frame a later link creates).
+    ahead : set of str
+        Frames declared further down the file (link children and entity names), for
+        references that may point forward (a robot's base parent).
+    specs : dict
+        The specs parsed so far, by section key.
+    """
+
+    file: str
+    base_dir: str
+    variables: set[str] = field(default_factory=set)
+    frames: set[str] = field(default_factory=set)
+    ahead: set[str] = field(default_factory=set)
+    specs: dict[str, Any] = field(default_factory=dict)

@@ -37,9 +37,6 @@ entities:                      # faces: frame z = outward normal, rectangles by 
   -y:  {type: face, rectangle: [0.5*sx, 0.5*sz]}
   top: {type: face, rectangle: [0.5*sx, 0.5*sy]}
 
-parts:
-  box: {frame: box, entities: [+x, -x, +y, -y, top]}
-
 links:
   box_on_table: {parent: world, child: box, pose: {tx: x, ty: y, rz: alpha}}
   box/+x:  {parent: box, child: +x,  pose: {tx: 0.5*sx,  tz: 0.5*sz, ry: pi/2}}

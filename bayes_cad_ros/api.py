@@ -1,0 +1,182 @@
+"""The library's entry points: one function per job, used by the CLI, the node's worker, the bench and the tests.
+
+Today: :func:`solve_scene` (a calibration or IK scene, with its contacts) returning a
+:class:`SceneResult`, :func:`load_contacts` (a YAML or MCAP contact file) and
+:func:`scene_geometry` (what the displays draw).  Later jobs
+(workcell design, where to touch next, self-calibration export) are sibling functions
+here, each taking a loaded :class:`~bayes_cad_ros.scene.scene.Scene` and returning a
+result object; the command line and the node only translate arguments and messages.
+"""
+
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from .core.genetic import Progress
+from .core.graph import KinematicGraph
+from .core.model import Model
+from .core.result import SolveResult
+from .core.solver import SolverOptions, solve
+from .io.bag import read_contacts
+from .problems.contacts import Contact, ContactFileError, Rejected, load_contacts_yaml, screen_contacts
+from .problems.display import SceneGeometry
+from .problems.estimates import frame_estimate, frame_poses_at
+from .problems.ik import Arm, precision_report
+from .scene.scene import GraphBuilder, Scene
+
+
+@dataclass
+class SceneResult:
+    """A solved scene: the engine's result and what is reported from it.
+
+    Attributes
+    ----------
+    result : SolveResult
+        MAP, uncertainty, diagnostics (``scipy.optimize.OptimizeResult``-like).
+    contacts : list of Contact
+        The contacts solved on (validated, readings in the arm's joint order).
+    skipped : list of (int, Rejected)
+        Input index and reason of each contact skipped (duplicates, as the node skips them).
+    estimates : list of dict
+        One per ``problem.estimate`` frame: MAP pose and REP 103 covariance
+        (:func:`~bayes_cad_ros.problems.estimates.frame_estimate`).
+    frame_samples : dict of str to ndarray, shape (S, 4, 4)
+        Poses of each estimated frame at the posterior samples of the unknowns.
+    precision, extra : dict or None
+        IK scenes: the predicted precision of the task and per-arm metrics
+        (:func:`~bayes_cad_ros.problems.ik.precision_report`).
+    graph : KinematicGraph or None
+        The graph solved (None once :meth:`detached`, e.g. sent between processes).
+    """
+
+    result: SolveResult
+    contacts: list[Contact] = field(default_factory=list)
+    skipped: list[tuple[int, Rejected]] = field(default_factory=list)
+    estimates: list[dict[str, Any]] = field(default_factory=list)
+    frame_samples: dict[str, np.ndarray] = field(default_factory=dict)
+    precision: dict[str, dict[str, float]] | None = None
+    extra: dict[str, Any] | None = None
+    graph: KinematicGraph | None = None
+
+    @property
+    def x(self) -> np.ndarray:
+        """The MAP of the unknowns, shape (dx,)."""
+        return self.result.x
+
+    def as_dict(self) -> dict[str, Any]:
+        """Return the result JSON document (README, "Result JSON"): the same from the CLI and the node."""
+        doc = self.result.as_dict()
+        if self.estimates:
+            doc["frames"] = self.estimates
+        if self.precision is not None:
+            doc["precision"], doc["extra"] = self.precision, self.extra
+        doc["contacts"] = len(self.contacts)
+        return doc
+
+    def detached(self) -> "SceneResult":
+        """Return a copy without the graph (small and picklable: what the solver process sends back)."""
+        return replace(self, graph=None)
+
+
+def solve_scene(scene: Scene, contacts: Iterable[Contact] = (), options: SolverOptions | None = None,
+                progress: Callable[[Progress], None] | None = None,
+                should_stop: Callable[[], bool] | None = None) -> SceneResult:
+    """Solve a scene on its contacts and post-process the result.
+
+    Parameters
+    ----------
+    scene : Scene
+        A loaded scene (:func:`~bayes_cad_ros.scene.loader.load_scene`).
+    contacts : iterable of Contact
+        The touch-probe contacts of a calibration scene; validated as the node validates
+        them (duplicates skipped, any other bad contact an error).
+    options : SolverOptions, optional
+        Default: the scene's ``solver:`` block (with its seed).
+    progress : callable, optional
+        Called with a :class:`~bayes_cad_ros.core.genetic.Progress` after every step.
+    should_stop : callable, optional
+        Polled after every step; returning True cancels the solve.
+
+    Returns
+    -------
+    SceneResult
+
+    Raises
+    ------
+    ContactError
+        A contact that does not fit the scene (:mod:`bayes_cad_ros.problems.contacts`).
+    Cancelled
+        ``should_stop()`` returned True (:mod:`bayes_cad_ros.core.solver`).
+    """
+    accepted, skipped = screen_contacts(contacts, scene.validator)
+    builder = scene.builder()
+    for c in accepted:
+        builder.add_contact(c)
+    graph = builder.graph
+    res = solve(graph, options or scene.solver, callback=progress, should_stop=should_stop, problem=scene.name)
+    out = SceneResult(res, accepted, skipped, graph=graph)
+    if scene.problem.estimate:
+        model = Model(graph, extra_frames=list(scene.problem.estimate))
+        out.estimates = [frame_estimate(model, f, res.x, res.samples) for f in scene.problem.estimate]
+        out.frame_samples = {f: frame_poses_at(model, f, res.samples) for f in scene.problem.estimate}
+    if scene.problem.kind == "ik" and scene.problem.task is not None:
+        out.precision, out.extra = precision_report(graph, res, scene.problem.task, arms(scene, builder))
+    return out
+
+
+def load_contacts(path: str) -> list[Contact]:
+    """Read contacts from a YAML list of contact messages or an MCAP bag (a file or a directory).
+
+    Parameters
+    ----------
+    path : str
+
+    Returns
+    -------
+    list of Contact
+
+    Raises
+    ------
+    ContactFileError, BagError
+        The file cannot be read or holds no contacts.
+    """
+    if os.path.isdir(path) or path.endswith(".mcap"):
+        return read_contacts(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+    except OSError as exc:
+        raise ContactFileError(f"{path}: cannot read ({exc.strerror})") from None
+    return read_contacts(path) if head.startswith(b"\x89MCAP") else load_contacts_yaml(path)
+
+
+def arms(scene: Scene, builder: GraphBuilder | None = None) -> list[Arm]:
+    """Return the scene's unknown-joint robots as IK :class:`~bayes_cad_ros.problems.ik.Arm` (zeros from ``builder``)."""
+    zeros = builder.zero_vars if builder is not None else {}
+    return [Arm(r.name, r.chain, tuple(zeros.get(r.name, ()))) for r in scene.arms]
+
+
+def scene_geometry(scene: Scene, graph: KinematicGraph) -> SceneGeometry:
+    """Return the display geometry of a scene's graph (RViz markers and ``bayes-cad render`` draw it).
+
+    Parameters
+    ----------
+    scene : Scene
+    graph : KinematicGraph
+        The scene's graph (with the contacts of a calibration).
+
+    Returns
+    -------
+    SceneGeometry
+    """
+    m = scene.measurements
+    probe = scene.robots[m.robot].chain if m is not None else None
+    return SceneGeometry(graph, scene.entities, arms(scene), probe)
+
+
+def ghost_kind(scene: Scene) -> str:
+    """How a scene's uncertainty is drawn: ``'free'`` (IK: the arms' errors) or ``'posterior'`` (the unknowns)."""
+    return "free" if scene.problem.kind == "ik" else "posterior"

@@ -1,0 +1,298 @@
+"""One small parser per top-level section of a scene file, and the table that orders them.
+
+Each parser takes the section's :class:`~bayes_cad_ros.scene.schema.Node` and the
+:class:`ParseContext` (the names declared by the sections before it) and returns that
+section's spec (:mod:`bayes_cad_ros.scene.specs`).  :data:`SECTIONS` lists them in
+dependency order; :func:`~bayes_cad_ros.scene.loader.load_scene` runs them and stores
+each result in the :class:`~bayes_cad_ros.scene.scene.Scene` field of the same name.
+
+Extending the format:
+
+* a new top-level section (``design:``, ``suggest:``): write ``parse_design(node, ctx)``
+  returning its spec, add ``Section("design", "design", parse_design)`` to
+  :data:`SECTIONS` after the sections it refers to, and a ``design`` field to ``Scene``;
+* a new entity type (a plane): one entry in :data:`ENTITY_KINDS`;
+* a new measurement kind, or contacts on other artefacts (spheres, cylinders): one entry
+  in :data:`MEASUREMENT_KINDS`, or one in :data:`PROBE_TARGETS` (the entity type and the
+  law names its relation with a probe tip takes).
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..core.geometry import Cylinder, Edge, Entity, Face, Sphere, Vertex
+from ..core.poses import PARAMS
+from ..core.solver import SolverOptions
+from .robots import parse_robots
+from .schema import Node, ParseContext, SceneError
+from .specs import (ConstraintSpec, FreeSpec, HeaderSpec, LinkSpec, MeasurementSpec, ProblemSpec, UnknownSpec)
+
+RELATION_LAWS = {"tz", "rx", "ry", "distance"}
+PARAM_UNITS = ("m", "m", "m", "rad", "rad", "rad")
+
+
+# ---------------------------------------------------------------------- scene, unknowns, free
+def parse_header(node: Node, ctx: ParseContext) -> HeaderSpec:
+    """``scene: {name, root, description}``."""
+    node.mapping(allowed={"name", "root", "description"})
+    spec = HeaderSpec(name=node.get("name", "scene").string(), root=node.get("root", "world").string(),
+                      description=node.get("description").string() if node.has("description") else "")
+    ctx.frames.add(spec.root)
+    return spec
+
+
+def _unknown(name: str, n: Node) -> UnknownSpec:
+    n.mapping(allowed={"prior", "unit", "bounds", "resolution"}, required=("prior",))
+    prior = n.get("prior").distribution()
+    bounds = None
+    if n.has("bounds"):
+        b = n.get("bounds").list(length=2)
+        bounds = (b[0].number(), b[1].number())
+        if not bounds[0] < bounds[1]:
+            raise b[1].error(f"a number > {bounds[0]} (bounds are [low, high])")
+    elif not np.all(np.isfinite(prior.support())) and prior.moments()[1] <= 0:
+        raise n.error("bounds for an unknown whose prior is a point")
+    res = n.get("resolution").number(positive=True) if n.has("resolution") else None
+    return UnknownSpec(name, prior, n.get("unit", "m").string(choices={"m", "rad"}), bounds, res, n.path)
+
+
+def parse_unknowns(node: Node, ctx: ParseContext) -> tuple[UnknownSpec, ...]:
+    """``unknowns: {NAME: {prior, unit, bounds, resolution}}``: the unknowns X."""
+    out = tuple(_unknown(name, n) for name, n in node.items())
+    ctx.variables.update(u.name for u in out)
+    return out
+
+
+def parse_free(node: Node, ctx: ParseContext) -> tuple[FreeSpec, ...]:
+    """``free: {NAME: {prior, unit}}``: shared free variables L."""
+    out = []
+    for name, n in node.items():
+        n.mapping(allowed={"prior", "unit"}, required=("prior",))
+        out.append(FreeSpec(name, n.get("prior").distribution(), n.get("unit", "rad").string(choices={"m", "rad"}),
+                            n.path))
+    ctx.variables.update(f.name for f in out)
+    return tuple(out)
+
+
+# ---------------------------------------------------------------------- entities
+def _vertex(name: str, n: Node, variables: set[str]) -> Entity:
+    n.mapping(allowed={"type"})
+    return Vertex(name)
+
+
+def _edge(name: str, n: Node, variables: set[str]) -> Entity:
+    n.mapping(allowed={"type", "a", "b"}, required=("a", "b"))
+    a, b = ([v.number() for v in n.get(k).list(length=3)] for k in ("a", "b"))
+    return Edge(name, a, b)
+
+
+def _face(name: str, n: Node, variables: set[str]) -> Entity:
+    n.mapping(allowed={"type", "rectangle", "vertices"})
+    if n.has("rectangle") == n.has("vertices"):
+        raise n.error("exactly one of 'rectangle: [half_x, half_y]' or 'vertices: [[x, y], ...]'")
+    if n.has("rectangle"):
+        r = n.get("rectangle").list(length=2)
+        return Face.rectangle(name, r[0].expr(variables), r[1].expr(variables))
+    verts = []
+    for vn in n.get("vertices").list(min_length=3):
+        xy = vn.list(length=2)
+        verts.append((xy[0].expr(variables), xy[1].expr(variables)))
+    return Face(name, verts)
+
+
+def _sphere(name: str, n: Node, variables: set[str]) -> Entity:
+    n.mapping(allowed={"type", "radius"}, required=("radius",))
+    return Sphere(name, n.get("radius").expr(variables))
+
+
+def _cylinder(name: str, n: Node, variables: set[str]) -> Entity:
+    n.mapping(allowed={"type", "radius", "length"}, required=("radius", "length"))
+    return Cylinder(name, n.get("radius").expr(variables), n.get("length").expr(variables))
+
+
+ENTITY_KINDS: dict[str, Callable[[str, Node, set[str]], Entity]] = {
+    "vertex": _vertex, "edge": _edge, "face": _face, "sphere": _sphere, "cylinder": _cylinder}
+
+
+def _entity(name: str, n: Node, variables: set[str]) -> Entity:
+    n.mapping(required=("type",))
+    kind = n.get("type").string(choices=set(ENTITY_KINDS))
+    try:
+        return ENTITY_KINDS[kind](name, n, variables)
+    except SceneError:
+        raise
+    except ValueError as exc:          # the engine's geometry checks (e.g. a non-convex face)
+        raise n.error(f"a valid {kind}", got=str(exc)) from None
+
+
+def parse_entities(node: Node, ctx: ParseContext) -> dict[str, Entity]:
+    """``entities: {NAME: {type: vertex | edge | face | sphere | cylinder, ...}}``."""
+    out = {name: _entity(name, n, ctx.variables) for name, n in node.items()}
+    ctx.frames.update(out)
+    return out
+
+
+# ---------------------------------------------------------------------- links
+def _status_link(name: str, n: Node, variables: set[str]) -> tuple[dict, dict, tuple[UnknownSpec, ...]]:
+    """The paper's New_Link(status, values): X values are priors, L laws, F numbers or expressions."""
+    status = n.get("status").string()
+    if len(status) != 6 or set(status) - set("XLF"):
+        raise n.get("status").error("six letters of X, L, F (tx ty tz rx ry rz), e.g. 'XXFFFX'",
+                                    got=f"{status!r} ({len(status)} entries)")
+    pose: dict[str, Any] = {}
+    laws: dict[str, Any] = {}
+    unknowns = []
+    for p, s, vn, unit in zip(PARAMS, status, n.get("values").list(length=6), PARAM_UNITS):
+        if s == "F":
+            pose[p] = vn.expr(variables)
+        elif s == "L":
+            laws[p] = vn.distribution()
+        else:
+            unknowns.append(UnknownSpec(f"{name}.{p}", vn.distribution(), unit, path=vn.path))
+            variables.add(f"{name}.{p}")
+            pose[p] = f"{name}.{p}"
+    return pose, laws, tuple(unknowns)
+
+
+def _link(name: str, n: Node, ctx: ParseContext, entities: dict[str, Entity]) -> LinkSpec:
+    n.mapping(allowed={"parent", "child", "pose", "distribution", "status", "values"}, required=("parent", "child"))
+    parent, child = n.get("parent").string(), n.get("child").string()
+    if parent not in ctx.frames:
+        raise n.get("parent").error("a known frame or entity (the root, a robot frame, an entity or a link's child)",
+                                    got=f"unknown frame {parent!r}")
+    pose, laws, unknowns = _status_link(name, n, ctx.variables) if n.has("status") else ({}, {}, ())
+    if n.has("pose"):
+        pose.update(n.get("pose").pose(ctx.variables))
+    allowed = RELATION_LAWS | set(PARAMS) if parent in entities and child in entities else set(PARAMS)
+    for key, dn in n.get("distribution", {}).items():
+        if key not in allowed:
+            raise dn.error(f"a law name ({', '.join(sorted(allowed))})", got=f"key {key!r}")
+        if key in pose:
+            raise dn.error(f"a law on a parameter without a pose value (pose.{key} is set)", got="both")
+        laws[key] = dn.distribution()
+    return LinkSpec(name, parent, child, pose, laws, unknowns, n.path)
+
+
+def parse_links(node: Node, ctx: ParseContext) -> tuple[LinkSpec, ...]:
+    """``links: {NAME: {parent, child, pose | status/values, distribution}}``."""
+    items = node.items()
+    ctx.frames.update(n.get("child").string() for _, n in items if n.has("child"))
+    entities = ctx.specs.get("entities", {})
+    return tuple(_link(name, n, ctx, entities) for name, n in items)
+
+
+# ---------------------------------------------------------------------- constraints
+def parse_constraints(node: Node, ctx: ParseContext) -> tuple[ConstraintSpec, ...]:
+    """``constraints: {NAME: {expr, low, high}}``: inequalities on the unknowns."""
+    out = []
+    for name, n in node.items():
+        n.mapping(allowed={"expr", "low", "high"}, required=("expr", "low", "high"))
+        lo, hi = n.get("low").number(), n.get("high").number()
+        if not lo < hi:
+            raise n.get("high").error(f"a number > low ({lo})")
+        out.append(ConstraintSpec(name, n.get("expr").expr(ctx.variables), lo, hi, n.path))
+    return tuple(out)
+
+
+# ---------------------------------------------------------------------- measurements
+# entity types a probe tip may touch, with the law names of that relation's contact link
+PROBE_TARGETS: dict[type, frozenset[str]] = {Face: frozenset({"tz"})}
+
+
+def _touch_probe(name: str, n: Node, ctx: ParseContext) -> MeasurementSpec:
+    n.mapping(allowed={"kind", "robot", "faces", "distribution", "prefix"},
+              required=("kind", "robot", "faces", "distribution"))
+    robots, entities = ctx.specs.get("robots", {}), ctx.specs.get("entities", {})
+    robot = n.get("robot").string()
+    if robot not in robots:
+        raise n.get("robot").error(f"a robot of the scene (one of {sorted(robots)})")
+    if robots[robot].mode != "measured":
+        raise n.get("robot").error("a robot with 'joints: measured'")
+    targets = sorted(k for k, e in entities.items() if type(e) in PROBE_TARGETS)
+    artefacts = []
+    for fn in n.get("faces").list(min_length=1):
+        if fn.string() not in targets:
+            raise fn.error(f"a face entity (faces: {targets})", got=f"{fn.value!r}")
+        artefacts.append(fn.value)
+    allowed = frozenset().union(*(PROBE_TARGETS[type(entities[a])] for a in artefacts))
+    laws = {}
+    for key, dn in n.get("distribution").items():
+        if key not in allowed:
+            raise dn.error("the law 'tz' (distance along the face normal)", got=f"key {key!r}")
+        laws[key] = dn.distribution()
+    if "tz" not in laws:
+        raise n.get("distribution").error("a law 'tz'")
+    return MeasurementSpec(name, "touch_probe", robot, tuple(artefacts), laws, n.get("prefix", "c").string(), n.path)
+
+
+MEASUREMENT_KINDS: dict[str, Callable[[str, Node, ParseContext], MeasurementSpec]] = {"touch_probe": _touch_probe}
+
+
+def parse_measurements(node: Node, ctx: ParseContext) -> MeasurementSpec | None:
+    """``measurements: {NAME: {kind: touch_probe, robot, faces, distribution, prefix}}`` (at most one)."""
+    items = node.items()
+    if len(items) > 1:
+        raise node.error("at most one measurement kind")
+    for name, n in items:
+        n.mapping(required=("kind",))
+        return MEASUREMENT_KINDS[n.get("kind").string(choices=set(MEASUREMENT_KINDS))](name, n, ctx)
+    return None
+
+
+# ---------------------------------------------------------------------- problem, solver
+def parse_problem(node: Node, ctx: ParseContext) -> ProblemSpec:
+    """``problem: {kind: calibration | ik, estimate: [frames], task: link}``."""
+    node.mapping(allowed={"kind", "estimate", "task"})
+    kind = node.get("kind", "calibration").string(choices={"calibration", "ik"})
+    estimate = []
+    for en in node.get("estimate", []).list():
+        if en.string() not in ctx.frames:
+            raise en.error("a frame of the scene", got=f"unknown frame {en.value!r}")
+        estimate.append(en.value)
+    links = [lk.name for lk in ctx.specs.get("links", ())]
+    task = None
+    if node.has("task"):
+        task = node.get("task").string()
+        if task not in links:
+            raise node.get("task").error(f"a link name (one of {sorted(links)})")
+    if kind == "ik" and task is None:
+        raise node.error("a 'task' link for an ik problem", got="none")
+    return ProblemSpec(kind, tuple(estimate), task)
+
+
+def parse_solver(node: Node, ctx: ParseContext) -> SolverOptions:
+    """``solver:``: the options of ``config/solver.yaml`` (defaults for what is missing)."""
+    node.mapping()
+    try:
+        return SolverOptions.from_dict(node.value, where=f"{ctx.file}: solver")
+    except (TypeError, ValueError) as exc:
+        raise SceneError(str(exc) if str(exc).startswith(ctx.file) else f"{ctx.file}: solver: {exc}") from None
+
+
+# ---------------------------------------------------------------------- the table
+@dataclass(frozen=True)
+class Section:
+    """A top-level key, the Scene field its spec goes to, and its parser."""
+
+    key: str
+    field: str
+    parse: Callable[[Node, ParseContext], Any]
+    required: bool = False
+
+
+# dependency order: a section may refer to what the sections above it declared
+SECTIONS: tuple[Section, ...] = (
+    Section("scene", "header", parse_header),
+    Section("unknowns", "unknowns", parse_unknowns),
+    Section("free", "free", parse_free),
+    Section("robots", "robots", parse_robots),
+    Section("entities", "entities", parse_entities),
+    Section("links", "links", parse_links, required=True),
+    Section("constraints", "constraints", parse_constraints),
+    Section("measurements", "measurements", parse_measurements),
+    Section("problem", "problem", parse_problem),
+    Section("solver", "solver", parse_solver),
+)

@@ -1,0 +1,129 @@
+"""Typed specs of a scene file: what each section declares, as plain immutable data.
+
+The section parsers (:mod:`bayes_cad_ros.scene.sections`) turn the YAML document into
+these; :class:`~bayes_cad_ros.scene.scene.Scene` holds one field per section and builds
+kinematic graphs from them.  Nothing here reads YAML or builds a graph.  Every spec keeps
+the key path it came from (``path``), so later checks can name it in their errors.
+"""
+
+from dataclasses import dataclass, field
+from ..core.distributions import Distribution
+from ..core.expressions import Expr
+from ..core.robots import SerialChain
+
+
+@dataclass(frozen=True)
+class HeaderSpec:
+    """The ``scene:`` block."""
+
+    name: str = "scene"
+    root: str = "world"
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class UnknownSpec:
+    """One unknown X: its prior, unit and the GA's search box and coding resolution."""
+
+    name: str
+    prior: Distribution
+    unit: str = "m"                                 # "m" or "rad"
+    bounds: tuple[float, float] | None = None      # None: the prior's support, or +-6 sigma
+    resolution: float | None = None                # None: 1e-6 m, 1e-4 rad
+    path: str = ""
+
+
+@dataclass(frozen=True)
+class FreeSpec:
+    """One shared free variable L (integrated over by Monte Carlo)."""
+
+    name: str
+    prior: Distribution
+    unit: str = "rad"
+    path: str = ""
+
+
+@dataclass(frozen=True)
+class ConstraintSpec:
+    """An inequality ``low <= expr <= high`` on the unknowns."""
+
+    name: str
+    expr: Expr | str                                # an affine expression, or a variable name
+    low: float
+    high: float
+    path: str = ""
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """A robot block: its chain and how its joints enter the problem.
+
+    ``mode`` is ``"measured"`` (readings come with each contact) or ``"unknown"`` (the
+    joint angles are unknowns: IK).  For an unknown-joint robot ``joint_unknowns`` and
+    ``joint_limits`` are the unknowns and limit constraints its joints add.
+    ``zero_prefix`` prefixes the names of its joint-zero free variables.
+    """
+
+    name: str
+    chain: SerialChain
+    mode: str = "measured"                          # "measured" or "unknown"
+    base_parent: str = "world"
+    tool_frame: str = ""
+    zero_prefix: str = ""
+    joint_unknowns: tuple[UnknownSpec, ...] = ()
+    joint_limits: tuple[ConstraintSpec, ...] = ()
+    path: str = ""
+
+    @property
+    def base_frame(self) -> str:
+        """Name of the robot's base frame."""
+        return f"{self.name}/base"
+
+    @property
+    def frames(self) -> list[str]:
+        """Frames the robot adds to the static graph (joints and tool only when its joints are unknowns)."""
+        if self.mode != "unknown":
+            return [self.base_frame]
+        return [self.base_frame] + [f"{self.name}/{j.name}" for j in self.chain.all_joints] + [self.tool_frame]
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """A link between two frames or entities: pose expressions and laws on free parameters.
+
+    ``unknowns`` are the unknowns a ``status:`` link declares (its X parameters).
+    """
+
+    name: str
+    parent: str
+    child: str
+    pose: dict[str, Expr] = field(default_factory=dict)
+    laws: dict[str, Distribution] = field(default_factory=dict)
+    unknowns: tuple[UnknownSpec, ...] = ()
+    path: str = ""
+
+
+@dataclass(frozen=True)
+class MeasurementSpec:
+    """A measurement kind: touch-probe contacts of a robot's tool tip on named artefacts.
+
+    ``artefacts`` are the entity names a contact may touch (its ``header.frame_id``);
+    ``laws`` the relation's laws of each contact link (``tz``: distance along a face normal).
+    """
+
+    name: str
+    kind: str
+    robot: str
+    artefacts: tuple[str, ...]
+    laws: dict[str, Distribution]
+    prefix: str = "c"
+    path: str = ""
+
+
+@dataclass(frozen=True)
+class ProblemSpec:
+    """The ``problem:`` block: what is solved and what is reported."""
+
+    kind: str = "calibration"                       # "calibration" or "ik"
+    estimate: tuple[str, ...] = ()                  # frames published as poses with covariance
+    task: str | None = None                         # IK: the link whose precision is reported
