@@ -1,63 +1,83 @@
 """MCAP session files: ROS 2 schemas (``ros2msg``) and CDR messages, without rclpy.
 
-Written with ``mcap_ros2.writer.Writer`` (exact CDR, readable by ``ros2 bag``, Foxglove,
-``mcap`` and ``rosbags``), read with ``mcap`` + ``mcap_ros2``'s decoder.  Every failure
-is a :class:`BagError` with a message that names the file and says what is wrong.
+Written with ``mcap.writer.Writer`` (profile ``ros2``; schemas and CDR from
+:mod:`bayes_cad_ros.io.msgdefs`; readable by ``ros2 bag``, Foxglove, ``mcap`` and
+``rosbags``), read with ``mcap`` + ``mcap_ros2``'s decoder, all through their public
+APIs.  Every failure is a :class:`BagError` with a message that names the file and says
+what is wrong.
 """
 
 import os
+from collections.abc import Iterable, Iterator
+from typing import Any, BinaryIO
 
+from ..errors import BayesCadError
 from ..problems.contacts import Contact, contact_from_msg_dict
-from .msgdefs import schema_text
+from .msgdefs import encode, full_name, schema_text
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 ACCEPTED_TOPIC = "/bayes_cad/accepted_contacts"
 
 
-class BagError(RuntimeError):
+class BagError(BayesCadError, RuntimeError):
     """An MCAP file that cannot be used, with the reason."""
 
 
 class BagWriter:
-    """ROS 2 MCAP writer with small chunks (see the recorder for durability)."""
+    """ROS 2 MCAP writer with small chunks (see the recorder for durability).
 
-    def __init__(self, path, chunk_size=4096):
-        from mcap_ros2.writer import Writer
+    Parameters
+    ----------
+    path : str
+        The file, created (or truncated).
+    chunk_size : int
+        Bytes of messages per chunk: a cut-off file loses at most its last chunk.
+    """
+
+    def __init__(self, path: str, chunk_size: int = 4096) -> None:
+        from mcap.writer import Writer
         self.path = path
-        self._f = open(path, "wb")
+        self._f: BinaryIO = open(path, "wb")
         self._w = Writer(self._f, chunk_size=chunk_size)
-        self._schemas = {}
+        self._w.start(profile="ros2", library="bayes_cad_ros")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
         self.count = 0
         self.closed = False
 
-    def schema(self, datatype):
-        """Register (once) and return the schema of ``pkg/msg/Type``."""
-        s = self._schemas.get(datatype)
-        if s is None:
-            s = self._w.register_msgdef(datatype, schema_text(datatype))
-            self._schemas[datatype] = s
-        return s
-
-    def write(self, topic, datatype, msg, log_time_ns, publish_time_ns=None):
-        """Write one message given as plain data (dicts, lists, numbers, strings)."""
-        self._w.write_message(topic, self.schema(datatype), msg, log_time=int(log_time_ns),
-                              publish_time=int(publish_time_ns if publish_time_ns is not None else log_time_ns),
-                              sequence=self.count)
-        self.count += 1
-
-    def write_raw(self, topic, datatype, data, log_time_ns):
-        """Write an already CDR-serialised message (a raw subscription's bytes)."""
-        s = self.schema(datatype)
-        chans = self._w._channel_ids
-        cid = chans.get(topic)
+    def channel(self, topic: str, datatype: str) -> int:
+        """Return the channel id of ``topic`` (registering it and its type's schema once)."""
+        cid = self._channels.get(topic)
         if cid is None:
-            cid = self._w._writer.register_channel(topic=topic, message_encoding="cdr", schema_id=s.id)
-            chans[topic] = cid
-        self._w._writer.add_message(channel_id=cid, log_time=int(log_time_ns), data=bytes(data),
-                                    publish_time=int(log_time_ns), sequence=self.count)
+            name = full_name(datatype)
+            sid = self._schemas.get(name)
+            if sid is None:
+                sid = self._schemas[name] = self._w.register_schema(name, "ros2msg", schema_text(name).encode())
+            cid = self._channels[topic] = self._w.register_channel(topic, "cdr", sid)
+        return cid
+
+    def write(self, topic: str, datatype: str, msg: dict[str, Any], log_time_ns: int,
+              publish_time_ns: int | None = None) -> None:
+        """Write one message given as plain data (dicts, lists, numbers, strings; see :func:`~.msgdefs.encode`)."""
+        self._add(topic, datatype, encode(datatype, msg), log_time_ns, publish_time_ns)
+
+    def write_raw(self, topic: str, datatype: str, data: bytes, log_time_ns: int) -> None:
+        """Write an already CDR-serialised message (a raw subscription's bytes)."""
+        self._add(topic, datatype, bytes(data), log_time_ns, None)
+
+    def _add(self, topic: str, datatype: str, data: bytes, log_time_ns: int, publish_time_ns: int | None) -> None:
+        self._w.add_message(self.channel(topic, datatype), log_time=int(log_time_ns), data=data,
+                            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
+                            sequence=self.count)
         self.count += 1
 
-    def finish(self):
+    def flush(self, fsync: bool = False) -> None:
+        """Close the chunk in progress and push it to the OS (``fsync``: and to the disk)."""
+        self._w.flush()
+        if fsync:
+            os.fsync(self._f.fileno())
+
+    def finish(self) -> None:
         """Write the summary and close the file (idempotent)."""
         if not self.closed:
             self.closed = True
@@ -65,8 +85,8 @@ class BagWriter:
             self._f.close()
 
 
-def joint_state_dict(contact):
-    """Convert a Contact to JointState plain data (for BagWriter.write)."""
+def joint_state_dict(contact: Contact) -> dict[str, Any]:
+    """Convert a Contact to JointState plain data (for :meth:`BagWriter.write`)."""
     d = contact.to_msg_dict()
     d.update(velocity=[], effort=[])
     return d
@@ -185,7 +205,6 @@ def iter_raw(path, topics_=None, tolerate_truncation=False):
     first broken record) instead of failing.
     """
     from mcap.exceptions import McapError
-    from mcap.reader import NonSeekingReader
     if not tolerate_truncation:
         f, reader, path = _open_reader(path)
         try:
@@ -197,18 +216,31 @@ def iter_raw(path, topics_=None, tolerate_truncation=False):
         finally:
             f.close()
         return
-    _check_magic(path)
-    with open(path, "rb") as f:
-        reader = NonSeekingReader(f, validate_crcs=False)
-        try:
-            for rec in reader.iter_messages(topics=topics_, log_time_order=False):
-                yield rec
-        except (McapError, EOFError, ValueError, AssertionError, Exception) as exc:   # noqa: B902 - any cut
-            _last_error[path] = f"{type(exc).__name__}: {exc}"
-            return
+    yield from ChunkScan(path, topics_)
 
 
-_last_error = {}
+class ChunkScan:
+    """The complete records of a possibly cut-off MCAP file, in file order.
+
+    Iterating yields ``(schema, channel, message)`` until the first record that cannot be
+    read; ``error`` then says what stopped the scan (None: the whole file was read).
+    """
+
+    def __init__(self, path: str, topics: Iterable[str] | None = None) -> None:
+        _check_magic(path)
+        self.path = path
+        self.topics = None if topics is None else list(topics)
+        self.error: str | None = None
+
+    def __iter__(self) -> Iterator[Any]:
+        from mcap.reader import NonSeekingReader
+        self.error = None
+        with open(self.path, "rb") as f:
+            reader = NonSeekingReader(f, validate_crcs=False)
+            try:
+                yield from reader.iter_messages(topics=self.topics, log_time_order=False)
+            except Exception as exc:   # noqa: B902 - a cut can break any record: keep what was read
+                self.error = f"{type(exc).__name__}: {exc}"
 
 
 def _check_magic(path):
@@ -228,8 +260,7 @@ def recover(path, out):
     and how many bytes at the end could not be read.
     """
     from mcap.writer import Writer
-    _last_error.pop(path, None)
-    _check_magic(path)
+    scan = ChunkScan(path)
     complete = True
     try:
         f, reader, _ = _open_reader(path)
@@ -241,7 +272,7 @@ def recover(path, out):
         w = Writer(fo, chunk_size=64 * 1024)
         w.start(profile="ros2", library="bayes_cad_ros recover")
         schemas, channels = {}, {}
-        for schema, channel, message in iter_raw(path, tolerate_truncation=True):
+        for schema, channel, message in scan:
             if schema is not None and schema.id not in schemas:
                 schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
             if channel.id not in channels:
@@ -253,6 +284,6 @@ def recover(path, out):
             total += 1
         w.finish()
     if total == 0 and not complete:
-        raise BagError(f"{path}: no complete chunk could be read ({_last_error.get(path, 'truncated')})")
+        raise BagError(f"{path}: no complete chunk could be read ({scan.error or 'truncated'})")
     return {"input": path, "output": out, "complete": complete, "messages": total, "topics": per_topic,
-            "unreadable_tail": _last_error.get(path)}
+            "unreadable_tail": scan.error}

@@ -79,10 +79,8 @@ class Recorder:
             if not self._w.closed:
                 self._flush_locked()
 
-    def _flush_locked(self, fsync=False):
-        self._w._w._writer.flush()         # finishes the chunk in progress, writes, flushes the stream
-        if fsync:
-            os.fsync(self._w._f.fileno())
+    def _flush_locked(self, fsync: bool = False) -> None:
+        self._w.flush(fsync)               # finishes the chunk in progress, writes, flushes the stream
 
     def finish(self):
         """Write the summary and close (idempotent)."""
