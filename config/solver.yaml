@@ -32,3 +32,4 @@ solver:
     init_spread: 50.0      # then raise T until max - median log value <= this (0: paper's rule only)
     mutation: 0.2          # paper
     tournament: 2
+    init_factor: 1         # draw init_factor x population random individuals, keep the best

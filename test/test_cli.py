@@ -84,3 +84,24 @@ def test_bench_prints_the_example_table_and_a_scaling_row():
     assert "Bayes MAP |error|, max" in text and "LS fit error" in text
     row = [ln.split() for ln in text.splitlines() if ln.strip().startswith("10 ")]
     assert row and float(row[0][1]) > 0 and float(row[0][3]) < 1024      # seconds, peak RSS MB
+
+
+def test_a_bug_keeps_its_traceback_and_asks_to_be_reported(monkeypatch, capsys, paths):
+    from bayes_cad_ros import cli
+    from bayes_cad_ros.problems.contacts import ContactFileError
+
+    def buggy(args):
+        raise ZeroDivisionError("a bug")
+    monkeypatch.setattr(cli, "cmd_check", buggy)
+    with pytest.raises(ZeroDivisionError, match="a bug"):          # the traceback goes through
+        cli.main(["check", paths["scene"]])
+    assert "internal error" in capsys.readouterr().err and "report" in cli.BUG_HINT
+
+    def bad_input(args):
+        raise ContactFileError("x.yaml: [0].position: expected a list of numbers")
+    monkeypatch.setattr(cli, "cmd_check", bad_input)
+    assert cli.main(["check", paths["scene"]]) == 2                # the input's fault: one line, status 2
+    err = capsys.readouterr().err
+    assert err == "bayes-cad: error: x.yaml: [0].position: expected a list of numbers\n"
+    out = run("solve", paths["scene"], "--seed", "-1")
+    assert out.returncode == 2 and "non-negative integer" in out.stderr and "Traceback" not in out.stderr

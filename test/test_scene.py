@@ -210,3 +210,23 @@ def test_duplicates_are_skipped_offline_as_the_node_skips_them(scene_path, paper
     assert [k for k, _ in skipped] == [3] and skipped[0][1].category == Rejection.DUPLICATE
     assert len(accepted) == len(paper_contacts)
     assert sc.graph(twice).complexity() == sc.graph(paper_contacts).complexity()
+
+
+def test_config_solver_yaml_is_the_built_in_defaults(repo_root):
+    from dataclasses import asdict, fields
+
+    from bayes_cad_ros.core.genetic import GAOptions
+    from bayes_cad_ros.core.solver import SolverOptions
+    with open(os.path.join(repo_root, "config", "solver.yaml")) as f:
+        doc = yaml.safe_load(f)["solver"]
+    # every option is written out, none is extra, and each value is the built-in default
+    assert set(doc) == {f.name for f in fields(SolverOptions)}
+    assert set(doc["ga"]) == {f.name for f in fields(GAOptions)}
+    defaults = asdict(SolverOptions())
+    for key, value in doc.items():
+        if key == "ga":
+            for k, v in value.items():
+                assert v == defaults["ga"][k] and type(v) is type(defaults["ga"][k]), ("ga", k, v)
+        else:
+            assert value == defaults[key] and type(value) is type(defaults[key]), (key, value)
+    assert SolverOptions.from_dict(doc) == SolverOptions()

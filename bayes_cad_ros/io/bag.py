@@ -92,7 +92,7 @@ def joint_state_dict(contact: Contact) -> dict[str, Any]:
     return d
 
 
-def _decoded(obj):
+def _decoded(obj: Any) -> Any:
     """Convert a decoded dynamic ROS message to plain data."""
     if hasattr(obj, "__slots__") or hasattr(obj, "__dict__"):
         names = getattr(obj, "__slots__", None) or list(vars(obj))
@@ -104,7 +104,7 @@ def _decoded(obj):
     return obj
 
 
-def _open_reader(path):
+def _open_reader(path: str) -> tuple[BinaryIO, Any, str]:
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -132,8 +132,24 @@ def _open_reader(path):
     return f, reader, path
 
 
-def read_messages(path, topics=None):
-    """All messages as (topic, datatype, log_time_ns, plain data), in log-time order."""
+def read_messages(path: str, topics: Iterable[str] | None = None) -> list[tuple[str, str, int, Any]]:
+    """Read every message (of ``topics``) of an MCAP file, decoded.
+
+    Parameters
+    ----------
+    path : str
+        A file, or a directory holding one.
+    topics : iterable of str, optional
+
+    Returns
+    -------
+    list of (topic, datatype, log_time_ns, plain data)
+        In log-time order.
+
+    Raises
+    ------
+    BagError
+    """
     from mcap.exceptions import McapError
     f, reader, path = _open_reader(path)
     out = []
@@ -148,8 +164,8 @@ def read_messages(path, topics=None):
     return out
 
 
-def topics(path):
-    """{topic: datatype} of an MCAP file."""
+def topics(path: str) -> dict[str, str]:
+    """Return ``{topic: datatype}`` of an MCAP file (BagError if it cannot be read)."""
     f, reader, path = _open_reader(path)
     try:
         s = reader.get_summary()
@@ -160,11 +176,24 @@ def topics(path):
         f.close()
 
 
-def read_contacts(path):
-    """Contacts from a bag: the node's accepted contacts if recorded, else ``*contacts`` topics.
+def read_contacts(path: str) -> list[Contact]:
+    """Read the contacts of a bag: the node's accepted contacts if recorded, else ``*contacts`` topics.
 
     Accepted contacts carry the joint readings the node used (from the message or
     interpolated from joint_states), so a replay reproduces the live solve.
+
+    Parameters
+    ----------
+    path : str
+
+    Returns
+    -------
+    list of Contact
+
+    Raises
+    ------
+    BagError
+        Not a readable MCAP, no contact topic, or a malformed contact message.
     """
     tp = topics(path)
     js = [t for t, d in tp.items() if d == JOINT_STATE]
@@ -172,7 +201,7 @@ def read_contacts(path):
     if not chosen:
         raise BagError(f"{path}: no contact messages (sensor_msgs/msg/JointState on a '*contacts' topic); "
                        f"topics in the file: {sorted(tp) or 'none'}")
-    contacts = []
+    contacts: list[Contact] = []
     for topic, _, _, msg in read_messages(path, topics=chosen):
         try:
             contacts.append(contact_from_msg_dict(
@@ -184,8 +213,8 @@ def read_contacts(path):
     return contacts
 
 
-def write_contacts(path, contacts, topic="/contacts"):
-    """Write contacts as JointState messages (log time = stamp) into a new MCAP file."""
+def write_contacts(path: str, contacts: Iterable[Contact], topic: str = "/contacts") -> None:
+    """Write contacts as ``sensor_msgs/JointState`` messages (log time = stamp) into a new MCAP file."""
     w = BagWriter(path)
     try:
         for c in contacts:
@@ -198,7 +227,7 @@ __all__ = ["BagError", "BagWriter", "Contact", "read_contacts", "read_messages",
 
 
 # ---------------------------------------------------------------------- raw records, recovery
-def iter_raw(path, topics_=None, tolerate_truncation=False):
+def iter_raw(path: str, topics_: Iterable[str] | None = None, tolerate_truncation: bool = False) -> Iterator[Any]:
     """Yield the (schema, channel, message) records of an MCAP file.
 
     With ``tolerate_truncation`` a cut-off file yields its complete chunks (and stops at the
@@ -243,7 +272,7 @@ class ChunkScan:
                 self.error = f"{type(exc).__name__}: {exc}"
 
 
-def _check_magic(path):
+def _check_magic(path: str) -> None:
     if not os.path.exists(path):
         raise BagError(f"{path}: no such file")
     if os.path.getsize(path) == 0:
@@ -253,7 +282,7 @@ def _check_magic(path):
             raise BagError(f"{path}: not an MCAP file (bad magic bytes)")
 
 
-def recover(path, out):
+def recover(path: str, out: str) -> dict[str, Any]:
     """Rewrite the complete chunks of a (possibly cut-off) MCAP into a valid file ``out``.
 
     Returns a dict: messages recovered per topic, total, whether the input was complete,
@@ -267,7 +296,8 @@ def recover(path, out):
         f.close()
     except BagError:
         complete = False
-    per_topic, total = {}, 0
+    per_topic: dict[str, int] = {}
+    total = 0
     with open(out, "wb") as fo:
         w = Writer(fo, chunk_size=64 * 1024)
         w.start(profile="ros2", library="bayes_cad_ros recover")

@@ -22,7 +22,7 @@ NUMERIC = {"bool": np.bool_, "byte": np.uint8, "char": np.uint8, "int8": np.int8
 
 @functools.lru_cache(maxsize=1)
 def typestore() -> Typestore:
-    """Return the ROS 2 Jazzy type store (built once)."""
+    """Return rosbags' ROS 2 Jazzy types, built once."""
     return get_typestore(Stores.ROS2_JAZZY)
 
 

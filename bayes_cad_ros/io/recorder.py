@@ -13,7 +13,10 @@ import json
 import os
 import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
+from ..problems.contacts import Contact
 from .bag import ACCEPTED_TOPIC, BagWriter, JOINT_STATE, joint_state_dict
 
 STRING = "std_msgs/msg/String"
@@ -24,7 +27,7 @@ SESSION_TOPIC = "/bayes_cad/session"
 class Recorder:
     """Thread-safe MCAP session writer (plain-data messages, exact CDR)."""
 
-    def __init__(self, path, flush_period=0.5, chunk_size=64 * 1024):
+    def __init__(self, path: str, flush_period: float = 0.5, chunk_size: int = 64 * 1024) -> None:
         d = os.path.dirname(os.path.abspath(path))
         os.makedirs(d, exist_ok=True)
         self.path = path
@@ -35,19 +38,20 @@ class Recorder:
         self.counts = {}
 
     @staticmethod
-    def session_path(directory, prefix="bayes_cad"):
+    def session_path(directory: str, prefix: str = "bayes_cad") -> str:
         """Return a new file name ``<directory>/<prefix>_YYYYmmdd_HHMMSS_<pid>.mcap``."""
         return os.path.join(directory, f"{prefix}_{time.strftime('%Y%m%d_%H%M%S')}_{os.getpid()}.mcap")
 
-    def write(self, topic, datatype, msg, t_ns=None, durable=False):
+    def write(self, topic: str, datatype: str, msg: dict[str, Any], t_ns: int | None = None, durable: bool = False) -> None:
         """Record one message (plain data); ``durable`` flushes the chunk at once."""
         self._put(self._w.write, topic, datatype, msg, t_ns, durable)
 
-    def write_raw(self, topic, datatype, data, t_ns=None):
+    def write_raw(self, topic: str, datatype: str, data: bytes, t_ns: int | None = None) -> None:
         """Record a raw (CDR bytes) message as received."""
         self._put(self._w.write_raw, topic, datatype, data, t_ns, False)
 
-    def _put(self, write, topic, datatype, payload, t_ns, durable):
+    def _put(self, write: Callable[..., None], topic: str, datatype: str, payload: Any, t_ns: int | None,
+             durable: bool) -> None:
         t_ns = time.time_ns() if t_ns is None else int(t_ns)
         with self._lock:
             if self._w.closed:
@@ -59,21 +63,22 @@ class Recorder:
                 self._flush_locked(fsync=durable)
                 self._last_flush = now
 
-    def accepted_contact(self, contact, index, t_ns=None):
+    def accepted_contact(self, contact: Contact, index: int, t_ns: int | None = None) -> None:
         """Record an accepted contact with the readings used; durable before returning."""
         d = joint_state_dict(contact)
         self.write(ACCEPTED_TOPIC, JOINT_STATE, d, t_ns, durable=True)
 
-    def rejected(self, topic, reason, category, stamp=None, t_ns=None):
+    def rejected(self, topic: str, reason: str, category: str, stamp: float | None = None,
+                 t_ns: int | None = None) -> None:
         """Record a rejected input with its reason."""
         doc = {"topic": topic, "reason": reason, "category": category, "stamp": stamp}
         self.write(REJECTED_TOPIC, STRING, {"data": json.dumps(doc)}, t_ns)
 
-    def session(self, info, t_ns=None):
+    def session(self, info: dict[str, Any], t_ns: int | None = None) -> None:
         """Record the session's metadata (scene, parameters)."""
         self.write(SESSION_TOPIC, STRING, {"data": json.dumps(info)}, t_ns, durable=True)
 
-    def flush(self):
+    def flush(self) -> None:
         """Close the chunk in progress and push it to the OS."""
         with self._lock:
             if not self._w.closed:
@@ -82,12 +87,12 @@ class Recorder:
     def _flush_locked(self, fsync: bool = False) -> None:
         self._w.flush(fsync)               # finishes the chunk in progress, writes, flushes the stream
 
-    def finish(self):
+    def finish(self) -> None:
         """Write the summary and close (idempotent)."""
         with self._lock:
             self._w.finish()
 
     @property
-    def closed(self):
+    def closed(self) -> bool:
         """True once finished."""
         return self._w.closed

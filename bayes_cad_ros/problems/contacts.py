@@ -365,7 +365,7 @@ def save_contacts_yaml(path: str, contacts: Iterable[Contact], comment: str | No
     comment : str, optional
         Written first, each line as a ``#`` comment.
     """
-    lines = []
+    lines: list[str] = []
     if comment:
         lines.extend(f"# {c}" for c in comment.splitlines())
     for c in contacts:

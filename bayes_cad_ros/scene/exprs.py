@@ -19,8 +19,19 @@ class ExprSyntaxError(ValueError):
     """Not an affine expression; the message says why."""
 
 
-def _tokens(text):
-    pos, out = 0, []
+def constant(e: Expr) -> float:
+    """Return the constant term of an expression."""
+    # the engine's Expr sets ``const`` through __slots__ without an annotation mypy can see
+    return float(e.const)  # type: ignore[attr-defined]
+
+
+# ("num", 1.5), ("name", "sx"), ("op", "+"); (None, None) past the end
+Token = tuple[str | None, float | str | None]
+
+
+def _tokens(text: str) -> list[Token]:
+    pos = 0
+    out: list[Token] = []
     text = text.strip()
     while pos < len(text):
         m = _TOKEN.match(text, pos)
@@ -39,68 +50,90 @@ def _tokens(text):
     return out
 
 
-def parse_expr(text):
-    """Parse ``text`` into an :class:`Expr` (ExprSyntaxError when it is not affine)."""
-    toks = _tokens(text)
-    if not toks:
-        raise ExprSyntaxError("empty expression")
-    i = 0
+class _Parser:
+    """Recursive descent over the tokens: expr = term {+- term}; term = factor {*/ factor}."""
 
-    def peek():
-        return toks[i] if i < len(toks) else (None, None)
+    def __init__(self, toks: list[Token]) -> None:
+        self.toks = toks
+        self.i = 0
 
-    def take():
-        nonlocal i
-        i += 1
-        return toks[i - 1]
+    def peek(self) -> Token:
+        return self.toks[self.i] if self.i < len(self.toks) else (None, None)
 
-    def expr():
-        val = term()
-        while peek() in (("op", "+"), ("op", "-")):
-            op = take()[1]
-            rhs = term()
+    def take(self) -> Token:
+        self.i += 1
+        return self.toks[self.i - 1]
+
+    def expr(self) -> Expr:
+        val = self.term()
+        while self.peek() in (("op", "+"), ("op", "-")):
+            op = self.take()[1]
+            rhs = self.term()
             val = val + rhs if op == "+" else val - rhs
         return val
 
-    def term():
-        val = factor()
-        while peek() in (("op", "*"), ("op", "/")):
-            op = take()[1]
-            rhs = factor()
+    def term(self) -> Expr:
+        val = self.factor()
+        while self.peek() in (("op", "*"), ("op", "/")):
+            op = self.take()[1]
+            rhs = self.factor()
             if op == "*":
                 if not val.is_const and not rhs.is_const:
                     raise ExprSyntaxError("a product of two variables is not affine")
-                val = val * rhs.const if rhs.is_const else rhs * val.const
+                val = val * constant(rhs) if rhs.is_const else rhs * constant(val)
             else:
                 if not rhs.is_const:
                     raise ExprSyntaxError("division by a variable is not affine")
-                if rhs.const == 0:
+                if constant(rhs) == 0:
                     raise ExprSyntaxError("division by zero")
-                val = val / rhs.const
+                val = val / constant(rhs)
         return val
 
-    def factor():
-        kind, v = peek()
-        if kind == "op" and v in "+-":
-            take()
-            f = factor()
+    def factor(self) -> Expr:
+        kind, v = self.peek()
+        if kind == "op" and v in ("+", "-"):
+            self.take()
+            f = self.factor()
             return f if v == "+" else -f
         if kind == "op" and v == "(":
-            take()
-            e = expr()
-            if peek() != ("op", ")"):
+            self.take()
+            e = self.expr()
+            if self.peek() != ("op", ")"):
                 raise ExprSyntaxError("missing ')'")
-            take()
+            self.take()
             return e
         if kind == "num":
-            take()
+            self.take()
             return Expr(v)
         if kind == "name":
-            take()
-            return Expr(CONSTANTS[v]) if v in CONSTANTS else Expr.of(v)
+            self.take()
+            return Expr(CONSTANTS[str(v)]) if v in CONSTANTS else Expr.of(v)
         raise ExprSyntaxError("expected a number, a name or '('" + (f", got {v!r}" if v else " at the end"))
 
-    out = expr()
-    if i != len(toks):
-        raise ExprSyntaxError(f"unexpected {toks[i][1]!r}")
+
+def parse_expr(text: str) -> Expr:
+    """Parse ``text`` into an affine :class:`~bayes_cad_ros.core.expressions.Expr`.
+
+    Parameters
+    ----------
+    text : str
+        Sums of terms, products and quotients by numbers, parentheses, unary signs,
+        numbers, ``pi`` and variable names.
+
+    Returns
+    -------
+    Expr
+
+    Raises
+    ------
+    ExprSyntaxError
+        When the text is not an affine expression, saying why.
+    """
+    toks = _tokens(text)
+    if not toks:
+        raise ExprSyntaxError("empty expression")
+    p = _Parser(toks)
+    out = p.expr()
+    if p.i != len(toks):
+        raise ExprSyntaxError(f"unexpected {toks[p.i][1]!r}")
     return out

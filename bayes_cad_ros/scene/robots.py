@@ -36,7 +36,7 @@ def _limits(n: Node) -> dict[str, tuple[float, float]]:
 
 
 def _constant_pose(n: Node, key: str) -> list[float]:
-    """A constant pose (the tool, the base), zero when missing."""
+    """Read a constant pose (the tool, the base), zero when missing."""
     return n.get(key).number_pose() if n.has(key) else [0.0] * 6
 
 

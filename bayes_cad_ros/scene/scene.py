@@ -47,7 +47,7 @@ class Scene:
     # ------------------------------------------------------------------ derived views
     @property
     def name(self) -> str:
-        """The scene's name (``scene.name``)."""
+        """Return the scene's name, from its ``scene:`` block."""
         return self.header.name
 
     @property

@@ -5,8 +5,10 @@ from (``links.box_on_table.distribution.tz.sigma``), so any error is one message
 ``FILE: KEY.PATH: expected WHAT, got WHAT``.
 """
 
+import builtins
 import math
 import numbers
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -14,14 +16,14 @@ from ..core import distributions as D
 from ..core.expressions import Expr
 from ..core.poses import PARAMS
 from ..errors import BayesCadError
-from .exprs import ExprSyntaxError, parse_expr
+from .exprs import ExprSyntaxError, constant, parse_expr
 
 
 class SceneError(BayesCadError, ValueError):
     """A scene file that cannot be loaded; the message names the file and key path."""
 
 
-def _kind(v):
+def _kind(v: object) -> str:
     if v is None:
         return "nothing"
     if isinstance(v, bool):
@@ -35,27 +37,35 @@ def _kind(v):
     return f"{type(v).__name__} {v!r}"
 
 
+# per law: field -> (must be positive, default or None when required)
+LAW_FIELDS: dict[str, dict[str, tuple[bool, float | None]]] = {
+    "gaussian": {"mu": (False, 0.0), "sigma": (True, None)},
+    "uniform": {"low": (False, None), "high": (False, None)},
+    "half_gaussian": {"sigma": (True, None), "lower": (False, 0.0)},
+    "fixed": {"value": (False, None), "scale": (True, 1e-3)}}
+
+
 class Node:
     """A value of the scene document with its key path."""
 
-    def __init__(self, value, file, path=""):
+    def __init__(self, value: Any, file: str, path: str = "") -> None:
         self.value = value
         self.file = file
         self.path = path
 
-    def error(self, expected, got=None):
+    def error(self, expected: str, got: str | None = None) -> "SceneError":
         """Return a SceneError at this node."""
         where = self.path or "(top level)"
         got = f", got {got}" if got is not None else f", got {_kind(self.value)}"
         return SceneError(f"{self.file}: {where}: expected {expected}{got}")
 
-    def child(self, key, value):
+    def child(self, key: object, value: Any) -> "Node":
         """Node for ``key`` below this one."""
         path = f"{self.path}.{key}" if self.path else str(key)
         return Node(value, self.file, path)
 
     # ---------------------------------------------------------------- containers
-    def mapping(self, allowed=None, required=()):
+    def mapping(self, allowed: Collection[str] | None = None, required: Iterable[str] = ()) -> "Node":
         """Check this is a mapping with only ``allowed`` keys and all ``required`` ones."""
         if not isinstance(self.value, dict):
             raise self.error("a mapping")
@@ -72,21 +82,21 @@ class Node:
                 raise self.child(k, None).error(f"a required key {k!r}", got="nothing")
         return self
 
-    def items(self):
+    def items(self) -> builtins.list[tuple[str, "Node"]]:
         """(key, Node) pairs of a mapping."""
         self.mapping()
         return [(k, self.child(k, v)) for k, v in self.value.items()]
 
-    def get(self, key, default=None):
+    def get(self, key: str, default: Any = None) -> "Node":
         """Node of ``key`` (``default`` wrapped when missing)."""
         self.mapping()
         return self.child(key, self.value.get(key, default))
 
-    def has(self, key):
+    def has(self, key: str) -> bool:
         """Whether the mapping holds ``key``."""
         return isinstance(self.value, dict) and key in self.value
 
-    def list(self, length=None, min_length=None):
+    def list(self, length: int | None = None, min_length: int | None = None) -> builtins.list["Node"]:
         """List of Nodes (with a length check)."""
         if not isinstance(self.value, list):
             raise self.error("a list" + (f" of {length}" if length else ""))
@@ -97,7 +107,7 @@ class Node:
         return [self.child(i, v) for i, v in enumerate(self.value)]
 
     # ---------------------------------------------------------------- scalars
-    def number(self, positive=False, nonnegative=False):
+    def number(self, positive: bool = False, nonnegative: bool = False) -> float:
         """Return a finite float."""
         v = self.value
         if isinstance(v, str):
@@ -107,7 +117,7 @@ class Node:
                 raise self.error("a number") from None
             if not e.is_const:
                 raise self.error("a number (no variables)")
-            v = e.const
+            v = constant(e)
         if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
             raise self.error("a finite number")
         v = float(v)
@@ -117,7 +127,7 @@ class Node:
             raise self.error("a number >= 0")
         return v
 
-    def integer(self, minimum=None):
+    def integer(self, minimum: int | None = None) -> int:
         """Return an int."""
         v = self.value
         if isinstance(v, bool) or not isinstance(v, int):
@@ -126,7 +136,7 @@ class Node:
             raise self.error(f"an integer >= {minimum}")
         return v
 
-    def string(self, choices=None):
+    def string(self, choices: Collection[str] | None = None) -> str:
         """Return a non-empty text value, optionally one of ``choices``."""
         if not isinstance(self.value, str) or not self.value:
             raise self.error("a non-empty string" if choices is None else f"one of {sorted(choices)}")
@@ -134,13 +144,13 @@ class Node:
             raise self.error(f"one of {sorted(choices)}")
         return self.value
 
-    def boolean(self):
+    def boolean(self) -> bool:
         """Return a bool."""
         if not isinstance(self.value, bool):
             raise self.error("true or false")
         return self.value
 
-    def expr(self, variables=None):
+    def expr(self, variables: Collection[str] | None = None) -> Expr:
         """Return an affine expression (number, variable name or text such as ``0.5*sx``)."""
         v = self.value
         if isinstance(v, bool) or not isinstance(v, (numbers.Real, str)):
@@ -161,16 +171,13 @@ class Node:
         return e
 
     # ---------------------------------------------------------------- composites
-    def distribution(self):
+    def distribution(self) -> D.Distribution:
         """Return a law: ``{type: gaussian, mu: 0, sigma: 0.01}`` etc."""
         self.mapping(required=("type",))
         kind = self.get("type").string(choices=set(D.KINDS) - {"inequality"})
-        fields = {"gaussian": {"mu": (False, 0.0), "sigma": (True, None)},
-                  "uniform": {"low": (False, None), "high": (False, None)},
-                  "half_gaussian": {"sigma": (True, None), "lower": (False, 0.0)},
-                  "fixed": {"value": (False, None), "scale": (True, 1e-3)}}[kind]
+        fields = LAW_FIELDS[kind]
         self.mapping(allowed={"type"} | set(fields))
-        args = {}
+        args: dict[str, float] = {}
         for name, (positive, default) in fields.items():
             if not self.has(name):
                 if default is None:
@@ -182,20 +189,20 @@ class Node:
             raise self.get("high").error(f"high > low ({args['low']})")
         return D.KINDS[kind](**args)
 
-    def pose(self, variables=None):
+    def pose(self, variables: Collection[str] | None = None) -> dict[str, Expr]:
         """Return a pose: list of 6 (tx ty tz rx ry rz) or a mapping of some of those keys."""
         if isinstance(self.value, list):
             return dict(zip(PARAMS, (n.expr(variables) for n in self.list(length=6))))
         self.mapping(allowed=set(PARAMS))
         return {k: n.expr(variables) for k, n in self.items()}
 
-    def number_pose(self):
+    def number_pose(self) -> builtins.list[float]:
         """Return a constant pose as a 6-vector."""
         out = [0.0] * 6
         for k, e in self.pose().items():
             if not e.is_const:
                 raise self.child(k, self.value[k] if isinstance(self.value, dict) else None).error("a number")
-            out[PARAMS.index(k)] = e.const
+            out[PARAMS.index(k)] = constant(e)
         return out
 
 

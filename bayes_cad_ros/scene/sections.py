@@ -137,7 +137,7 @@ def parse_entities(node: Node, ctx: ParseContext) -> dict[str, Entity]:
 
 # ---------------------------------------------------------------------- links
 def _status_link(name: str, n: Node, variables: set[str]) -> tuple[dict, dict, tuple[UnknownSpec, ...]]:
-    """The paper's New_Link(status, values): X values are priors, L laws, F numbers or expressions."""
+    """Read the paper's New_Link(status, values): X values are priors, L laws, F numbers or expressions."""
     status = n.get("status").string()
     if len(status) != 6 or set(status) - set("XLF"):
         raise n.get("status").error("six letters of X, L, F (tx ty tz rx ry rz), e.g. 'XXFFFX'",

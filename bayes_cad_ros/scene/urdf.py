@@ -8,22 +8,29 @@ from the URDF link frames, but the tip frame (and every pose along the chain) is
 same.  Revolute, continuous, prismatic and fixed joints are supported.
 """
 
+import contextlib
+import io
 import math
 import warnings
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..core.distributions import Gaussian
+from ..core.distributions import Distribution, Gaussian
 from ..core.poses import mat, vect
 from ..core.robots import FIXED, PRISMATIC, REVOLUTE, ChainJoint, SerialChain
+
+
+URDF_KINDS = {"revolute": REVOLUTE, "continuous": REVOLUTE, "prismatic": PRISMATIC, "fixed": FIXED}
 
 
 class UrdfError(ValueError):
     """A URDF that does not parse or has no usable chain."""
 
 
-def _origin(joint):
+def _origin(joint: Any) -> np.ndarray:
     o = joint.origin
     T = np.eye(4)
     if o is not None:
@@ -34,7 +41,7 @@ def _origin(joint):
     return T
 
 
-def _align(axis):
+def _align(axis: Sequence[float]) -> np.ndarray:
     """Rotation matrix taking e_z to the unit vector ``axis``."""
     a = np.asarray(axis, dtype=float)
     n = np.linalg.norm(a)
@@ -49,14 +56,12 @@ def _align(axis):
     return Rotation.from_rotvec(v / s * math.atan2(s, c)).as_matrix()
 
 
-def parse_urdf(xml):
-    """Parse URDF XML text; raises UrdfError with the parser's complaint."""
+def parse_urdf(xml: str | bytes) -> Any:
+    """Parse URDF XML text into urdf_parser_py's ``URDF``; raises UrdfError with the parser's complaint."""
     try:
         from urdf_parser_py.urdf import URDF
     except ImportError as exc:            # pragma: no cover - a dependency of the package
         raise UrdfError(f"urdf_parser_py is not installed ({exc})") from None
-    import io
-    import contextlib
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
@@ -68,14 +73,8 @@ def parse_urdf(xml):
     return robot
 
 
-def chain_from_urdf(xml, name, base_link=None, tip_link=None, zero_priors=None, limits=None,
-                    base=(0, 0, 0, 0, 0, 0), tool=(0, 0, 0, 0, 0, 0), default_zero=None):
-    """Return the serial chain from ``base_link`` to ``tip_link`` of a URDF.
-
-    ``zero_priors``/``limits``: per-joint overrides (dicts by joint name); URDF limits
-    are used otherwise (continuous joints: +-pi).
-    """
-    robot = parse_urdf(xml)
+def _joint_path(robot: Any, base_link: str | None, tip_link: str | None) -> list[Any]:
+    """URDF joints from ``base_link`` (default: the root) to ``tip_link`` (default: the one leaf)."""
     by_child = {j.child: j for j in robot.joints}
     base_link = base_link or robot.get_root()
     if tip_link is None:
@@ -87,21 +86,59 @@ def chain_from_urdf(xml, name, base_link=None, tip_link=None, zero_priors=None, 
     for label, link in (("base_link", base_link), ("tip_link", tip_link)):
         if link not in names:
             raise UrdfError(f"{label} {link!r} is not a link of the URDF (links: {sorted(names)})")
-    path = []
-    cur = tip_link
+    path, cur = [], tip_link
     while cur != base_link:
         if cur not in by_child:
             raise UrdfError(f"no chain from {base_link!r} to {tip_link!r}")
-        j = by_child[cur]
-        path.append(j)
-        cur = j.parent
-    path.reverse()
-    zero_priors = zero_priors or {}
-    limits = limits or {}
+        path.append(by_child[cur])
+        cur = by_child[cur].parent
+    return path[::-1]
+
+
+def _limits(j: Any, kind: str, limits: dict[str, tuple[float, float]]) -> tuple[float, float]:
+    if j.name in limits:
+        return limits[j.name]
+    if j.type == "continuous" or j.limit is None:
+        return (-math.pi, math.pi) if kind == REVOLUTE else (-1.0, 1.0)
+    return (float(j.limit.lower), float(j.limit.upper))
+
+
+def chain_from_urdf(xml: str | bytes, name: str, base_link: str | None = None, tip_link: str | None = None,
+                    zero_priors: dict[str, Distribution] | None = None,
+                    limits: dict[str, tuple[float, float]] | None = None, base: Sequence[float] = (0, 0, 0, 0, 0, 0),
+                    tool: Sequence[float] = (0, 0, 0, 0, 0, 0), default_zero: Distribution | None = None) -> SerialChain:
+    """Return the serial chain from ``base_link`` to ``tip_link`` of a URDF.
+
+    Parameters
+    ----------
+    xml : str or bytes
+        The URDF (a ``robot_description``).
+    name : str
+        The chain's name.
+    base_link, tip_link : str, optional
+        Default: the root link, and the only leaf link.
+    zero_priors : dict, optional
+        Per-joint laws of the joint zeros (default ``default_zero``, else N(0, 0.01 rad) or
+        N(0, 0.1 mm) for prismatic joints).
+    limits : dict, optional
+        Per-joint ``(low, high)``; otherwise the URDF's (continuous joints: +-pi).
+    base, tool : sequence of 6 floats
+        Base pose in its parent frame and tool pose after the tip link.
+    default_zero : Distribution, optional
+
+    Returns
+    -------
+    SerialChain
+
+    Raises
+    ------
+    UrdfError
+    """
+    zero_priors, limits = zero_priors or {}, limits or {}
     joints = []
     pre = np.eye(4)                     # A^T of the previous moving joint
-    for j in path:
-        kind = {"revolute": REVOLUTE, "continuous": REVOLUTE, "prismatic": PRISMATIC, "fixed": FIXED}.get(j.type)
+    for j in _joint_path(parse_urdf(xml), base_link, tip_link):
+        kind = URDF_KINDS.get(j.type)
         if kind is None:
             raise UrdfError(f"joint {j.name!r}: type {j.type!r} is not supported (revolute, continuous, prismatic, fixed)")
         T = pre @ _origin(j)
@@ -111,21 +148,15 @@ def chain_from_urdf(xml, name, base_link=None, tip_link=None, zero_priors=None, 
             continue
         A = np.eye(4)
         A[:3, :3] = _align(j.axis if j.axis is not None else (1.0, 0.0, 0.0))
-        if j.name in limits:
-            lim = limits[j.name]
-        elif j.type == "continuous" or j.limit is None:
-            lim = (-math.pi, math.pi) if kind == REVOLUTE else (-1.0, 1.0)
-        else:
-            lim = (float(j.limit.lower), float(j.limit.upper))
         prior = zero_priors.get(j.name, default_zero)
         if prior is None:
             prior = Gaussian(0.0, 0.01 if kind == REVOLUTE else 1e-4)
-        joints.append(ChainJoint(j.name, kind, origin=vect(T @ A), zero_prior=prior, limits=lim))
+        joints.append(ChainJoint(j.name, kind, origin=vect(T @ A), zero_prior=prior, limits=_limits(j, kind, limits)))
         pre = A.T
     return SerialChain(name, joints, base=base, tool=vect(pre @ mat(tool)))
 
 
-def _xyz_rpy(T):
+def _xyz_rpy(T: np.ndarray) -> tuple[str, str]:
     """URDF origin strings for a transform (rpy exact even at gimbal lock)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)      # gimbal lock: scipy still returns exact angles
@@ -135,7 +166,7 @@ def _xyz_rpy(T):
     return fmt.format(*T[:3, 3]), fmt.format(*rpy)
 
 
-def dh_to_urdf(chain_name, dh_rows, tip_offset=None):
+def dh_to_urdf(chain_name: str, dh_rows: Sequence[Sequence[float]], tip_offset: Sequence[float] | None = None) -> str:
     """URDF text realising a standard DH table (``d, a, alpha, offset`` rows), no meshes.
 
     Joint i's origin is ``D_{i-1} Rz(offset_i)`` (the offset folded into the origin),

@@ -79,8 +79,10 @@ class JointBuffer:
             tl, ql = list(ts), list(qs)
             tl.insert(i, stamp)
             ql.insert(i, value)
-            ts.clear(), qs.clear()
-            ts.extend(tl[-self.maxlen:]), qs.extend(ql[-self.maxlen:])
+            ts.clear()
+            qs.clear()
+            ts.extend(tl[-self.maxlen:])
+            qs.extend(ql[-self.maxlen:])
         else:
             ts.append(stamp)
             qs.append(value)
