@@ -133,10 +133,12 @@ def load_contacts(path: str) -> list[Contact]:
     Parameters
     ----------
     path : str
+        An MCAP file (by its magic bytes or ``.mcap`` name), a directory of them, or YAML.
 
     Returns
     -------
     list of Contact
+        In file order (a bag: the node's accepted contacts when it recorded them).
 
     Raises
     ------

@@ -1,0 +1,5 @@
+"""MCAP session files without rclpy, through the public APIs of ``mcap``, ``mcap_ros2`` and ``rosbags``.
+
+``msgdefs`` (schemas and CDR of plain data from rosbags' ROS 2 Jazzy types), ``bag``
+(reading, writing, recovering a cut-off file), ``recorder`` (the node's durable session file).
+"""

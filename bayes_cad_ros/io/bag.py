@@ -185,10 +185,12 @@ def read_contacts(path: str) -> list[Contact]:
     Parameters
     ----------
     path : str
+        A session recording (or any bag with ``sensor_msgs/JointState`` on ``*contacts``).
 
     Returns
     -------
     list of Contact
+        In log-time order.
 
     Raises
     ------

@@ -333,10 +333,12 @@ def load_contacts_yaml(path: str) -> list[Contact]:
     Parameters
     ----------
     path : str
+        The layout of this module's docstring: one ``sensor_msgs/JointState`` per item.
 
     Returns
     -------
     list of Contact
+        Not yet validated against a scene (see :class:`ContactValidator`).
 
     Raises
     ------
