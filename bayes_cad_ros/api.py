@@ -156,7 +156,18 @@ def load_contacts(path: str) -> list[Contact]:
 
 
 def arms(scene: Scene, builder: GraphBuilder | None = None) -> list[Arm]:
-    """Return the scene's unknown-joint robots as IK :class:`~bayes_cad_ros.problems.ik.Arm` (zeros from ``builder``)."""
+    """Return the scene's unknown-joint robots as IK arms.
+
+    Parameters
+    ----------
+    scene : Scene
+    builder : GraphBuilder, optional
+        The graph's builder, for the names of each arm's joint-zero variables.
+
+    Returns
+    -------
+    list of Arm
+    """
     zeros = builder.zero_vars if builder is not None else {}
     return [Arm(r.name, r.chain, tuple(zeros.get(r.name, ()))) for r in scene.arms]
 

@@ -68,7 +68,32 @@ def _draw(ax: Any, geo: SceneGeometry, x: np.ndarray, samples: np.ndarray, conta
 def render(scene: Scene, graph: KinematicGraph, docs: Sequence[dict[str, Any]], out: str, n_ghosts: int = 30,
            contacts: Sequence[Contact] = (), size: tuple[float, float] = (8.0, 6.0), dpi: int = 100,
            seed: int = 0) -> str:
-    """Draw one or two result documents side by side into ``out`` (PNG); returns ``out``."""
+    """Draw one or two result documents side by side, on one scale, into a PNG.
+
+    Parameters
+    ----------
+    scene : Scene
+    graph : KinematicGraph
+        The scene's graph (with its contacts for a calibration).
+    docs : sequence of dict
+        Result documents (``SceneResult.as_dict()`` or the node's ``~/result``).
+    out : str
+        The PNG file.
+    n_ghosts : int
+        Uncertainty samples drawn per panel (posterior samples, or the arms' errors for IK).
+    contacts : sequence of Contact
+        Drawn as points.
+    size : (float, float)
+        Inches per panel.
+    dpi : int
+    seed : int
+        Of the ghosts drawn from the free variables.
+
+    Returns
+    -------
+    str
+        ``out``.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

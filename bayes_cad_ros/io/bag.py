@@ -46,7 +46,18 @@ class BagWriter:
         self.closed = False
 
     def channel(self, topic: str, datatype: str) -> int:
-        """Return the channel id of ``topic`` (registering it and its type's schema once)."""
+        """Return the channel id of ``topic``, registering it and its type's schema once.
+
+        Parameters
+        ----------
+        topic : str
+        datatype : str
+            ``pkg/msg/Type`` (or ``pkg/Type``).
+
+        Returns
+        -------
+        int
+        """
         cid = self._channels.get(topic)
         if cid is None:
             name = full_name(datatype)

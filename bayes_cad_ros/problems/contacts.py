@@ -175,7 +175,20 @@ class ContactValidator:
         return self.artefacts is not None
 
     def header(self, artefact: object, stamp: float) -> Rejected | None:
-        """Check the header of a contact message (its artefact and stamp); None when usable."""
+        """Check the header of a contact message.
+
+        Parameters
+        ----------
+        artefact : object
+            ``header.frame_id``: must name one of the scene's artefacts.
+        stamp : float
+            Seconds; must be finite.
+
+        Returns
+        -------
+        Rejected or None
+            None when usable (``no_measurements``, ``unknown_face`` or ``non_finite`` otherwise).
+        """
         if self.artefacts is None:
             return Rejected(Rejection.NO_MEASUREMENTS, "the scene has no touch-probe measurements (an IK task)")
         if not isinstance(artefact, str) or artefact not in self.artefacts:
@@ -186,7 +199,20 @@ class ContactValidator:
         return None
 
     def readings(self, contact: Contact) -> Contact | Rejected:
-        """Check a contact's readings against the arm; returns it with readings in the arm's order."""
+        """Check a contact's readings against the arm.
+
+        Parameters
+        ----------
+        contact : Contact
+            With readings (``joint_names``/``positions``) in any order.
+
+        Returns
+        -------
+        Contact or Rejected
+            The contact with its readings in the arm's joint order, or why not
+            (``length_mismatch``, ``duplicate_joint``, ``unknown_joint``, ``missing_joint``,
+            ``non_finite``).
+        """
         bad = check_readings(contact.joint_names, contact.positions)
         if bad is not None and bad.category != Rejection.NON_FINITE:
             return bad                    # non-finite readings of joints we do not use are reported below
@@ -203,7 +229,20 @@ class ContactValidator:
         return Contact(contact.face, list(self.joint_names), q, contact.stamp, dict(contact.meta))
 
     def novel(self, contact: Contact, accepted: Iterable[Contact]) -> Rejected | None:
-        """Reject a normalised contact equal to an accepted one (same face, stamp and readings)."""
+        """Reject a contact equal to an accepted one.
+
+        Parameters
+        ----------
+        contact : Contact
+            Normalised (:meth:`readings`).
+        accepted : iterable of Contact
+            The contacts accepted so far, normalised.
+
+        Returns
+        -------
+        Rejected or None
+            ``duplicate`` when one has the same face and stamp and readings within 1e-12.
+        """
         for i, old in enumerate(accepted):
             if old.face == contact.face and old.stamp == contact.stamp and \
                     np.allclose(old.positions, contact.positions, atol=1e-12, rtol=0):

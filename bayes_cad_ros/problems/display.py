@@ -53,7 +53,20 @@ class SceneGeometry:
         self.model = Model(graph, extra_frames=self.frames) if self.frames else None
 
     def poses(self, X: np.ndarray, L: np.ndarray) -> np.ndarray:
-        """Return the entity frames' poses, shape (E, P', N', 4, 4), for X (P, dx) and L (Pl, N, dl)."""
+        """Return the entity frames' poses.
+
+        Parameters
+        ----------
+        X : ndarray, shape (P, dx)
+            Unknowns.
+        L : ndarray, shape (Pl, N, dl)
+            Free variables.
+
+        Returns
+        -------
+        ndarray, shape (E, P', N', 4, 4)
+            One pose per drawn entity (``frames``), broadcast over P and N.
+        """
         assert self.model is not None
         return self.model.frame_poses(self.frames, np.atleast_2d(X), L)
 
@@ -63,7 +76,23 @@ class SceneGeometry:
         return self.model.l_moments()[0][None, None, :] if self.model.dl else np.zeros((1, 1, 0))
 
     def primitives(self, x: np.ndarray, L: np.ndarray | None = None, contacts: Sequence[Contact] = ()) -> list[Primitive]:
-        """Return the primitives at unknowns x (dx,) and free values L (1, 1, dl) (default: nominal)."""
+        """Return the primitives drawn at a solution.
+
+        Parameters
+        ----------
+        x : ndarray, shape (dx,)
+            Unknowns.
+        L : ndarray, shape (1, 1, dl), optional
+            Free variables (default: their means).
+        contacts : sequence of Contact
+            Drawn as the probe's tip points (with a ``probe``).
+
+        Returns
+        -------
+        list of dict
+            ``polygon`` (points (n, 3), normal), ``sphere`` (center, radius), ``cylinder``
+            (pose, radius, length), ``points`` (n, 3) and ``chain`` (joint origins) primitives.
+        """
         out = []
         if self.model is not None:
             L = self.nominal_L() if L is None else L
@@ -126,7 +155,18 @@ def _primitive(name: str, ent: Entity, T: np.ndarray, values: dict[str, float]) 
 
 
 def contact_points(probe: SerialChain, contacts: Iterable[Contact]) -> np.ndarray:
-    """Nominal probe tip positions (n, 3) of contacts in the root frame."""
+    """Return the nominal probe tip positions of contacts in the root frame.
+
+    Parameters
+    ----------
+    probe : SerialChain
+        The measuring arm (base and tool included).
+    contacts : iterable of Contact
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+    """
     return np.array([probe.fk(c.reading(probe.joint_names))[:3, 3] for c in contacts]).reshape(-1, 3)
 
 

@@ -160,7 +160,20 @@ def predicted_precision(model: Model, task_link: str, x: np.ndarray, rng: np.ran
 
 
 def nominal_task(model: Model, task_link: str, x: np.ndarray) -> dict[str, float]:
-    """Task parameters at the nominal free values (delta = 0) for the solution ``x`` (dx,)."""
+    """Return the task parameters at the nominal free values (delta = 0).
+
+    Parameters
+    ----------
+    model : Model
+    task_link : str
+    x : ndarray, shape (dx,)
+        The solution.
+
+    Returns
+    -------
+    dict
+        ``{parameter: value}`` (see :func:`task_features`).
+    """
     m0 = model.l_moments()[0][None, None, :]
     names, F = task_features(model, task_link, np.asarray(x)[None], m0)
     return dict(zip(names, F.reshape(-1).tolist()))

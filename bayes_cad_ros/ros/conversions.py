@@ -61,14 +61,28 @@ def msg_to_dict(msg):
 
 
 def matrix_to_pose(T):
-    """4x4 -> geometry_msgs/Pose."""
+    """Convert a pose matrix, shape (4, 4), to ``geometry_msgs/Pose`` (quaternion x, y, z, w)."""
     q = Rotation.from_matrix(np.asarray(T)[:3, :3]).as_quat()
     return Pose(position=Point(x=float(T[0][3]), y=float(T[1][3]), z=float(T[2][3])),
                 orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
 
 
 def estimate_to_msg(est, frame_id, stamp):
-    """Convert a frame estimate dict (problems.estimates) to PoseWithCovarianceStamped (REP 103 covariance)."""
+    """Convert a frame estimate to ``geometry_msgs/PoseWithCovarianceStamped``.
+
+    Parameters
+    ----------
+    est : dict
+        From :func:`~bayes_cad_ros.problems.estimates.frame_estimate`: ``matrix`` (4, 4) and
+        ``covariance`` (36, REP 103 order).
+    frame_id : str
+        The scene's root frame.
+    stamp : builtin_interfaces/Time
+
+    Returns
+    -------
+    geometry_msgs/PoseWithCovarianceStamped
+    """
     m = PoseWithCovarianceStamped()
     m.header.frame_id = frame_id
     m.header.stamp = stamp
@@ -78,7 +92,7 @@ def estimate_to_msg(est, frame_id, stamp):
 
 
 def poses_to_pose_array(Ts, frame_id, stamp):
-    """Stack of 4x4 poses -> PoseArray."""
+    """Convert poses, shape (n, 4, 4), in ``frame_id`` at ``stamp`` to ``geometry_msgs/PoseArray``."""
     m = PoseArray()
     m.header.frame_id = frame_id
     m.header.stamp = stamp
@@ -87,7 +101,7 @@ def poses_to_pose_array(Ts, frame_id, stamp):
 
 
 def ik_solution_msg(names, values, stamp):
-    """Named joint angles -> JointState."""
+    """Convert named joint values (n names, n values: rad or m) at ``stamp`` to ``sensor_msgs/JointState``."""
     m = JointState()
     m.header.stamp = stamp
     m.name = list(names)
@@ -124,7 +138,20 @@ def _clean(v):
 
 
 def diagnostic_status(name, level, message, values, hardware_id="bayes_cad"):
-    """Return a DiagnosticStatus with string key/values."""
+    """Return a ``diagnostic_msgs/DiagnosticStatus``.
+
+    Parameters
+    ----------
+    name, message, hardware_id : str
+    level : int
+        0 OK, 1 WARN, 2 ERROR, 3 STALE.
+    values : dict
+        Written as string key/value pairs.
+
+    Returns
+    -------
+    diagnostic_msgs/DiagnosticStatus
+    """
     st = DiagnosticStatus()
     st.name = name
     st.level = bytes([level]) if isinstance(DiagnosticStatus().level, bytes) else level

@@ -7,12 +7,12 @@ in ``cycle`` mode one ghost set is published at a time at a set rate, the paper'
 """
 
 import numpy as np
-from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
-from scipy.spatial.transform import Rotation
+from geometry_msgs.msg import Point, Vector3
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..api import ghost_kind, scene_geometry
+from .conversions import matrix_to_pose
 
 SOLID = (0.25, 0.55, 0.85, 0.9)
 GHOST = (0.95, 0.45, 0.1, 0.15)
@@ -38,46 +38,72 @@ def _base(ns, mid, mtype, frame_id, stamp):
     return m
 
 
+def _point(v):
+    return Point(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def _polygon(m, p, color):
+    P = np.asarray(p["points"])
+    for i in range(1, len(P) - 1):                       # fan triangulation (convex)
+        m.points.extend(_point(v) for v in (P[0], P[i], P[i + 1]))
+    m.color = _color(color)
+
+
+def _sphere(m, p, color):
+    m.pose.position = _point(p["center"])
+    d = 2.0 * float(p["radius"])
+    m.scale = Vector3(x=d, y=d, z=d)
+    m.color = _color(color)
+
+
+def _cylinder(m, p, color):
+    m.pose = matrix_to_pose(np.asarray(p["pose"]))
+    d = 2.0 * float(p["radius"])
+    m.scale = Vector3(x=d, y=d, z=float(p["length"]))
+    m.color = _color(color)
+
+
+def _points(m, p, color):
+    m.scale = Vector3(x=0.01, y=0.01, z=0.01)
+    m.points = [_point(v) for v in p["points"]]
+    m.color = _color(CONTACT)
+
+
+def _chain(m, p, color):
+    m.scale = Vector3(x=0.02, y=0.0, z=0.0)
+    m.points = [_point(v) for v in p["points"]]
+    m.color = _color(ROBOT)
+
+
+# primitive kind (problems.display) -> marker type, filler, and namespace when drawn as "geometry"
+KINDS = {"polygon": (Marker.TRIANGLE_LIST, _polygon, "geometry"), "sphere": (Marker.SPHERE, _sphere, "geometry"),
+         "cylinder": (Marker.CYLINDER, _cylinder, "geometry"), "points": (Marker.SPHERE_LIST, _points, "contacts"),
+         "chain": (Marker.LINE_STRIP, _chain, "robot")}
+
+
 def primitive_markers(prims, ns, color, frame_id, stamp, id0=0):
-    """Markers for a primitive list (see problems.display)."""
+    """Return the markers of a primitive list (:mod:`bayes_cad_ros.problems.display`).
+
+    Parameters
+    ----------
+    prims : list of dict
+        Primitives; marker ``k`` gets id ``id0 + k``.
+    ns : str
+        Namespace; in ``geometry``, contact points and arms get their own (``contacts``, ``robot``).
+    color : tuple of 4 floats
+        RGBA of the solid shapes.
+    frame_id : str
+    stamp : builtin_interfaces/Time
+
+    Returns
+    -------
+    list of visualization_msgs/Marker
+    """
     out = []
     for k, p in enumerate(prims):
-        mid = id0 + k
-        if p["kind"] == "polygon":
-            m = _base(ns, mid, Marker.TRIANGLE_LIST, frame_id, stamp)
-            P = np.asarray(p["points"])
-            for i in range(1, len(P) - 1):                       # fan triangulation (convex)
-                for v in (P[0], P[i], P[i + 1]):
-                    m.points.append(Point(x=float(v[0]), y=float(v[1]), z=float(v[2])))
-            m.color = _color(color)
-        elif p["kind"] == "sphere":
-            m = _base(ns, mid, Marker.SPHERE, frame_id, stamp)
-            c = p["center"]
-            m.pose.position = Point(x=float(c[0]), y=float(c[1]), z=float(c[2]))
-            d = 2.0 * float(p["radius"])
-            m.scale = Vector3(x=d, y=d, z=d)
-            m.color = _color(color)
-        elif p["kind"] == "cylinder":
-            m = _base(ns, mid, Marker.CYLINDER, frame_id, stamp)
-            T = np.asarray(p["pose"])
-            q = Rotation.from_matrix(T[:3, :3]).as_quat()
-            m.pose = Pose(position=Point(x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
-                          orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
-            d = 2.0 * float(p["radius"])
-            m.scale = Vector3(x=d, y=d, z=float(p["length"]))
-            m.color = _color(color)
-        elif p["kind"] == "points":
-            m = _base(ns, mid, Marker.SPHERE_LIST, frame_id, stamp)
-            m.scale = Vector3(x=0.01, y=0.01, z=0.01)
-            m.points = [Point(x=float(v[0]), y=float(v[1]), z=float(v[2])) for v in p["points"]]
-            m.color = _color(CONTACT)
-        else:                                                      # chain
-            m = _base(ns, mid, Marker.LINE_STRIP, frame_id, stamp)
-            m.scale = Vector3(x=0.02, y=0.0, z=0.0)
-            m.points = [Point(x=float(v[0]), y=float(v[1]), z=float(v[2])) for v in p["points"]]
-            m.color = _color(ROBOT)
-        if ns == "geometry" and p["kind"] in ("points", "chain"):
-            m.ns = "contacts" if p["kind"] == "points" else "robot"
+        mtype, fill, own_ns = KINDS[p["kind"]]
+        m = _base(ns if ns != "geometry" else own_ns, id0 + k, mtype, frame_id, stamp)
+        fill(m, p, color)
         out.append(m)
     return out
 

@@ -99,7 +99,22 @@ def _joint_unknowns(n: Node, chain: SerialChain) -> tuple[tuple[UnknownSpec, ...
 
 
 def parse_robot(name: str, n: Node, base_dir: str) -> RobotSpec:
-    """Parse one robot block into a :class:`~bayes_cad_ros.scene.specs.RobotSpec`."""
+    """Parse one robot block.
+
+    Parameters
+    ----------
+    name : str
+        The robot's name: its frames are ``<name>/base``, ``<name>/<joint>``, ``<name>/tool``.
+    n : Node
+        The block (``robots.<name>``).
+    base_dir : str
+        Directory a URDF ``path`` is relative to.
+
+    Returns
+    -------
+    RobotSpec
+        With ``zero_prefix`` empty (:func:`parse_robots` sets it when several arms are measured).
+    """
     n.mapping(allowed=ROBOT_KEYS)
     if n.has("dh") == n.has("urdf"):
         raise n.error("exactly one of 'dh' or 'urdf'", got="both" if n.has("dh") else "neither")
@@ -124,7 +139,13 @@ def parse_robot(name: str, n: Node, base_dir: str) -> RobotSpec:
 
 
 def parse_robots(node: Node, ctx: ParseContext) -> dict[str, RobotSpec]:
-    """``robots: {NAME: {dh | urdf, base, tool, joint_zero(s), limits, joints, joint_prior, tool_frame}}``."""
+    """Parse ``robots: {NAME: {dh | urdf, base, tool, joint_zero(s), limits, joints, joint_prior, tool_frame}}``.
+
+    Returns
+    -------
+    dict of str to RobotSpec
+        In file order; their frames and (IK) joint unknowns are declared in ``ctx``.
+    """
     robots = {name: parse_robot(name, n, ctx.base_dir) for name, n in node.items()}
     for r in robots.values():
         # one arm's joint zeros are named after its joints; several measured arms get their name as prefix

@@ -54,7 +54,20 @@ class Node:
         self.path = path
 
     def error(self, expected: str, got: str | None = None) -> "SceneError":
-        """Return a SceneError at this node."""
+        """Return a SceneError at this node: ``FILE: KEY.PATH: expected EXPECTED, got GOT``.
+
+        Parameters
+        ----------
+        expected : str
+            What the value should have been.
+        got : str, optional
+            What it was (default: a description of the node's value).
+
+        Returns
+        -------
+        SceneError
+            To raise.
+        """
         where = self.path or "(top level)"
         got = f", got {got}" if got is not None else f", got {_kind(self.value)}"
         return SceneError(f"{self.file}: {where}: expected {expected}{got}")
@@ -66,7 +79,20 @@ class Node:
 
     # ---------------------------------------------------------------- containers
     def mapping(self, allowed: Collection[str] | None = None, required: Iterable[str] = ()) -> "Node":
-        """Check this is a mapping with only ``allowed`` keys and all ``required`` ones."""
+        """Check this is a mapping with only ``allowed`` keys and all ``required`` ones.
+
+        Parameters
+        ----------
+        allowed : collection of str, optional
+            Keys the mapping may hold (None: any).
+        required : iterable of str
+            Keys it must hold.
+
+        Returns
+        -------
+        Node
+            This node, for chaining.
+        """
         if not isinstance(self.value, dict):
             raise self.error("a mapping")
         for k in self.value:
@@ -97,7 +123,19 @@ class Node:
         return isinstance(self.value, dict) and key in self.value
 
     def list(self, length: int | None = None, min_length: int | None = None) -> builtins.list["Node"]:
-        """List of Nodes (with a length check)."""
+        """Return the items of a list as Nodes.
+
+        Parameters
+        ----------
+        length : int, optional
+            The exact length required.
+        min_length : int, optional
+            The least length allowed.
+
+        Returns
+        -------
+        list of Node
+        """
         if not isinstance(self.value, list):
             raise self.error("a list" + (f" of {length}" if length else ""))
         if length is not None and len(self.value) != length:
@@ -108,7 +146,19 @@ class Node:
 
     # ---------------------------------------------------------------- scalars
     def number(self, positive: bool = False, nonnegative: bool = False) -> float:
-        """Return a finite float."""
+        """Return a finite float (a number, or a constant expression such as ``pi/2``).
+
+        Parameters
+        ----------
+        positive : bool
+            Require > 0.
+        nonnegative : bool
+            Require >= 0.
+
+        Returns
+        -------
+        float
+        """
         v = self.value
         if isinstance(v, str):
             try:

@@ -1,8 +1,11 @@
 """One small parser per top-level section of a scene file, and the table that orders them.
 
-Each parser takes the section's :class:`~bayes_cad_ros.scene.schema.Node` and the
-:class:`ParseContext` (the names declared by the sections before it) and returns that
-section's spec (:mod:`bayes_cad_ros.scene.specs`).  :data:`SECTIONS` lists them in
+Each parser has the signature ``parse_<section>(node, ctx) -> spec``: ``node`` is the
+section's :class:`~bayes_cad_ros.scene.schema.Node` (an empty mapping when the key is
+missing), ``ctx`` the :class:`~bayes_cad_ros.scene.schema.ParseContext` (the names declared
+by the sections before it, to which it adds its own), and the result that section's spec
+(:mod:`bayes_cad_ros.scene.specs`).  Errors are :class:`~bayes_cad_ros.scene.schema.SceneError`
+naming the key path.  :data:`SECTIONS` lists them in
 dependency order; :func:`~bayes_cad_ros.scene.loader.load_scene` runs them and stores
 each result in the :class:`~bayes_cad_ros.scene.scene.Scene` field of the same name.
 
@@ -36,7 +39,13 @@ PARAM_UNITS = ("m", "m", "m", "rad", "rad", "rad")
 
 # ---------------------------------------------------------------------- scene, unknowns, free
 def parse_header(node: Node, ctx: ParseContext) -> HeaderSpec:
-    """``scene: {name, root, description}``."""
+    """Parse ``scene: {name, root, description}``.
+
+    Returns
+    -------
+    HeaderSpec
+        Its root frame is declared in ``ctx.frames``.
+    """
     node.mapping(allowed={"name", "root", "description"})
     spec = HeaderSpec(name=node.get("name", "scene").string(), root=node.get("root", "world").string(),
                       description=node.get("description").string() if node.has("description") else "")
@@ -60,14 +69,26 @@ def _unknown(name: str, n: Node) -> UnknownSpec:
 
 
 def parse_unknowns(node: Node, ctx: ParseContext) -> tuple[UnknownSpec, ...]:
-    """``unknowns: {NAME: {prior, unit, bounds, resolution}}``: the unknowns X."""
+    """Parse ``unknowns: {NAME: {prior, unit, bounds, resolution}}``: the unknowns X.
+
+    Returns
+    -------
+    tuple of UnknownSpec
+        In file order; their names are declared in ``ctx.variables``.
+    """
     out = tuple(_unknown(name, n) for name, n in node.items())
     ctx.variables.update(u.name for u in out)
     return out
 
 
 def parse_free(node: Node, ctx: ParseContext) -> tuple[FreeSpec, ...]:
-    """``free: {NAME: {prior, unit}}``: shared free variables L."""
+    """Parse ``free: {NAME: {prior, unit}}``: shared free variables L.
+
+    Returns
+    -------
+    tuple of FreeSpec
+        Their names are declared in ``ctx.variables``.
+    """
     out = []
     for name, n in node.items():
         n.mapping(allowed={"prior", "unit"}, required=("prior",))
@@ -129,7 +150,14 @@ def _entity(name: str, n: Node, variables: set[str]) -> Entity:
 
 
 def parse_entities(node: Node, ctx: ParseContext) -> dict[str, Entity]:
-    """``entities: {NAME: {type: vertex | edge | face | sphere | cylinder, ...}}``."""
+    """Parse ``entities: {NAME: {type: vertex | edge | face | sphere | cylinder, ...}}``.
+
+    Returns
+    -------
+    dict of str to Entity
+        The engine's entities (dimensions may be expressions of the variables); their names
+        are declared in ``ctx.frames``.
+    """
     out = {name: _entity(name, n, ctx.variables) for name, n in node.items()}
     ctx.frames.update(out)
     return out
@@ -177,7 +205,14 @@ def _link(name: str, n: Node, ctx: ParseContext, entities: dict[str, Entity]) ->
 
 
 def parse_links(node: Node, ctx: ParseContext) -> tuple[LinkSpec, ...]:
-    """``links: {NAME: {parent, child, pose | status/values, distribution}}``."""
+    """Parse ``links: {NAME: {parent, child, pose | status/values, distribution}}``.
+
+    Returns
+    -------
+    tuple of LinkSpec
+        A link between two entities may carry the relation's laws (``tz``, ``rx``, ``ry``,
+        ``distance``); a ``status:`` link declares its X parameters as unknowns.
+    """
     items = node.items()
     ctx.frames.update(n.get("child").string() for _, n in items if n.has("child"))
     entities = ctx.specs.get("entities", {})
@@ -186,7 +221,12 @@ def parse_links(node: Node, ctx: ParseContext) -> tuple[LinkSpec, ...]:
 
 # ---------------------------------------------------------------------- constraints
 def parse_constraints(node: Node, ctx: ParseContext) -> tuple[ConstraintSpec, ...]:
-    """``constraints: {NAME: {expr, low, high}}``: inequalities on the unknowns."""
+    """Parse ``constraints: {NAME: {expr, low, high}}``: inequalities on the unknowns.
+
+    Returns
+    -------
+    tuple of ConstraintSpec
+    """
     out = []
     for name, n in node.items():
         n.mapping(allowed={"expr", "low", "high"}, required=("expr", "low", "high"))
@@ -232,7 +272,13 @@ MEASUREMENT_KINDS: dict[str, Callable[[str, Node, ParseContext], MeasurementSpec
 
 
 def parse_measurements(node: Node, ctx: ParseContext) -> MeasurementSpec | None:
-    """``measurements: {NAME: {kind: touch_probe, robot, faces, distribution, prefix}}`` (at most one)."""
+    """Parse ``measurements: {NAME: {kind: touch_probe, robot, faces, distribution, prefix}}`` (at most one).
+
+    Returns
+    -------
+    MeasurementSpec or None
+        None when the scene takes no contacts (an IK task).
+    """
     items = node.items()
     if len(items) > 1:
         raise node.error("at most one measurement kind")
@@ -244,7 +290,13 @@ def parse_measurements(node: Node, ctx: ParseContext) -> MeasurementSpec | None:
 
 # ---------------------------------------------------------------------- problem, solver
 def parse_problem(node: Node, ctx: ParseContext) -> ProblemSpec:
-    """``problem: {kind: calibration | ik, estimate: [frames], task: link}``."""
+    """Parse ``problem: {kind: calibration | ik, estimate: [frames], task: link}``.
+
+    Returns
+    -------
+    ProblemSpec
+        An ``ik`` problem must name its ``task`` link.
+    """
     node.mapping(allowed={"kind", "estimate", "task"})
     kind = node.get("kind", "calibration").string(choices={"calibration", "ik"})
     estimate = []
@@ -264,7 +316,13 @@ def parse_problem(node: Node, ctx: ParseContext) -> ProblemSpec:
 
 
 def parse_solver(node: Node, ctx: ParseContext) -> SolverOptions:
-    """``solver:``: the options of ``config/solver.yaml`` (defaults for what is missing)."""
+    """Parse ``solver:``, the options of ``config/solver.yaml`` (defaults for what is missing).
+
+    Returns
+    -------
+    SolverOptions
+        Validated; an unknown or out-of-range option is a SceneError naming it.
+    """
     node.mapping()
     try:
         return SolverOptions.from_dict(node.value, where=f"{ctx.file}: solver")

@@ -167,7 +167,10 @@ def _xyz_rpy(T: np.ndarray) -> tuple[str, str]:
 
 
 def dh_to_urdf(chain_name: str, dh_rows: Sequence[Sequence[float]], tip_offset: Sequence[float] | None = None) -> str:
-    """URDF text realising a standard DH table (``d, a, alpha, offset`` rows), no meshes.
+    """Return URDF text realising a standard DH table, no meshes.
+
+    ``dh_rows`` are ``(d, a, alpha, offset, low, high)``; ``tip_offset`` an optional pose
+    after the last frame.
 
     Joint i's origin is ``D_{i-1} Rz(offset_i)`` (the offset folded into the origin),
     its axis z; an optional fixed joint carries the last ``D_n`` (and ``tip_offset``).

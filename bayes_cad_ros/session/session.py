@@ -34,7 +34,20 @@ class Worker(Protocol):
 
     def solve(self, contacts: Sequence[Contact], options: SolverOptions,
               on_progress: ProgressCallback | None = None) -> tuple[SceneResult | None, str | None]:
-        """Run one solve; returns (result, None) or (None, error)."""
+        """Run one solve of the session's scene.
+
+        Parameters
+        ----------
+        contacts : sequence of Contact
+            Accepted, normalised.
+        options : SolverOptions
+        on_progress : callable, optional
+
+        Returns
+        -------
+        result : SceneResult or None
+        error : str or None
+        """
 
     def cancel(self) -> None:
         """Ask the running solve to stop."""
@@ -112,7 +125,20 @@ class Session:
         return self.validator.takes_contacts
 
     def on_joint_state(self, names: Sequence[str], positions: Sequence[float], stamp: float) -> Rejected | None:
-        """Buffer one joint-state message; returns None or why it was refused."""
+        """Buffer one joint-state message.
+
+        Parameters
+        ----------
+        names : sequence of str
+        positions : sequence of float, shape (len(names),)
+        stamp : float
+            Seconds.
+
+        Returns
+        -------
+        Rejected or None
+            Why it was refused (counted by category), or None.
+        """
         with self.lock:
             bad = self.buffer.add(list(names), list(positions), float(stamp))
             if bad is not None:
@@ -229,7 +255,21 @@ class Session:
 
     def start_solve(self, on_progress: ProgressCallback | None = None,
                     on_done: DoneCallback | None = None) -> tuple[bool, str]:
-        """Start a solve on a snapshot of the contacts; returns (ok, message)."""
+        """Start a solve on a snapshot of the accepted contacts, in the worker (or a thread).
+
+        Parameters
+        ----------
+        on_progress : callable, optional
+            Called with each :class:`~bayes_cad_ros.core.genetic.Progress`.
+        on_done : callable, optional
+            Called with ``(SceneResult or None, error or None)`` when the solve ends.
+
+        Returns
+        -------
+        ok : bool
+        message : str
+            Why not (busy, no or too few measurements), or what started.
+        """
         with self.lock:
             ok, msg = self.can_solve()
             if not ok:

@@ -74,7 +74,22 @@ class SolveWorker:
 
     def solve(self, contacts: Sequence[Contact], options: SolverOptions,
               on_progress: Callable[[Progress], None] | None = None) -> tuple[SceneResult | None, str | None]:
-        """Run one solve with ``options``; returns (SceneResult, None) or (None, error)."""
+        """Run one solve in the worker process (see :class:`~bayes_cad_ros.session.session.Worker`).
+
+        Parameters
+        ----------
+        contacts : sequence of Contact
+        options : SolverOptions
+        on_progress : callable, optional
+            Called in this thread with each progress record the process sends.
+
+        Returns
+        -------
+        result : SceneResult or None
+            Without its graph (:meth:`~bayes_cad_ros.api.SceneResult.detached`).
+        error : str or None
+            ``cancelled``, ``solver process died``, or the exception's text.
+        """
         with self._lock:
             self.wait_ready()
             self._conn.send((list(contacts), options))
