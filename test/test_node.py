@@ -180,15 +180,18 @@ def test_invalid_parameters_are_refused_with_a_reason(node):
     ro = Parameter(name="scene_file", value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="x.yaml"))
     pop = Parameter(name="solver.ga.population", value=ParameterValue(type=ParameterType.PARAMETER_INTEGER,
                                                                       integer_value=2))
-    for p, why in ((bad, "time_tolerance"), (ro, "read-only"), (pop, "population")):
+    mode = Parameter(name="ghost_mode", value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="sideways"))
+    for p, why in ((bad, "time_tolerance"), (ro, "read-only"), (pop, "population"), (mode, "ghost_mode")):
         fut = cli.call_async(SetParameters.Request(parameters=[p]))
         assert client.wait_for(fut.done, 10)
         res = fut.result().results[0]
         assert not res.successful and why in res.reason
     ok = Parameter(name="time_tolerance", value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.1))
     ok2 = Parameter(name="solver.n_refine", value=ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=96))
-    fut = cli.call_async(SetParameters.Request(parameters=[ok, ok2]))
+    seed = Parameter(name="seed", value=ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=7))
+    fut = cli.call_async(SetParameters.Request(parameters=[ok, ok2, seed]))
     assert client.wait_for(fut.done, 10) and all(r.successful for r in fut.result().results)
+    assert status(client)["seed"] == 7                                    # applied by the post-set callback
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])

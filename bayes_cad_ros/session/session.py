@@ -12,7 +12,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -62,7 +62,6 @@ class Outcome:
     category: Rejection | None = None
     contact: Contact | None = None
     index: int = -1
-    meta: dict[str, Any] = field(default_factory=dict)
 
 
 class Session:
