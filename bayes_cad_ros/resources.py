@@ -20,7 +20,7 @@ def share_dirs() -> list[str]:
         from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
         try:
             dirs.append(get_package_share_directory(PACKAGE))
-        except PackageNotFoundError:
+        except (PackageNotFoundError, OSError):   # not in the index, or AMENT_PREFIX_PATH unset
             pass
     except ImportError:              # a plain Python install without the ament index
         pass

@@ -105,3 +105,21 @@ def test_a_bug_keeps_its_traceback_and_asks_to_be_reported(monkeypatch, capsys, 
     assert err == "bayes-cad: error: x.yaml: [0].position: expected a list of numbers\n"
     out = run("solve", paths["scene"], "--seed", "-1")
     assert out.returncode == 2 and "non-negative integer" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_shipped_files_come_from_the_package_not_the_working_directory(monkeypatch, tmp_path):
+    from bayes_cad_ros.resources import find
+    stray = tmp_path / "msg_examples"
+    stray.mkdir()
+    (stray / "paper_contacts.yaml").write_text("[]\n")
+    monkeypatch.chdir(tmp_path)
+    for env in ("unset", "set"):
+        if env == "unset":
+            monkeypatch.delenv("AMENT_PREFIX_PATH", raising=False)   # ament_index_python raises then
+        else:
+            monkeypatch.setenv("AMENT_PREFIX_PATH", sys.prefix)
+        path = find("msg_examples/paper_contacts.yaml")
+        assert os.path.isabs(path) and path != str(stray / "paper_contacts.yaml")
+        assert len(load_contacts_yaml(path)) == 10
+    with pytest.raises(FileNotFoundError, match="not found"):
+        find("no/such/file.yaml")

@@ -5,6 +5,7 @@ import os
 import pathlib
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TREES = ["bayes_cad_ros", "test", "tools", "setup.py"]
@@ -117,8 +118,8 @@ def test_no_import_cycles_and_each_module_imports_alone():
             assert not any(d.startswith(("bayes_cad_ros.scene", "bayes_cad_ros.api")) for d in deps), (mod, deps)
     # every module (but the ROS shell, which needs the ROS libraries at import) imports first in a fresh interpreter
     mods = sorted(m for m in graph if not m.startswith("bayes_cad_ros.ros") and m != "bayes_cad_ros.__main__")
-    code = ("import importlib, subprocess, sys\n"
-            "bad = [m for m in sys.argv[1:] if subprocess.run([sys.executable, '-c', 'import ' + m]).returncode]\n"
-            "print(bad)\n")
-    out = subprocess.run([sys.executable, "-c", code, *mods], cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert out.stdout.strip() == "[]", out.stdout + out.stderr
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        runs = list(pool.map(lambda m: subprocess.run([sys.executable, "-c", f"import {m}"], cwd=ROOT,
+                                                      capture_output=True, text=True, timeout=300), mods))
+    bad = {m: r.stderr.strip().splitlines()[-1:] for m, r in zip(mods, runs) if r.returncode}
+    assert not bad, bad
