@@ -1,6 +1,8 @@
 """Scene files: the paper's examples as YAML, URDF and DH robots, and bad input."""
 
 import os
+import pickle
+from dataclasses import fields
 
 import numpy as np
 import pytest
@@ -199,6 +201,8 @@ def test_contacts_are_validated_against_the_scene(scene_path, paper_contacts):
     with pytest.raises(ContactError, match="contact 0: unknown face") as err:
         sc.graph([type(c)("bottom", c.joint_names, c.positions)])
     assert err.value.rejected.category == Rejection.UNKNOWN_FACE and isinstance(err.value, BayesCadError)
+    again = pickle.loads(pickle.dumps(err.value))
+    assert again.rejected == err.value.rejected and str(again) == str(err.value)
     ik = load_scene(os.path.join(os.path.dirname(scene_path), "paper_two_arm_ik.yaml"))
     assert ik.validator.check(c).category == Rejection.NO_MEASUREMENTS
 
@@ -230,3 +234,15 @@ def test_config_solver_yaml_is_the_built_in_defaults(repo_root):
         else:
             assert value == defaults[key] and type(value) is type(defaults[key]), (key, value)
     assert SolverOptions.from_dict(doc) == SolverOptions()
+
+
+def test_every_section_has_a_scene_field_and_the_shipped_scenes_load(repo_root):
+    from bayes_cad_ros.scene.scene import Scene
+    from bayes_cad_ros.scene.sections import SECTIONS
+    assert {s.field for s in SECTIONS} == {f.name for f in fields(Scene)} - {"file"}
+    assert len({s.key for s in SECTIONS}) == len(SECTIONS)
+    for name in ("paper_calibration", "paper_two_arm_ik", "pose_goal"):
+        sc = load_scene(os.path.join(repo_root, "config", "scenes", f"{name}.yaml"))
+        assert sc.name == name and sc.check()["frames"] > 0
+    with pytest.raises(SceneError, match=r"parts: expected no key 'parts' here"):     # the unused key is gone
+        load_scene(text="links: {}\nparts: {box: {frame: box}}\n", label="old.yaml")
