@@ -58,9 +58,9 @@ class SceneGeometry:
         Parameters
         ----------
         X : ndarray, shape (P, dx)
-            Unknowns.
+            Unknowns, one row per drawn state.
         L : ndarray, shape (Pl, N, dl)
-            Free variables.
+            Free variables (broadcast against X).
 
         Returns
         -------

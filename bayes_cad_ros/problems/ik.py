@@ -165,9 +165,10 @@ def nominal_task(model: Model, task_link: str, x: np.ndarray) -> dict[str, float
     Parameters
     ----------
     model : Model
+        With the task link's frames.
     task_link : str
     x : ndarray, shape (dx,)
-        The solution.
+        Where to evaluate the task (a solution, or a nominal IK answer).
 
     Returns
     -------
