@@ -1,63 +1,94 @@
 """MCAP session files: ROS 2 schemas (``ros2msg``) and CDR messages, without rclpy.
 
-Written with ``mcap_ros2.writer.Writer`` (exact CDR, readable by ``ros2 bag``, Foxglove,
-``mcap`` and ``rosbags``), read with ``mcap`` + ``mcap_ros2``'s decoder.  Every failure
-is a :class:`BagError` with a message that names the file and says what is wrong.
+Written with ``mcap.writer.Writer`` (profile ``ros2``; schemas and CDR from
+:mod:`bayes_cad_ros.io.msgdefs`; readable by ``ros2 bag``, Foxglove, ``mcap`` and
+``rosbags``), read with ``mcap`` + ``mcap_ros2``'s decoder, all through their public
+APIs.  Every failure is a :class:`BagError` with a message that names the file and says
+what is wrong.
 """
 
 import os
+from collections.abc import Iterable, Iterator
+from typing import Any, BinaryIO
 
+from ..errors import BayesCadError
 from ..problems.contacts import Contact, contact_from_msg_dict
-from .msgdefs import schema_text
+from .msgdefs import encode, full_name, schema_text
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 ACCEPTED_TOPIC = "/bayes_cad/accepted_contacts"
 
 
-class BagError(RuntimeError):
+class BagError(BayesCadError, RuntimeError):
     """An MCAP file that cannot be used, with the reason."""
 
 
 class BagWriter:
-    """ROS 2 MCAP writer with small chunks (see the recorder for durability)."""
+    """ROS 2 MCAP writer with small chunks (see the recorder for durability).
 
-    def __init__(self, path, chunk_size=4096):
-        from mcap_ros2.writer import Writer
+    Parameters
+    ----------
+    path : str
+        The file, created (or truncated).
+    chunk_size : int
+        Bytes of messages per chunk: a cut-off file loses at most its last chunk.
+    """
+
+    def __init__(self, path: str, chunk_size: int = 4096) -> None:
+        from mcap.writer import Writer
         self.path = path
-        self._f = open(path, "wb")
+        self._f: BinaryIO = open(path, "wb")
         self._w = Writer(self._f, chunk_size=chunk_size)
-        self._schemas = {}
+        self._w.start(profile="ros2", library="bayes_cad_ros")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
         self.count = 0
         self.closed = False
 
-    def schema(self, datatype):
-        """Register (once) and return the schema of ``pkg/msg/Type``."""
-        s = self._schemas.get(datatype)
-        if s is None:
-            s = self._w.register_msgdef(datatype, schema_text(datatype))
-            self._schemas[datatype] = s
-        return s
+    def channel(self, topic: str, datatype: str) -> int:
+        """Return the channel id of ``topic``, registering it and its type's schema once.
 
-    def write(self, topic, datatype, msg, log_time_ns, publish_time_ns=None):
-        """Write one message given as plain data (dicts, lists, numbers, strings)."""
-        self._w.write_message(topic, self.schema(datatype), msg, log_time=int(log_time_ns),
-                              publish_time=int(publish_time_ns if publish_time_ns is not None else log_time_ns),
-                              sequence=self.count)
-        self.count += 1
+        Parameters
+        ----------
+        topic : str
+        datatype : str
+            ``pkg/msg/Type`` (or ``pkg/Type``).
 
-    def write_raw(self, topic, datatype, data, log_time_ns):
-        """Write an already CDR-serialised message (a raw subscription's bytes)."""
-        s = self.schema(datatype)
-        chans = self._w._channel_ids
-        cid = chans.get(topic)
+        Returns
+        -------
+        int
+        """
+        cid = self._channels.get(topic)
         if cid is None:
-            cid = self._w._writer.register_channel(topic=topic, message_encoding="cdr", schema_id=s.id)
-            chans[topic] = cid
-        self._w._writer.add_message(channel_id=cid, log_time=int(log_time_ns), data=bytes(data),
-                                    publish_time=int(log_time_ns), sequence=self.count)
+            name = full_name(datatype)
+            sid = self._schemas.get(name)
+            if sid is None:
+                sid = self._schemas[name] = self._w.register_schema(name, "ros2msg", schema_text(name).encode())
+            cid = self._channels[topic] = self._w.register_channel(topic, "cdr", sid)
+        return cid
+
+    def write(self, topic: str, datatype: str, msg: dict[str, Any], log_time_ns: int,
+              publish_time_ns: int | None = None) -> None:
+        """Write one message given as plain data (dicts, lists, numbers, strings; see :func:`~.msgdefs.encode`)."""
+        self._add(topic, datatype, encode(datatype, msg), log_time_ns, publish_time_ns)
+
+    def write_raw(self, topic: str, datatype: str, data: bytes, log_time_ns: int) -> None:
+        """Write an already CDR-serialised message (a raw subscription's bytes)."""
+        self._add(topic, datatype, bytes(data), log_time_ns, None)
+
+    def _add(self, topic: str, datatype: str, data: bytes, log_time_ns: int, publish_time_ns: int | None) -> None:
+        self._w.add_message(self.channel(topic, datatype), log_time=int(log_time_ns), data=data,
+                            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
+                            sequence=self.count)
         self.count += 1
 
-    def finish(self):
+    def flush(self, fsync: bool = False) -> None:
+        """Close the chunk in progress and push it to the OS (``fsync``: and to the disk)."""
+        self._w.flush()
+        if fsync:
+            os.fsync(self._f.fileno())
+
+    def finish(self) -> None:
         """Write the summary and close the file (idempotent)."""
         if not self.closed:
             self.closed = True
@@ -65,14 +96,14 @@ class BagWriter:
             self._f.close()
 
 
-def joint_state_dict(contact):
-    """Convert a Contact to JointState plain data (for BagWriter.write)."""
+def joint_state_dict(contact: Contact) -> dict[str, Any]:
+    """Convert a Contact to JointState plain data (for :meth:`BagWriter.write`)."""
     d = contact.to_msg_dict()
     d.update(velocity=[], effort=[])
     return d
 
 
-def _decoded(obj):
+def _decoded(obj: Any) -> Any:
     """Convert a decoded dynamic ROS message to plain data."""
     if hasattr(obj, "__slots__") or hasattr(obj, "__dict__"):
         names = getattr(obj, "__slots__", None) or list(vars(obj))
@@ -84,7 +115,7 @@ def _decoded(obj):
     return obj
 
 
-def _open_reader(path):
+def _open_reader(path: str) -> tuple[BinaryIO, Any, str]:
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -112,8 +143,24 @@ def _open_reader(path):
     return f, reader, path
 
 
-def read_messages(path, topics=None):
-    """All messages as (topic, datatype, log_time_ns, plain data), in log-time order."""
+def read_messages(path: str, topics: Iterable[str] | None = None) -> list[tuple[str, str, int, Any]]:
+    """Read every message (of ``topics``) of an MCAP file, decoded.
+
+    Parameters
+    ----------
+    path : str
+        A file, or a directory holding one.
+    topics : iterable of str, optional
+
+    Returns
+    -------
+    list of (topic, datatype, log_time_ns, plain data)
+        In log-time order.
+
+    Raises
+    ------
+    BagError
+    """
     from mcap.exceptions import McapError
     f, reader, path = _open_reader(path)
     out = []
@@ -128,8 +175,8 @@ def read_messages(path, topics=None):
     return out
 
 
-def topics(path):
-    """{topic: datatype} of an MCAP file."""
+def topics(path: str) -> dict[str, str]:
+    """Return ``{topic: datatype}`` of an MCAP file (BagError if it cannot be read)."""
     f, reader, path = _open_reader(path)
     try:
         s = reader.get_summary()
@@ -140,11 +187,26 @@ def topics(path):
         f.close()
 
 
-def read_contacts(path):
-    """Contacts from a bag: the node's accepted contacts if recorded, else ``*contacts`` topics.
+def read_contacts(path: str) -> list[Contact]:
+    """Read the contacts of a bag: the node's accepted contacts if recorded, else ``*contacts`` topics.
 
     Accepted contacts carry the joint readings the node used (from the message or
     interpolated from joint_states), so a replay reproduces the live solve.
+
+    Parameters
+    ----------
+    path : str
+        A session recording (or any bag with ``sensor_msgs/JointState`` on ``*contacts``).
+
+    Returns
+    -------
+    list of Contact
+        In log-time order.
+
+    Raises
+    ------
+    BagError
+        Not a readable MCAP, no contact topic, or a malformed contact message.
     """
     tp = topics(path)
     js = [t for t, d in tp.items() if d == JOINT_STATE]
@@ -152,7 +214,7 @@ def read_contacts(path):
     if not chosen:
         raise BagError(f"{path}: no contact messages (sensor_msgs/msg/JointState on a '*contacts' topic); "
                        f"topics in the file: {sorted(tp) or 'none'}")
-    contacts = []
+    contacts: list[Contact] = []
     for topic, _, _, msg in read_messages(path, topics=chosen):
         try:
             contacts.append(contact_from_msg_dict(
@@ -164,8 +226,8 @@ def read_contacts(path):
     return contacts
 
 
-def write_contacts(path, contacts, topic="/contacts"):
-    """Write contacts as JointState messages (log time = stamp) into a new MCAP file."""
+def write_contacts(path: str, contacts: Iterable[Contact], topic: str = "/contacts") -> None:
+    """Write contacts as ``sensor_msgs/JointState`` messages (log time = stamp) into a new MCAP file."""
     w = BagWriter(path)
     try:
         for c in contacts:
@@ -178,14 +240,13 @@ __all__ = ["BagError", "BagWriter", "Contact", "read_contacts", "read_messages",
 
 
 # ---------------------------------------------------------------------- raw records, recovery
-def iter_raw(path, topics_=None, tolerate_truncation=False):
+def iter_raw(path: str, topics_: Iterable[str] | None = None, tolerate_truncation: bool = False) -> Iterator[Any]:
     """Yield the (schema, channel, message) records of an MCAP file.
 
     With ``tolerate_truncation`` a cut-off file yields its complete chunks (and stops at the
     first broken record) instead of failing.
     """
     from mcap.exceptions import McapError
-    from mcap.reader import NonSeekingReader
     if not tolerate_truncation:
         f, reader, path = _open_reader(path)
         try:
@@ -197,21 +258,34 @@ def iter_raw(path, topics_=None, tolerate_truncation=False):
         finally:
             f.close()
         return
-    _check_magic(path)
-    with open(path, "rb") as f:
-        reader = NonSeekingReader(f, validate_crcs=False)
-        try:
-            for rec in reader.iter_messages(topics=topics_, log_time_order=False):
-                yield rec
-        except (McapError, EOFError, ValueError, AssertionError, Exception) as exc:   # noqa: B902 - any cut
-            _last_error[path] = f"{type(exc).__name__}: {exc}"
-            return
+    yield from ChunkScan(path, topics_)
 
 
-_last_error = {}
+class ChunkScan:
+    """The complete records of a possibly cut-off MCAP file, in file order.
+
+    Iterating yields ``(schema, channel, message)`` until the first record that cannot be
+    read; ``error`` then says what stopped the scan (None: the whole file was read).
+    """
+
+    def __init__(self, path: str, topics: Iterable[str] | None = None) -> None:
+        _check_magic(path)
+        self.path = path
+        self.topics = None if topics is None else list(topics)
+        self.error: str | None = None
+
+    def __iter__(self) -> Iterator[Any]:
+        from mcap.reader import NonSeekingReader
+        self.error = None
+        with open(self.path, "rb") as f:
+            reader = NonSeekingReader(f, validate_crcs=False)
+            try:
+                yield from reader.iter_messages(topics=self.topics, log_time_order=False)
+            except Exception as exc:   # noqa: B902 - a cut can break any record: keep what was read
+                self.error = f"{type(exc).__name__}: {exc}"
 
 
-def _check_magic(path):
+def _check_magic(path: str) -> None:
     if not os.path.exists(path):
         raise BagError(f"{path}: no such file")
     if os.path.getsize(path) == 0:
@@ -221,27 +295,27 @@ def _check_magic(path):
             raise BagError(f"{path}: not an MCAP file (bad magic bytes)")
 
 
-def recover(path, out):
+def recover(path: str, out: str) -> dict[str, Any]:
     """Rewrite the complete chunks of a (possibly cut-off) MCAP into a valid file ``out``.
 
     Returns a dict: messages recovered per topic, total, whether the input was complete,
     and how many bytes at the end could not be read.
     """
     from mcap.writer import Writer
-    _last_error.pop(path, None)
-    _check_magic(path)
+    scan = ChunkScan(path)
     complete = True
     try:
         f, reader, _ = _open_reader(path)
         f.close()
     except BagError:
         complete = False
-    per_topic, total = {}, 0
+    per_topic: dict[str, int] = {}
+    total = 0
     with open(out, "wb") as fo:
         w = Writer(fo, chunk_size=64 * 1024)
         w.start(profile="ros2", library="bayes_cad_ros recover")
         schemas, channels = {}, {}
-        for schema, channel, message in iter_raw(path, tolerate_truncation=True):
+        for schema, channel, message in scan:
             if schema is not None and schema.id not in schemas:
                 schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
             if channel.id not in channels:
@@ -253,6 +327,6 @@ def recover(path, out):
             total += 1
         w.finish()
     if total == 0 and not complete:
-        raise BagError(f"{path}: no complete chunk could be read ({_last_error.get(path, 'truncated')})")
+        raise BagError(f"{path}: no complete chunk could be read ({scan.error or 'truncated'})")
     return {"input": path, "output": out, "complete": complete, "messages": total, "topics": per_topic,
-            "unreadable_tail": _last_error.get(path)}
+            "unreadable_tail": scan.error}
