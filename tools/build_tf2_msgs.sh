@@ -4,6 +4,7 @@
 # apt ROS install the real package is used and this is never run.  Usage: build_tf2_msgs.sh VENV
 # Needs cmake and a C/C++ compiler; takes ~10-20 s; installs ~1 MB into VENV (lib/ and site-packages).
 set -euo pipefail
+trap 'echo "error: tools/build_tf2_msgs.sh failed at line $LINENO" >&2' ERR
 VENV=$(cd "$1" && pwd)
 PY="$VENV/bin/python"
 SRC=$(cd "$(dirname "$0")/tf2_msgs" && pwd)
@@ -14,7 +15,8 @@ done
 # them (/opt/python/cp3XX-cp3XX/...); point them at this interpreter's Python and numpy headers.
 inc=$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
 np_inc=$("$PY" -c 'import numpy; print(numpy.get_include())')
-grep -rlZ --include='*.cmake' '/opt/python/cp3' "$VENV/share" 2>/dev/null | xargs -0 -r sed -i -E \
+# (grep finds nothing once they are patched: a rebuild must not stop there)
+{ grep -rlZ --include='*.cmake' '/opt/python/cp3' "$VENV/share" 2>/dev/null || true; } | xargs -0 -r sed -i -E \
   -e "s#/opt/python/cp3[0-9]+-cp3[0-9]+/include/python3\.[0-9]+#$inc#g" \
   -e "s#/opt/python/cp3[0-9]+-cp3[0-9]+/lib/python3\.[0-9]+/site-packages/numpy/_core/include#$np_inc#g"
 build=$(mktemp -d)
