@@ -202,6 +202,9 @@ class SerialChain:
         self.base = np.asarray(base, dtype=float)
         self.tool_exprs = pose_exprs(tool, f"robot {name!r} tool")
         self._tool = _const(self.tool_exprs)
+        # (D_n, tool) when from_dh folded the last DH step into the tool: lets a URDF
+        # export keep a flange link between the last joint and the tool
+        self.flange_split = None
         names = [j.name for j in self.all_joints]
         if len(set(names)) != len(names):
             raise ValueError(f"robot {name!r}: joint names must be unique")
@@ -224,10 +227,13 @@ class SerialChain:
                               f"robot {name!r} joint {row['name']!r}")
         tool_e = pose_exprs(tool, f"robot {name!r} tool")
         folded = fold_tool(prev, tool_e)
+        split = (prev, tool_e)
         if folded is None:
             joints.append(ChainJoint(f"{joints[-1].name}_flange", FIXED, origin=prev))
-            folded = tool_e
-        return cls(name, joints, base=base, tool=folded)
+            folded, split = tool_e, None
+        chain = cls(name, joints, base=base, tool=folded)
+        chain.flange_split = split
+        return chain
 
     @property
     def joint_names(self):
@@ -276,6 +282,9 @@ class SerialChain:
             theta = q + np.array([j.offset for j in self.joints])
             lead = q.shape[:-1]
         else:
+            missing = sorted(self.variables() - set(values or {}))
+            if missing:
+                raise ValueError(f"robot {self.name!r} depends on {missing}: pass their values")
             offs = [np.asarray(j.offset_at(values), dtype=float) for j in self.joints]
             lead = np.broadcast_shapes(q.shape[:-1], *(o.shape for o in offs),
                                        *(np.shape(j.origin_at(values))[:-1] for j in self.all_joints))

@@ -1,0 +1,275 @@
+"""Robot self-calibration from touch-probe contacts on datum artefacts (issue 11).
+
+The arm's own kinematic parameters are the unknowns: the RX90 of the paper with standard
+DH ``theta_i = q_i + offset_i + zero_i``, unknowns ``zero_j1 .. zero_j6`` (N(0, 0.01 rad)),
+the probe tip in the flange frame ``tool_tx, tool_ty, tool_tz`` (N((0, 0, 0.10), 1 mm)),
+and the DH ``a`` of joint 2 and ``d`` of joint 4, ``a2`` and ``d4`` (N(0.45, 0.5 mm)).
+The arm is touched on datum artefacts whose geometry is known only to a tolerance: four
+spheres of radius 12.5 mm whose centres are *free* variables N(nominal, 0.05 mm per
+axis), integrated over rather than fixed.  Each contact (a ``sensor_msgs/JointState``,
+``header.frame_id`` = the artefact) adds the arm's chain at its readings and the
+relation of its artefact: point-on-sphere (radial distance law), point-on-face (distance
+along the normal, a plane such as a table) or point-on-cylinder (radial distance).  The
+same functions place artefacts with *unknown* geometry, which calibrates a part (a
+sphere's centre, a cylinder's axis and radius) from touches.
+
+Beside the solve this module gives the identifiability report at the MAP
+(:mod:`~bayes_cad_ros.core.identifiability`), the predicted 95 % tip error over a grid of
+the working volume from the posterior samples, and the plain least-squares fit from the
+nominal model that the bench shows beside the Bayesian answer.
+"""
+
+import math
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ..core.distributions import Gaussian
+from ..core.expressions import Expr
+from ..core.geometry import Cylinder, Face, Sphere, Vertex
+from ..core.graph import KinematicGraph, Link
+from ..core.identifiability import identifiability
+from ..core.model import Model
+from ..core.poses import PARAMS
+from ..core.robots import RX90_DH, SerialChain
+from ..core.solver import SolverOptions, solve
+from .contacts import Contact
+
+ZERO_NAMES = tuple(f"zero_j{i}" for i in range(1, 7))
+TOOL_NAMES = ("tool_tx", "tool_ty", "tool_tz")
+NAMES = ZERO_NAMES + TOOL_NAMES + ("a2", "d4")
+ZERO_SIGMA = 0.01
+TOOL_MEAN = (0.0, 0.0, 0.10)
+TOOL_SIGMA = 0.001
+LENGTH_MEAN = 0.45
+LENGTH_SIGMA = 0.0005
+PRIORS = {**{n: Gaussian(0.0, ZERO_SIGMA) for n in ZERO_NAMES},
+          **{n: Gaussian(m, TOOL_SIGMA) for n, m in zip(TOOL_NAMES, TOOL_MEAN)},
+          "a2": Gaussian(LENGTH_MEAN, LENGTH_SIGMA), "d4": Gaussian(LENGTH_MEAN, LENGTH_SIGMA)}
+UNITS = {n: ("rad" if n in ZERO_NAMES else "m") for n in NAMES}
+SPHERES = {"sphere_a": (0.60, 0.30, 0.15), "sphere_b": (0.70, -0.35, 0.25),
+           "sphere_c": (0.45, 0.05, 0.55), "sphere_d": (0.40, -0.15, 0.05)}
+SPHERE_RADIUS = 0.0125
+CENTRE_SIGMA = 5e-5
+CONTACT_SIGMA = 5e-5
+VOLUME = ((0.40, 0.75), (-0.40, 0.35), (0.10, 0.55))
+LIMIT = math.radians(170.0)
+
+
+def calibration_arm(name="arm", zero_names=ZERO_NAMES, a2="a2", d4="d4", tool=TOOL_NAMES + (0.0, 0.0, 0.0)):
+    """Return the RX90 whose joint zeros, a2, d4 and probe tip are expressions of unknowns.
+
+    Pass numbers instead of names to fix a parameter (e.g. ``a2=0.45``).
+    """
+    rows = []
+    for i, (d, a, alpha, off) in enumerate(RX90_DH):
+        offset = Expr.of(off) + (Expr.of(zero_names[i]) if zero_names[i] is not None else 0.0)
+        rows.append(dict(name=f"j{i + 1}", d=d4 if i == 3 else d, a=a2 if i == 1 else a, alpha=alpha, offset=offset,
+                         limits=(-LIMIT, LIMIT)))
+    return SerialChain.from_dh(name, rows, tool=tool)
+
+
+def nominal_values(names=NAMES):
+    """Prior means of the unknowns (the nominal model)."""
+    return {n: float(PRIORS[n].mu) for n in names}
+
+
+def declare_unknowns(graph, priors=None, names=NAMES):
+    """Declare the calibration unknowns with their priors (GA box: +-6 sigma)."""
+    priors = dict(PRIORS, **(priors or {}))
+    for n in names:
+        graph.add_unknown(n, priors[n], unit=UNITS.get(n, "m"))
+
+
+# ---------------------------------------------------------------------- artefacts
+def add_sphere(graph, name, centre, radius, parent=None):
+    """Place a sphere entity at ``centre`` (3 numbers or expressions) in ``parent`` (default root)."""
+    sphere = Sphere(name, radius)
+    graph.attach(parent or graph.root, sphere, Link(f"{name}/place", pose=dict(zip(("tx", "ty", "tz"), centre))))
+    return sphere
+
+
+def datum_sphere(graph, name, nominal, radius=SPHERE_RADIUS, sigma=CENTRE_SIGMA):
+    """Return a datum sphere whose true centre is free: N(nominal, sigma) per axis, integrated."""
+    centre = [graph.add_free(f"{name}_{a}", Gaussian(float(c), sigma), unit="m") for a, c in zip("xyz", nominal)]
+    return add_sphere(graph, name, centre, radius)
+
+
+def add_plane(graph, name, pose, half_sizes=(1.0, 1.0), parent=None):
+    """Place a rectangular face (a table, a fixture face): frame z = outward normal.
+
+    ``pose``: 6 entries or a mapping of PARAMS (numbers or expressions, e.g. a free
+    variable ``table_z`` for a table height known to a tolerance).
+    """
+    face = Face.rectangle(name, *half_sizes)
+    pose = dict(pose) if isinstance(pose, dict) else dict(zip(PARAMS, pose))
+    graph.attach(parent or graph.root, face, Link(f"{name}/place", pose=pose))
+    return face
+
+
+def add_cylinder(graph, name, pose, radius, length, parent=None):
+    """Place a cylinder (axis = frame z, centred); pose entries may be expressions."""
+    cyl = Cylinder(name, radius, length)
+    pose = dict(pose) if isinstance(pose, dict) else dict(zip(PARAMS, pose))
+    graph.attach(parent or graph.root, cyl, Link(f"{name}/place", pose=pose))
+    return cyl
+
+
+def contact_laws(artefact, law):
+    """Return the relation laws of a touch on ``artefact``: distance along the normal, or radial distance."""
+    if isinstance(artefact, Face):
+        return {"tz": law}
+    if isinstance(artefact, (Sphere, Cylinder)):
+        return {"distance": law}
+    raise ValueError(f"artefact {artefact.name!r}: a touch needs a face, sphere or cylinder, got a {artefact.kind}")
+
+
+def add_contact(graph, arm, artefacts, contact, index, laws=None, base_frame="arm/base", prefix="c"):
+    """One contact: the arm chain at its readings and the artefact's relation to the tip.
+
+    ``artefacts``: name -> entity; ``laws``: name -> law of the touch (default
+    N(0, 0.05 mm)).  Raises KeyError naming an unknown artefact.
+    """
+    if contact.face not in artefacts:
+        raise KeyError(f"contact {index}: unknown artefact {contact.face!r}; expected one of {sorted(artefacts)}")
+    art = artefacts[contact.face]
+    law = (laws or {}).get(contact.face, Gaussian(0.0, CONTACT_SIGMA))
+    tip = Vertex(f"{prefix}{index}/tip")
+    arm.add_to_graph(graph, f"{prefix}{index}", list(contact.reading(arm.joint_names)), base_frame=base_frame,
+                     tool_frame=tip.frame)
+    graph.add_frame(tip.frame, tip)
+    graph.attach(art, tip, Link(f"{prefix}{index}/contact", laws=contact_laws(art, law)))
+
+
+def build_graph(contacts, arm=None, spheres=None, priors=None, laws=None, extra_artefacts=None):
+    """Return the self-calibration graph for a list of :class:`~.contacts.Contact`.
+
+    ``spheres``: name -> nominal centre (default the issue's four); ``extra_artefacts``:
+    a callable ``f(graph) -> {name: entity}`` placing planes or cylinders.
+    """
+    arm = arm or calibration_arm()
+    g = KinematicGraph("world")
+    declare_unknowns(g, priors, names=[n for n in NAMES if n in arm.variables()])
+    g.attach("world", "arm/base", Link("arm/base", pose=dict(zip(PARAMS, arm.base.tolist()))))
+    artefacts = {n: datum_sphere(g, n, c) for n, c in (SPHERES if spheres is None else spheres).items()}
+    if extra_artefacts is not None:
+        artefacts.update(extra_artefacts(g))
+    for k, c in enumerate(contacts):
+        add_contact(g, arm, artefacts, c, k, laws)
+    return g
+
+
+def contacts_from_readings(readings, joint_names=("j1", "j2", "j3", "j4", "j5", "j6")):
+    """Return Contacts from (artefact name, joint readings) pairs, stamped 0, 1, 2, ..."""
+    return [Contact(name, list(joint_names), np.asarray(q, dtype=float), float(k)) for k, (name, q) in
+            enumerate(readings)]
+
+
+# ---------------------------------------------------------------------- solve
+def default_options(seed=0):
+    """Return the solver options of the self-calibration scene (see the bench for why)."""
+    return SolverOptions(seed=seed)
+
+
+def solve_self_calibration(contacts, options=None, arm=None, tcp_grid=(4, 4, 3), callback=None, **graph_kw):
+    """Solve; the result also carries ``identifiability`` and ``tcp_error_map``.
+
+    Returns ``(result, graph)``.  Unobservable directions are named in
+    ``diagnostics.notes``; their intervals are then their priors.
+    """
+    arm = arm or calibration_arm()
+    graph = build_graph(contacts, arm=arm, **graph_kw)
+    res = solve(graph, options or default_options(), callback=callback, problem="rx90_self_calibration")
+    report = identifiability(Model(graph), res.x, posterior_cov=res.cov)
+    res["identifiability"] = report
+    for w in report["weak_directions"]:
+        res.diagnostics.setdefault("notes", []).append(w["message"])
+    if tcp_grid:
+        res["tcp_error_map"] = tcp_error_map(arm, res.names, res.x, res.samples, shape=tcp_grid)
+    return res, graph
+
+
+def result_document(res, samples=100):
+    """Return the result JSON with the self-calibration keys at the top level."""
+    out = res.as_dict(samples=samples)
+    for key in ("identifiability", "tcp_error_map"):
+        if key in res:
+            out[key] = res[key]
+    return out
+
+
+# ---------------------------------------------------------------------- predictions
+def values_of(names, x):
+    """Return {name: value} (x (d,)) or {name: column} (x (S, d)) for chain evaluation."""
+    x = np.asarray(x, dtype=float)
+    return {n: x[..., j] for j, n in enumerate(names)}
+
+
+def predict_tips(arm, names, x, q):
+    """Tip positions (..., 3) of the model at unknowns x for readings q (broadcasting)."""
+    return arm.fk(q, values=values_of(names, x))[..., :3, 3]
+
+
+def tool_down_ik(arm, values, target, q0=None):
+    """Joint readings putting the tip at ``target`` with the tool straight down (least squares)."""
+    yaw = math.atan2(target[1], target[0])
+    q0 = np.array([yaw, 0.5, 1.5, 0.0, 1.1, 0.0]) if q0 is None else q0
+
+    def res(q):
+        T = arm.fk(q, values=values)
+        return np.concatenate([T[:3, 3] - target, 0.1 * (T[:3, 2] + np.array([0.0, 0.0, 1.0]))])
+
+    sol = least_squares(res, q0, xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=500)
+    return sol.x, float(np.linalg.norm(sol.fun[:3]))
+
+
+def tcp_error_map(arm, names, x_map, samples, shape=(4, 4, 3), volume=VOLUME, level=0.95):
+    """Predicted ``level`` tip position error over a grid of the working volume.
+
+    At each grid point the joint readings of the MAP model with the tool straight down are
+    found; the tip predicted by each posterior sample of the unknowns is compared with
+    the MAP's prediction, and the ``level`` quantile of the distance is reported (m).
+    """
+    axes = [np.linspace(lo, hi, k) for (lo, hi), k in zip(volume, shape)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    values = values_of(names, x_map)
+    qs, ok = [], []
+    for p in grid:
+        q, err = tool_down_ik(arm, values, p)
+        qs.append(q)
+        ok.append(err < 1e-9 and bool(np.all(np.abs(q) <= LIMIT)))
+    qs = np.array(qs)
+    S = np.asarray(samples, dtype=float)
+    tips = predict_tips(arm, names, S[:, None, :], qs[None])                       # (S, G, 3)
+    ref = predict_tips(arm, names, np.asarray(x_map)[None], qs)                      # (G, 3)
+    err = np.quantile(np.linalg.norm(tips - ref[None], axis=-1), level, axis=0)
+    err = np.where(ok, err, np.nan)
+    return {"level": level, "volume": [list(v) for v in volume], "shape": list(shape),
+            "points": grid.tolist(), "joints": qs.tolist(), "reachable": ok,
+            "error_m": [None if not np.isfinite(e) else float(e) for e in err],
+            "max_m": float(np.nanmax(err)) if np.any(ok) else None,
+            "median_m": float(np.nanmedian(err)) if np.any(ok) else None, "samples": int(len(S))}
+
+
+# ---------------------------------------------------------------------- baseline
+def least_squares_fit(contacts, arm=None, spheres=None, x0=None, names=NAMES):
+    """Plain least squares from the nominal model: radial residuals to the nominal spheres.
+
+    No priors, sphere centres fixed at their nominal values (scipy ``least_squares``,
+    trust-region reflective).  Returns ``(x, std, cost)`` with ``s^2 (J^T J)^+`` errors.
+    """
+    arm = arm or calibration_arm()
+    spheres = SPHERES if spheres is None else spheres
+    q = np.array([c.reading(arm.joint_names) for c in contacts])
+    centres = np.array([spheres[c.face] for c in contacts])
+    x0 = np.array([nominal_values(names)[n] for n in names]) if x0 is None else np.asarray(x0, dtype=float)
+    scale = np.array([ZERO_SIGMA if UNITS[n] == "rad" else TOOL_SIGMA for n in names])
+
+    def res(x):
+        return np.linalg.norm(predict_tips(arm, names, x, q) - centres, axis=-1) - SPHERE_RADIUS
+
+    sol = least_squares(res, x0, x_scale=scale)
+    dof = max(len(contacts) - len(names), 1)
+    s2 = float(sol.fun @ sol.fun) / dof
+    cov = s2 * np.linalg.pinv(sol.jac.T @ sol.jac)
+    return sol.x, np.sqrt(np.maximum(np.diag(cov), 0.0)), float(sol.cost)
