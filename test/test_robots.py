@@ -84,9 +84,9 @@ def test_a_tool_rotation_expression_keeps_a_flange_joint():
     assert [j.kind for j in arm.all_joints][-1] == FIXED and arm.all_joints[-1].name == "j6_flange"
     v = dict(VALUES, rx=0.02)
     q = np.random.default_rng(3).uniform(-2, 2, 6)
-    ref = SerialChain.from_dh("n", [dict(name=f"j{i + 1}", d=v["d4"] if i == 3 else d, a=v["a2"] if i == 1 else a,
-                                         alpha=al, offset=off + v[f"z{i + 1}"]) for i, (d, a, al, off) in enumerate(RX90_DH)],
-                              tool=(v["tx"], 0, v["tz"], v["rx"], 0, 0))
+    rows = [dict(name=f"j{i + 1}", d=v["d4"] if i == 3 else d, a=v["a2"] if i == 1 else a, alpha=al,
+                 offset=off + v[f"z{i + 1}"]) for i, (d, a, al, off) in enumerate(RX90_DH)]
+    ref = SerialChain.from_dh("n", rows, tool=(v["tx"], 0, v["tz"], v["rx"], 0, 0))
     np.testing.assert_allclose(arm.fk(q, values=v), ref.fk(q), atol=1e-13)
 
 
