@@ -1,4 +1,4 @@
-"""Identifiability of the unknowns at the MAP: which directions do the data determine?
+"""Identifiability of the unknowns at the MAP: which directions the data determine.
 
 The closing laws (contact distances, ...) are linearised at the MAP ``x`` with the free
 variables at their prior means: ``f(x + dx, m + dl) ~ f0 + J dx + J_L dl``.  The free
@@ -22,7 +22,7 @@ import numpy as np
 
 
 def analyse(J, prior_std, names, noise_cov=None, posterior_cov=None, weak_below=1.0, min_weight=0.05, rank_tol=1e-8):
-    """Identifiability report of a measurement Jacobian.
+    """Return the identifiability report of a measurement Jacobian.
 
     Parameters
     ----------
@@ -153,7 +153,7 @@ def measurement_jacobian(model, x, rel_step=1e-3):
 
 
 def identifiability(model, x, posterior_cov=None, weak_below=1.0, min_weight=0.05):
-    """Identifiability report of a compiled model at the MAP ``x`` (see :func:`analyse`).
+    """Return the identifiability report of a compiled model at the MAP ``x`` (see :func:`analyse`).
 
     The measurement noise is ``J_L Sigma_L J_L^T + diag(sd^2)``: the free variables (e.g.
     datum centres known to a tolerance) count as noise shared by the contacts on them.

@@ -21,6 +21,7 @@ written to ``calibration.yaml`` with every calibrated value, its standard deviat
 
 import math
 import os
+import re
 import warnings
 import xml.etree.ElementTree as ET
 
@@ -31,6 +32,9 @@ from scipy.spatial.transform import Rotation
 from ..core.poses import invert, mat
 from ..core.robots import FIXED, PRISMATIC, REVOLUTE
 from .urdf import chain_from_urdf
+
+
+_PROLOG = re.compile(r"\A(?:\s+|<\?.*?\?>|<!--.*?-->|<!DOCTYPE[^>]*>)*", re.DOTALL)
 
 
 class ExportError(ValueError):
@@ -85,7 +89,7 @@ def _joint_xml(name, kind, parent, child, T, limits=None):
 
 
 def chain_urdf(chain, values, robot_name=None, tool_link="tool"):
-    """Generated URDF text of a chain (e.g. a DH robot) at calibrated ``values`` (no meshes)."""
+    """Return a generated URDF text of a chain (e.g. a DH robot) at calibrated ``values`` (no meshes)."""
     _check(chain, values)
     name = robot_name or chain.name
     lines = ['<?xml version="1.0"?>',
@@ -181,7 +185,11 @@ def source_urdf(source_xml, chain, values, base_link, tip_link, tool_link="tool"
     xyz, rpy = origin_attributes(tool)
     ET.SubElement(j, "origin", xyz=xyz, rpy=rpy)
     ET.indent(root, "  ")
-    return '<?xml version="1.0"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+    # ElementTree drops what precedes the root element (declaration, header comments): keep it
+    prolog = _PROLOG.match(source_xml).group(0).rstrip()
+    if not prolog.startswith("<?xml"):
+        prolog = '<?xml version="1.0"?>\n' + prolog
+    return prolog.rstrip() + "\n" + ET.tostring(root, encoding="unicode") + "\n"
 
 
 def calibration_yaml(result, chain, urdf_file=None, tool_link="tool"):
