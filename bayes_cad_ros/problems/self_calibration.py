@@ -166,9 +166,28 @@ def contacts_from_readings(readings, joint_names=("j1", "j2", "j3", "j4", "j5", 
 
 
 # ---------------------------------------------------------------------- solve
+SOLVER = {"ga": {"t_start": 10.0, "dT": 10.0}, "n_refine": 32, "refine_iterations": 25, "n_posterior": 16,
+          "posterior_draws": 1000, "n_final": 256}
+
+
 def default_options(seed=0):
-    """Return the solver options of the self-calibration scene (see the bench for why)."""
-    return SolverOptions(seed=seed)
+    """Return the solver options of the self-calibration scene (``config/scenes/rx90_self_calibration.yaml``).
+
+    Measured on simulated arms (``python -m bayes_cad_ros.benchmarks.selfcal``):
+
+    * ``refine_iterations: 25`` (default 10): the GA ends in the right basin but far below
+      its narrow peak (contact law 0.05 mm against 9 mm of prior tip spread); the
+      refinement then climbs for 10-15 iterations (it stops early once converged).  With
+      10, one arm in ten stopped short of the peak (log posterior 126 instead of 386).
+    * ``posterior_draws: 1000`` with ``n_posterior: 16``: in 11 dimensions the inflated
+      Student-t proposal keeps ~25 % of its draws (ESS ~260 instead of ~70 of 300); the
+      integral over the sphere centres is nearly Gaussian, so 16 samples per draw suffice
+      (Monte Carlo s.e. of the log posterior ~0.06).
+    * ``n_refine: 32``, ``n_final: 256``: same answers as 128 and 1024, 4x cheaper.
+    * ``ga.t_start: 10, ga.dT: 10``: the initial temperature is ~80; the default start
+      (0, +0.5 per round) spent 85 rounds getting there.
+    """
+    return SolverOptions.from_dict(dict(SOLVER, seed=seed))
 
 
 def solve_self_calibration(contacts, options=None, arm=None, tcp_grid=(4, 4, 3), callback=None, **graph_kw):
@@ -211,13 +230,17 @@ def predict_tips(arm, names, x, q):
 
 
 def tool_down_ik(arm, values, target, q0=None):
-    """Joint readings putting the tip at ``target`` with the tool straight down (least squares)."""
+    """Joint readings putting the tip at ``target`` with the tool straight down (least squares).
+
+    The spin about the tool axis is free: a small pull towards ``q0`` (elbow up, wrist
+    not flipped) picks the solution.
+    """
     yaw = math.atan2(target[1], target[0])
     q0 = np.array([yaw, 0.5, 1.5, 0.0, 1.1, 0.0]) if q0 is None else q0
 
     def res(q):
         T = arm.fk(q, values=values)
-        return np.concatenate([T[:3, 3] - target, 0.1 * (T[:3, 2] + np.array([0.0, 0.0, 1.0]))])
+        return np.concatenate([T[:3, 3] - target, 0.1 * (T[:3, 2] + np.array([0.0, 0.0, 1.0])), 1e-6 * (q - q0)])
 
     sol = least_squares(res, q0, xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=500)
     return sol.x, float(np.linalg.norm(sol.fun[:3]))
