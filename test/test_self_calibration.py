@@ -95,8 +95,9 @@ def test_zero_j6_is_reported_unobservable_and_keeps_its_prior(session):
 
 def test_result_document_and_tcp_error_map(session):
     _, _, _, _, res, _ = session
-    doc = json.loads(json.dumps(sc.result_document(res)))
+    doc = json.loads(json.dumps(sc.result_document(res), allow_nan=False))        # strict JSON
     assert {"identifiability", "tcp_error_map", "parameters"} <= set(doc)
+    assert doc["identifiability"]["condition_number"] is None                   # infinite: zero_j6
     tcp = doc["tcp_error_map"]
     assert len(tcp["points"]) == 18 and all(tcp["reachable"])
     # predicted 95 % tip errors: tens of micrometres, far below the nominal model's millimetres

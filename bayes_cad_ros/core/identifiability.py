@@ -18,10 +18,15 @@ number ``s_max / s_min``, and the observability index O1 of Menq and Borm
 is given beside the predicted one.
 """
 
+from typing import Optional, Sequence, Tuple
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 
-def analyse(J, prior_std, names, noise_cov=None, posterior_cov=None, weak_below=1.0, min_weight=0.05, rank_tol=1e-8):
+def analyse(J: ArrayLike, prior_std: ArrayLike, names: Sequence[str], noise_cov: Optional[ArrayLike] = None,
+            posterior_cov: Optional[ArrayLike] = None, weak_below: float = 1.0, min_weight: float = 0.05,
+            rank_tol: float = 1e-8) -> dict:
     """Return the identifiability report of a measurement Jacobian.
 
     Parameters
@@ -111,7 +116,7 @@ def _direction(k, v, s, names, post, min_weight):
     return d
 
 
-def measurement_jacobian(model, x, rel_step=1e-3):
+def measurement_jacobian(model, x: ArrayLike, rel_step: float = 1e-3) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Linearise the closing laws of a compiled model at the unknowns ``x``, free variables at their means.
 
     Parameters
@@ -152,7 +157,8 @@ def measurement_jacobian(model, x, rel_step=1e-3):
     return J, JL, sd
 
 
-def identifiability(model, x, posterior_cov=None, weak_below=1.0, min_weight=0.05):
+def identifiability(model, x: ArrayLike, posterior_cov: Optional[ArrayLike] = None, weak_below: float = 1.0,
+                    min_weight: float = 0.05) -> dict:
     """Return the identifiability report of a compiled model at the MAP ``x`` (see :func:`analyse`).
 
     The measurement noise is ``J_L Sigma_L J_L^T + diag(sd^2)``: the free variables (e.g.

@@ -20,6 +20,7 @@ nominal model that the bench shows beside the Bayesian answer.
 """
 
 import math
+from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -30,6 +31,7 @@ from ..core.geometry import Cylinder, Face, Sphere, Vertex
 from ..core.graph import KinematicGraph, Link
 from ..core.identifiability import identifiability
 from ..core.model import Model
+from ..core.result import SolveResult
 from ..core.poses import PARAMS
 from ..core.robots import RX90_DH, SerialChain
 from ..core.solver import SolverOptions, solve
@@ -141,7 +143,9 @@ def add_contact(graph, arm, artefacts, contact, index, laws=None, base_frame="ar
     graph.attach(art, tip, Link(f"{prefix}{index}/contact", laws=contact_laws(art, law)))
 
 
-def build_graph(contacts, arm=None, spheres=None, priors=None, laws=None, extra_artefacts=None):
+def build_graph(contacts: Sequence[Contact], arm: Optional[SerialChain] = None, spheres: Optional[dict] = None,
+                priors: Optional[dict] = None, laws: Optional[dict] = None,
+                extra_artefacts: Optional[Callable] = None) -> KinematicGraph:
     """Return the self-calibration graph for a list of :class:`~.contacts.Contact`.
 
     ``spheres``: name -> nominal centre (default the issue's four); ``extra_artefacts``:
@@ -170,7 +174,7 @@ SOLVER = {"ga": {"t_start": 10.0, "dT": 10.0}, "n_refine": 32, "refine_iteration
           "posterior_draws": 1000, "n_final": 256}
 
 
-def default_options(seed=0):
+def default_options(seed: int = 0) -> SolverOptions:
     """Return the solver options of the self-calibration scene (``config/scenes/rx90_self_calibration.yaml``).
 
     Measured on simulated arms (``python -m bayes_cad_ros.benchmarks.selfcal``):
@@ -190,7 +194,9 @@ def default_options(seed=0):
     return SolverOptions.from_dict(dict(SOLVER, seed=seed))
 
 
-def solve_self_calibration(contacts, options=None, arm=None, tcp_grid=(4, 4, 3), callback=None, **graph_kw):
+def solve_self_calibration(contacts: Sequence[Contact], options: Optional[SolverOptions] = None,
+                           arm: Optional[SerialChain] = None, tcp_grid: Optional[tuple] = (4, 4, 3),
+                           callback: Optional[Callable] = None, **graph_kw) -> Tuple[SolveResult, KinematicGraph]:
     """Solve; the result also carries ``identifiability`` and ``tcp_error_map``.
 
     Returns ``(result, graph)``.  Unobservable directions are named in
@@ -209,12 +215,24 @@ def solve_self_calibration(contacts, options=None, arm=None, tcp_grid=(4, 4, 3),
 
 
 def result_document(res, samples=100):
-    """Return the result JSON with the self-calibration keys at the top level."""
+    """Return the result JSON with the self-calibration keys at the top level (non-finite numbers as null)."""
     out = res.as_dict(samples=samples)
     for key in ("identifiability", "tcp_error_map"):
         if key in res:
-            out[key] = res[key]
+            out[key] = _json_safe(res[key])
     return out
+
+
+def _json_safe(v):
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_safe(x) for x in v]
+    if isinstance(v, (float, np.floating)):
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, np.bool_):
+        return bool(v)
+    return v
 
 
 # ---------------------------------------------------------------------- predictions
@@ -246,7 +264,8 @@ def tool_down_ik(arm, values, target, q0=None):
     return sol.x, float(np.linalg.norm(sol.fun[:3]))
 
 
-def tcp_error_map(arm, names, x_map, samples, shape=(4, 4, 3), volume=VOLUME, level=0.95):
+def tcp_error_map(arm: SerialChain, names: Sequence[str], x_map, samples, shape=(4, 4, 3), volume=VOLUME,
+                  level: float = 0.95) -> dict:
     """Predicted ``level`` tip position error over a grid of the working volume.
 
     At each grid point the joint readings of the MAP model with the tool straight down are
@@ -275,7 +294,8 @@ def tcp_error_map(arm, names, x_map, samples, shape=(4, 4, 3), volume=VOLUME, le
 
 
 # ---------------------------------------------------------------------- baseline
-def least_squares_fit(contacts, arm=None, spheres=None, x0=None, names=NAMES):
+def least_squares_fit(contacts: Sequence[Contact], arm: Optional[SerialChain] = None, spheres: Optional[dict] = None,
+                      x0=None, names: Sequence[str] = NAMES) -> Tuple[np.ndarray, np.ndarray, float]:
     """Plain least squares from the nominal model: radial residuals to the nominal spheres.
 
     No priors, sphere centres fixed at their nominal values (scipy ``least_squares``,

@@ -24,13 +24,14 @@ import os
 import re
 import warnings
 import xml.etree.ElementTree as ET
+from typing import Optional, Tuple
 
 import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
 from ..core.poses import invert, mat
-from ..core.robots import FIXED, PRISMATIC, REVOLUTE
+from ..core.robots import FIXED, PRISMATIC, REVOLUTE, SerialChain
 from .urdf import chain_from_urdf
 
 
@@ -219,7 +220,9 @@ def _finite(v):
     return None if v is None or not math.isfinite(v) else float(v)
 
 
-def export_calibration(chain, result, urdf_path, source_xml=None, base_link=None, tip_link=None, tool_link="tool"):
+def export_calibration(chain: SerialChain, result, urdf_path: str, source_xml: Optional[str] = None,
+                       base_link: Optional[str] = None, tip_link: Optional[str] = None,
+                       tool_link: str = "tool") -> Tuple[str, str]:
     """Write the calibrated URDF and ``calibration.yaml`` beside it; returns both paths.
 
     ``source_xml``: the robot's original URDF (then ``base_link``/``tip_link`` name the
