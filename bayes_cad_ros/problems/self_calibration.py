@@ -182,7 +182,8 @@ def default_options(seed: int = 0) -> SolverOptions:
     * ``refine_iterations: 25`` (default 10): the GA ends in the right basin but far below
       its narrow peak (contact law 0.05 mm against 9 mm of prior tip spread); the
       refinement then climbs for 10-15 iterations (it stops early once converged).  With
-      10, one arm in ten stopped short of the peak (log posterior 126 instead of 386).
+      10, one of ten arms (with a finer GA coding) stopped short of the peak (log
+      posterior 126 instead of 386, posterior ESS 2); with 25, none of 30 did.
     * ``posterior_draws: 1000`` with ``n_posterior: 16``: in 11 dimensions the inflated
       Student-t proposal keeps ~25 % of its draws (ESS ~260 instead of ~70 of 300); the
       integral over the sphere centres is nearly Gaussian, so 16 samples per draw suffice
