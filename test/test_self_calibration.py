@@ -100,6 +100,8 @@ def test_result_document_and_tcp_error_map(session):
     assert doc["identifiability"]["condition_number"] is None                   # infinite: zero_j6
     tcp = doc["tcp_error_map"]
     assert len(tcp["points"]) == 18 and all(tcp["reachable"])
+    # tool straight down, except at the far top corners (out of reach vertically): tilted outwards
+    assert sum(t == 0.0 for t in tcp["tool_tilt_rad"]) >= 14 and max(tcp["tool_tilt_rad"]) <= math.radians(60)
     # predicted 95 % tip errors: tens of micrometres, far below the nominal model's millimetres
     assert 0.0 < tcp["median_m"] <= tcp["max_m"] < 5e-4
 

@@ -248,47 +248,64 @@ def predict_tips(arm, names, x, q):
     return arm.fk(q, values=values_of(names, x))[..., :3, 3]
 
 
-def tool_down_ik(arm, values, target, q0=None):
-    """Joint readings putting the tip at ``target`` with the tool straight down (least squares).
+def tool_ik(arm, values, target, axis, q0=None):
+    """Return joint readings putting the tip at ``target`` with the tool z axis along ``axis`` (least squares).
 
     The spin about the tool axis is free: a small pull towards ``q0`` (elbow up, wrist
-    not flipped) picks the solution.
+    not flipped) picks the solution.  Returns ``(q, tip position error in m)``.
     """
     yaw = math.atan2(target[1], target[0])
     q0 = np.array([yaw, 0.5, 1.5, 0.0, 1.1, 0.0]) if q0 is None else q0
 
     def res(q):
         T = arm.fk(q, values=values)
-        return np.concatenate([T[:3, 3] - target, 0.1 * (T[:3, 2] + np.array([0.0, 0.0, 1.0])), 1e-6 * (q - q0)])
+        return np.concatenate([T[:3, 3] - target, 0.1 * (T[:3, 2] - axis), 1e-6 * (q - q0)])
 
     sol = least_squares(res, q0, xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=500)
     return sol.x, float(np.linalg.norm(sol.fun[:3]))
+
+
+def reach_with_tool_down(arm, values, target, tilts=np.radians([0, 15, 30, 45, 60])):
+    """Return readings at ``target`` with the tool straight down, or tilted outwards (tip away from the base).
+
+    The far top corners of the working volume are out of reach with a vertical tool (the
+    wrist centre would be beyond a2 + d4 from the shoulder); tilting the tool moves the
+    wrist back.  Returns ``(q, tilt in rad)`` or ``(q, None)`` when no tilt reaches.
+    """
+    out = np.array([target[0], target[1], 0.0])
+    out = out / max(np.linalg.norm(out), 1e-12)
+    q = None
+    for tilt in tilts:
+        axis = np.array([0.0, 0.0, -math.cos(tilt)]) + math.sin(tilt) * out
+        q, err = tool_ik(arm, values, target, axis)
+        if err < 1e-9 and np.all(np.abs(q) <= LIMIT):
+            return q, float(tilt)
+    return q, None
 
 
 def tcp_error_map(arm: SerialChain, names: Sequence[str], x_map, samples, shape=(4, 4, 3), volume=VOLUME,
                   level: float = 0.95) -> dict:
     """Predicted ``level`` tip position error over a grid of the working volume.
 
-    At each grid point the joint readings of the MAP model with the tool straight down are
-    found; the tip predicted by each posterior sample of the unknowns is compared with
-    the MAP's prediction, and the ``level`` quantile of the distance is reported (m).
+    At each grid point the joint readings of the MAP model with the tool straight down
+    (tilted outwards up to 60 deg where that is out of reach) are found; the tip predicted
+    by each posterior sample of the unknowns is compared with the MAP's prediction, and
+    the ``level`` quantile of the distance is reported (m; null where unreachable).
     """
     axes = [np.linspace(lo, hi, k) for (lo, hi), k in zip(volume, shape)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     values = values_of(names, x_map)
-    qs, ok = [], []
-    for p in grid:
-        q, err = tool_down_ik(arm, values, p)
-        qs.append(q)
-        ok.append(err < 1e-9 and bool(np.all(np.abs(q) <= LIMIT)))
-    qs = np.array(qs)
+    found = [reach_with_tool_down(arm, values, p) for p in grid]
+    qs = np.array([q for q, _ in found])
+    ok = np.array([t is not None for _, t in found])
     S = np.asarray(samples, dtype=float)
     tips = predict_tips(arm, names, S[:, None, :], qs[None])                       # (S, G, 3)
     ref = predict_tips(arm, names, np.asarray(x_map)[None], qs)                      # (G, 3)
     err = np.quantile(np.linalg.norm(tips - ref[None], axis=-1), level, axis=0)
     err = np.where(ok, err, np.nan)
     return {"level": level, "volume": [list(v) for v in volume], "shape": list(shape),
-            "points": grid.tolist(), "joints": qs.tolist(), "reachable": ok,
+            "points": grid.tolist(), "joints": qs.tolist(), "reachable": ok.tolist(),
+            "tool_tilt_rad": [t for _, t in found],
             "error_m": [None if not np.isfinite(e) else float(e) for e in err],
             "max_m": float(np.nanmax(err)) if np.any(ok) else None,
             "median_m": float(np.nanmedian(err)) if np.any(ok) else None, "samples": int(len(S))}
