@@ -310,23 +310,33 @@ def within_limits(arm, q):
     return np.all((q >= lo) & (q <= hi), axis=-1)
 
 
-def probe_ik(arm, targets, axes, q0, iterations=60, tol=1e-9, axis_weight=0.1, reg=1e-6):
+def probe_ik(arm, targets, axes, q0, iterations=60, tol=1e-9, axis_weight=0.1, reg=1e-6, x_axes=None):
     """Batched damped least squares: tip at ``targets`` (C, 3), tool z along ``axes`` (C, 3).
 
     The roll about the tool axis is left free (the damping keeps each step short, so it
-    stays near ``q0``).  Returns ``(q (C, n), converged (C,) bool)``: tip error < ``tol`` m
+    stays near ``q0``), unless ``x_axes`` (C, 3) fixes the tool x axis too.  Returns ``(q (C, n), converged (C,) bool)``: tip error < ``tol`` m
     and axis error < 1e-7.
     """
     q = np.array(q0, dtype=float)
     lam = np.full(len(q), 1e-2)
     n = arm.n
 
-    def cost(qq, tg, ax):
-        p, a, Jp, Ja, _, _ = tip_jacobian(arm, qq)
-        r = np.concatenate([p - tg, axis_weight * (a - ax)], axis=-1)
-        return r, np.concatenate([Jp, axis_weight * Ja], axis=-2), np.sum(r * r, axis=-1)
+    goal = np.concatenate([targets, axes] + ([] if x_axes is None else [x_axes]), axis=-1)
 
-    r, J, c = cost(q, targets, axes)
+    def cost(qq, gl):
+        p, a, Jp, Ja, F, T = tip_jacobian(arm, qq)
+        parts, jac = [p, axis_weight * a], [Jp, axis_weight * Ja]
+        if x_axes is not None:               # the x axis turns like the z axis: z_i x x
+            xa = T[..., :3, 0]
+            rev = np.array([j.kind == REVOLUTE for j in arm.joints])
+            Jx = np.where(rev[:, None], np.cross(F[..., :3, 2], np.broadcast_to(xa[..., None, :], F[..., :3, 2].shape)), 0)
+            parts.append(axis_weight * xa)
+            jac.append(axis_weight * np.swapaxes(Jx, -1, -2))
+        w = np.concatenate([np.ones(3), np.full(len(parts) * 3 - 3, axis_weight)])
+        r = np.concatenate(parts, axis=-1) - w * gl
+        return r, np.concatenate(jac, axis=-2), np.sum(r * r, axis=-1)
+
+    r, J, c = cost(q, goal)
     act = np.flatnonzero(c >= tol * tol)                      # rows still iterating
     for _ in range(iterations):
         if not len(act):
@@ -335,14 +345,14 @@ def probe_ik(arm, targets, axes, q0, iterations=60, tol=1e-9, axis_weight=0.1, r
         A = JT @ J[act]
         A = A + (lam[act, None, None] * np.eye(n)) * (np.trace(A, axis1=1, axis2=2)[:, None, None] / n + 1e-6)
         dq = np.linalg.solve(A + reg * np.eye(n), (JT @ r[act, :, None]))[..., 0]
-        r2, J2, c2 = cost(q[act] - dq, targets[act], axes[act])
+        r2, J2, c2 = cost(q[act] - dq, goal[act])
         better = c2 < c[act]
         b = act[better]
         q[b], r[b], J[b], c[b] = q[b] - dq[better], r2[better], J2[better], c2[better]
         lam[act] = np.where(better, lam[act] * 0.3, lam[act] * 5.0)
         act = act[(c[act] >= tol * tol) & (lam[act] < 1e8)]
     p_err = np.linalg.norm(r[:, :3], axis=-1)
-    a_err = np.linalg.norm(r[:, 3:], axis=-1) / axis_weight
+    a_err = np.max(np.abs(r[:, 3:]), axis=-1) / axis_weight
     return q, (p_err < tol) & (a_err < 1e-7)
 
 
@@ -379,7 +389,8 @@ def solve_candidates(arm, cand, opt, starts=None):
     cand = cand.subset(ok)
     q_c = q_c[ok]
     stand = cand.point - opt.stand_off * cand.axis
-    q_s, conv = probe_ik(arm, stand, cand.axis, q_c)
+    # the stand-off keeps the contact's full orientation: the approach is a straight line
+    q_s, conv = probe_ik(arm, stand, cand.axis, q_c, x_axes=chain_frames(arm, q_c)[1][:, :3, 0])
     q_s = q_c + (wrap_joints(arm, q_s - q_c))                 # same branch: nearest equivalent angles
     good = conv & within_limits(arm, q_s) & (np.max(np.abs(q_s - q_c), axis=1) <= opt.max_branch_jump)
     counts["ik_standoff"] = int(good.sum())
