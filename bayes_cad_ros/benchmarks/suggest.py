@@ -55,15 +55,22 @@ def plan_candidates(problem, x, indices):
                        ("tilt", float(np.arccos(np.clip(-a @ n, -1, 1)))), ("local", local)):
             rows[key].append(v)
     cand = cd.Candidates(artefacts=arts, **{k: np.array(v) for k, v in rows.items()})
-    out = cd.solve_candidates(problem.setup.arm, cand, problem.setup.options, problem.setup.ik_starts)
-    if len(out) != len(indices):
-        raise RuntimeError("a touch of the paper's plan is unreachable by the nominal IK")
-    return out
+    arm = problem.setup.arm
+    # the configurations of the shipped paper contacts (problems/calibration.py's probe IK)
+    cand.q_contact = np.array([cal.solve_probe_ik(arm, p, a) for p, a in zip(cand.point, cand.axis)])
+    cand.T_contact = cd.chain_frames(arm, cand.q_contact)[1]
+    cand.joint_names = list(arm.joint_names)
+    cand.stand_off = np.full(len(cand), problem.setup.options.stand_off)
+    cand.q_standoff, ok = cd.standoff_ik(arm, cand, cand.stand_off, problem.setup.options)
+    if not ok.all():
+        raise RuntimeError("a stand-off of the paper's plan is unreachable by the nominal IK")
+    cand.T_standoff = cd.chain_frames(arm, cand.q_standoff)[1]
+    return cand
 
 
-def touch_contact(q_standoff, true_arm, box, rng, stamp, joint_names):
+def touch_contact(q_standoff, true_arm, box, rng, stamp, joint_names, max_travel=0.06):
     """Simulate one touch from a stand-off; returns (Contact or None, Touch)."""
-    t = sim.touch(true_arm, box, q_standoff, rng)
+    t = sim.touch(true_arm, box, q_standoff, rng, max_travel=max_travel)
     if not t.ok:
         return None, t
     return Contact(t.face, list(joint_names), np.asarray(t.q, dtype=float), float(stamp)), t
@@ -89,7 +96,7 @@ def suggested_session(contacts, res, true_arm, box, rng, seed, n_total, target, 
         if rec["first"] is None:
             rec["first"] = out
         for s in out.suggestions:           # fall back to the next one if a touch misses
-            c, t = touch_contact(s.q_standoff, true_arm, box, rng, len(contacts), s.joint_names)
+            c, t = touch_contact(s.q_standoff, true_arm, box, rng, len(contacts), s.joint_names, s.max_travel)
             if c is not None:
                 break
             rec["failed_touches"] += 1
@@ -110,7 +117,8 @@ def random_touches(start, cand, true_arm, box, rng, n):
     order = iter(rng.permutation(len(cand)))
     while len(contacts) < len(start) + n:
         k = next(order)
-        c, _ = touch_contact(cand.q_standoff[k], true_arm, box, rng, len(contacts), cand.joint_names)
+        c, _ = touch_contact(cand.q_standoff[k], true_arm, box, rng, len(contacts), cand.joint_names,
+                             cand.max_travel[k])
         if c is not None:
             contacts.append(c)
     return contacts
@@ -163,7 +171,7 @@ def floor_check(contacts, res, true_arm, box, rng, seed, log, n_total=100):
     messages = [e["message"] for e in out.stop.entries]
     more, missed = list(contacts), 0
     for s in out.suggestions:
-        c, _ = touch_contact(s.q_standoff, true_arm, box, rng, len(more), s.joint_names)
+        c, _ = touch_contact(s.q_standoff, true_arm, box, rng, len(more), s.joint_names, s.max_travel)
         if c is None:
             missed += 1
             continue
@@ -173,7 +181,10 @@ def floor_check(contacts, res, true_arm, box, rng, seed, log, n_total=100):
     log(f"      {len(more)} touches ({missed} missed): std " + " ".join(f"{v:6.2f}" for v in res100.std * SHOW)
         + f"  (solve {time.perf_counter() - t:.1f} s)")
     log("      floors at 10:     " + " ".join(f"{floors[n] * 1e3:6.2f}" for n in NAMES))
+    truth = np.array([cal.TRUTH[n] for n in NAMES])
+    log("      |error| at 100:   " + " ".join(f"{v:6.2f}" for v in np.abs(res100.x - truth) * SHOW))
     return {"floors": [floors[n] for n in NAMES], "std100": res100.std.tolist(), "touches": len(more),
+            "error100": (res100.x - truth).tolist(),
             "predicted100": [out.suggestions[-1].expected_std[n] for n in NAMES], "messages": messages,
             "warnings": list(res100.diagnostics.get("warnings", []))}
 

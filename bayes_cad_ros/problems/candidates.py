@@ -38,6 +38,7 @@ class CandidateOptions:
     clearance: float = 0.005         # arm and probe must keep this far from every artefact
     floor_z: float = None            # root-frame z of a table the arm must stay above (None: no table)
     max_branch_jump: float = 0.5     # rad: stand-off and contact configurations on one IK branch
+    max_stand_off: float = 0.10      # the stand-off moves back (up to this) where the artefact may be closer
 
     def validate(self):
         """Raise ValueError naming the first bad option."""
@@ -79,6 +80,8 @@ class Candidates:
     q_standoff: np.ndarray = None    # (C, n) ... at the stand-off pose
     T_contact: np.ndarray = None     # (C, 4, 4) nominal tool pose at contact (root frame)
     T_standoff: np.ndarray = None    # (C, 4, 4)
+    stand_off: np.ndarray = None     # (C,) distance of the stand-off from the contact along the axis
+    max_travel: np.ndarray = None    # (C,) travel from the stand-off that reaches the artefact (posterior draws)
     joint_names: list = field(default_factory=list)
     counts: dict = field(default_factory=dict)
 
@@ -310,7 +313,7 @@ def within_limits(arm, q):
     return np.all((q >= lo) & (q <= hi), axis=-1)
 
 
-def probe_ik(arm, targets, axes, q0, iterations=60, tol=1e-9, axis_weight=0.1, reg=1e-6, x_axes=None):
+def probe_ik(arm, targets, axes, q0, iterations=80, tol=1e-9, axis_weight=0.1, reg=1e-6, x_axes=None, max_step=0.2):
     """Batched damped least squares: tip at ``targets`` (C, 3), tool z along ``axes`` (C, 3).
 
     The roll about the tool axis is left free (the damping keeps each step short, so it
@@ -345,6 +348,8 @@ def probe_ik(arm, targets, axes, q0, iterations=60, tol=1e-9, axis_weight=0.1, r
         A = JT @ J[act]
         A = A + (lam[act, None, None] * np.eye(n)) * (np.trace(A, axis1=1, axis2=2)[:, None, None] / n + 1e-6)
         dq = np.linalg.solve(A + reg * np.eye(n), (JT @ r[act, :, None]))[..., 0]
+        # short steps: the solution stays on the start's branch (elbow, wrist, shoulder)
+        dq = dq * np.minimum(1.0, max_step / np.maximum(np.max(np.abs(dq), axis=1), 1e-300))[:, None]
         r2, J2, c2 = cost(q[act] - dq, goal[act])
         better = c2 < c[act]
         b = act[better]
@@ -387,20 +392,45 @@ def solve_candidates(arm, cand, opt, starts=None):
         q_c[idx], ok[idx] = q[good], True
     counts = {"generated": C, "ik_contact": int(ok.sum())}
     cand = cand.subset(ok)
-    q_c = q_c[ok]
-    stand = cand.point - opt.stand_off * cand.axis
-    # the stand-off keeps the contact's full orientation: the approach is a straight line
-    q_s, conv = probe_ik(arm, stand, cand.axis, q_c, x_axes=chain_frames(arm, q_c)[1][:, :3, 0])
-    q_s = q_c + (wrap_joints(arm, q_s - q_c))                 # same branch: nearest equivalent angles
-    good = conv & within_limits(arm, q_s) & (np.max(np.abs(q_s - q_c), axis=1) <= opt.max_branch_jump)
-    counts["ik_standoff"] = int(good.sum())
-    cand = cand.subset(good)
-    cand.q_contact, cand.q_standoff = q_c[good], q_s[good]
+    cand.q_contact = q_c[ok]
     cand.T_contact = chain_frames(arm, cand.q_contact)[1]
-    cand.T_standoff = chain_frames(arm, cand.q_standoff)[1]
     cand.joint_names = list(arm.joint_names)
+    q_s, good = standoff_ik(arm, cand, np.full(len(cand), opt.stand_off), opt)
+    counts["ik_standoff"] = int(good.sum())
+    cand.q_standoff, cand.stand_off = q_s, np.full(len(cand), opt.stand_off)
+    cand = cand.subset(good)
+    cand.T_standoff = chain_frames(arm, cand.q_standoff)[1]
     cand.counts = counts
     return cand
+
+
+def standoff_ik(arm, cand, dist, opt):
+    """Stand-off configurations ``dist`` (C,) back along the tool axis from each contact: (q (C, n), ok (C,)).
+
+    The stand-off keeps the contact's full orientation (the approach is a straight
+    line) and must lie on the contact's IK branch, within the joint limits.
+    """
+    stand = cand.point - dist[:, None] * cand.axis
+    q_s, conv = probe_ik(arm, stand, cand.axis, cand.q_contact, x_axes=cand.T_contact[:, :3, 0])
+    q_s = cand.q_contact + wrap_joints(arm, q_s - cand.q_contact)     # nearest equivalent angles
+    jump = np.max(np.abs(q_s - cand.q_contact), axis=1)
+    return q_s, conv & within_limits(arm, q_s) & (jump <= opt.max_branch_jump)
+
+
+def extend_standoff(arm, cand, dist, opt, poses, dims):
+    """Move stand-offs back to ``dist`` (C,) where that is farther; returns (updated copy, still valid (C,))."""
+    cand = cand.subset(np.arange(len(cand)))
+    rows = np.flatnonzero(dist > cand.stand_off + 1e-12)
+    ok = np.ones(len(cand), dtype=bool)
+    if len(rows):
+        sub = cand.subset(rows)
+        q_s, good = standoff_ik(arm, sub, dist[rows], opt)
+        sub.q_standoff, sub.stand_off = q_s, dist[rows]
+        good &= clear_of_obstacles(arm, sub, poses, dims, opt)
+        cand.q_standoff[rows], cand.stand_off[rows] = q_s, dist[rows]
+        cand.T_standoff[rows] = chain_frames(arm, q_s)[1]
+        ok[rows] = good
+    return cand, ok
 
 
 # ---------------------------------------------------------------------- clearance
@@ -450,7 +480,7 @@ def clear_of_obstacles(arm, cand, poses, dims, opt):
     """Tell which candidates keep the arm clear of every artefact (and above the table) at both poses."""
     ok = np.ones(len(cand), dtype=bool)
     for q in (cand.q_contact, cand.q_standoff):
-        pts = _check_points(arm, q, probe_back=opt.stand_off)
+        pts = _check_points(arm, q, probe_back=np.asarray(cand.stand_off)[:, None])
         ok &= ~np.any(inside_artefacts(pts, cand.artefacts, poses, dims, opt.clearance), axis=1)
         if opt.floor_z is not None:
             ok &= np.all(pts[..., 2] > opt.floor_z + opt.clearance, axis=1)
@@ -480,4 +510,4 @@ def generate(graph, arm, x, options=None, artefacts=None, starts=None, model=Non
 
 __all__ = ["CandidateOptions", "Candidates", "Artefact", "generate", "touchable_artefacts", "probe_ik",
            "tip_jacobian", "chain_frames", "frame_poses", "frame_model", "artefact_geometry", "within_limits",
-           "wrap_joints", "layout", "solve_candidates", "face_points", "polygon_inward_distance"]
+           "wrap_joints", "layout", "solve_candidates", "standoff_ik", "extend_standoff", "face_points", "polygon_inward_distance"]

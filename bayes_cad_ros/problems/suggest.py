@@ -234,12 +234,15 @@ def candidate_jacobians(problem, model, state, cand):
     return G
 
 
-def on_artefact_probability(model, state, cand, samples, rng, problem, n_samples=64):
-    """Fraction of posterior draws in which the touch along the tool axis lands on the artefact: (C,).
+def landing(model, state, cand, samples, rng, problem, n_samples=64):
+    """Where the touches land over posterior draws: P(on the artefact) (C,) and the signed travel (C, S).
 
-    X from the posterior samples, the joint zeros from their Gaussian given X; the tip
-    path shifts by the joint-zero effect at the contact configuration.  Faces: the
-    landing point must lie inside the polygon; cylinders: between the ends; spheres: always.
+    X comes from the posterior samples, the joint zeros from their Gaussian given X; the
+    probe's path (the nominal approach line, shifted by the joint-zero effect at the
+    contact configuration) meets the drawn artefact ``t`` metres beyond the planned
+    contact (negative: before it).  On the artefact: faces, the path enters the part
+    through this face (for a solid of >= 4 faces, the last plane it crosses inwards) inside
+    its polygon; spheres and cylinders, the path meets the side (between the ends).
     """
     S = np.asarray(samples, dtype=float)
     if S.ndim != 2 or len(S) == 0:
@@ -248,26 +251,59 @@ def on_artefact_probability(model, state, cand, samples, rng, problem, n_samples
     cols = [state.dx + model.l_index[v] for v in problem.setup.zero_vars]
     D = _conditional_draws(state, S, cols, rng)                                # (S, n)
     Jp = cd.tip_jacobian(problem.setup.arm, cand.q_contact, state.mean[cols])[2]
-    shift = np.einsum("cin,sn->csi", Jp, D - state.mean[cols])                 # (C, S, 3)
-    out = np.ones(len(cand))
-    for i, art in enumerate(cand.artefacts):
-        rows = np.flatnonzero(cand.artefact == i)
-        if not len(rows) or art.kind == "sphere":
-            continue
-        T = cd.frame_poses(model, [art.name], S)[0, :, 0]                      # (S, 4, 4)
-        dims = cd.artefact_geometry(art, S, model.x_index)
-        p = cand.point[rows, None] + shift[rows]                               # (k, S, 3)
-        a = cand.axis[rows, None]
-        n, o = T[None, :, :3, 2], T[None, :, :3, 3]
+    p = cand.point[:, None] + np.einsum("cin,sn->csi", Jp, D - state.mean[cols])   # (C, S, 3)
+    a = cand.axis[:, None]
+    arts = cand.artefacts
+    T = cd.frame_poses(model, [x.name for x in arts], S)[:, :, 0]               # (A, S, 4, 4)
+    dims = [cd.artefact_geometry(x, S, model.x_index) for x in arts]
+    t_all = np.full((len(arts),) + p.shape[:2], np.nan)
+    for i, art in enumerate(arts):
+        t_all[i] = _path_hit(art.kind, T[i], dims[i], p, a)
+    rows = np.arange(len(cand))
+    t = t_all[cand.artefact, rows]
+    ok = np.isfinite(t)
+    parts = {}
+    for i, art in enumerate(arts):
         if art.kind == "face":
-            t = np.sum(n * (o - p), axis=-1) / np.minimum(np.sum(n * a, axis=-1), -1e-9)
-            loc = np.einsum("sji,ksj->ksi", T[:, :3, :3], p + t[..., None] * a - o)
-            inside = np.stack([cd.polygon_inward_distance(loc[:, s, :2], dims[s]) >= 0 for s in range(len(S))], 1)
-        else:
-            loc = np.einsum("sji,ksj->ksi", T[:, :3, :3], p - o)
-            inside = np.abs(loc[..., 2]) <= 0.5 * dims[None, :, 1]
-        out[rows] = inside.mean(axis=1)
-    return out
+            parts.setdefault(art.part, []).append(i)
+    for idx in parts.values():
+        if len(idx) < 4:
+            continue
+        # entering planes of a convex solid: the path enters through the last one it crosses
+        n = T[idx, :, :3, 2]                                                   # (F, S, 3)
+        o = T[idx, :, :3, 3]
+        den = np.einsum("fsi,csi->fcs", n, np.broadcast_to(a, p.shape))
+        tp = np.einsum("fsi,fcsi->fcs", n, o[:, None] - p[None]) / np.where(den < 0, den, -1.0)
+        entry = np.array(idx)[np.argmax(np.where(den < 0, tp, -np.inf), axis=0)]   # (C, S)
+        mine = np.isin(cand.artefact, idx)
+        ok[mine] &= entry[mine] == cand.artefact[mine, None]
+    return ok.mean(axis=1), np.where(ok, t, np.nan)
+
+
+def _path_hit(kind, T, dims, p, a):
+    """Travel t (C, S) beyond p along a at which the path meets an artefact drawn per sample (NaN: misses).
+
+    ``T`` (S, 4, 4), ``dims`` (S, m), ``p`` (C, S, 3), ``a`` (C, 1, 3).
+    """
+    R, o = T[None, :, :3, :3], T[None, :, :3, 3]
+    pl = np.einsum("csji,csj->csi", np.broadcast_to(R, p.shape[:2] + (3, 3)), p - o)   # local point
+    al = np.einsum("csji,csj->csi", np.broadcast_to(R, p.shape[:2] + (3, 3)), np.broadcast_to(a, p.shape))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if kind == "face":
+            t = np.where(al[..., 2] < 0, -pl[..., 2] / al[..., 2], np.nan)
+            hit = pl + t[..., None] * al
+            inside = np.stack([cd.polygon_inward_distance(hit[:, s, :2], dims[s]) >= 0 for s in range(hit.shape[1])], 1)
+            return np.where(inside, t, np.nan)
+        if kind == "sphere":
+            b = np.sum(pl * al, axis=-1)
+            disc = b * b - (np.sum(pl * pl, axis=-1) - dims[None, :, 0] ** 2)
+            return np.where(disc >= 0, -b - np.sqrt(disc), np.nan)
+        A = al[..., 0] ** 2 + al[..., 1] ** 2
+        B = pl[..., 0] * al[..., 0] + pl[..., 1] * al[..., 1]
+        disc = B * B - A * (pl[..., 0] ** 2 + pl[..., 1] ** 2 - dims[None, :, 0] ** 2)
+        t = np.where((disc >= 0) & (A > 1e-12), (-B - np.sqrt(disc)) / A, np.nan)
+        z = pl[..., 2] + t * al[..., 2]
+        return np.where(np.abs(z) <= 0.5 * dims[None, :, 1], t, np.nan)
 
 
 def _conditional_draws(state, Xs, cols, rng):
@@ -541,7 +577,8 @@ def _entry_status(label, unit, now, t, floor, need, cause, advice, max_touches, 
     if floor >= t:
         return {"reached": False, "reachable": False,
                 "message": f"{label} cannot go below ~{f(floor, unit)}: {cause}; {advice}"}
-    more = f"about {need} more touches" if need is not None else f"more than {max_touches} more touches"
+    more = (f"about {need} more touch{'es' if need != 1 else ''}" if need is not None
+            else f"more than {max_touches} more touches")
     return {"reached": False, "reachable": True,
             "message": f"{label}: std {f(now, unit)}, target {f(t, unit)}: {more} (floor ~{f(floor, unit)})"}
 
@@ -614,6 +651,8 @@ class Suggestion:
     information_gain: float           # nats, on the target (given the touches ranked before it)
     information_gain_x: float         # nats, on all unknowns
     p_on_artefact: float
+    stand_off: float = 0.02           # m back from the contact along the tool axis
+    max_travel: float = 0.06          # m from the stand-off within which the contact is expected
 
     def as_dict(self):
         """Return plain data (JSON)."""
@@ -627,7 +666,8 @@ class Suggestion:
                 "expected_std_reduction": {k: float(v) for k, v in self.std_reduction.items()},
                 "score": float(self.score), "information_gain_nats": float(self.information_gain),
                 "information_gain_unknowns_nats": float(self.information_gain_x),
-                "p_on_artefact": float(self.p_on_artefact)}
+                "p_on_artefact": float(self.p_on_artefact), "stand_off": float(self.stand_off),
+                "max_travel": float(self.max_travel)}
 
 
 @dataclass
@@ -706,13 +746,11 @@ def suggest(problem, posterior, candidates=None, n=1, target=None, target_std=No
     counts = dict(candidates.counts)
     if len(candidates) == 0:
         return failed("no reachable candidate touch (IK, joint limits or clearance rejected all)", frame)
-    samples = posterior.get("samples") if hasattr(posterior, "get") else getattr(posterior, "samples", None)
-    p_on = on_artefact_probability(model, state, candidates, samples if samples is not None else [], rng, problem)
-    keep = p_on >= min_p_on
-    counts["on_artefact"] = int(keep.sum())
-    if not keep.any():
-        return failed(f"no candidate lands on its artefact with probability >= {min_p_on}", frame)
-    cand, p_on = candidates.subset(keep), p_on[keep]
+    cand, p_on = _safe_candidates(problem, model, state, candidates, posterior, rng, min_p_on)
+    counts["on_artefact"] = len(cand)
+    if not len(cand):
+        return failed(f"no candidate lands on its artefact with probability >= {min_p_on} from a stand-off "
+                      f"within {setup.options.max_stand_off * 1e3:.0f} mm", frame)
     G = candidate_jacobians(problem, model, state, cand)
     r = np.full(len(cand), setup.noise_var)
     tgt = resolve_target(target, state, criterion)
@@ -725,14 +763,40 @@ def suggest(problem, posterior, candidates=None, n=1, target=None, target_std=No
                          model_std=dict(zip(tgt.labels, rule.display.lin_now)))
 
 
+def _safe_candidates(problem, model, state, cand, posterior, rng, min_p_on):
+    """Keep candidates that land on their artefact in ``min_p_on`` of the posterior draws.
+
+    The stand-off moves back where drawn artefacts come closer than ``stand_off`` (99 % of
+    draws then start at least that far outside); ``max_travel`` is the travel from the
+    stand-off that reaches the artefact in 99 % of draws, plus ``stand_off``.
+    """
+    opt = problem.setup.options
+    samples = posterior.get("samples") if hasattr(posterior, "get") else getattr(posterior, "samples", None)
+    p_on, t = landing(model, state, cand, samples if samples is not None else [], rng, problem)
+    t = np.where(np.isfinite(t), t, 0.0)                # draws that miss are already counted in p_on
+    need = opt.stand_off + np.maximum(-np.percentile(t, 1, axis=1), 0.0)
+    keep = (p_on >= min_p_on) & (need <= opt.max_stand_off)
+    sub = cand.subset(keep)
+    x = np.asarray(posterior.x, dtype=float)[None]
+    poses = cd.frame_poses(model, [a.name for a in sub.artefacts], x)[:, 0, 0]
+    dims = [cd.artefact_geometry(a, x, model.x_index)[0] for a in sub.artefacts]
+    sub, ok = cd.extend_standoff(problem.setup.arm, sub, need[keep], opt, poses, dims)
+    sub.max_travel = sub.stand_off + np.maximum(np.percentile(t[keep], 99, axis=1), 0.0) + opt.stand_off
+    return sub.subset(ok), p_on[keep][ok]
+
+
 def _ranked(tgt, state, G, r, n, rule):
     """Greedy sequence of n picks; quantities already reached (or at their floor) stop counting."""
     unreached = np.array([not e["reached"] for e in rule.entries])
     act = unreached if unreached.any() else np.ones(len(unreached), dtype=bool)
     cov, out = state.cov, []
-    for _ in range(max(int(n), 0)):
+    used = np.zeros(len(G), dtype=bool)
+    for _ in range(min(max(int(n), 0), len(G))):
         s, _ = score(tgt, cov, G, r, act)
-        k = int(np.argmax(s))
+        # each candidate once per sequence: a repeat only averages the contact noise, and a
+        # spread of touches is more robust to what the linearised model leaves out
+        k = int(np.argmax(np.where(used, -np.inf, s)))
+        used[k] = True
         out.append((k, float(s[k]), cov))
         cov = update(cov, G[k], r[k])
     return out
@@ -751,7 +815,7 @@ def _suggestion(rank, k, s, tgt, state, cand, G, r, p_on, cov, disp):
         expected_std=dict(zip(tgt.labels, after)), std_reduction=dict(zip(tgt.labels, before - after)), score=s,
         information_gain=float(information_gain(tgt.W, cov, SG, den)[0]),
         information_gain_x=float(information_gain(np.eye(state.d)[:state.dx], cov, SG, den)[0]),
-        p_on_artefact=float(p_on[k]))
+        p_on_artefact=float(p_on[k]), stand_off=float(cand.stand_off[k]), max_travel=float(cand.max_travel[k]))
 
 
 __all__ = ["suggest", "SuggestResult", "Suggestion", "StopRule", "TouchSetup", "TouchProblem", "Target",
