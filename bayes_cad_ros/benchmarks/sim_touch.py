@@ -127,13 +127,19 @@ def touch(true_arm, box, q_standoff, rng, sigma=SIGMA_C, max_travel=0.06, contro
     s, (q, g) = 0.0, at(0.0, q_standoff)
     if g <= 0:
         return Touch(False, reason="the probe is already in the box at the stand-off")
+    lo = (s, q, g)                              # last point outside
     for _ in range(60):
-        if g < 1e-12:
+        if abs(g) < 1e-12:
             dist = box.distances(true_arm.fk(q)[:3, 3])
             return Touch(True, box.faces[int(np.argmax(dist))], q, float(np.max(dist)), s)
-        slope = (at(s + 1e-5, q)[1] - g) / 1e-5
-        if slope > -1e-3 or s - g / slope > max_travel:
-            break
-        s = s - g / slope
-        q, g = at(s, q)
+        if g < 0:                               # the path bent a little: secant back from inside
+            s_new = lo[0] + (s - lo[0]) * lo[2] / (lo[2] - g)
+        else:
+            lo = (s, q, g)
+            slope = (at(s + 1e-5, q)[1] - g) / 1e-5
+            if slope > -1e-3 or s - g / slope > max_travel:
+                break
+            s_new = s - g / slope
+        s = s_new
+        q, g = at(s, lo[1])
     return Touch(False, reason=f"no contact within {max_travel * 1e3:.0f} mm of travel")

@@ -786,9 +786,13 @@ def _safe_candidates(problem, model, state, cand, posterior, rng, min_p_on):
 
 
 def _ranked(tgt, state, G, r, n, rule):
-    """Greedy sequence of n picks; quantities already reached (or at their floor) stop counting."""
-    unreached = np.array([not e["reached"] for e in rule.entries])
-    act = unreached if unreached.any() else np.ones(len(unreached), dtype=bool)
+    """Greedy sequence of n picks; quantities that reached their target_std stop counting.
+
+    Quantities without a target keep counting even near their floor: what little they
+    can still gain is weighed against the others (a relative reduction each).
+    """
+    done = np.array([e["target_std"] is not None and e["reached"] for e in rule.entries])
+    act = ~done if (~done).any() else np.ones(len(done), dtype=bool)
     cov, out = state.cov, []
     used = np.zeros(len(G), dtype=bool)
     for _ in range(min(max(int(n), 0), len(G))):
