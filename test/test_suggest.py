@@ -202,8 +202,8 @@ def test_target_subsets_tcp_targets_and_bad_targets(toy):
     # a predicted tool point that moves with h: its RMS std is h's std
     tcp = sg.TcpErrorTarget(lambda x: np.array([[0.1, 0.2, x[0]], [0.0, 0.0, x[0]]])).resolve(state)
     one = sg.resolve_target(["h"], state)
-    assert tcp.quantities(tcp.row_var(state.cov))[0] == pytest.approx(np.sqrt(np.mean([0, 0, 1, 0, 0, 1]))
-                                                                       * one.quantities(one.row_var(state.cov))[0])
+    h_std = one.quantities(one.row_var(state.cov))[0]
+    assert tcp.quantities(tcp.row_var(state.cov))[0] == pytest.approx(np.sqrt(2 / 6) * h_std)
     with pytest.raises(KeyError, match="not among the unknowns"):
         sg.resolve_target(["sx"], state)
     with pytest.raises(ValueError, match="target_std"):

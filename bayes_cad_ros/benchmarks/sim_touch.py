@@ -25,7 +25,7 @@ BOX = {"x": 0.900, "y": -0.900, "alpha": 0.7854, "sx": 0.300, "sy": 0.300, "sz":
 
 
 def dh_matrix(theta, d, a, alpha):
-    """Standard DH link transform Rz(theta) Tz(d) Tx(a) Rx(alpha)."""
+    """Return the standard DH link transform Rz(theta) Tz(d) Tx(a) Rx(alpha)."""
     ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
     return np.array([[ct, -st * ca, st * sa, a * ct],
                      [st, ct * ca, -ct * sa, a * st],

@@ -83,7 +83,7 @@ def solve_contacts(contacts, seed):
 
 # ---------------------------------------------------------------------- one arm
 def suggested_session(contacts, res, true_arm, box, rng, seed, n_total, target, log):
-    """Closed loop from ``contacts`` up to ``n_total`` touches; returns contacts, result, records."""
+    """Run the closed loop from ``contacts`` up to ``n_total`` touches; returns contacts, result, records."""
     contacts = list(contacts)
     rec = {"seconds": [], "candidates": [], "predicted": [], "faces": [], "failed_touches": 0, "first": None}
     while len(contacts) < n_total:
@@ -164,7 +164,7 @@ def run_arm(i, args, log):
 
 
 def floor_check(contacts, res, true_arm, box, rng, seed, log, n_total=100):
-    """The stop rule's floors at 10 touches against a 100-touch session (90 greedy suggestions)."""
+    """Check the stop rule's floors at 10 touches against a 100-touch session (90 greedy suggestions)."""
     prob = sg.calibration_problem(contacts)
     out = sg.suggest(prob, res, n=n_total - len(contacts), rng=rng)
     floors = {e["name"]: e["floor"] for e in out.stop.entries}

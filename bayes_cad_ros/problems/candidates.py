@@ -152,12 +152,15 @@ def frame_poses(model, names, X, L=None):
 
 # ---------------------------------------------------------------------- surface points
 def polygon_inward_distance(pts, verts):
-    """Distance of 2-D points inside a convex CCW polygon to its nearest edge (< 0 outside): (k,)."""
-    e = np.roll(verts, -1, axis=0) - verts
-    length = np.maximum(np.linalg.norm(e, axis=1), 1e-12)
-    nx, ny = e[:, 1] / length, -e[:, 0] / length          # outward edge normals
-    off = nx * verts[:, 0] + ny * verts[:, 1]
-    return np.min(off[None] - (pts[:, None, 0] * nx + pts[:, None, 1] * ny), axis=1)
+    """Distance of 2-D points inside convex CCW polygons to the nearest edge (< 0 outside).
+
+    ``pts`` (..., 2) and ``verts`` (V, 2) or (..., V, 2), broadcast: returns (...).
+    """
+    e = np.roll(verts, -1, axis=-2) - verts
+    length = np.maximum(np.linalg.norm(e, axis=-1), 1e-12)
+    nx, ny = e[..., 1] / length, -e[..., 0] / length      # outward edge normals (..., V)
+    off = nx * verts[..., 0] + ny * verts[..., 1]
+    return np.min(off - (pts[..., 0, None] * nx + pts[..., 1, None] * ny), axis=-1)
 
 
 def face_points(verts, spacing, margin):
@@ -264,9 +267,10 @@ def layout(graph, artefacts, x, opt, model=None):
 def chain_frames(arm, q, delta=None):
     """Frames after each moving joint (..., n, 4, 4) and the tool pose (..., 4, 4); batched FK.
 
-    The same product as :meth:`SerialChain.fk`, keeping the joint frames for the
-    Jacobian: a revolute joint turns about, a prismatic one slides along, the z axis of
-    the frame after it.
+    The same product as :meth:`SerialChain.fk` (a revolute joint is its origin pose then
+    ``Rz(theta)``, a prismatic one its origin then ``Tz(theta)``), keeping the joint
+    frames for the Jacobian: a joint turns about, or slides along, the z axis of the frame
+    after it.  The origin matrices are built once; the joint motion is written out.
     """
     q = np.asarray(q, dtype=float)
     theta = q + np.array([j.offset for j in arm.joints])
@@ -275,10 +279,19 @@ def chain_frames(arm, q, delta=None):
     T = np.broadcast_to(mat(arm.base), q.shape[:-1] + (4, 4))
     frames, k = [], 0
     for j in arm.all_joints:
+        O = mat(j.origin)
         if j.kind == FIXED:
-            T = T @ mat(j.origin)
+            T = T @ O
             continue
-        T = T @ j.transform(theta[..., k])
+        A = np.matmul(T, O)
+        M = np.array(A)
+        if j.kind == REVOLUTE:
+            c, s = np.cos(theta[..., k])[..., None], np.sin(theta[..., k])[..., None]
+            M[..., :, 0] = A[..., :, 0] * c + A[..., :, 1] * s
+            M[..., :, 1] = A[..., :, 1] * c - A[..., :, 0] * s
+        else:
+            M[..., :, 3] = A[..., :, 3] + A[..., :, 2] * theta[..., k, None]
+        T = M
         frames.append(T)
         k += 1
     return np.stack(frames, axis=-3), T @ mat(arm.tool)
@@ -313,11 +326,12 @@ def within_limits(arm, q):
     return np.all((q >= lo) & (q <= hi), axis=-1)
 
 
-def probe_ik(arm, targets, axes, q0, iterations=80, tol=1e-9, axis_weight=0.1, reg=1e-6, x_axes=None, max_step=0.2):
+def probe_ik(arm, targets, axes, q0, iterations=60, tol=1e-9, axis_weight=0.1, reg=1e-6, x_axes=None, max_step=0.2):
     """Batched damped least squares: tip at ``targets`` (C, 3), tool z along ``axes`` (C, 3).
 
     The roll about the tool axis is left free (the damping keeps each step short, so it
-    stays near ``q0``), unless ``x_axes`` (C, 3) fixes the tool x axis too.  Returns ``(q (C, n), converged (C,) bool)``: tip error < ``tol`` m
+    stays near ``q0``), unless ``x_axes`` (C, 3) fixes the tool x axis too.  Returns
+    ``(q (C, n), converged (C,) bool)``: tip error < ``tol`` m
     and axis error < 1e-7.
     """
     q = np.array(q0, dtype=float)
@@ -381,15 +395,22 @@ def solve_candidates(arm, cand, opt, starts=None):
     C = len(cand)
     q_c = np.zeros((C, arm.n))
     ok = np.zeros(C, dtype=bool)
-    for s in S:
-        todo = ~ok
-        if not todo.any():
-            break
-        q, conv = probe_ik(arm, cand.point[todo], cand.axis[todo], s[todo])
+    # the first start for every candidate, then the other starts together for the failures
+    # (one batched call each: the per-iteration overhead dominates small batches)
+    for group in (S[:1], S[1:]):
+        todo = np.flatnonzero(~ok)
+        if not len(todo) or not len(group):
+            continue
+        k = len(group)
+        q, conv = probe_ik(arm, np.tile(cand.point[todo], (k, 1)), np.tile(cand.axis[todo], (k, 1)),
+                           group[:, todo].reshape(-1, arm.n))
         q = wrap_joints(arm, q)
-        good = conv & within_limits(arm, q)
-        idx = np.flatnonzero(todo)[good]
-        q_c[idx], ok[idx] = q[good], True
+        good = (conv & within_limits(arm, q)).reshape(k, len(todo))
+        q = q.reshape(k, len(todo), arm.n)
+        first = np.argmax(good, axis=0)                 # the earliest start that worked
+        hit = good.any(axis=0)
+        q_c[todo[hit]] = q[first[hit], np.flatnonzero(hit)]
+        ok[todo[hit]] = True
     counts = {"generated": C, "ik_contact": int(ok.sum())}
     cand = cand.subset(ok)
     cand.q_contact = q_c[ok]
@@ -510,4 +531,5 @@ def generate(graph, arm, x, options=None, artefacts=None, starts=None, model=Non
 
 __all__ = ["CandidateOptions", "Candidates", "Artefact", "generate", "touchable_artefacts", "probe_ik",
            "tip_jacobian", "chain_frames", "frame_poses", "frame_model", "artefact_geometry", "within_limits",
-           "wrap_joints", "layout", "solve_candidates", "standoff_ik", "extend_standoff", "face_points", "polygon_inward_distance"]
+           "wrap_joints", "layout", "solve_candidates", "standoff_ik", "extend_standoff", "face_points",
+           "polygon_inward_distance"]

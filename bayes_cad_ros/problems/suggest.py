@@ -1,19 +1,27 @@
 """Where to touch next: expected posterior after one more contact, ranked candidates, stop rule.
 
-The scorer works on a Gaussian over the state ``z = (X, L)``: the unknowns and the free
-variables (an arm's joint zeros).  Its X block is the solver's posterior covariance (from
-the posterior samples, scaled to the reported standard deviations); the free variables
-given X follow from the contacts already in the graph, linearised at the MAP:
-``L | X ~ N(l_hat + A (X - x_map), S)`` with ``S = H_LL^-1``, ``A = -S H_LX``, where ``H``
-is the Gauss-Newton information of the contacts plus the free variables' prior.  A
-candidate touch measures ``h(X, L)`` with the contact law's variance ``r``; with its
-Jacobian ``g`` the expected posterior covariance after it is the rank-one update
+The scorer works on a Gaussian over the state ``z = (X, L)``, the unknowns and the free
+variables (an arm's joint zeros): the Laplace approximation of the posterior at the
+solver's MAP, with the free variables at their conditional mode given it, the contacts
+already in the graph linearised there (their laws' variances) and the priors' variances.
+A candidate touch measures a distance ``h(X, L)`` with the contact law's variance ``r``;
+with its Jacobian ``g`` the expected posterior covariance after it is the rank-one update
 
     Sigma' = Sigma - Sigma g g^T Sigma / (r + g^T Sigma g),
 
 which does not depend on the value the touch will read (exact for a linear-Gaussian
-model).  From it: each unknown's expected std, the expected information gain
-``1/2 log det(W Sigma W^T) / det(W Sigma' W^T)`` on the target ``W z``, and the score.
+model).  From it: each target quantity's expected std, the expected information gain
+``1/2 log det(W Sigma W^T) / det(W Sigma' W^T)`` on the target ``W z``, and the score
+(default: the sum over the target quantities of ``log(std / std')``).
+
+Why not the solver's X covariance with the free variables conditioned on it: the floors
+below hinge on motions no touch can see (the box turning about the arm base with joint 1)
+being exactly as uncertain as the joint-zero prior makes them, and a sampled covariance
+(a few hundred draws) is not consistent with that to the precision 10 000 touches resolve
+(it put the position floor at 3.1 mm instead of 3.5 mm).  The posterior samples serve
+where their non-Gaussian spread matters: whether each touch lands on its artefact, and
+how far back its stand-off must start (:func:`landing`).  Reported stds are the solver's
+current ones times the model's expected ratios (:class:`Display`).
 
 **Floors.**  However many touches of this kind are taken, directions of ``z`` that no
 candidate's Jacobian spans stay as uncertain as they are now.  The floor of a quantity is
@@ -44,7 +52,7 @@ class TouchSetup:
     """How a scene is touched: the arm, the graph's variables of its joint zeros, the contact law."""
 
     arm: object                      # SerialChain (nominal geometry; joint limits)
-    zero_vars: list                  # free variables of the arm's joint zeros, in joint order
+    zero_vars: list                  # variables of the arm's joint zeros, in joint order: free (L) or unknown (X)
     law: object                      # law of a new contact's distance (its variance is used)
     options: cd.CandidateOptions = field(default_factory=cd.CandidateOptions)
     artefacts: list = None           # touchable entity names (None: every face, sphere, cylinder)
@@ -192,6 +200,20 @@ def linear_state(problem, posterior, model, gn_steps=2):
                        reported_std=np.asarray(posterior.std, dtype=float))
 
 
+def zero_columns(setup, model):
+    """State indices of the arm's joint zeros (unknowns first in the state, then free variables)."""
+    cols = []
+    for v in setup.zero_vars:
+        if v in model.x_index:
+            cols.append(model.x_index[v])
+        elif v in model.l_index:
+            cols.append(model.dx + model.l_index[v])
+        else:
+            raise KeyError(f"touch setup: joint-zero variable {v!r} is neither an unknown nor a free variable "
+                           "of the graph")
+    return cols
+
+
 def _free_groups(setup, model):
     """Label -> state indices of the free variables (the arm's joint zeros; the rest)."""
     zero = [model.dx + model.l_index[v] for v in setup.zero_vars if v in model.l_index]
@@ -208,14 +230,14 @@ def _free_groups(setup, model):
 def candidate_jacobians(problem, model, state, cand):
     """Jacobian G (C, d) of each candidate's distance in the state, at the state's mean."""
     arts = cand.artefacts
-    x, l_hat = state.mean[:state.dx], state.mean[state.dx:]
+    x = state.mean[:state.dx]
     G = np.zeros((len(cand), state.d))
     for i, art in enumerate(arts):
         rows = np.flatnonzero(cand.artefact == i)
         if not len(rows):
             continue
-        cols = [state.dx + model.l_index[v] for v in problem.setup.zero_vars]
-        delta = l_hat[[c - state.dx for c in cols]] if cols else None
+        cols = zero_columns(problem.setup, model)
+        delta = state.mean[cols] if cols else None
         # linearise where the touch lands given the joint zeros' current mode, so that
         # motions no touch can see (the box turning with joint 1) stay exactly invisible
         p, _, Jp, _, _, _ = cd.tip_jacobian(problem.setup.arm, cand.q_contact[rows], delta)
@@ -230,7 +252,8 @@ def candidate_jacobians(problem, model, state, cand):
         E = FD_STEP * np.eye(3)
         grad = np.stack([(distance_feature(art.kind, T0, p + e, dims0) - distance_feature(art.kind, T0, p - e, dims0))
                          / (2 * FD_STEP) for e in E], axis=-1)                   # (k, 3)
-        G[rows[:, None], np.array(cols)[None]] = np.einsum("ki,kin->kn", grad, Jp)
+        if cols:
+            G[rows[:, None], np.array(cols)[None]] = np.einsum("ki,kin->kn", grad, Jp)
     return G
 
 
@@ -248,8 +271,8 @@ def landing(model, state, cand, samples, rng, problem, n_samples=64):
     if S.ndim != 2 or len(S) == 0:
         S = state.mean[None, :state.dx]
     S = S[rng.choice(len(S), size=min(n_samples, len(S)), replace=False)]
-    cols = [state.dx + model.l_index[v] for v in problem.setup.zero_vars]
-    D = _conditional_draws(state, S, cols, rng)                                # (S, n)
+    cols = zero_columns(problem.setup, model)
+    D = np.concatenate([S, _conditional_draws(state, S, list(range(state.dx, state.d)), rng)], axis=1)[:, cols]
     Jp = cd.tip_jacobian(problem.setup.arm, cand.q_contact, state.mean[cols])[2]
     p = cand.point[:, None] + np.einsum("cin,sn->csi", Jp, D - state.mean[cols])   # (C, S, 3)
     a = cand.axis[:, None]
@@ -286,13 +309,13 @@ def _path_hit(kind, T, dims, p, a):
     ``T`` (S, 4, 4), ``dims`` (S, m), ``p`` (C, S, 3), ``a`` (C, 1, 3).
     """
     R, o = T[None, :, :3, :3], T[None, :, :3, 3]
-    pl = np.einsum("csji,csj->csi", np.broadcast_to(R, p.shape[:2] + (3, 3)), p - o)   # local point
-    al = np.einsum("csji,csj->csi", np.broadcast_to(R, p.shape[:2] + (3, 3)), np.broadcast_to(a, p.shape))
+    pl = np.matmul((p - o)[..., None, :], R)[..., 0, :]                          # local point (C, S, 3)
+    al = np.matmul(np.broadcast_to(a, p.shape)[..., None, :], R)[..., 0, :]
     with np.errstate(invalid="ignore", divide="ignore"):
         if kind == "face":
             t = np.where(al[..., 2] < 0, -pl[..., 2] / al[..., 2], np.nan)
             hit = pl + t[..., None] * al
-            inside = np.stack([cd.polygon_inward_distance(hit[:, s, :2], dims[s]) >= 0 for s in range(hit.shape[1])], 1)
+            inside = cd.polygon_inward_distance(hit[..., :2], dims[None]) >= 0
             return np.where(inside, t, np.nan)
         if kind == "sphere":
             b = np.sum(pl * al, axis=-1)
@@ -338,7 +361,7 @@ class Target:
         return [g[0] for g in self.groups]
 
     def quantities(self, row_var):
-        """Reported values (..., Q) from row variances (..., m): std, or RMS std of a group."""
+        """Return the reported values (..., Q) from row variances (..., m): std, or RMS std of a group."""
         return np.stack([np.sqrt(np.maximum(np.mean(row_var[..., rows], axis=-1), 0.0))
                          for _, _, rows in self.groups], axis=-1)
 
@@ -397,7 +420,7 @@ def resolve_target(target, state, criterion="std"):
 
 # ---------------------------------------------------------------------- scoring
 def rank_one(cov, G, r):
-    """Expected updates for each candidate: ``SG = G cov`` (C, d) and ``den = r + g cov g`` (C,)."""
+    """Return the rank-one update terms per candidate: ``SG = G cov`` (C, d), ``den = r + g cov g`` (C,)."""
     SG = G @ cov
     return SG, r + np.sum(G * SG, axis=1)
 
@@ -422,7 +445,7 @@ def score(target, cov, G, r, active=None):
 
 
 def information_gain(W, cov, SG, den):
-    """Expected entropy reduction (nats) of ``W z`` for each candidate: (C,)."""
+    """Return the expected entropy reduction (nats) of ``W z`` for each candidate: (C,)."""
     if len(W) == 0:
         return np.zeros(len(den))
     V = W @ cov @ W.T
@@ -437,18 +460,6 @@ def update(cov, g, r):
     s = cov @ g
     c = cov - np.outer(s, s) / (r + g @ s)
     return 0.5 * (c + c.T)
-
-
-def greedy(target, cov, G, r, n, active_fn=None):
-    """Sequential greedy choice of n touches: returns [(index, score, quantities after)], final cov."""
-    picks = []
-    for _ in range(n):
-        act = active_fn(target.quantities(target.row_var(cov))) if active_fn is not None else None
-        s, after = score(target, cov, G, r, act)
-        k = int(np.argmax(s))
-        picks.append((k, float(s[k]), after[k]))
-        cov = update(cov, G[k], r[k])
-    return picks, cov
 
 
 # ---------------------------------------------------------------------- floors and the stop rule
@@ -539,7 +550,7 @@ class Display:
         self.floor = np.minimum(lin_floor, self.now)
 
     def expected(self, lin_values):
-        """Reported expected values (..., Q) from the model's (..., Q)."""
+        """Return the reported expected values (..., Q) from the model's (..., Q)."""
         return np.maximum(self.anchor * lin_values, self.floor)
 
 
@@ -824,4 +835,4 @@ def _suggestion(rank, k, s, tgt, state, cand, G, r, p_on, cov, disp):
 
 __all__ = ["suggest", "SuggestResult", "Suggestion", "StopRule", "TouchSetup", "TouchProblem", "Target",
            "TcpErrorTarget", "LinearState", "calibration_problem", "linear_state", "candidate_jacobians", "score",
-           "update", "greedy", "floors", "floor_cov", "stop_rule", "resolve_target"]
+           "update", "floors", "floor_cov", "stop_rule", "resolve_target"]
