@@ -332,3 +332,49 @@ def test_simulator_kinematics_agree_with_the_model_and_touches_land_on_the_true_
     assert np.min(dists) >= 0 and abs(np.mean(dists) - SIGMA * math.sqrt(2 / math.pi)) < 0.25e-3
     far = sim.touch(sim.Arm(d), box, q_s[0] + np.array([0.3, 0, 0, 0, 0, 0]), rng, max_travel=0.02)
     assert not far.ok
+
+
+# ---------------------------------------------------------------------- spheres and cylinders
+def test_sphere_and_cylinder_candidates_lie_on_their_surfaces_and_are_reachable():
+    from bayes_cad_ros.core.distributions import HalfGaussian
+    from bayes_cad_ros.core.geometry import Cylinder, Sphere
+    g = KinematicGraph("world")
+    c = {n: g.add_unknown(n, Gaussian(m, 0.004)) for n, m in (("cx", 0.85), ("cy", -0.75), ("cz", 0.35))}
+    g.attach("world", Sphere("ball", 0.05), Link("world/ball", pose={"tx": c["cx"], "ty": c["cy"], "tz": c["cz"]}))
+    g.attach("world", Cylinder("post", 0.04, 0.25), Link("world/post", pose={"tx": 0.65, "ty": -1.0, "tz": 0.2}))
+    arm = cal.calibration_arm()
+    zeros = arm.declare_zeros(g)
+    g.attach("world", "arm/base", Link("arm/base", pose=dict(zip(("tx", "ty", "tz"), arm.base[:3]))))
+    opt = cd.CandidateOptions(spacing=0.025, margin=0.03, floor_z=0.0)
+    prob = sg.TouchProblem(g, sg.TouchSetup(arm, zeros, HalfGaussian(SIGMA), opt, ik_starts=sg.RX90_STARTS))
+    x = np.array([0.85, -0.75, 0.35])
+    rng = np.random.default_rng(7)
+    post = SolveResult(x=x, std=np.full(3, 0.004), names=["cx", "cy", "cz"], success=True,
+                       samples=x + 0.004 * rng.standard_normal((300, 3)))
+    res = sg.suggest(prob, post, n=3, rng=rng)
+    assert res.success, res.message
+    cand = res.candidates
+    names = np.array(cand.names())
+    assert {"ball", "post"} <= set(names)
+    ball, post_ = names == "ball", names == "post"
+    np.testing.assert_allclose(np.linalg.norm(cand.point[ball] - x, axis=1), 0.05, atol=1e-12)
+    radial = cand.point[post_, :2] - [0.65, -1.0]
+    np.testing.assert_allclose(np.linalg.norm(radial, axis=1), 0.04, atol=1e-12)
+    assert np.all(np.abs(cand.point[post_, 2] - 0.2) <= 0.125 - 0.03 + 1e-12)
+    cos_tilt = -np.sum(cand.axis * cand.normal, axis=1)
+    assert np.all(cos_tilt >= math.cos(opt.max_tilt) - 1e-9)
+    np.testing.assert_allclose(arm.fk(cand.q_contact)[:, :3, 3], cand.point, atol=1e-8)
+    # the ball's centre is the only unknown and no contact is in yet: the touch reads
+    # |tip - c| - r, so g = (-n, n . dtip/dzeros) and the update has a closed form
+    first = res.suggestions[0]
+    assert first.artefact == "ball"
+    k = first.index
+    n = cand.normal[k]
+    Jz = np.stack([(arm.fk(cand.q_contact[k] + e)[:3, 3] - arm.fk(cand.q_contact[k] - e)[:3, 3]) / 2e-7
+                   for e in 1e-7 * np.eye(6)], axis=1)
+    gvec = np.concatenate([-n, n @ Jz])
+    cov = np.diag([0.004 ** 2] * 3 + [cal.ZERO_SIGMA ** 2] * 6)
+    var_c = (1 - 2 / math.pi) * SIGMA ** 2                      # the half-Gaussian's variance
+    exact = cov - np.outer(cov @ gvec, cov @ gvec) / (var_c + gvec @ cov @ gvec)
+    np.testing.assert_allclose([first.expected_std[v] for v in ("cx", "cy", "cz")], np.sqrt(np.diag(exact)[:3]),
+                               rtol=1e-5)
