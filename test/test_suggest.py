@@ -147,8 +147,9 @@ def test_suggest_reports_the_closed_form_and_ranks_the_informative_face_first(to
     # the posterior handed in is the exact one, so the reported (anchored) expectation is exact too
     np.testing.assert_allclose([first.expected_std["h"], first.expected_std["u"]], np.sqrt(np.diag(exact)[:2]),
                                rtol=1e-6)
-    scores = {n: sg.score(sg.resolve_target(None, toy["state"]), cov, rows[n][None], np.array([SIGMA ** 2]))[0][0]
-              for n in rows}
+    floor = res.stop.display.lin_floor
+    scores = {n: sg.score(sg.resolve_target(None, toy["state"]), cov, rows[n][None], np.array([SIGMA ** 2]), None,
+                          floor)[0][0] for n in rows}
     assert first.artefact == max(scores, key=scores.get)
     json.dumps(res.as_dict())
 

@@ -44,6 +44,8 @@ from . import candidates as cd
 
 POINT_KINDS = {"point_on_face": "face", "point_on_sphere": "sphere", "point_on_cylinder": "cylinder"}
 FD_STEP = 1e-6
+CRITERIA = ("excess", "std", "information")
+EXCESS_EPS = 0.2        # 'excess': variance within (0.2 floor)^2 of the floor counts as done
 
 
 # ---------------------------------------------------------------------- problem description
@@ -347,10 +349,10 @@ class Target:
     report their RMS std (a predicted TCP error over held-out poses).
     """
 
-    def __init__(self, W, groups, criterion="std", reported=None):
+    def __init__(self, W, groups, criterion="excess", reported=None):
         self.reported = None if reported is None else np.asarray(reported, dtype=float)
-        if criterion not in ("std", "information"):
-            raise ValueError(f"target criterion: expected 'std' or 'information', got {criterion!r}")
+        if criterion not in CRITERIA:
+            raise ValueError(f"target criterion: expected one of {CRITERIA}, got {criterion!r}")
         self.W = np.atleast_2d(np.asarray(W, dtype=float))
         self.groups = [(label, unit, np.atleast_1d(np.asarray(rows, dtype=int))) for label, unit, rows in groups]
         self.criterion = criterion
@@ -377,7 +379,7 @@ class TcpErrorTarget:
     frame; the target is their RMS std (metres), linearised at the state's mean.
     """
 
-    def __init__(self, predict, label="tcp_rms", criterion="std"):
+    def __init__(self, predict, label="tcp_rms", criterion="excess"):
         self.predict = predict
         self.label = label
         self.criterion = criterion
@@ -395,7 +397,7 @@ class TcpErrorTarget:
         return Target(W, [(self.label, "m", np.arange(len(P0)))], self.criterion)
 
 
-def resolve_target(target, state, criterion="std"):
+def resolve_target(target, state, criterion="excess"):
     """``None``/'all' (every unknown), a list of unknown names, a Target, or an object with ``resolve(state)``."""
     if isinstance(target, Target):
         return target
@@ -425,11 +427,14 @@ def rank_one(cov, G, r):
     return SG, r + np.sum(G * SG, axis=1)
 
 
-def score(target, cov, G, r, active=None):
+def score(target, cov, G, r, active=None, floor=None):
     """Score each candidate (C,) and its expected quantity values after the touch (C, Q).
 
-    ``std``: sum over the active quantities of ``log(q / q')`` (relative reductions);
-    ``information``: the expected information gain (nats) on the active target rows.
+    ``excess`` (default): sum over the active quantities of ``1/2 log(e / e')``, ``e`` the
+    variance above the quantity's floor (plus ``(EXCESS_EPS floor)^2``): each quantity's
+    relative progress towards what touches can reach, so a parameter near its floor still
+    counts.  ``std``: sum of ``log(q / q')`` (relative std reductions; ``excess`` with
+    zero floors).  ``information``: the expected information gain (nats) on the active rows.
     """
     SG, den = rank_one(cov, G, r)
     U = SG @ target.W.T                                                       # (C, m)
@@ -437,8 +442,10 @@ def score(target, cov, G, r, active=None):
     after = target.quantities(np.maximum(rv[None] - U * U / den[:, None], 0.0))
     now = target.quantities(rv)
     act = np.ones(len(target.groups), dtype=bool) if active is None else np.asarray(active, dtype=bool)
-    if target.criterion == "std":
-        ratio = np.log(np.maximum(now, 1e-300) / np.maximum(after, 1e-300))
+    if target.criterion in ("excess", "std"):
+        f = np.zeros_like(now) if floor is None or target.criterion == "std" else np.minimum(floor, now)
+        reg = np.maximum((EXCESS_EPS * f) ** 2, 1e-300)
+        ratio = 0.5 * np.log((now ** 2 - f ** 2 + reg) / np.maximum(after ** 2 - f ** 2 + reg, reg))
         return np.sum(ratio[:, act], axis=1), after
     rows = np.concatenate([g[2] for g, a in zip(target.groups, act) if a]) if act.any() else np.zeros(0, int)
     return information_gain(target.W[rows], cov, SG, den), after
@@ -547,6 +554,7 @@ class Display:
         rep = target.reported
         self.now = lin_now.copy() if rep is None else np.asarray(rep, dtype=float)
         self.anchor = self.now / np.maximum(lin_now, 1e-300)
+        self.lin_floor = lin_floor
         self.floor = np.minimum(lin_floor, self.now)
 
     def expected(self, lin_values):
@@ -626,7 +634,7 @@ def _touches_to_target(target, cov, G, r, tstd, max_touches, disp):
                            for q in range(len(need))])
         if not active.any() or k == max_touches:
             break
-        s, _ = score(target, cov, G, r, active)
+        s, _ = score(target, cov, G, r, active, disp.lin_floor)
         j = int(np.argmax(s))
         cov = update(cov, G[j], r[j])
     return need
@@ -716,7 +724,7 @@ def failed(message, frame="world"):
 
 
 # ---------------------------------------------------------------------- entry point
-def suggest(problem, posterior, candidates=None, n=1, target=None, target_std=None, criterion="std", rng=None,
+def suggest(problem, posterior, candidates=None, n=1, target=None, target_std=None, criterion="excess", rng=None,
             min_p_on=0.95, floor_touches=10000, max_touches=100):
     """Rank candidate touches by what they are expected to teach, and apply the stop rule.
 
@@ -734,8 +742,9 @@ def suggest(problem, posterior, candidates=None, n=1, target=None, target_std=No
         What to shrink.
     target_std : float or dict, optional
         Stop-rule targets (per quantity label).
-    criterion : {'std', 'information'}
-        Sum of log std reductions of the target quantities, or information gain on them.
+    criterion : {'excess', 'std', 'information'}
+        Progress towards the floors (see :func:`score`), relative std reductions, or the
+        information gain on the target.
     rng : numpy.random.Generator
 
     Returns
@@ -807,7 +816,7 @@ def _ranked(tgt, state, G, r, n, rule):
     cov, out = state.cov, []
     used = np.zeros(len(G), dtype=bool)
     for _ in range(min(max(int(n), 0), len(G))):
-        s, _ = score(tgt, cov, G, r, act)
+        s, _ = score(tgt, cov, G, r, act, rule.display.lin_floor)
         # each candidate once per sequence: a repeat only averages the contact noise, and a
         # spread of touches is more robust to what the linearised model leaves out
         k = int(np.argmax(np.where(used, -np.inf, s)))
