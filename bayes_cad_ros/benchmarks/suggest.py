@@ -241,13 +241,17 @@ def _report_floors(rows, log, summary):
     P = np.array([f["predicted100"] for f in fr]) * SHOW
     log(f"\nfloors (predicted at 10 touches) against {len(fr)} sessions of {fr[0]['touches']} touches (median)")
     log(f"   {'':<22}" + "".join(f"{n:>10}" for n in NAMES))
-    for label, M in (("floor at 10 touches", F), ("std at 100 touches", H), ("model predicted at 100", P)):
+    E = np.array([f["error100"] for f in fr]) * SHOW
+    rms = np.sqrt(np.mean(E ** 2, axis=0))
+    for label, M in (("floor at 10 touches", F), ("std at 100 touches", H), ("model predicted at 100", P),
+                     ("RMS error at 100", rms[None])):
         log(f"   {label:<22}" + "".join(f"{v:>10.2f}" for v in np.median(M, axis=0)))
     ratio = H / F
     log(f"   {'std100 / floor':<22}" + "".join(f"{v:>10.2f}" for v in np.median(ratio, axis=0))
         + f"   (min over sessions {np.min(ratio):.2f})")
     log("   stop rule at 10 touches (first session): " + " | ".join(fr[0]["messages"][:3]))
     summary["floor_ratio_median"] = np.median(ratio, axis=0).tolist()
+    summary["rms_error_100"] = (rms / SHOW).tolist()
     summary["floor_ratio_min"] = float(np.min(ratio))
 
 
