@@ -15,6 +15,7 @@ Arrays: ``C`` candidates, ``n`` moving joints; points and axes in the graph's ro
 
 import math
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
@@ -36,7 +37,7 @@ class CandidateOptions:
     n_azimuth: int = 8               # azimuths per tilt level
     stand_off: float = 0.02          # stand-off distance before contact along the tool axis
     clearance: float = 0.005         # arm and probe must keep this far from every artefact
-    floor_z: float = None            # root-frame z of a table the arm must stay above (None: no table)
+    floor_z: Optional[float] = None            # root-frame z of a table the arm must stay above (None: no table)
     max_branch_jump: float = 0.5     # rad: stand-off and contact configurations on one IK branch
     max_stand_off: float = 0.10      # the stand-off moves back (up to this) where the artefact may be closer
 
@@ -76,12 +77,12 @@ class Candidates:
     axis: np.ndarray                 # (C, 3) tool axis (approach direction, unit)
     tilt: np.ndarray                 # (C,) angle between the axis and the inward normal
     local: np.ndarray                # (C, 3) contact point in the artefact frame
-    q_contact: np.ndarray = None     # (C, n) nominal joint configuration at contact
-    q_standoff: np.ndarray = None    # (C, n) ... at the stand-off pose
-    T_contact: np.ndarray = None     # (C, 4, 4) nominal tool pose at contact (root frame)
-    T_standoff: np.ndarray = None    # (C, 4, 4)
-    stand_off: np.ndarray = None     # (C,) distance of the stand-off from the contact along the axis
-    max_travel: np.ndarray = None    # (C,) travel from the stand-off that reaches the artefact (posterior draws)
+    q_contact: Optional[np.ndarray] = None     # (C, n) nominal joint configuration at contact
+    q_standoff: Optional[np.ndarray] = None    # (C, n) ... at the stand-off pose
+    T_contact: Optional[np.ndarray] = None     # (C, 4, 4) nominal tool pose at contact (root frame)
+    T_standoff: Optional[np.ndarray] = None    # (C, 4, 4)
+    stand_off: Optional[np.ndarray] = None     # (C,) distance of the stand-off from the contact along the axis
+    max_travel: Optional[np.ndarray] = None    # (C,) travel from the stand-off that reaches the artefact (posterior draws)
     joint_names: list = field(default_factory=list)
     counts: dict = field(default_factory=dict)
 

@@ -36,6 +36,7 @@ Entry point: :func:`suggest` (graph + how it is touched, the current SolveResult
 
 import time
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -57,8 +58,8 @@ class TouchSetup:
     zero_vars: list                  # variables of the arm's joint zeros, in joint order: free (L) or unknown (X)
     law: object                      # law of a new contact's distance (its variance is used)
     options: cd.CandidateOptions = field(default_factory=cd.CandidateOptions)
-    artefacts: list = None           # touchable entity names (None: every face, sphere, cylinder)
-    ik_starts: list = None           # IK start configurations (joint 1 turned towards the target)
+    artefacts: Optional[list] = None           # touchable entity names (None: every face, sphere, cylinder)
+    ik_starts: Optional[list] = None           # IK start configurations (joint 1 turned towards the target)
 
     @property
     def noise_var(self):
@@ -101,7 +102,7 @@ class LinearState:
     cov: np.ndarray                  # (d, d)
     groups: dict                     # label -> indices of free variables (e.g. the arm's joint zeros)
     n_contacts: int = 0
-    reported_std: np.ndarray = None  # (dx,) the solver's posterior std (anchors the expected stds)
+    reported_std: Optional[np.ndarray] = None  # (dx,) the solver's posterior std (anchors the expected stds)
 
     @property
     def d(self):
