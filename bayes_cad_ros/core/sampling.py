@@ -1,0 +1,229 @@
+"""Posterior samplers for many-facet truncated posteriors: (linear) elliptical slice sampling.
+
+With many contacts the posterior of the free variables (the arm's joint zeros, shared by
+every contact) and of the unknowns is a Gaussian-like density cut by one half-space per
+contact (the non-overlap side of each half-Gaussian law).  Importance sampling from a
+Gaussian proposal collapses there (measured: ESS ~3 of 64 at 1000 contacts), because the
+truncated posterior is thin and nearly flat-topped in the directions the facets bound.
+
+Elliptical slice sampling (Murray, Adams & MacKay 2010) writes the target as
+``N(theta; m, S) h(theta)`` for a reference Gaussian ``N(m, S)`` and moves along the
+ellipse ``m + (theta - m) cos(phi) + nu sin(phi)`` through the current state
+(``nu ~ N(0, S)``), sampling ``phi`` on the slice of ``h`` by shrinking a bracket: it is
+rejection-free and exact for any ``h``, and needs no step size.  When ``h`` carries
+linear constraints ``A theta + b >= 0`` (hard zeros of the target), the feasible arcs of the
+ellipse are computed in closed form and ``phi`` is drawn on them only: the linear
+elliptical slice sampler of Gessner, Kanjilal & Hennig (2020), exact for linearly
+constrained Gaussians and, with a smooth remainder, a slice sampler on the compressed
+feasible circle.
+
+All functions are batched over independent chains (C, d) and take an explicit ``rng``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+TWO_PI = 2.0 * math.pi
+
+LogDensity = Callable[[np.ndarray], np.ndarray]
+
+
+def feasible_arcs(f: np.ndarray, nu: np.ndarray, A: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Feasible arcs of ellipses ``f cos(phi) + nu sin(phi)`` under ``A theta + c >= 0``.
+
+    Parameters
+    ----------
+    f, nu : (C, d) arrays
+        The ellipses' two axes, centred on the reference mean (``phi = 0`` is the current
+        state ``f``, assumed feasible).
+    A : (K, d) array
+        Constraint normals.
+    c : (K,) array
+        Offsets, with the reference mean folded in (``A m + b``).
+
+    Returns
+    -------
+    ends : (C, K + 1) array
+        Right ends of the feasible intervals of ``[0, 2 pi]`` in increasing order.
+    lengths : (C, K + 1) array
+        Their lengths (zero for empty ones); they add up to the feasible measure.
+
+    Notes
+    -----
+    Constraint ``k`` reads ``R cos(phi - psi) >= -c_k`` with ``R = |(a.f, a.nu)|``; it fails
+    on the arc ``(psi + alpha, psi + 2 pi - alpha)``, ``alpha = arccos(-c_k / R)``, which does
+    not contain 0 because the current state is feasible.  The union of failing arcs is
+    merged by sorting their starts and a running maximum of their ends.
+    """
+    p = f @ A.T                                                   # (C, K)
+    q = nu @ A.T
+    R = np.hypot(p, q)
+    active = R > np.maximum(c, 0.0)[None, :] * (1.0 + 1e-12)      # else never violated
+    with np.errstate(invalid="ignore", divide="ignore"):
+        alpha = np.arccos(np.clip(-c[None, :] / np.where(active, R, 1.0), -1.0, 1.0))
+    psi = np.arctan2(q, p)
+    start = np.mod(psi + alpha, TWO_PI)
+    stop = np.minimum(start + TWO_PI - 2.0 * alpha, TWO_PI)
+    start = np.where(active, start, TWO_PI)
+    stop = np.where(active, stop, TWO_PI)
+    order = np.argsort(start, axis=1)
+    start = np.take_along_axis(start, order, axis=1)
+    stop = np.maximum.accumulate(np.take_along_axis(stop, order, axis=1), axis=1)
+    C = f.shape[0]
+    lefts = np.concatenate([np.zeros((C, 1)), stop], axis=1)      # feasible gaps between failing arcs
+    ends = np.concatenate([start, np.full((C, 1), TWO_PI)], axis=1)
+    return ends, np.maximum(ends - lefts, 0.0)
+
+
+def _arc_angle(s: np.ndarray, ends: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Map compressed positions ``s`` in ``[0, total)`` (C,) to angles on the feasible arcs."""
+    cum = np.cumsum(lengths, axis=1)
+    k = np.minimum(np.sum(cum <= s[:, None], axis=1), lengths.shape[1] - 1)
+    rows = np.arange(len(s))
+    return ends[rows, k] - (cum[rows, k] - s)
+
+
+@dataclass
+class SliceChains:
+    """Output of :func:`elliptical_slice`.
+
+    Attributes
+    ----------
+    samples : (n_iter, C, d) array
+        The chains' states after each iteration (burn-in dropped).
+    log_density : (n_iter, C) array
+        The target's log density at those states.
+    evaluations : int
+        Target evaluations (points), including burn-in.
+    stuck : int
+        Chain-iterations whose bracket shrank ``max_shrink`` times without an acceptance
+        (the chain then stays put; a high count means a poor reference).
+    ess : (d,) array
+        Effective sample size of each coordinate over all chains (:func:`effective_sample_size`).
+    """
+
+    samples: np.ndarray
+    log_density: np.ndarray
+    evaluations: int
+    stuck: int
+    ess: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, chol: np.ndarray,
+                     rng: np.random.Generator, n_iter: int, burn: int = 0, A: Optional[np.ndarray] = None,
+                     b: Optional[np.ndarray] = None, max_shrink: int = 40) -> SliceChains:
+    """Run C elliptical slice chains on ``log_density`` with reference ``N(mean, chol chol^T)``.
+
+    Parameters
+    ----------
+    log_density : callable
+        ``(M, d) -> (M,)`` log target density up to a constant (``-inf`` outside its support).
+    x0 : (C, d) array
+        Feasible starting states (finite log density, and ``A x0 + b >= 0``).
+    mean : (d,) array
+        Reference mean.
+    chol : (d, d) array
+        Lower Cholesky factor of the reference covariance.
+    rng : numpy.random.Generator
+    n_iter, burn : int
+        Iterations kept, and iterations run first and dropped.
+    A, b : (K, d), (K,) arrays, optional
+        Linear constraints ``A theta + b >= 0`` where the target is zero outside: the angle is
+        drawn on the ellipse's feasible arcs only (linear elliptical slice sampling).
+    max_shrink : int
+        Bracket shrinkages per iteration before a chain stays put.
+
+    Returns
+    -------
+    SliceChains
+    """
+    x = np.array(x0, dtype=float, copy=True)
+    C, d = x.shape
+    mean = np.asarray(mean, dtype=float)
+    Linv = np.linalg.solve(chol, np.eye(d))
+    ref = lambda th: -0.5 * np.sum(((th - mean) @ Linv.T) ** 2, axis=1)   # noqa: E731
+    ll = log_density(x) - ref(x)
+    if not np.all(np.isfinite(ll)):
+        raise ValueError("elliptical_slice: every starting state must have a finite log density")
+    c = None if A is None else np.asarray(b, dtype=float) + np.asarray(A, dtype=float) @ mean
+    out = np.empty((n_iter, C, d))
+    out_lp = np.empty((n_iter, C))
+    evals, stuck = C, 0
+    for it in range(burn + n_iter):
+        nu = rng.standard_normal((C, d)) @ chol.T
+        f = x - mean
+        log_y = ll + np.log(rng.random(C))
+        if c is None:
+            ends = np.full((C, 1), TWO_PI)
+            lengths = ends.copy()
+        else:
+            ends, lengths = feasible_arcs(f, nu, A, c)
+        total = lengths.sum(axis=1)
+        s = rng.random(C) * total
+        lo, hi = s - total, s.copy()
+        todo = np.arange(C)
+        for _ in range(max_shrink):
+            phi = _arc_angle(np.mod(s[todo], total[todo]), ends[todo], lengths[todo])
+            cand = mean + f[todo] * np.cos(phi)[:, None] + nu[todo] * np.sin(phi)[:, None]
+            ll_c = log_density(cand) - ref(cand)
+            evals += len(todo)
+            ok = np.isfinite(ll_c) & (ll_c > log_y[todo])
+            x[todo[ok]], ll[todo[ok]] = cand[ok], ll_c[ok]
+            rej = todo[~ok]
+            neg = s[rej] < 0.0
+            lo[rej[neg]] = s[rej[neg]]
+            hi[rej[~neg]] = s[rej[~neg]]
+            s[rej] = lo[rej] + rng.random(len(rej)) * (hi[rej] - lo[rej])
+            todo = rej
+            if len(todo) == 0:
+                break
+        stuck += len(todo)
+        if it >= burn:
+            out[it - burn] = x
+            out_lp[it - burn] = ll + ref(x)
+    res = SliceChains(out, out_lp, evals, stuck)
+    res.ess = effective_sample_size(out)
+    return res
+
+
+def effective_sample_size(chains: np.ndarray) -> np.ndarray:
+    """Multi-chain effective sample size per coordinate (Geyer's initial monotone sequence).
+
+    Parameters
+    ----------
+    chains : (n, C, d) array
+        ``n`` iterations of ``C`` chains.
+
+    Returns
+    -------
+    (d,) array
+        ``n C / tau`` with ``tau = 1 + 2 sum rho_t`` the integrated autocorrelation time,
+        from autocovariances averaged over chains and the between-chain variance (the
+        split-free form of Gelman et al.'s ``ess_bulk`` without rank normalisation).
+    """
+    x = np.asarray(chains, dtype=float)
+    n, C, d = x.shape
+    if n < 4:
+        return np.full(d, float(n * C))
+    xc = x - x.mean(axis=0)
+    size = 1 << int(math.ceil(math.log2(2 * n)))
+    F = np.fft.rfft(xc, n=size, axis=0)
+    acov = np.fft.irfft(F * np.conj(F), n=size, axis=0)[:n] / n        # (n, C, d)
+    w = (acov[0] * n / (n - 1)).mean(axis=0)                            # within-chain variance
+    var_plus = w * (n - 1) / n + (x.mean(axis=0).var(axis=0, ddof=1) if C > 1 else 0.0)
+    rho = 1.0 - (w - acov.mean(axis=1)) / np.where(var_plus > 0, var_plus, 1.0)   # (n, d)
+    rho[0] = 1.0
+    out = np.empty(d)
+    for j in range(d):
+        pairs = rho[:n - n % 2, j].reshape(-1, 2).sum(axis=1)            # Geyer: sums of pairs
+        pos = np.flatnonzero(pairs <= 0.0)
+        pairs = pairs[:pos[0]] if len(pos) else pairs
+        pairs = np.minimum.accumulate(pairs) if len(pairs) else pairs
+        tau = -1.0 + 2.0 * float(np.sum(pairs)) if len(pairs) else 1.0
+        out[j] = n * C / max(tau, 1.0 / math.log10(max(n * C, 10)))
+    return out

@@ -1,0 +1,141 @@
+"""Elliptical slice samplers against closed-form truncated Gaussians, SBC, and the ESS estimator."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from bayes_cad_ros.core.sampling import effective_sample_size, elliptical_slice, feasible_arcs
+
+
+def test_feasible_arcs_match_a_dense_grid():
+    rng = np.random.default_rng(0)
+    d, K, C = 3, 25, 6
+    A = rng.standard_normal((K, d))
+    f = rng.standard_normal((C, d))
+    c = np.abs(A @ f.T).max(axis=1) * 0.3 + 0.2 - np.min(A @ f.T, axis=1) * 0.0
+    c = np.maximum(c, -np.min(A @ f.T, axis=1) + 1e-3)          # the current states are feasible
+    nu = rng.standard_normal((C, d))
+    ends, lengths = feasible_arcs(f, nu, A, c)
+    phi = np.linspace(0, 2 * np.pi, 200001)[:-1]
+    for i in range(C):
+        pts = f[i] * np.cos(phi)[:, None] + nu[i] * np.sin(phi)[:, None]
+        ok = np.all(pts @ A.T + c >= 0, axis=1)
+        assert lengths[i].sum() == pytest.approx(ok.mean() * 2 * np.pi, abs=1e-3)
+        inside = np.zeros_like(ok)
+        for e, length in zip(ends[i], lengths[i]):
+            inside |= (phi <= e) & (phi >= e - length)
+        assert np.mean(inside != ok) < 1e-4
+
+
+def _truncated_target(d=3, seed=1):
+    """theta = m + Q u, u_k ~ N(0, s_k^2) truncated to [a_k, inf): closed-form mean and covariance."""
+    rng = np.random.default_rng(seed)
+    Q, _ = np.linalg.qr(rng.standard_normal((d, d)))
+    s = np.array([1.0, 0.5, 2.0])[:d]
+    a = np.array([0.7, -0.2, 1.5])[:d]          # lower bounds in units of the Gaussian's own scale
+    m = rng.standard_normal(d)
+    tn = [stats.truncnorm(a[k], np.inf, loc=0.0, scale=s[k]) for k in range(d)]
+    mu_u = np.array([t.mean() for t in tn])
+    cov_u = np.diag([t.var() for t in tn])
+    # constraints Q^T (theta - m) / s >= a  <=>  A theta + b >= 0
+    A = (Q / s).T
+    b = -A @ m - a
+    cov_gauss = Q @ np.diag(s ** 2) @ Q.T
+    return {"mean": m + Q @ mu_u, "cov": Q @ cov_u @ Q.T, "A": A, "b": b, "m": m, "S": cov_gauss,
+            "start": m + Q @ (a * s + 0.1 * s)}
+
+
+def _log_gauss(th, m, S):
+    d = th - m
+    return -0.5 * np.sum(d @ np.linalg.inv(S) * d, axis=1)
+
+
+@pytest.mark.parametrize("linear", [True, False])
+def test_slice_samples_match_a_closed_form_truncated_gaussian(linear):
+    tg = _truncated_target()
+    C = 400                                   # independent chains: last states are ~iid draws
+
+    def log_density(th):
+        lp = _log_gauss(th, tg["m"], tg["S"])
+        if not linear:                        # the truncation as a hard zero of the density only
+            lp = np.where(np.all(th @ tg["A"].T + tg["b"] >= 0, axis=1), lp, -np.inf)
+        return lp
+    x0 = np.tile(tg["start"], (C, 1))
+    # the reference is the untruncated Gaussian, whose mean lies outside the feasible region
+    out = elliptical_slice(log_density, x0, tg["m"], np.linalg.cholesky(tg["S"]), np.random.default_rng(5),
+                           n_iter=30, burn=30, A=tg["A"] if linear else None, b=tg["b"] if linear else None)
+    draws = out.samples[-1]
+    n = len(draws)
+    mean_se = np.sqrt(np.diag(tg["cov"]) / n)
+    assert np.all(np.abs(draws.mean(axis=0) - tg["mean"]) < 3 * mean_se), (draws.mean(axis=0), tg["mean"])
+    # covariance entries: s.e. of a sample covariance of iid draws, estimated from the draws
+    dc = draws - draws.mean(axis=0)
+    prods = dc[:, :, None] * dc[:, None, :]
+    cov_se = prods.std(axis=0, ddof=1) / np.sqrt(n)
+    assert np.all(np.abs(np.cov(draws.T) - tg["cov"]) < 3 * cov_se + 1e-12)
+    assert np.all(np.all(out.samples @ tg["A"].T + tg["b"] >= -1e-9, axis=-1))
+    assert out.stuck == 0
+    if linear:
+        # rejection-free: one evaluation per chain and iteration when the density is the truncated Gaussian
+        assert out.evaluations == C * (1 + 60)
+
+
+def _contact_like_posterior(theta, rng, n_obs=40, sigma=0.3):
+    """theta ~ N(0, I); y_i = a_i.theta + |e_i|, e_i ~ N(0, sigma): the contact laws' structure.
+
+    The observation directions cluster around the axes (the faces of a box), so the
+    truncation moves the posterior well away from its Gaussian part.
+    """
+    d = len(theta)
+    Aobs = np.eye(d)[np.arange(n_obs) % d] + 0.2 * rng.standard_normal((n_obs, d))
+    y = Aobs @ theta + np.abs(rng.normal(0, sigma, n_obs))
+    prec = np.eye(d) + Aobs.T @ Aobs / sigma ** 2           # Gaussian part: prior x Gaussian factors
+    S = np.linalg.inv(prec)
+    m = S @ (Aobs.T @ y / sigma ** 2)
+    return m, S, -Aobs, y                                    # truncation: y - a.theta >= 0
+
+
+def test_simulation_based_calibration_of_the_linear_slice_sampler():
+    # Talts et al. (2018): with truths drawn from the prior, the rank of each truth among
+    # posterior draws is uniform if the sampler is exact.
+    rng = np.random.default_rng(7)
+    d, reps, draws, bins = 2, 300, 19, 5
+    ranks = np.empty((reps, d), dtype=int)
+    for r in range(reps):
+        theta = rng.standard_normal(d)
+        m, S, A, b = _contact_like_posterior(theta, rng)
+        x0 = np.tile(theta, (draws, 1))                      # the truth is feasible: a valid start
+        out = elliptical_slice(lambda th: _log_gauss(th, m, S), x0, m, np.linalg.cholesky(S), rng,
+                               n_iter=1, burn=25, A=A, b=b)
+        ranks[r] = np.sum(out.samples[-1] < theta, axis=0)
+    counts = np.array([np.bincount(ranks[:, j] * bins // (draws + 1), minlength=bins) for j in range(d)])
+    chi2 = ((counts - reps / bins) ** 2 / (reps / bins)).sum(axis=1)
+    assert np.all(chi2 < stats.chi2(bins - 1).ppf(0.999)), counts
+
+
+def test_sbc_detects_a_biased_sampler():
+    # the same check on the untruncated Gaussian part (a wrong posterior) must fail
+    rng = np.random.default_rng(7)
+    d, reps, draws, bins = 2, 300, 19, 5
+    ranks = np.empty((reps, d), dtype=int)
+    for r in range(reps):
+        theta = rng.standard_normal(d)
+        m, S, _, _ = _contact_like_posterior(theta, rng)
+        ranks[r] = np.sum(rng.multivariate_normal(m, S, draws) < theta, axis=0)
+    counts = np.array([np.bincount(ranks[:, j] * bins // (draws + 1), minlength=bins) for j in range(d)])
+    chi2 = ((counts - reps / bins) ** 2 / (reps / bins)).sum(axis=1)
+    assert np.any(chi2 > stats.chi2(bins - 1).ppf(0.999)), counts
+
+
+def test_effective_sample_size_of_ar1_chains():
+    rng = np.random.default_rng(0)
+    n, C, rho = 4000, 8, 0.8
+    x = np.zeros((n, C, 2))
+    e = rng.standard_normal((n, C, 2))
+    for t in range(1, n):
+        x[t] = rho * x[t - 1] + np.sqrt(1 - rho ** 2) * e[t]
+    expected = n * C * (1 - rho) / (1 + rho)                 # tau = (1 + rho) / (1 - rho)
+    ess = effective_sample_size(x)
+    assert np.all(np.abs(ess / expected - 1) < 0.15), (ess, expected)
+    iid = effective_sample_size(rng.standard_normal((n, C, 1)))
+    assert 0.85 * n * C < iid[0] < 1.15 * n * C
