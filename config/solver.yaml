@@ -17,6 +17,7 @@ solver:
   repair: auto             # nominal-task repair of GA individuals (auto: when the task is redundant, e.g. IK)
   posterior: auto          # sample the posterior of the unknowns (off: intervals from the local curvature)
   time_budget: 0.0         # seconds for the GA (0: no limit); the GA stops early when exceeded
+  blas_threads: 1          # BLAS threads during a solve (0: the library's default); 1 is faster on small shared machines
   ga:
     population: 100        # paper 4.2.1
     n0: 16                 # N_0, samples per individual while annealing
@@ -32,3 +33,4 @@ solver:
     init_spread: 50.0      # then raise T until max - median log value <= this (0: paper's rule only)
     mutation: 0.2          # paper
     tournament: 2
+    init_factor: 1         # draw init_factor x population random individuals, keep the best

@@ -63,6 +63,7 @@ class ArcModel:
         self.spread = spread
         self.frames, self.full = self._needed(model)
         self.index = {f: i for i, f in enumerate(self.frames)}
+        self._columns = {}
         self.degree = None
         self.errors = {}
         self.W = None
@@ -132,6 +133,14 @@ class ArcModel:
             store = self.model.eval_free_frames(L[None, i:i + step])
             out.append(self._flatten(self.model._gather(plan, store, len(self.frames))))
         return L, np.concatenate(out, axis=0)
+
+    def columns(self, batch):
+        """Coefficients (F, B, 3) of the translations of a batch's children (cached per batch)."""
+        key = id(batch)
+        if key not in self._columns:
+            cols = np.array([[3 * self.index[f] + i for i in range(3)] for f in batch.children])
+            self._columns[key] = (batch, np.ascontiguousarray(self.W[:, cols]))
+        return self._columns[key][1]
 
     def evaluate(self, L):
         """Modelled frames for samples L (Pl, N, dl), evaluated lazily (see _PolyFrames)."""
@@ -206,8 +215,7 @@ class _PolyFrames:
         Ru, tu = model._lookup_exact(store)(batch.parents, True)        # (B, P', 1, 3, 3), (B, P', 1, 3)
         B = len(batch.children)
         Ru, tu = Ru[:, :, 0], tu[:, :, 0]                                # (B, P', 3, 3), (B, P', 3)
-        cols = np.array([[3 * self.arc.index[f] + i for i in range(3)] for f in batch.children])
-        Wv = self.arc.W[:, cols]                                         # (F, B, 3)
+        Wv = self.arc.columns(batch)                                     # (F, B, 3)
         Pl, N = self.lead if len(self.lead) == 2 else (1,) + tuple(self.lead)
         Pw = Ru.shape[1]
         F = self.Phi.shape[1]
@@ -216,7 +224,10 @@ class _PolyFrames:
             # then a per-sample rotation into the face frame, is cheaper than folding
             # the rotation into per-individual coefficients
             Y = (self.Phi @ Wv.reshape(F, -1)).reshape(Pl, N, B, 3)
-            return (np.moveaxis(Y, 2, 0) - tu[:, :, None, :]) @ Ru, None          # (B, P, N, 3)
+            d = np.moveaxis(Y, 2, 0) - tu[:, :, None, :]                           # (B, P, N, 3)
+            # d @ Ru written out: a broadcast matmul of (1, 3) x (3, 3) items is several times slower
+            Rb = Ru[:, :, None]
+            return d[..., 0, None] * Rb[..., 0, :] + d[..., 1, None] * Rb[..., 1, :] + d[..., 2, None] * Rb[..., 2, :], None
         # W'[p, f, b, i] = sum_j Wv[f, b, j] Ru[b, p, j, i]; offset folded into the constant feature
         Wp = np.matmul(np.swapaxes(Wv, 0, 1)[:, None], Ru)                # (B, P', F, 3)
         off = (tu[..., None, :] @ Ru)[..., 0, :]                         # (B, P', 3): Ru^T tu

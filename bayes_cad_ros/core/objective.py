@@ -82,6 +82,90 @@ def log_mean_exp(lw, axis=-1):
     return log_value, log_se, ess
 
 
+def _ep_posterior(J, r, tau, nu, lam0, m0):
+    """Gaussian posterior of the sites: (mean (P, d), precision (P, d, d), covariance (P, d, d))."""
+    Jt = np.swapaxes(J, 1, 2)
+    Lam = np.diag(lam0) + (Jt * tau[:, None, :]) @ J
+    eta = lam0 * m0 + (Jt @ (nu - tau * r)[..., None])[..., 0]
+    Sigma = _safe_inv(Lam)
+    return (Sigma @ eta[..., None])[..., 0], Lam, Sigma
+
+
+def _ep_site_update(laws, T, vc, mc, tau, nu, tau_cap):
+    """New site parameters from the laws' tilted moments at the cavities (vc, mc) (P, F)."""
+    tau_new, nu_new = tau.copy(), nu.copy()
+    for a, b, law in laws:
+        v_ok = np.isfinite(vc[:, a:b]) & (vc[:, a:b] > 0)
+        vcs = np.where(v_ok, vc[:, a:b], 1.0)
+        mcs = np.where(v_ok, mc[:, a:b], 0.0)
+        mt, vt = law.tilted_moments(mcs.T, vcs.T, T)                       # laws batch on axis 0
+        mt, vt = mt.T, vt.T
+        t_new = 1.0 / vt - 1.0 / vcs
+        n_new = mt / vt - mcs / vcs
+        good = v_ok & np.isfinite(t_new) & np.isfinite(n_new) & (t_new > 0) & (t_new < tau_cap)
+        tau_new[:, a:b] = np.where(good, t_new, tau[:, a:b])
+        nu_new[:, a:b] = np.where(good, n_new, nu[:, a:b])
+    return tau_new, nu_new
+
+
+def expectation_propagation(J, r, laws, T, tau, nu, lam0, m0, iters, damping=0.8):
+    """Parallel, damped EP for P Gaussian-prior models with sites on linear projections.
+
+    Parameters
+    ----------
+    J : (P, F, d) array
+        Feature Jacobians: the features are ``z = r + J theta``.
+    r : (P, F) array
+        Feature offsets.
+    laws : list of (start, stop, law)
+        Stacked laws of the features ``start:stop`` (their ``tilted_moments`` are used).
+    T : float
+        Temperature of the laws' kernels.
+    tau, nu : (P, F) arrays
+        Initial site precisions and precision-weighted means.
+    lam0, m0 : (d,) arrays
+        Diagonal prior precision and prior mean.
+    iters : int
+        Maximum parallel sweeps; an individual stops once its mean moves by < 0.1 std.
+    damping : float
+        Share of the new site parameters taken at each sweep.
+
+    Returns
+    -------
+    mu : (P, d) array
+    Lam : (P, d, d) array
+        Posterior precision.
+    tau, nu : (P, F) arrays
+        Final sites.
+    """
+    tau_cap = 1e4 * np.max(tau, axis=1, keepdims=True) + 1e-300
+    tau0, nu0 = tau.copy(), nu.copy()
+    mu, Lam, Sigma = _ep_posterior(J, r, tau, nu, lam0, m0)
+    active = np.ones(len(mu), dtype=bool)
+    for _ in range(iters):
+        s = np.sum((J @ Sigma) * J, axis=-1)                                    # marginal variances
+        mk = r + (J @ mu[..., None])[..., 0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            vc = 1.0 / (1.0 / s - tau)
+            mc = vc * (mk / s - nu)
+        tau_new, nu_new = _ep_site_update(laws, T, vc, mc, tau, nu, tau_cap)
+        d = damping * active[:, None]       # converged individuals keep their sites
+        tau = (1 - d) * tau + d * tau_new
+        nu = (1 - d) * nu + d * nu_new
+        mu_old = mu
+        mu, Lam, Sigma = _ep_posterior(J, r, tau, nu, lam0, m0)
+        # an individual has converged when its centre moved by < 0.1 posterior std
+        sd = np.sqrt(np.maximum(np.diagonal(Sigma, axis1=1, axis2=2), 1e-300))
+        active &= ~np.all(np.abs(mu - mu_old) < 0.1 * sd, axis=1)
+        if not np.any(active):
+            break
+        bad = ~(np.all(np.isfinite(Sigma), axis=(1, 2)) & np.all(np.isfinite(mu), axis=1))
+        if np.any(bad):                      # restart those individuals from their initial sites
+            tau[bad], nu[bad] = tau0[bad], nu0[bad]
+            mu, Lam, Sigma = _ep_posterior(J, r, tau, nu, lam0, m0)
+    return mu, Lam, tau, nu
+
+
 class Objective:
     """Batched estimator of ``log G_N^T(X)`` for a compiled :class:`~.model.Model`."""
 
@@ -307,51 +391,7 @@ class Objective:
 
     def _ep(self, J, r, laws, T, tau, nu, lam0, iters):
         """Parallel EP on sites in the projections ``z = r + J L``; returns (mu, Lambda, tau, nu)."""
-        Jt = np.swapaxes(J, 1, 2)
-        tau_cap = 1e4 * np.max(tau, axis=1, keepdims=True) + 1e-300
-        tau0, nu0 = tau.copy(), nu.copy()
-
-        def posterior(tau, nu):
-            Lam = np.diag(lam0) + (Jt * tau[:, None, :]) @ J
-            eta = lam0 * self.m0 + (Jt @ (nu - tau * r)[..., None])[..., 0]
-            Sigma = _safe_inv(Lam)
-            return (Sigma @ eta[..., None])[..., 0], Lam, Sigma
-
-        mu, Lam, Sigma = posterior(tau, nu)
-        active = np.ones(len(mu), dtype=bool)
-        for _ in range(iters):
-            s = np.sum((J @ Sigma) * J, axis=-1)                                    # marginal variances
-            mk = r + (J @ mu[..., None])[..., 0]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                vc = 1.0 / (1.0 / s - tau)
-                mc = vc * (mk / s - nu)
-            tau_new, nu_new = tau.copy(), nu.copy()
-            for a, b, law in laws:
-                v_ok = np.isfinite(vc[:, a:b]) & (vc[:, a:b] > 0)
-                vcs = np.where(v_ok, vc[:, a:b], 1.0)
-                mcs = np.where(v_ok, mc[:, a:b], 0.0)
-                mt, vt = law.tilted_moments(mcs.T, vcs.T, T)                       # laws batch on axis 0
-                mt, vt = mt.T, vt.T
-                t_new = 1.0 / vt - 1.0 / vcs
-                n_new = mt / vt - mcs / vcs
-                good = v_ok & np.isfinite(t_new) & np.isfinite(n_new) & (t_new > 0) & (t_new < tau_cap)
-                tau_new[:, a:b] = np.where(good, t_new, tau[:, a:b])
-                nu_new[:, a:b] = np.where(good, n_new, nu[:, a:b])
-            d = self.ep_damping * active[:, None]       # converged individuals keep their sites
-            tau = (1 - d) * tau + d * tau_new
-            nu = (1 - d) * nu + d * nu_new
-            mu_old = mu
-            mu, Lam, Sigma = posterior(tau, nu)
-            # an individual has converged when its centre moved by < 0.1 posterior std
-            sd = np.sqrt(np.maximum(np.diagonal(Sigma, axis1=1, axis2=2), 1e-300))
-            active &= ~np.all(np.abs(mu - mu_old) < 0.1 * sd, axis=1)
-            if not np.any(active):
-                break
-            bad = ~(np.all(np.isfinite(Sigma), axis=(1, 2)) & np.all(np.isfinite(mu), axis=1))
-            if np.any(bad):                      # restart those individuals from their initial sites
-                tau[bad], nu[bad] = tau0[bad], nu0[bad]
-                mu, Lam, Sigma = posterior(tau, nu)
-        return mu, Lam, tau, nu
+        return expectation_propagation(J, r, laws, T, tau, nu, lam0, self.m0, iters, self.ep_damping)
 
     # ------------------------------------------------------------------ adaptation
     def prior_ess(self, x, T=0.0):

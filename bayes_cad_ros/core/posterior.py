@@ -151,3 +151,138 @@ def sample_posterior(objective, x_map, cov, lows, highs, rng, n=600, rounds=2, d
     ps.all_X = np.concatenate(all_X)
     ps.all_logG = np.concatenate(all_logG)
     return ps
+
+
+# ---------------------------------------------------------------------- joint slice sampling
+def _joint_linearisation(objective, x, mu_l, h_x=1e-6):
+    """Features of the closing laws and their Jacobian in (X, L) at ``(x, mu_l)``: (f0 (F,), J (F, d), laws)."""
+    model = objective.model
+    dx, dl = model.dx, model.dl
+    Xs = x[None] + np.concatenate([np.zeros((1, dx)), h_x * np.eye(dx)])
+    fx, laws = model.gauss_features(Xs, mu_l[None, None, :], 0.0)
+    if fx is None:
+        return None, None, None
+    fx = np.broadcast_to(fx, (dx + 1,) + fx.shape[1:])[:, 0]
+    h_l = objective.fd_step * np.sqrt(objective.var0)
+    Ls = (mu_l[None] + np.concatenate([np.zeros((1, dl)), np.diag(h_l)]))[None]
+    fl, _ = model.gauss_features(x[None], Ls, 0.0)
+    fl = fl[0]
+    J = np.concatenate([(fx[1:] - fx[:1]).T / h_x, (fl[1:] - fl[:1]).T / h_l], axis=1)
+    return fx[0], J, laws
+
+
+def joint_reference(objective, x, lows, highs, iters=40):
+    """Gaussian reference ``N(m, S)`` of the joint posterior of (X, L) near ``x``.
+
+    Expectation propagation on the closing laws linearised in (X, L) at ``x`` and the
+    conditional mode of L there, with the free variables' prior and a weak Gaussian
+    stand-in for the unknowns' prior (the variance of their search box): the truncated
+    laws (contacts) are matched by their tilted moments, so ``m`` lies inside the
+    many-facet feasible region and ``S`` has its width.
+
+    Parameters
+    ----------
+    objective : Objective
+    x : (dx,) array
+    lows, highs : (dx,) arrays
+        The search box.
+    iters : int
+        EP sweeps.
+
+    Returns
+    -------
+    m : (dx + dl,) array
+    S : (dx + dl, dx + dl) array
+    """
+    from .objective import expectation_propagation
+    model = objective.model
+    x = np.asarray(x, dtype=float)
+    mu_l, _ = objective.proposal(x[None], 0.0)
+    mu_l = mu_l[0]
+    theta0 = np.concatenate([x, mu_l])
+    var_x = ((np.asarray(highs) - np.asarray(lows)) ** 2 / 12.0)
+    lam0 = np.concatenate([1.0 / var_x, 1.0 / objective.var0])
+    m0 = np.concatenate([x, objective.m0])
+    f0, J, laws = _joint_linearisation(objective, x, mu_l)
+    if f0 is None:
+        return m0, np.diag(1.0 / lam0)
+    r = f0 - J @ theta0
+    tau, nu = objective._initial_sites(laws, 0.0, 1, len(f0))
+    mu, Lam, _, _ = expectation_propagation(J[None], r[None], laws, 0.0, tau, nu, lam0, m0, iters)
+    return mu[0], positive_definite(np.linalg.inv(Lam[0]))
+
+
+def slice_posterior(objective, x, lows, highs, rng, chains=64, n_iter=60, burn=30, inflate=1.2):
+    """Joint posterior samples of (X, L) by elliptical slice sampling; returns a :class:`PosteriorSample`.
+
+    The target is the exact joint density ``p(X) p(L) prod_i p(O_i | X, L)`` at T = 0 (the
+    class-L frames from the objective's arc model), so the X part of the chains is a
+    sample of the marginal posterior without estimating ``I(X)``; the search box is a
+    linear constraint handled on the ellipse's feasible arcs.  The reference is
+    :func:`joint_reference`, inflated.
+
+    Parameters
+    ----------
+    objective : Objective
+    x : (dx,) array
+        A point in the posterior's basin (the GA's best).
+    lows, highs : (dx,) arrays
+    rng : numpy.random.Generator
+    chains, n_iter, burn : int
+
+    Returns
+    -------
+    PosteriorSample
+        Equally weighted X draws (``n_iter * chains``) with ``ess`` the smallest effective
+        sample size over the unknowns, and ``slice`` the :class:`~.sampling.SliceChains`.
+    """
+    from .sampling import elliptical_slice
+    model = objective.model
+    dx = model.dx
+    lows, highs = np.asarray(lows, dtype=float), np.asarray(highs, dtype=float)
+
+    def log_density(th):
+        X, L = th[:, :dx], th[:, None, dx:]
+        inside = np.all((X >= lows) & (X <= highs), axis=1)
+        out = np.full(len(th), -np.inf)
+        if np.any(inside):
+            Xi, Li = X[inside], L[inside]
+            out[inside] = (model.log_prior_x(Xi, 0.0) + model.log_prior_l(Li)[:, 0]
+                           + objective._integrand(Xi, Li, 0.0)[:, 0])
+        objective.evaluations += int(inside.sum())
+        objective.draws += int(inside.sum())
+        return np.where(np.isnan(out), -np.inf, out)
+
+    m, S = joint_reference(objective, x, lows, highs)
+    chol = np.linalg.cholesky(S) * inflate
+    x0 = _feasible_starts(log_density, m, np.linalg.cholesky(S), x, objective, rng, chains)
+    d = len(m)
+    A = np.zeros((2 * dx, d))
+    A[:dx, :dx] = np.eye(dx)
+    A[dx:, :dx] = -np.eye(dx)
+    b = np.concatenate([-lows, highs])
+    sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b)
+    Xs = sc.samples[:, :, :dx].reshape(-1, dx)
+    ps = PosteriorSample(Xs, np.zeros(len(Xs)), 1)
+    ps.ess = float(np.min(sc.ess[:dx]))
+    ps.slice = sc
+    ps.reference = (m, S)
+    return ps
+
+
+def _feasible_starts(log_density, m, chol, x, objective, rng, chains, tries=4):
+    """Starting states with finite density: reference draws, else the objective's L proposal at x."""
+    d = len(m)
+    good = np.zeros((0, d))
+    for _ in range(tries):
+        cand = m + rng.standard_normal((4 * chains, d)) @ chol.T
+        good = np.concatenate([good, cand[np.isfinite(log_density(cand))]])
+        if len(good) >= chains:
+            return good[:chains]
+    mu, C = objective.proposal(np.asarray(x, dtype=float)[None], 0.0)
+    L = mu[0] + rng.standard_normal((4 * chains, len(mu[0]))) @ C[0].T
+    cand = np.concatenate([np.broadcast_to(x, (len(L), len(x))), L], axis=1)
+    good = np.concatenate([good, cand[np.isfinite(log_density(cand))]])
+    if len(good) == 0:
+        raise RuntimeError("slice posterior: no starting state with non-zero density")
+    return good[rng.integers(0, len(good), chains)] if len(good) < chains else good[:chains]

@@ -6,6 +6,7 @@ and stay responsive.  :func:`solve` runs it to the end.  Everything random comes
 one ``numpy.random.Generator`` seeded by ``options.seed``.
 """
 
+import contextlib
 import time
 from dataclasses import dataclass, field, fields
 
@@ -40,6 +41,7 @@ class SolverOptions:
     repair: str = "auto"             # nominal-task repair of GA individuals: auto | on | off
     posterior: str = "auto"          # sample the posterior of X: auto | on | off (off: curvature intervals)
     time_budget: float = 0.0         # seconds; 0 = no limit (the GA stops early when exceeded)
+    blas_threads: int = 1            # BLAS threads during the solve (0: leave the library's setting)
 
     @classmethod
     def from_dict(cls, d, where="solver"):
@@ -78,9 +80,39 @@ class SolverOptions:
                 raise ValueError(f"{where}.{name}: expected a positive integer, got {v!r}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"{where}.seed: expected a non-negative integer, got {self.seed!r}")
+        if not isinstance(self.blas_threads, int) or self.blas_threads < 0:
+            raise ValueError(f"{where}.blas_threads: expected an integer >= 0, got {self.blas_threads!r}")
         if self.time_budget < 0:
             raise ValueError(f"{where}.time_budget: expected >= 0 seconds, got {self.time_budget!r}")
         return self
+
+
+_THREADPOOLS = []
+
+
+@contextlib.contextmanager
+def blas_threads(n):
+    """Limit the BLAS thread pool to ``n`` threads inside the block (``n = 0``: unchanged).
+
+    The solve's matrix products are small (a population x samples x 84 monomials at most):
+    on this project's 2-core VM, shared with other jobs, OpenBLAS's second thread costs more
+    in synchronisation than it gains (measured: paper calibration median 0.93-1.16 s with one
+    thread, 2.0-3.9 s with two, interleaved runs of the same commit).
+    """
+    if n <= 0:
+        yield
+        return
+    if not _THREADPOOLS:
+        try:
+            from threadpoolctl import ThreadpoolController
+            _THREADPOOLS.append(ThreadpoolController())
+        except ImportError:          # optional: without it the library's default is kept
+            _THREADPOOLS.append(None)
+    if _THREADPOOLS[0] is None:
+        yield
+        return
+    with _THREADPOOLS[0].limit(limits=n, user_api="blas"):
+        yield
 
 
 class Solver:
@@ -114,6 +146,10 @@ class Solver:
 
     def step(self):
         """Advance one step; returns a :class:`Progress`."""
+        with blas_threads(self.opt.blas_threads):
+            return self._step()
+
+    def _step(self):
         t = time.perf_counter()
         try:
             if self.stage == "ga":
