@@ -16,6 +16,11 @@ solver:
   min_posterior_ess: 30    # below this the intervals come from the curvature, with a warning
   repair: auto             # nominal-task repair of GA individuals (auto: when the task is redundant, e.g. IK)
   posterior: auto          # sample the posterior of the unknowns (off: intervals from the local curvature)
+  posterior_sampler: auto  # auto | importance | slice (auto: slice when the objective's ESS at the GA's best is low)
+  slice_below_ess: 0.1     # auto: joint elliptical slice sampling when that ESS < this share of n_posterior
+  slice_chains: 48         # slice sampler: chains, kept iterations per chain, burn-in iterations
+  slice_iterations: 60
+  slice_burn: 20
   time_budget: 0.0         # seconds for the GA (0: no limit); the GA stops early when exceeded
   blas_threads: 1          # BLAS threads during a solve (0: the library's default); 1 is faster on small shared machines
   ga:

@@ -134,6 +134,15 @@ class ArcModel:
             out.append(self._flatten(self.model._gather(plan, store, len(self.frames))))
         return L, np.concatenate(out, axis=0)
 
+    def fusable(self, batch):
+        """Whether a batch's closing poses can be fused: modelled children, X-dependent parents (cached)."""
+        key = ("fusable", id(batch))
+        if key not in self._columns:
+            ok = (not batch.need_R and all(f in self.index for f in batch.children)
+                  and not any(f in self.index for f in batch.parents))
+            self._columns[key] = (batch, ok)
+        return self._columns[key][1]
+
     def columns(self, batch):
         """Coefficients (F, B, 3) of the translations of a batch's children (cached per batch)."""
         key = id(batch)
@@ -208,9 +217,7 @@ class _PolyFrames:
 
     def relative(self, model, batch, store, lookup):
         """Compute the closing pose (t, R) of a relation batch; fused when the batch allows it."""
-        fusable = (not batch.need_R and all(f in self.arc.index for f in batch.children)
-                   and not any(f in self.arc.index for f in batch.parents))
-        if not fusable:
+        if not self.arc.fusable(batch):
             return model._relative(batch, store, lookup)
         Ru, tu = model._lookup_exact(store)(batch.parents, True)        # (B, P', 1, 3, 3), (B, P', 1, 3)
         B = len(batch.children)

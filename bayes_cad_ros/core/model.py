@@ -139,6 +139,7 @@ class Model:
         self.x_index = {n: i for i, n in enumerate(self.x_names)}
         self.l_index = {n: i for i, n in enumerate(self.l_names)}
         self.dx, self.dl = len(self.x_names), len(self.l_names)
+        self._plans = {}
         self._build_groups(s)
         self.batches = self._build_batches(s)
         self.constraints = [(name, AffineMap([e], self.x_index, {}), lo, hi)
@@ -332,9 +333,17 @@ class Model:
         R = np.matmul(np.swapaxes(Ru, -1, -2), Rv) if batch.need_R else None
         return t, R
 
+    def _plan_for(self, names):
+        """Cached gather plan of a frame list (relation batches ask for the same lists every call)."""
+        key = tuple(names)
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = self._plans[key] = self._gather_plan(names, self.loc)
+        return plan
+
     def _lookup_exact(self, store):
         def lookup(names, need_R):
-            plan = self._gather_plan(names, self.loc)
+            plan = self._plan_for(names)
             T = self._gather(plan, store, len(names))
             return (T[..., :3, :3] if need_R else None), T[..., :3, 3]
         return lookup

@@ -171,7 +171,7 @@ def _joint_linearisation(objective, x, mu_l, h_x=1e-6):
     return fx[0], J, laws
 
 
-def joint_reference(objective, x, lows, highs, iters=40):
+def joint_reference(objective, x, lows, highs, iters=40, relinearise=3):
     """Gaussian reference ``N(m, S)`` of the joint posterior of (X, L) near ``x``.
 
     Expectation propagation on the closing laws linearised in (X, L) at ``x`` and the
@@ -188,6 +188,8 @@ def joint_reference(objective, x, lows, highs, iters=40):
         The search box.
     iters : int
         EP sweeps.
+    relinearise : int
+        Linearisations, each at the previous EP mean.
 
     Returns
     -------
@@ -203,13 +205,60 @@ def joint_reference(objective, x, lows, highs, iters=40):
     var_x = ((np.asarray(highs) - np.asarray(lows)) ** 2 / 12.0)
     lam0 = np.concatenate([1.0 / var_x, 1.0 / objective.var0])
     m0 = np.concatenate([x, objective.m0])
-    f0, J, laws = _joint_linearisation(objective, x, mu_l)
-    if f0 is None:
-        return m0, np.diag(1.0 / lam0)
-    r = f0 - J @ theta0
-    tau, nu = objective._initial_sites(laws, 0.0, 1, len(f0))
-    mu, Lam, _, _ = expectation_propagation(J[None], r[None], laws, 0.0, tau, nu, lam0, m0, iters)
-    return mu[0], positive_definite(np.linalg.inv(Lam[0]))
+    dx = model.dx
+    lo, hi = np.asarray(lows, dtype=float), np.asarray(highs, dtype=float)
+    for _ in range(relinearise):
+        # re-linearised at the new mean: the GA's best can be many posterior std away in
+        # the directions the facets bound (measured: 12 std in sx at 1000 contacts)
+        f0, J, laws = _joint_linearisation(objective, theta0[:dx], theta0[dx:])
+        if f0 is None:
+            return m0, np.diag(1.0 / lam0)
+        r = f0 - J @ theta0
+        tau, nu = objective._initial_sites(laws, 0.0, 1, len(f0))
+        mu, Lam, _, _ = expectation_propagation(J[None], r[None], laws, 0.0, tau, nu, lam0, m0, iters)
+        if not np.all(np.isfinite(mu)):
+            break
+        theta0 = np.concatenate([np.clip(mu[0, :dx], lo, hi), mu[0, dx:]])
+    S = positive_definite(np.linalg.inv(Lam[0]))
+    return _inside(objective, theta0, S, laws), S
+
+
+def _inside(objective, theta, S, laws, iters=8, sweeps=200):
+    """Move ``theta`` into the feasible side of every truncated closing law (S-metric projections).
+
+    EP with many nearly redundant facets can leave its mean slightly outside a few of
+    them (measured: 3 of 1000 contacts by up to 15 um, and then no reference draw was
+    feasible).  Cyclic projections on the linearised facets (Hildreth), with a margin of
+    half each feature's reference std, re-linearised until the exact features agree.
+    """
+    model = objective.model
+    dx = model.dx
+    lower = np.concatenate([np.broadcast_to(_law_lower(law), (b - a,)) for a, b, law in laws])
+    for _ in range(iters):
+        f0, J, _ = _joint_linearisation(objective, theta[:dx], theta[dx:])
+        if f0 is None:
+            return theta
+        sd = np.sqrt(np.maximum(np.sum((J @ S) * J, axis=1), 1e-300))
+        target = lower + 0.5 * sd
+        if np.all(f0 >= lower + 0.25 * sd):
+            return theta
+        step = np.zeros_like(theta)
+        SJ = J @ S                                                        # (F, d)
+        for _ in range(sweeps):
+            f = f0 + J @ step
+            bad = np.flatnonzero(f < target)
+            if len(bad) == 0:
+                break
+            i = bad[np.argmin(f[bad] - target[bad])]
+            step = step + SJ[i] * (target[i] - f[i]) / (sd[i] ** 2)
+        theta = theta + step
+    return theta
+
+
+def _law_lower(law):
+    """Hard lower edge of a law (half-Gaussian contacts), -inf for laws without one."""
+    from .distributions import HalfGaussian
+    return np.asarray(law.lower, dtype=float) if isinstance(law, HalfGaussian) else np.asarray(-np.inf)
 
 
 def slice_posterior(objective, x, lows, highs, rng, chains=64, n_iter=60, burn=30, inflate=1.2):
@@ -255,27 +304,108 @@ def slice_posterior(objective, x, lows, highs, rng, chains=64, n_iter=60, burn=3
 
     m, S = joint_reference(objective, x, lows, highs)
     chol = np.linalg.cholesky(S) * inflate
-    x0 = _feasible_starts(log_density, m, np.linalg.cholesky(S), x, objective, rng, chains)
+    moves = ridge_moves(objective, log_density, m, S, lows, highs)
+    x0 = _feasible_starts(log_density, m, np.linalg.cholesky(S), x, objective, rng, chains, moves)
     d = len(m)
     A = np.zeros((2 * dx, d))
     A[:dx, :dx] = np.eye(dx)
     A[dx:, :dx] = -np.eye(dx)
     b = np.concatenate([-lows, highs])
-    sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b)
+    sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b, moves=moves)
     Xs = sc.samples[:, :, :dx].reshape(-1, dx)
     ps = PosteriorSample(Xs, np.zeros(len(Xs)), 1)
     ps.ess = float(np.min(sc.ess[:dx]))
     ps.slice = sc
     ps.reference = (m, S)
+    ps.ridge_acceptance = [mv.accepted / max(mv.proposed, 1) for mv in moves]
     return ps
 
 
-def _feasible_starts(log_density, m, chol, x, objective, rng, chains, tries=4):
-    """Starting states with finite density: reference draws, else the objective's L proposal at x."""
+def ridge_moves(objective, log_density, m, S, lows, highs, prior_share=0.25, grid=7, span=3.0):
+    """Shear moves along the free variables' prior-dominated directions (curved ridges).
+
+    A direction of L that the data leave to its prior (EP posterior variance above
+    ``prior_share`` of the prior's, in prior-whitened coordinates) is usually confounded
+    with the unknowns: a joint-1 zero error is a rotation of the part about the arm base,
+    so the joint posterior is a thin curved ridge along which slice ellipses move slowly.
+    For each such direction the conditional mean of X is computed by EP on a grid of
+    ``grid`` points over +-``span`` posterior std, fitted by a quadratic, and used as the
+    curve of a :class:`~.sampling.ShearMove`.
+
+    Returns
+    -------
+    list of ShearMove
+    """
+    from .sampling import ShearMove
+    model = objective.model
+    dx = model.dx
+    s0 = np.sqrt(objective.var0)
+    SLL = S[dx:, dx:]
+    w, V = np.linalg.eigh(SLL / np.outer(s0, s0))
+    moves = []
+    for j in np.flatnonzero(w > prior_share):
+        v_l = s0 * V[:, j]                                  # one prior std along the eigenvector
+        sd = float(np.sqrt(w[j]))
+        ts = sd * np.linspace(-span, span, grid)
+        Xg = _conditional_x(objective, m, S, v_l, ts, lows, highs)
+        if Xg is None:
+            continue
+        coef = np.polyfit(ts, Xg - Xg[grid // 2], 2)        # (3, dx)
+        direction = np.concatenate([np.zeros(dx), v_l])
+
+        def curve(t, coef=coef):
+            X = coef[0] * t[:, None] ** 2 + coef[1] * t[:, None] + coef[2]
+            return np.concatenate([X, np.zeros((len(t), model.dl))], axis=1)
+        moves.append(ShearMove(log_density, m, direction, curve, sd))
+    return moves
+
+
+def _conditional_x(objective, m, S, v_l, ts, lows, highs, relinearise=2):
+    """EP means of X given L = m_L + t v_l for each t of ``ts``: (G, dx), or None."""
+    from .objective import expectation_propagation
+    model = objective.model
+    dx = model.dx
+    G = len(ts)
+    mX, mL = m[:dx], m[dx:]
+    B = S[:dx, dx:] @ np.linalg.inv(S[dx:, dx:])
+    Ls = mL + ts[:, None] * v_l                                          # (G, dl)
+    Xc = mX + (Ls - mL) @ B.T                                            # linear prediction
+    lam0 = 12.0 / (np.asarray(highs) - np.asarray(lows)) ** 2
+    h = 1e-6
+    for _ in range(relinearise):
+        st = (Xc[:, None, :] + np.concatenate([np.zeros((1, dx)), h * np.eye(dx)])[None]).reshape(-1, dx)
+        f, laws = model.gauss_features(st, np.repeat(Ls, dx + 1, axis=0)[:, None, :], 0.0)
+        if f is None:
+            return None
+        f = f[:, 0].reshape(G, dx + 1, -1)
+        J = np.swapaxes((f[:, 1:] - f[:, :1]) / h, 1, 2)                 # (G, F, dx)
+        r = f[:, 0] - (J @ Xc[..., None])[..., 0]
+        tau, nu = objective._initial_sites(laws, 0.0, G, f.shape[-1])
+        mu, _, _, _ = expectation_propagation(J, r, laws, 0.0, tau, nu, lam0, mX, 30)
+        if not np.all(np.isfinite(mu)):
+            return None
+        Xc = mu
+    return Xc
+
+
+def _feasible_starts(log_density, m, chol, x, objective, rng, chains, moves=(), tries=4):
+    """Starting states with finite density, spread along the ridges.
+
+    Reference draws moved onto the ridge curves (:func:`ridge_moves`), then plain
+    reference draws, else the objective's proposal for L at ``x``.
+    """
     d = len(m)
     good = np.zeros((0, d))
-    for _ in range(tries):
-        cand = m + rng.standard_normal((4 * chains, d)) @ chol.T
+    for k in range(tries):
+        # the reference mean is inside every facet (see _inside); draws around it at a
+        # shrinking scale, moved along the ridges
+        cand = m + (0.5 ** k) * rng.standard_normal((4 * chains, d)) @ chol.T
+        for mv in moves:
+            # the reference already holds each ridge's linear part: add its curvature only
+            t = (cand - mv.origin) @ mv.unit
+            one = np.ones_like(t)
+            slope = 0.5 * (mv.curve(one) - mv.curve(-one))
+            cand = cand + mv.curve(t) - mv.curve(0 * t) - t[:, None] * slope
         good = np.concatenate([good, cand[np.isfinite(log_density(cand))]])
         if len(good) >= chains:
             return good[:chains]

@@ -24,13 +24,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
 TWO_PI = 2.0 * math.pi
 
 LogDensity = Callable[[np.ndarray], np.ndarray]
+Move = Callable[[np.ndarray, np.ndarray, np.random.Generator], tuple[np.ndarray, np.ndarray, int]]
 
 
 def feasible_arcs(f: np.ndarray, nu: np.ndarray, A: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -116,7 +117,8 @@ class SliceChains:
 
 def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, chol: np.ndarray,
                      rng: np.random.Generator, n_iter: int, burn: int = 0, A: Optional[np.ndarray] = None,
-                     b: Optional[np.ndarray] = None, max_shrink: int = 40) -> SliceChains:
+                     b: Optional[np.ndarray] = None, max_shrink: int = 40,
+                     moves: Sequence[Move] = ()) -> SliceChains:
     """Run C elliptical slice chains on ``log_density`` with reference ``N(mean, chol chol^T)``.
 
     Parameters
@@ -137,6 +139,10 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
         drawn on the ellipse's feasible arcs only (linear elliptical slice sampling).
     max_shrink : int
         Bracket shrinkages per iteration before a chain stays put.
+    moves : sequence of callables
+        Further target-invariant moves run after each slice step,
+        ``move(x (C, d), log_density (C,), rng) -> (x, log_density, evaluations)``
+        (e.g. :class:`ShearMove` along a curved ridge).
 
     Returns
     -------
@@ -147,7 +153,8 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
     mean = np.asarray(mean, dtype=float)
     Linv = np.linalg.solve(chol, np.eye(d))
     ref = lambda th: -0.5 * np.sum(((th - mean) @ Linv.T) ** 2, axis=1)   # noqa: E731
-    ll = log_density(x) - ref(x)
+    lp = log_density(x)
+    ll = lp - ref(x)
     if not np.all(np.isfinite(ll)):
         raise ValueError("elliptical_slice: every starting state must have a finite log density")
     c = None if A is None else np.asarray(b, dtype=float) + np.asarray(A, dtype=float) @ mean
@@ -183,9 +190,14 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
             if len(todo) == 0:
                 break
         stuck += len(todo)
+        lp = ll + ref(x)
+        for move in moves:
+            x, lp, n = move(x, lp, rng)
+            evals += n
+        ll = lp - ref(x)
         if it >= burn:
             out[it - burn] = x
-            out_lp[it - burn] = ll + ref(x)
+            out_lp[it - burn] = lp
     res = SliceChains(out, out_lp, evals, stuck)
     res.ess = effective_sample_size(out)
     return res
@@ -227,3 +239,51 @@ def effective_sample_size(chains: np.ndarray) -> np.ndarray:
         tau = -1.0 + 2.0 * float(np.sum(pairs)) if len(pairs) else 1.0
         out[j] = n * C / max(tau, 1.0 / math.log10(max(n * C, 10)))
     return out
+
+
+class ShearMove:
+    """Metropolis move along a curved ridge: shift ``t`` and the other coordinates along a curve.
+
+    The state's coordinate along ``direction`` is ``t = direction . (theta - origin)``; the
+    move proposes ``t' = t + tau`` (``tau ~ N(0, step^2)``) and shifts the state by
+    ``direction tau + g(t') - g(t)``, where ``g`` (values orthogonal to ``direction``) is a
+    fixed curve such as the conditional mean of the other coordinates along the ridge.  The
+    map is a shear (unit Jacobian) and its own inverse with ``-tau``, so accepting with
+    probability ``min(1, pi(theta') / pi(theta))`` leaves the target ``pi`` invariant however
+    poor ``g`` is; a good ``g`` makes long moves along a curved, narrow ridge acceptable
+    where straight moves (and a fixed Gaussian's ellipses) would leave its thin cross-section.
+
+    Parameters
+    ----------
+    log_density : callable
+        ``(M, d) -> (M,)``.
+    origin, direction : (d,) arrays
+        ``direction`` is scaled so that ``t`` is in the units of ``step``.
+    curve : callable
+        ``g(t (M,)) -> (M, d)``, orthogonal to ``direction``.
+    step : float
+    """
+
+    def __init__(self, log_density: LogDensity, origin: np.ndarray, direction: np.ndarray,
+                 curve: Callable[[np.ndarray], np.ndarray], step: float) -> None:
+        self.log_density = log_density
+        self.origin = np.asarray(origin, dtype=float)
+        self.direction = np.asarray(direction, dtype=float)
+        self.unit = self.direction / float(self.direction @ self.direction)
+        self.curve = curve
+        self.step = float(step)
+        self.accepted = 0
+        self.proposed = 0
+
+    def __call__(self, x: np.ndarray, lp: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
+        """One move of every chain; returns ``(x, log_density, evaluations)``."""
+        t = (x - self.origin) @ self.unit
+        tau = self.step * rng.standard_normal(len(x))
+        cand = x + tau[:, None] * self.direction + self.curve(t + tau) - self.curve(t)
+        lc = self.log_density(cand)
+        ok = np.isfinite(lc) & (np.log(rng.random(len(x))) < lc - lp)
+        x = np.where(ok[:, None], cand, x)
+        lp = np.where(ok, lc, lp)
+        self.accepted += int(ok.sum())
+        self.proposed += len(x)
+        return x, lp, len(x)

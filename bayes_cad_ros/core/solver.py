@@ -14,9 +14,9 @@ import numpy as np
 
 from .genetic import GAOptions, GeneticAlgorithm, Progress, SearchSpace
 from .model import Model
-from .objective import Objective
-from .posterior import PosteriorSample, laplace_cov_on_task, positive_definite, sample_posterior
-from .refine import quadratic_mode, refine
+from .objective import LogEstimate, Objective
+from .posterior import PosteriorSample, laplace_cov_on_task, positive_definite, sample_posterior, slice_posterior
+from .refine import RefineResult, quadratic_mode, refine
 from .repair import NominalRepair
 from .result import SolveResult
 
@@ -40,6 +40,11 @@ class SolverOptions:
     min_posterior_ess: int = 30      # below this, intervals come from the curvature and a warning
     repair: str = "auto"             # nominal-task repair of GA individuals: auto | on | off
     posterior: str = "auto"          # sample the posterior of X: auto | on | off (off: curvature intervals)
+    posterior_sampler: str = "auto"  # auto | importance | slice (joint elliptical slice over X and L)
+    slice_below_ess: float = 0.1     # auto: slice when the objective's ESS at the GA's best < this x N
+    slice_chains: int = 48
+    slice_iterations: int = 60       # kept iterations per chain
+    slice_burn: int = 20
     time_budget: float = 0.0         # seconds; 0 = no limit (the GA stops early when exceeded)
     blas_threads: int = 1            # BLAS threads during the solve (0: leave the library's setting)
 
@@ -69,12 +74,17 @@ class SolverOptions:
             raise ValueError(f"{where}.posterior: expected 'auto', 'on' or 'off', got {self.posterior!r}")
         if self.repair not in ("auto", "on", "off"):
             raise ValueError(f"{where}.repair: expected 'auto', 'on' or 'off', got {self.repair!r}")
+        if self.posterior_sampler not in ("auto", "importance", "slice"):
+            raise ValueError(f"{where}.posterior_sampler: expected 'auto', 'importance' or 'slice', "
+                             f"got {self.posterior_sampler!r}")
+        if not 0 <= self.slice_below_ess <= 1:
+            raise ValueError(f"{where}.slice_below_ess: expected a number in [0, 1], got {self.slice_below_ess!r}")
         if self.sampler not in ("auto", "prior", "laplace"):
             raise ValueError(f"{where}.sampler: expected 'auto', 'prior' or 'laplace', got {self.sampler!r}")
         if not isinstance(self.refine_points, int) or self.refine_points < 0:
             raise ValueError(f"{where}.refine_points: expected an integer >= 0, got {self.refine_points!r}")
         for name in ("refine_starts", "n_refine", "n_posterior", "posterior_draws", "posterior_rounds", "n_final",
-                     "keep_samples", "min_posterior_ess"):
+                     "keep_samples", "min_posterior_ess", "slice_chains", "slice_iterations", "slice_burn"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{where}.{name}: expected a positive integer, got {v!r}")
@@ -137,7 +147,9 @@ class Solver:
         self._t0 = None
         self._elapsed = 0.0
         self._refined = None
-        self._posterior = None
+        self._sampler = "importance"
+        self._probe_ess = float("nan")
+        self._stage_seconds = {}
 
     @property
     def done(self):
@@ -151,6 +163,7 @@ class Solver:
 
     def _step(self):
         t = time.perf_counter()
+        stage = self.stage
         try:
             if self.stage == "ga":
                 p = self.ga.step()
@@ -168,7 +181,9 @@ class Solver:
                 return self._progress("done", self.result.log_posterior, self.result.log_posterior_se)
             raise RuntimeError("the solve is done")
         finally:
-            self._elapsed += time.perf_counter() - t
+            dt = time.perf_counter() - t
+            self._elapsed += dt
+            self._stage_seconds[stage] = self._stage_seconds.get(stage, 0.0) + dt
 
     def _progress(self, phase, best, se):
         return Progress(phase, self.ga.generation, 0.0, int(self.objective.n), float(best), float(se),
@@ -192,10 +207,35 @@ class Solver:
                 starts.append(i)
         return starts, order
 
-    def _refine(self):
+    def _probe(self) -> None:
+        """Measure the objective's ESS at the GA's best and choose the posterior sampler.
+
+        The importance posterior (in X, weights from the Monte Carlo objective) needs an
+        objective whose inner ESS is healthy; with many contacts it is not (ESS ~3 of 64 at
+        1000 contacts), and the joint elliptical slice sampler over (X, L), which needs no
+        estimate of ``I(X)``, is used instead; the refinement is then skipped too (its
+        quadratic fits would chase the same noise).
+        """
+        x_best, _, _ = self.ga.best()
+        self.objective.resample(self.opt.n_posterior)
+        est = self.objective(x_best[None], 0.0)
+        self._probe_ess = float(est.ess[0])
+        choice = self.opt.posterior_sampler
+        if choice == "auto":
+            weak = self._probe_ess < self.opt.slice_below_ess * self.objective.n
+            choice = "slice" if (weak and self.repair is None and self.model.dl > 0) else "importance"
+        self._sampler = choice
+
+    def _refine(self) -> None:
+        self._probe()
         ga = self.ga
-        ga.best()
         starts, order = self._starts()
+        if self._sampler == "slice":
+            x = ga.X[starts[0]].copy()
+            self._refined = RefineResult(x, float(ga.val[starts[0]]), float(ga.se[starts[0]]),
+                                         np.diag((self.space.hi - self.space.lo) ** 2 / 12.0), 0, 0, [])
+            self._refine_starts = 1
+            return
         top = ga.X[order[:max(5, len(order) // 5)]]
         # design scale: the GA population's spread, floored at 1 mm / 1 mrad
         scale = np.maximum(top.std(axis=0), np.maximum(1e-3, 10 * self.space.resolution))
@@ -211,101 +251,148 @@ class Solver:
         self._refined = results[0]
         self._refine_starts = len(results)
 
-    def _sample_posterior(self):
+    def _task_curvature(self) -> int:
+        """Complete the refinement's curvature across a redundant task's manifold; returns its redundancy."""
         r = self._refined
-        obj = self.objective
-        obj.resample(self.opt.n_posterior)
-        # for a redundant task (IK) the refinement searched along the task manifold only:
-        # complete its curvature with the across-manifold term of a Laplace approximation
-        redundancy = 0
-        if self.repair is not None:
-            basis = self.repair.tangent(r.x)
-            redundancy = basis.shape[1]
-            lc = laplace_cov_on_task(self.model, r.x, r.cov, basis)
-            if lc is not None:
-                r.cov = lc
-        # a strongly redundant task (two arms: 7 free directions) has a broad, flat
-        # posterior along its solutions that importance sampling cannot cover with a few
-        # hundred draws: curvature intervals (bounded by the joint limits) instead
-        sample = self.opt.posterior == "on" or (self.opt.posterior == "auto" and redundancy <= 3)
+        if self.repair is None:
+            return 0
+        basis = self.repair.tangent(r.x)
+        lc = laplace_cov_on_task(self.model, r.x, r.cov, basis)
+        if lc is not None:
+            r.cov = lc
+        return int(basis.shape[1])
+
+    def _importance(self, sample: bool) -> PosteriorSample:
+        """Adaptive importance sample in X (or a degenerate one at the refined point when not sampling)."""
+        r = self._refined
         try:
             if not sample:
                 raise RuntimeError("not sampled")
-            ps = sample_posterior(obj, r.x, r.cov, self.space.lo, self.space.hi, self.rng,
-                                  n=self.opt.posterior_draws, rounds=self.opt.posterior_rounds)
+            return sample_posterior(self.objective, r.x, r.cov, self.space.lo, self.space.hi, self.rng,
+                                    n=self.opt.posterior_draws, rounds=self.opt.posterior_rounds)
         except RuntimeError:
-            ps = PosteriorSample(r.x[None], np.zeros(1), 0)       # degenerate: curvature fallback below
+            ps = PosteriorSample(r.x[None], np.zeros(1), 0)       # degenerate: curvature fallback
             ps.history, ps.all_X, ps.all_logG = [0.0], r.x[None], np.array([r.log_value])
             ps.ess = 0.0
-        # final MAP: the refined point, the mode of a quadratic fitted to all posterior
-        # draws and the posterior mean compete on one fresh sample set (common random
-        # numbers make their comparison much sharper than each value's own s.e.)
-        mode = quadratic_mode(ps.all_X, ps.all_logG, ps.mean, ps.cov, self.space.lo, self.space.hi)
+            return ps
+
+    def _slice(self) -> PosteriorSample:
+        return slice_posterior(self.objective, self._refined.x, self.space.lo, self.space.hi, self.rng,
+                               chains=self.opt.slice_chains, n_iter=self.opt.slice_iterations,
+                               burn=self.opt.slice_burn)
+
+    def _candidates(self, ps: PosteriorSample) -> tuple[list, list]:
+        """MAP candidates (names, points or None)."""
+        r, lo, hi = self._refined, self.space.lo, self.space.hi
+        inside_mean = ps.mean if np.all((ps.mean >= lo) & (ps.mean <= hi)) else None
+        if self._sampler == "slice":
+            # the objective cannot rank points here (its ESS is what sent us to the slice
+            # sampler): the posterior mean of the joint samples is the estimate
+            return ["posterior mean (joint slice samples)"], [np.clip(ps.mean, lo, hi)]
+        # the refined point, the mode of a quadratic fitted to all posterior draws and the
+        # posterior mean compete on one fresh sample set (common random numbers make their
+        # comparison much sharper than each value's own s.e.)
+        mode = quadratic_mode(ps.all_X, ps.all_logG, ps.mean, ps.cov, lo, hi)
         names = ["refinement", "quadratic fit to the posterior draws", "posterior mean"]
-        cands = [r.x, mode, ps.mean if np.all((ps.mean >= self.space.lo) & (ps.mean <= self.space.hi)) else None]
+        cands = [r.x, mode, inside_mean]
         if self.repair is not None:
             # redundant task: the MAP lies within the estimator's noise of the nominal task
             # manifold (the task residual costs r^2/S while the precision term changes
             # slowly along it), so report the best candidate projected onto it
             names = [n + " (on the task manifold)" for n in names]
-            cands = [self.repair(np.clip(c, self.space.lo, self.space.hi)[None])[0] if c is not None else None
-                     for c in cands]
+            cands = [self.repair(np.clip(c, lo, hi)[None])[0] if c is not None else None for c in cands]
+        return names, cands
+
+    def _sample_posterior(self) -> None:
+        redundancy = self._task_curvature()
+        # a strongly redundant task (two arms: 7 free directions) has a broad, flat
+        # posterior along its solutions that importance sampling cannot cover with a few
+        # hundred draws: curvature intervals (bounded by the joint limits) instead
+        sample = self.opt.posterior == "on" or (self.opt.posterior == "auto" and redundancy <= 3)
+        if sample and self._sampler == "slice":
+            ps = self._slice()
+        else:
+            self.objective.resample(self.opt.n_posterior)
+            ps = self._importance(sample)
+            if sample and ps.ess < self.opt.min_posterior_ess and self.repair is None and self.model.dl > 0 \
+                    and self.opt.posterior_sampler == "auto":
+                self._sampler = "slice"            # the importance posterior degenerated: sample jointly
+                ps = self._slice()
+        names, cands = self._candidates(ps)
         keep = [i for i, c in enumerate(cands) if c is not None]
+        obj = self.objective
         obj.resample(self.opt.n_final)
         est = obj(np.stack([cands[i] for i in keep]), 0.0)
         k = int(np.argmax(est.log_value))
-        pick = keep[k]
-        x_map = cands[pick]
-        final = type(est)(est.log_value[k:k + 1], est.log_se[k:k + 1], est.ess[k:k + 1], est.n, est.mode)
-        prior_ess = obj.prior_ess(x_map, 0.0) if self.model.dl else float(obj.n)
-        warnings, notes = [], []
-        std, ci95, corr, cov = ps.std, ps.ci95, ps.corr, ps.cov
-        if ps.ess < self.opt.min_posterior_ess:
-            # too few effective draws for sample quantiles: report the curvature (Laplace)
-            # intervals instead, and say so
-            if sample:
-                warnings.append(f"posterior importance sampling degenerate (ESS {ps.ess:.1f} < "
-                                f"{self.opt.min_posterior_ess}); intervals from the local curvature")
-            else:
-                notes.append(f"the task leaves {redundancy} directions of the unknowns free: the posterior is "
-                             "broad along its solutions; intervals from the local curvature, bounded by the limits")
-            cov = positive_definite(r.cov)
-            std = np.sqrt(np.maximum(np.diag(cov), 0.0))
-            ci95 = np.clip(np.stack([x_map - 1.96 * std, x_map + 1.96 * std], axis=1),
-                           self.space.lo[:, None], self.space.hi[:, None])
-            std = np.minimum(std, (self.space.hi - self.space.lo) / np.sqrt(12.0))
-            s = np.where(std > 0, std, 1.0)
-            corr = cov / np.outer(s, s)
+        x_map = cands[keep[k]]
+        final = LogEstimate(est.log_value[k:k + 1], est.log_se[k:k + 1], est.ess[k:k + 1], est.n, est.mode)
+        std, ci95, corr, cov, warnings, notes = self._intervals(ps, x_map, sample, redundancy)
         if final.ess[0] < 10:
             warnings.append(f"Monte Carlo ESS at the MAP is {final.ess[0]:.1f}: its log posterior is unreliable")
-        m = self.model
-        self.result = SolveResult(
-            problem=self.problem, seed=self.opt.seed, success=bool(np.isfinite(final.log_value[0])),
-            message="ok" if np.isfinite(final.log_value[0]) else "the MAP has zero estimated probability",
+        self.result = self._result(ps, x_map, final, std, ci95, corr, cov, warnings, notes)
+        self.result.diagnostics.update({
+            "map_from": names[keep[k]],
+            "map_candidates": {names[i]: float(v) for i, v in zip(keep, est.log_value)}})
+
+    def _intervals(self, ps, x_map, sample, redundancy):
+        """Summaries from the samples, or from the curvature when they are too few (with a warning or note)."""
+        warnings, notes = [], []
+        std, ci95, corr, cov = ps.std, ps.ci95, ps.corr, ps.cov
+        if ps.ess >= self.opt.min_posterior_ess:
+            return std, ci95, corr, cov, warnings, notes
+        # too few effective draws for sample quantiles: report the curvature (Laplace)
+        # intervals instead, and say so
+        if sample:
+            warnings.append(f"posterior sampling degenerate ({self._sampler}: ESS {ps.ess:.1f} < "
+                            f"{self.opt.min_posterior_ess}); intervals from the local curvature")
+        else:
+            notes.append(f"the task leaves {redundancy} directions of the unknowns free: the posterior is "
+                         "broad along its solutions; intervals from the local curvature, bounded by the limits")
+        lo, hi = self.space.lo, self.space.hi
+        cov = positive_definite(ps.reference[1][:self.model.dx, :self.model.dx] if hasattr(ps, "reference")
+                                else self._refined.cov)
+        std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        ci95 = np.clip(np.stack([x_map - 1.96 * std, x_map + 1.96 * std], axis=1), lo[:, None], hi[:, None])
+        std = np.minimum(std, (hi - lo) / np.sqrt(12.0))
+        s = np.where(std > 0, std, 1.0)
+        return std, ci95, cov / np.outer(s, s), cov, warnings, notes
+
+    def _result(self, ps, x_map, final, std, ci95, corr, cov, warnings, notes) -> SolveResult:
+        m, obj, r = self.model, self.objective, self._refined
+        ok = bool(np.isfinite(final.log_value[0]))
+        prior_ess = obj.prior_ess(x_map, 0.0) if m.dl else float(obj.n)
+        diag = {
+            "warnings": warnings, "notes": notes,
+            "sampler": obj.mode, "ess_at_map": float(final.ess[0]), "n_final": int(final.n),
+            "prior_ess_at_map": float(prior_ess),
+            "posterior_sampler": "elliptical slice (joint X, L)" if self._sampler == "slice" else "importance",
+            "objective_ess_at_ga_best": self._probe_ess, "posterior_ess": float(ps.ess),
+            "posterior_ess_rounds": getattr(ps, "history", []),
+            "ga_generations": int(self.ga.generation), "initial_temperature": self.ga.T0,
+            "repair": self.repair is not None,
+            "intervals_from": "posterior samples" if ps.ess >= self.opt.min_posterior_ess else "local curvature",
+            "ga_best_log": float(self.ga.best()[1]) if self.ga.val is not None else None,
+            "refine_iterations": int(r.iterations), "refine_history": [float(v) for v in r.history],
+            "refine_starts": int(self._refine_starts),
+            "stage_seconds": {k: round(v, 3) for k, v in self._stage_seconds.items()},
+            **{k: v for k, v in obj.diagnostics().items() if k == "arc_model"},
+        }
+        if self._sampler == "slice" and hasattr(ps, "slice"):
+            sc = ps.slice
+            diag["slice"] = {"chains": int(sc.samples.shape[1]), "iterations": int(sc.samples.shape[0]),
+                             "evaluations": int(sc.evaluations), "stuck": int(sc.stuck),
+                             "ess": [float(v) for v in sc.ess[:m.dx]],
+                             "ridge_acceptance": [float(a) for a in ps.ridge_acceptance]}
+        return SolveResult(
+            problem=self.problem, seed=self.opt.seed, success=ok,
+            message="ok" if ok else "the MAP has zero estimated probability",
             x=x_map, names=list(m.x_names), units=[v.unit for v in m.x_vars],
             log_posterior=float(final.log_value[0]), log_posterior_se=float(final.log_se[0]),
             mean=ps.mean, std=std, ci95=ci95, corr=corr, cov=cov,
             samples=ps.resample(self.rng, self.opt.keep_samples),
             nfev=int(obj.evaluations), draws=int(obj.draws),
             history=[h.as_dict() for h in self.ga.history],
-            complexity=m.graph.complexity(),
-            solve_seconds=0.0,
-            diagnostics={
-                "warnings": warnings,
-                "notes": notes,
-                "sampler": obj.mode, "ess_at_map": float(final.ess[0]), "n_final": int(final.n),
-                "prior_ess_at_map": float(prior_ess), "posterior_ess": ps.ess, "posterior_ess_rounds": ps.history,
-                "ga_generations": int(self.ga.generation), "initial_temperature": self.ga.T0,
-                "repair": self.repair is not None,
-                "intervals_from": "posterior samples" if ps.ess >= self.opt.min_posterior_ess else "local curvature",
-                "ga_best_log": float(self.ga.best()[1]) if self.ga.val is not None else None,
-                "refine_iterations": int(r.iterations), "refine_history": [float(v) for v in r.history],
-                "refine_starts": int(self._refine_starts),
-                "map_from": names[pick],
-                "map_candidates": {names[i]: float(v) for i, v in zip(keep, est.log_value)},
-                **{k: v for k, v in obj.diagnostics().items() if k == "arc_model"},
-            },
-        )
+            complexity=m.graph.complexity(), solve_seconds=0.0, diagnostics=diag)
 
     def run(self, callback=None, should_stop=None):
         """Step to the end; ``callback(progress)`` after each step; ``should_stop()`` cancels."""
