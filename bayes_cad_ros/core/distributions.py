@@ -22,7 +22,6 @@ interval width, ``sigma``, or a constraint scale).  The paper writes the interva
 import math
 
 import numpy as np
-from scipy.special import erfcx, log_ndtr
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -234,6 +233,7 @@ class HalfGaussian(Distribution):
 
     def tilted_moments(self, m, v, T=0.0):
         """Moments of ``N(x; m, v)`` times the (two-piece) relaxed kernel, in closed form."""
+        from scipy.special import erfcx, log_ndtr      # lazy: scipy.special costs ~0.15 s to import
         lower = _bc(self.lower, m)
         s = _bc(self.sigma, m)
         z = m - lower

@@ -3,7 +3,7 @@
 Three phases (4.2.4):
 
 1. ``init``: random population; every individual whose value is 0.0 in double precision
-   (log below :data:`~.objective.LOG_ZERO`) is redrawn and the temperature raised by
+   (log below :data:`LOG_ZERO`) is redrawn and the temperature raised by
    ``dT`` until the whole population is non-null: the initial temperature adapts to the
    problem.  One redraw round per step.  Non-null still allows values that differ by
    factors up to e^745, a landscape too steep for selection to follow from random
@@ -28,11 +28,12 @@ tells when the schedule is over.  All randomness comes from ``rng``.
 """
 
 import math
+import sys
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .objective import LOG_ZERO
+LOG_ZERO = math.log(sys.float_info.min)   # below this the value is 0.0 in double
 
 
 @dataclass
@@ -191,13 +192,7 @@ class GeneticAlgorithm:
         if resample is not None:
             self.obj.resample(resample)
         self.obj.adapt(self.X[int(np.argmax(self.val))], self.T)
-        self._mode_changed()
         self._stale = True
-
-    def _mode_changed(self):
-        changed = getattr(self, "_last_mode", self.obj.mode) != self.obj.mode
-        self._last_mode = self.obj.mode
-        return changed
 
     # ------------------------------------------------------------------ steps
     def step(self):

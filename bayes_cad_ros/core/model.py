@@ -24,7 +24,6 @@ from .expressions import AffineMap
 from .poses import invert, mat
 
 F_CLS, X_CLS, L_CLS, XL_CLS = 0, 1, 2, 3
-CLASS_NAMES = {F_CLS: "F", X_CLS: "X", L_CLS: "L", XL_CLS: "XL"}
 ROOT = "root"
 
 

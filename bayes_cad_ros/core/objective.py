@@ -28,7 +28,9 @@ import numpy as np
 
 from .arcs import ArcModel
 
-LOG_ZERO = math.log(np.finfo(float).tiny)   # below this the value is 0.0 in double
+from .genetic import LOG_ZERO  # noqa: F401  (re-exported: below this a value is 0.0 in double)
+
+__all__ = ["LOG_ZERO", "LogEstimate", "Objective", "expectation_propagation", "log_mean_exp"]
 
 
 def _safe_inv(A):
@@ -312,8 +314,8 @@ class Objective:
     def proposal(self, X, T):
         """Per-individual Gaussian proposal around the conditional law of L: (mu, chol).
 
-        The closing features are linearised in L (central differences at the current
-        centre); each feature's law is a site of expectation propagation (parallel,
+        The closing features are linearised in L (forward differences at the prior mean,
+        a tenth of a prior std); each feature's law is a site of expectation propagation (parallel,
         damped updates), so truncated laws such as the contact half-Gaussian are matched
         by the moments of the truncated posterior rather than by their own moments.
         The outer loop re-linearises at the new centre.

@@ -12,14 +12,13 @@ pseudo-marginal argument); their noise only lowers the ESS, which is reported.
 import math
 
 import numpy as np
-from scipy.special import gammaln
 
 
 def _t_logpdf(Z, df, logdet):
     """Log density of a standard multivariate t at standardised points Z (n, d)."""
     d = Z.shape[1]
     q = np.sum(Z * Z, axis=1)
-    return (gammaln(0.5 * (df + d)) - gammaln(0.5 * df) - 0.5 * d * math.log(df * math.pi)
+    return (math.lgamma(0.5 * (df + d)) - math.lgamma(0.5 * df) - 0.5 * d * math.log(df * math.pi)
             - logdet - 0.5 * (df + d) * np.log1p(q / df))
 
 

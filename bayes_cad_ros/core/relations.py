@@ -132,10 +132,6 @@ class Relation:
         """(features, laws): features (B, ...) whose stacked laws inform the proposal."""
         raise NotImplementedError
 
-    def describe(self):
-        """Return a short dict for reports."""
-        return {"kind": self.kind}
-
     def batch_repair(self, t, R, geom, laws):
         """(features, targets, scales) pulled to their targets by the nominal repair.
 
@@ -275,10 +271,6 @@ class PointOnFace(Relation):
         """Return tz and its law's Gaussian approximation."""
         return _gauss_select([t[..., 2]], laws, T)
 
-    def describe(self):
-        """Report dict."""
-        return {"kind": self.kind, "face": self.face.name, "law": self.law.to_spec()}
-
 
 class FaceOnFace(Relation):
     """Face B (child) on face A (parent): laws on tz, rx, ry of B's mating frame in A's frame.
@@ -349,11 +341,6 @@ class FaceOnFace(Relation):
             scales.append(np.broadcast_to(size, t[..., k].shape))
         return feats, targets, scales
 
-    def describe(self):
-        """Report dict."""
-        return {"kind": self.kind, "face_a": self.face_a.name, "face_b": self.face_b.name,
-                "laws": {k: law.to_spec() for k, law in zip(("tz", "rx", "ry"), self._laws)}}
-
 
 class PointOnSphere(Relation):
     """A point (child) on a sphere (parent): ``|t| - r`` follows ``law``."""
@@ -384,10 +371,6 @@ class PointOnSphere(Relation):
     def batch_gauss(self, t, R, geom, laws, T):
         """Return the distance feature."""
         return _gauss_select([self.distance(t, geom)], laws, T)
-
-    def describe(self):
-        """Report dict."""
-        return {"kind": self.kind, "sphere": self.sphere.name, "law": self.law.to_spec()}
 
 
 class PointOnCylinder(Relation):
@@ -430,10 +413,6 @@ class PointOnCylinder(Relation):
     def batch_gauss(self, t, R, geom, laws, T):
         """Return the radial distance feature."""
         return _gauss_select([self.distance(t, geom)], laws, T)
-
-    def describe(self):
-        """Report dict."""
-        return {"kind": self.kind, "cylinder": self.cylinder.name, "law": self.law.to_spec()}
 
 
 def relation_for(parent, child, laws):

@@ -2,7 +2,31 @@
 
 import math
 
-from scipy.optimize import OptimizeResult
+
+class OptimizeResult(dict):
+    """A dict with attribute access, as ``scipy.optimize.OptimizeResult``.
+
+    Defined here because importing ``scipy.optimize`` costs ~0.15 s of every start-up
+    (``bayes-cad check`` needs none of it).
+    """
+
+    def __getattr__(self, name):
+        try:
+            return self[name]
+        except KeyError as exc:
+            raise AttributeError(name) from exc
+
+    __setattr__ = dict.__setitem__
+    __delattr__ = dict.__delitem__
+
+    def __dir__(self):
+        return list(self.keys())
+
+    def __repr__(self):
+        if not self:
+            return f"{type(self).__name__}()"
+        width = max(map(len, self.keys())) + 1
+        return "\n".join(f"{k.rjust(width)}: {v!r}" for k, v in sorted(self.items()))
 
 
 def _num(v):

@@ -6,19 +6,20 @@ and stay responsive.  :func:`solve` runs it to the end.  Everything random comes
 one ``numpy.random.Generator`` seeded by ``options.seed``.
 """
 
+from __future__ import annotations
+
 import contextlib
 import time
 from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .genetic import GAOptions, GeneticAlgorithm, Progress, SearchSpace
-from .model import Model
-from .objective import LogEstimate, Objective
-from .posterior import PosteriorSample, laplace_cov_on_task, positive_definite, sample_posterior, slice_posterior
-from .refine import RefineResult, quadratic_mode, refine
-from .repair import NominalRepair
-from .result import SolveResult
+
+if TYPE_CHECKING:      # the engine modules are imported when a Solver is built, not by `bayes-cad check`
+    from .posterior import PosteriorSample
+    from .result import SolveResult
 
 
 @dataclass
@@ -129,6 +130,9 @@ class Solver:
     """Stepper over GA generations, refinement and posterior sampling."""
 
     def __init__(self, model, options=None, problem=""):
+        from .model import Model
+        from .objective import Objective
+        from .repair import NominalRepair
         self.model = model if isinstance(model, Model) else Model(model)
         self.opt = (options or SolverOptions()).validate()
         self.problem = problem
@@ -144,12 +148,12 @@ class Solver:
         self.ga = GeneticAlgorithm(self.objective, self.space, self.opt.ga, self.rng, repair=self.repair)
         self.stage = "ga"
         self.result = None
-        self._t0 = None
         self._elapsed = 0.0
         self._refined = None
         self._sampler = "importance"
         self._probe_ess = float("nan")
         self._stage_seconds = {}
+        self._ga_stop = None
 
     @property
     def done(self):
@@ -166,9 +170,10 @@ class Solver:
         stage = self.stage
         try:
             if self.stage == "ga":
+                phase = self.ga.phase
                 p = self.ga.step()
                 over = self.opt.time_budget > 0 and self._elapsed + time.perf_counter() - t > self.opt.time_budget
-                if self.ga.done or over:
+                if self.ga.done or over or (phase == "anneal" and self.ga.phase == "augment" and self._skip_augment()):
                     self.stage = "refine"
                 return p
             if self.stage == "refine":
@@ -207,6 +212,21 @@ class Solver:
                 starts.append(i)
         return starts, order
 
+    def _skip_augment(self) -> bool:
+        """Whether to skip the GA's sample-growth phase: the objective's ESS at its best is too low to use.
+
+        Growing N from n0 to n_max sharpens the ranking only when the estimator works; with
+        many contacts its ESS stays at a few draws whatever N (measured 3.9 of 64 at 1000
+        contacts), the joint slice sampler will be used, and the phase would cost a
+        quarter of the GA (6 of 25 s).
+        """
+        if self.opt.posterior_sampler != "auto" or self.repair is not None or self.model.dl == 0:
+            return False
+        x_best = self.ga.X[int(np.nanargmax(self.ga.val))]
+        ess = float(self.objective(x_best[None], 0.0).ess[0])
+        self._ga_stop = f"augment phase skipped: objective ESS {ess:.1f} of {self.objective.n} at the GA's best"
+        return ess < self.opt.slice_below_ess * self.objective.n
+
     def _probe(self) -> None:
         """Measure the objective's ESS at the GA's best and choose the posterior sampler.
 
@@ -227,6 +247,7 @@ class Solver:
         self._sampler = choice
 
     def _refine(self) -> None:
+        from .refine import RefineResult, refine
         self._probe()
         ga = self.ga
         starts, order = self._starts()
@@ -253,6 +274,7 @@ class Solver:
 
     def _task_curvature(self) -> int:
         """Complete the refinement's curvature across a redundant task's manifold; returns its redundancy."""
+        from .posterior import laplace_cov_on_task
         r = self._refined
         if self.repair is None:
             return 0
@@ -264,6 +286,7 @@ class Solver:
 
     def _importance(self, sample: bool) -> PosteriorSample:
         """Adaptive importance sample in X (or a degenerate one at the refined point when not sampling)."""
+        from .posterior import PosteriorSample, sample_posterior
         r = self._refined
         try:
             if not sample:
@@ -277,12 +300,14 @@ class Solver:
             return ps
 
     def _slice(self) -> PosteriorSample:
+        from .posterior import slice_posterior
         return slice_posterior(self.objective, self._refined.x, self.space.lo, self.space.hi, self.rng,
                                chains=self.opt.slice_chains, n_iter=self.opt.slice_iterations,
                                burn=self.opt.slice_burn)
 
     def _candidates(self, ps: PosteriorSample) -> tuple[list, list]:
         """MAP candidates (names, points or None)."""
+        from .refine import quadratic_mode
         r, lo, hi = self._refined, self.space.lo, self.space.hi
         inside_mean = ps.mean if np.all((ps.mean >= lo) & (ps.mean <= hi)) else None
         if self._sampler == "slice":
@@ -304,6 +329,7 @@ class Solver:
         return names, cands
 
     def _sample_posterior(self) -> None:
+        from .objective import LogEstimate
         redundancy = self._task_curvature()
         # a strongly redundant task (two arms: 7 free directions) has a broad, flat
         # posterior along its solutions that importance sampling cannot cover with a few
@@ -336,6 +362,7 @@ class Solver:
 
     def _intervals(self, ps, x_map, sample, redundancy):
         """Summaries from the samples, or from the curvature when they are too few (with a warning or note)."""
+        from .posterior import positive_definite
         warnings, notes = [], []
         std, ci95, corr, cov = ps.std, ps.ci95, ps.corr, ps.cov
         if ps.ess >= self.opt.min_posterior_ess:
@@ -358,6 +385,7 @@ class Solver:
         return std, ci95, cov / np.outer(s, s), cov, warnings, notes
 
     def _result(self, ps, x_map, final, std, ci95, corr, cov, warnings, notes) -> SolveResult:
+        from .result import SolveResult
         m, obj, r = self.model, self.objective, self._refined
         ok = bool(np.isfinite(final.log_value[0]))
         prior_ess = obj.prior_ess(x_map, 0.0) if m.dl else float(obj.n)
@@ -375,6 +403,7 @@ class Solver:
             "refine_iterations": int(r.iterations), "refine_history": [float(v) for v in r.history],
             "refine_starts": int(self._refine_starts),
             "stage_seconds": {k: round(v, 3) for k, v in self._stage_seconds.items()},
+            "ga_stop": self._ga_stop if self.ga.phase != "done" else "schedule complete",
             **{k: v for k, v in obj.diagnostics().items() if k == "arc_model"},
         }
         if self._sampler == "slice" and hasattr(ps, "slice"):
