@@ -1,0 +1,174 @@
+"""The post-GA numerics: quantiles, refinement, quadratic mode, Laplace on a task, repair, posterior samplers."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from bayes_cad_ros.core.distributions import Fixed, Gaussian, Uniform
+from bayes_cad_ros.core.genetic import SearchSpace
+from bayes_cad_ros.core.graph import KinematicGraph, Link
+from bayes_cad_ros.core.model import Model
+from bayes_cad_ros.core.objective import LogEstimate, Objective
+from bayes_cad_ros.core.posterior import (laplace_cov_on_task, positive_definite, sample_posterior, slice_posterior,
+                                          weighted_quantile)
+from bayes_cad_ros.core.refine import quadratic_mode, refine
+from bayes_cad_ros.core.repair import NominalRepair
+from bayes_cad_ros.core.solver import SolverOptions, solve
+
+S1, S2 = 0.02, 0.01
+
+
+def linear_gaussian_model():
+    """x ~ U(-1, 1); a ~ N(0, S1); closing tx = x - a ~ N(0, S2): p(x | data) = N(0, hypot(S1, S2))."""
+    g = KinematicGraph()
+    g.add_unknown("x", Uniform(-1, 1))
+    g.add_free("a", Gaussian(0.0, S1), unit="m")
+    g.attach("world", "A", Link("wa", pose={"tx": "a"}))
+    g.attach("world", "B", Link("wb", pose={"tx": "x"}))
+    free = Uniform(-np.pi, np.pi)
+    laws = {"tx": Gaussian(0.0, S2), "ty": Fixed(0.0), "tz": Fixed(0.0), "rx": free, "ry": free, "rz": free}
+    g.attach("A", "B", Link("close", laws=laws))
+    return Model(g), g
+
+
+class QuadraticObjective:
+    """log G(x) = -0.5 (x - c)^T H (x - c) + noise of s.e. ``se`` (a stand-in for the Monte Carlo objective)."""
+
+    def __init__(self, c, H, se, rng):
+        self.c, self.H, self.se, self.rng = np.asarray(c), np.asarray(H), se, rng
+
+    def __call__(self, X, T=0.0):
+        d = np.atleast_2d(X) - self.c
+        v = -0.5 * np.sum(d @ self.H * d, axis=1) + self.se * self.rng.standard_normal(len(d))
+        return LogEstimate(v, np.full(len(d), self.se), np.full(len(d), 100.0), 100, "test")
+
+
+def test_weighted_quantiles_match_exact_ones():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=20000)
+    w = np.full(len(x), 1.0 / len(x))
+    q = weighted_quantile(x, w, [0.025, 0.5, 0.975])
+    np.testing.assert_allclose(q, np.quantile(x, [0.025, 0.5, 0.975]), atol=2e-3)
+    # weights change the law: draws from N(0, 1) weighted by N(1, 1) / N(0, 1) are N(1, 1)
+    w = np.exp(x - 0.5)
+    w /= w.sum()
+    np.testing.assert_allclose(weighted_quantile(x, w, [0.5]), [1.0], atol=0.05)
+    assert weighted_quantile(np.array([3.0, 1.0, 2.0]), np.array([0.0, 1.0, 0.0]), [0.5])[0] == pytest.approx(1.0)
+
+
+def test_positive_definite_floors_eigenvalues_and_symmetrises():
+    A = np.array([[1.0, 2.0], [2.1, 1.0]])
+    P = positive_definite(A)
+    np.testing.assert_allclose(P, P.T)
+    assert np.all(np.linalg.eigvalsh(P) > 0)
+    B = np.diag([4.0, 1.0])
+    np.testing.assert_allclose(positive_definite(B), B)
+
+
+def test_quadratic_mode_pools_noisy_evaluations():
+    rng = np.random.default_rng(1)
+    c = np.array([0.3, -0.2, 0.1])
+    H = np.array([[400.0, 50.0, 0.0], [50.0, 100.0, 0.0], [0.0, 0.0, 900.0]])
+    obj = QuadraticObjective(c, H, 0.3, rng)
+    cov = np.linalg.inv(H)
+    X = c + 0.01 + rng.standard_normal((400, 3)) @ np.linalg.cholesky(cov).T
+    mode = quadratic_mode(X, obj(X).log_value, X.mean(axis=0), cov, -np.ones(3), np.ones(3))
+    # the best single evaluation is off by the winner's curse; the fit is within a tenth of a std
+    assert np.all(np.abs(mode - c) < 0.1 * np.sqrt(np.diag(cov)))
+    flat = quadratic_mode(X, -obj(X).log_value, X.mean(axis=0), cov, -np.ones(3), np.ones(3))
+    assert flat is None                                  # a convex fit has no mode
+
+
+def test_refinement_climbs_a_noisy_ridge_and_reports_its_curvature():
+    rng = np.random.default_rng(2)
+    c = np.array([0.05, -0.03])
+    # a long narrow ridge: std 1 mm across, 30 mm along
+    R = np.array([[np.cos(0.5), -np.sin(0.5)], [np.sin(0.5), np.cos(0.5)]])
+    cov_true = R @ np.diag([0.03 ** 2, 0.001 ** 2]) @ R.T
+    obj = QuadraticObjective(c, np.linalg.inv(cov_true), 0.05, rng)
+    res = refine(obj, c + np.array([0.04, 0.03]), np.array([0.01, 0.01]), -np.ones(2), np.ones(2), rng,
+                 iterations=15)
+    assert res.log_value > -1.0 and res.iterations >= 1
+    # the refined point is within a couple of std of the mode along each principal axis
+    z = np.linalg.solve(np.linalg.cholesky(cov_true), res.x - c)
+    assert np.all(np.abs(z) < 3.0), z
+    # the curvature covariance has the ridge's shape (long axis and widths within a factor 2)
+    w, V = np.linalg.eigh(res.cov)
+    assert abs(abs(V[:, 1] @ R[:, 0]) - 1.0) < 0.05
+    np.testing.assert_allclose(np.sqrt(w), [0.001, 0.03], rtol=1.0)
+
+
+def test_laplace_covariance_of_the_linear_gaussian_model():
+    model, _ = linear_gaussian_model()
+    cov = laplace_cov_on_task(model, np.array([0.01]), np.zeros((1, 1)), np.zeros((1, 0)))
+    np.testing.assert_allclose(cov, [[S1 ** 2 + S2 ** 2]], rtol=1e-4)
+
+
+def test_laplace_covariance_adds_the_tangent_curvature():
+    model, _ = linear_gaussian_model()
+    across = S1 ** 2 + S2 ** 2
+    cov = laplace_cov_on_task(model, np.array([0.0]), np.array([[across]]), np.ones((1, 1)))
+    np.testing.assert_allclose(cov, [[across / 2]], rtol=1e-4)        # two equal curvatures add
+
+
+def test_nominal_repair_moves_individuals_onto_the_task_manifold(repo_root):
+    import os
+
+    from bayes_cad_ros.problems import ik
+    from bayes_cad_ros.scene.loader import load_scene
+    scene = load_scene(os.path.join(repo_root, "config", "scenes", "paper_two_arm_ik.yaml"))
+    model = Model(scene.graph())
+    repair = NominalRepair(model)
+    space = SearchSpace.from_model(model)
+    rng = np.random.default_rng(0)
+    # random bit strings: never on the manifold, and the repair only ever lowers their cost
+    X = space.decode(space.random(rng, 30))
+    before = np.sum(repair.residuals(X) ** 2, axis=1)
+    after = np.sum(repair.residuals(repair(X)) ** 2, axis=1)
+    assert np.all(after <= before + 1e-12) and np.median(after) < 0.01 * np.median(before)
+    # children of solutions (GA mutations of a few 0.01 rad) are put back onto it
+    sols = ik.nominal_ik_solutions(model, "task", n=2, rng=np.random.default_rng(1))
+    kids = np.clip(np.repeat(sols, 5, axis=0) + rng.normal(0, 0.02, (10, 12)), space.lo, space.hi)
+    back = repair(kids)
+    cost_k = np.sum(repair.residuals(kids) ** 2, axis=1)
+    cost_b = np.sum(repair.residuals(back) ** 2, axis=1)
+    # 8 Broyden-LM iterations: most land on it (1e-6 in units of the laws' std), all improve
+    assert np.all(cost_b <= cost_k) and np.sum(cost_b < 1e-6) >= 7, (cost_k, cost_b)
+    assert np.all((back >= space.lo) & (back <= space.hi))
+    # the tangent basis: orthonormal, 12 - 5 directions that keep the residuals to first order
+    x = back[int(np.argmin(cost_b))]
+    B = repair.tangent(x)
+    assert B.shape == (12, 12 - 5)
+    np.testing.assert_allclose(B.T @ B, np.eye(B.shape[1]), atol=1e-9)
+    h = 1e-5
+    r0 = repair.residuals(x[None])[0]
+    J = np.stack([(repair.residuals((x + h * e)[None])[0] - r0) / h for e in np.eye(12)], axis=1)
+    assert np.max(np.abs(J @ B)) < 1e-3 * np.max(np.abs(J))
+
+
+@pytest.mark.parametrize("sampler", ["importance", "slice"])
+def test_posterior_samplers_match_the_closed_form_posterior(sampler):
+    model, _ = linear_gaussian_model()
+    obj = Objective(model, np.random.default_rng(0), n_samples=64, sampler="laplace")
+    lo, hi = np.array([-1.0]), np.array([1.0])
+    sd = np.hypot(S1, S2)
+    rng = np.random.default_rng(3)
+    if sampler == "importance":
+        ps = sample_posterior(obj, np.array([0.004]), np.array([[sd ** 2]]), lo, hi, rng, n=2000, rounds=2)
+    else:
+        ps = slice_posterior(obj, np.array([0.004]), lo, hi, rng, chains=64, n_iter=150, burn=30)
+    assert ps.ess > 100
+    se = sd / np.sqrt(ps.ess)
+    assert abs(ps.mean[0]) < 3 * se
+    assert abs(ps.std[0] - sd) < 3 * sd / np.sqrt(2 * ps.ess) + 0.02 * sd
+    np.testing.assert_allclose(ps.ci95[0], stats.norm(0, sd).ppf([0.025, 0.975]), atol=4 * se)
+
+
+def test_solver_uses_the_joint_slice_sampler_when_forced_and_reports_it(paper_graph, truth):
+    opts = SolverOptions(seed=0, posterior_sampler="slice", slice_chains=32, slice_iterations=40, slice_burn=20)
+    res = solve(paper_graph, opts, problem="paper_calibration")
+    d = res.diagnostics
+    assert d["posterior_sampler"] == "elliptical slice (joint X, L)"
+    assert d["slice"]["evaluations"] > 0 and len(d["slice"]["ess"]) == 6
+    assert np.all((res.ci95[:, 0] <= truth) & (truth <= res.ci95[:, 1]))
+    assert 2e-3 < res.std[0] < 8e-3                       # the joint-1 zero ridge is explored
