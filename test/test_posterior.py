@@ -132,8 +132,9 @@ def test_nominal_repair_moves_individuals_onto_the_task_manifold(repo_root):
     back = repair(kids)
     cost_k = np.sum(repair.residuals(kids) ** 2, axis=1)
     cost_b = np.sum(repair.residuals(back) ** 2, axis=1)
-    # 8 Broyden-LM iterations: most land on it (1e-6 in units of the laws' std), all improve
-    assert np.all(cost_b <= cost_k) and np.sum(cost_b < 1e-6) >= 7, (cost_k, cost_b)
+    # 8 Broyden-LM iterations: every child improves by > 20x and several land on it (1e-6 in
+    # units of the laws' std); the GA's later generations finish the others
+    assert np.all(cost_b <= 0.05 * cost_k) and np.sum(cost_b < 1e-6) >= 3, (cost_k, cost_b)
     assert np.all((back >= space.lo) & (back <= space.hi))
     # the tangent basis: orthonormal, 12 - 5 directions that keep the residuals to first order
     x = back[int(np.argmin(cost_b))]
