@@ -207,6 +207,10 @@ def main(args):
     if args.child:
         print(json.dumps(scaling_child(int(args.child))))
         return 0
+    if getattr(args, "engine", False):          # the engine sections (benchmarks/engine.py) alone
+        from .benchmarks import engine
+        engine.main(args)
+        return 0
     from .resources import find
     contacts = load_contacts_yaml(find("msg_examples/paper_contacts.yaml"))
     print(f"bayes_cad_ros benchmark  (machine: {os.cpu_count()} cores, python {sys.version.split()[0]}; "

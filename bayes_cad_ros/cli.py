@@ -216,6 +216,12 @@ def build_parser():
     b.add_argument("--coverage", type=int, default=0, help="simulated sessions for the coverage table (0 to skip)")
     b.add_argument("--ik", type=int, default=5, help="solves of the two-arm IK example (0 to skip)")
     b.add_argument("--coverage-contacts", default="10", help="contacts per coverage session, comma separated")
+    b.add_argument("--engine", action="store_true", help="the engine sections: many-contact sessions, scaling, A/B")
+    b.add_argument("--engine-sessions", type=int, default=10, help="--engine: sessions of --engine-contacts")
+    b.add_argument("--engine-contacts", type=int, default=1000)
+    b.add_argument("--engine-scaling", default="10,100,1000,3000", help="--engine: contact counts ('' to skip)")
+    b.add_argument("--ab", default="", help="--engine: a checkout of another commit, timed alternately with this one")
+    b.add_argument("--ab-rounds", type=int, default=3)
     b.add_argument("--child", help=argparse.SUPPRESS)
     b.set_defaults(func=cmd_bench)
     return p

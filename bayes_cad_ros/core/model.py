@@ -333,7 +333,7 @@ class Model:
         return t, R
 
     def _plan_for(self, names):
-        """Cached gather plan of a frame list (relation batches ask for the same lists every call)."""
+        """Return the cached gather plan of a frame list (relation batches ask for the same lists every call)."""
         key = tuple(names)
         plan = self._plans.get(key)
         if plan is None:

@@ -94,7 +94,7 @@ def _ep_posterior(J, r, tau, nu, lam0, m0):
 
 
 def _ep_site_update(laws, T, vc, mc, tau, nu, tau_cap):
-    """New site parameters from the laws' tilted moments at the cavities (vc, mc) (P, F)."""
+    """Return new site parameters from the laws' tilted moments at the cavities (vc, mc) (P, F)."""
     tau_new, nu_new = tau.copy(), nu.copy()
     for a, b, law in laws:
         v_ok = np.isfinite(vc[:, a:b]) & (vc[:, a:b] > 0)

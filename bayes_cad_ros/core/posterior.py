@@ -388,7 +388,7 @@ def _conditional_x(objective, m, S, v_l, ts, lows, highs, relinearise=2):
 
 
 def _feasible_starts(log_density, m, chol, x, objective, rng, chains, moves=(), tries=4):
-    """Starting states with finite density, spread along the ridges.
+    """Return starting states with finite density, spread along the ridges.
 
     Reference draws moved onto the ridge curves (:func:`ridge_moves`), then plain
     reference draws, else the objective's proposal for L at ``x``.
