@@ -173,7 +173,7 @@ class Objective:
 
     def __init__(self, model, rng, n_samples=64, sampler="auto", defensive=0.1, inflate=1.2,
                  gn_iters=3, ep_iters=20, ep_damping=0.8, fd_step=0.1, ess_switch=0.25,
-                 budget=500_000, arc_model=True):
+                 budget=500_000, arc_model=True, jit=False):
         if sampler not in ("auto", "prior", "laplace"):
             raise ValueError(f"sampler must be 'auto', 'prior' or 'laplace', got {sampler!r}")
         self.model = model
@@ -189,6 +189,7 @@ class Objective:
         self.ess_switch = float(ess_switch)
         self.budget = int(budget)
         self.use_arc_model = arc_model
+        self.jit = bool(jit)
         self.arc = None
         self._stencil_store = None
         self.evaluations = 0
@@ -392,7 +393,16 @@ class Objective:
         return tau, nu
 
     def _ep(self, J, r, laws, T, tau, nu, lam0, iters):
-        """Parallel EP on sites in the projections ``z = r + J L``; returns (mu, Lambda, tau, nu)."""
+        """Parallel EP on sites in the projections ``z = r + J L``; returns (mu, Lambda, tau, nu).
+
+        The compiled kernel (:mod:`.kernels`) when enabled and the laws allow it, else the
+        numpy reference.
+        """
+        if self.jit:
+            from . import kernels
+            out = kernels.ep_sweeps(J, r, laws, T, tau, nu, lam0, self.m0, iters, self.ep_damping)
+            if out is not None:
+                return out
         return expectation_propagation(J, r, laws, T, tau, nu, lam0, self.m0, iters, self.ep_damping)
 
     # ------------------------------------------------------------------ adaptation

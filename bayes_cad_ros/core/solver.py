@@ -48,6 +48,7 @@ class SolverOptions:
     slice_burn: int = 20
     time_budget: float = 0.0         # seconds; 0 = no limit (the GA stops early when exceeded)
     blas_threads: int = 1            # BLAS threads during the solve (0: leave the library's setting)
+    jit: str = "auto"                # compiled kernels (numba): auto | on | off (auto: see Solver._use_jit)
 
     @classmethod
     def from_dict(cls, d, where="solver"):
@@ -91,6 +92,8 @@ class SolverOptions:
                 raise ValueError(f"{where}.{name}: expected a positive integer, got {v!r}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"{where}.seed: expected a non-negative integer, got {self.seed!r}")
+        if self.jit not in ("auto", "on", "off"):
+            raise ValueError(f"{where}.jit: expected 'auto', 'on' or 'off', got {self.jit!r}")
         if not isinstance(self.blas_threads, int) or self.blas_threads < 0:
             raise ValueError(f"{where}.blas_threads: expected an integer >= 0, got {self.blas_threads!r}")
         if self.time_budget < 0:
@@ -137,7 +140,8 @@ class Solver:
         self.opt = (options or SolverOptions()).validate()
         self.problem = problem
         self.rng = np.random.default_rng(self.opt.seed)
-        self.objective = Objective(self.model, self.rng, n_samples=self.opt.ga.n0, sampler=self.opt.sampler)
+        self.objective = Objective(self.model, self.rng, n_samples=self.opt.ga.n0, sampler=self.opt.sampler,
+                                   jit=self._use_jit())
         self.space = SearchSpace.from_model(self.model)
         # a redundant or exactly determined task (no more constrained quantities than
         # unknowns: IK) gets the
@@ -154,6 +158,25 @@ class Solver:
         self._probe_ess = float("nan")
         self._stage_seconds = {}
         self._ga_stop = None
+
+    JIT_MIN_RELATIONS = 50
+
+    def _use_jit(self) -> bool:
+        """Whether to use the compiled kernels.
+
+        ``auto``: when numba is already loaded in this process (a worker or bench that
+        called :func:`~.kernels.warm`) or the problem has at least ``JIT_MIN_RELATIONS``
+        relation links: loading numba and the cached kernel costs ~1 s once per process
+        (measured 0.49 s import + 0.47 s cache load), which a 10-contact solve (EP ~0.35 s)
+        does not recover but a 100-contact one does.
+        """
+        import sys
+        if self.opt.jit == "off":
+            return False
+        if self.opt.jit == "auto" and "numba" not in sys.modules and self.model.n_cycles() < self.JIT_MIN_RELATIONS:
+            return False
+        from . import kernels
+        return kernels.available()
 
     @property
     def done(self):

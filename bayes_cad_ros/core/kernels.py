@@ -1,0 +1,277 @@
+"""Fused kernels (numba) beside their plain-numpy reference versions.
+
+Measured first (cProfile, paper calibration, one BLAS thread): the per-individual
+expectation propagation of the objective's proposal is the largest single cost of a solve
+(0.45 of 1.2 s: ~40 numpy calls per sweep on (P, F) and (P, d, d) arrays of a few elements
+each, plus batched 6 x 6 inverses).  :func:`ep_sweeps` fuses it: one compiled loop per
+individual, Cholesky solves in place, the half-Gaussian's tilted moments in closed form.
+The reference is :func:`bayes_cad_ros.core.objective.expectation_propagation`;
+``test/test_kernels.py`` checks the two agree.
+
+numba is imported on first use only (``bayes-cad check`` never pays its ~0.4 s import), the
+kernel is compiled once and cached on disk (``cache=True``); set ``BAYES_CAD_JIT=0`` to use
+the numpy path.  Laws other than Gaussian-like (default ``tilted_moments``) and
+half-Gaussian ones go the numpy way.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any, Optional
+
+import numpy as np
+
+_STATE: dict = {}
+
+GAUSS, HALF = 0, 1
+
+
+def available() -> bool:
+    """Whether the compiled kernels can be used (numba importable, ``BAYES_CAD_JIT`` not 0)."""
+    if "ok" not in _STATE:
+        ok = os.environ.get("BAYES_CAD_JIT", "1") != "0"
+        if ok:
+            try:
+                _STATE["ep"] = _build()
+            except ImportError:
+                ok = False
+        _STATE["ok"] = ok
+    return bool(_STATE["ok"])
+
+
+def warm() -> float:
+    """Import numba and load (or compile) the kernels now; returns the seconds it took.
+
+    For long-lived processes (the node's worker, the bench) so that no solve pays it.
+    """
+    import time
+    t = time.perf_counter()
+    if available():
+        from .distributions import HalfGaussian
+        law = [(0, 1, HalfGaussian.stack([HalfGaussian(1.0)]))]
+        ep_sweeps(np.ones((1, 1, 1)), np.zeros((1, 1)), law, 0.0, np.ones((1, 1)), np.zeros((1, 1)),
+                  np.ones(1), np.zeros(1), 1)
+    return time.perf_counter() - t
+
+
+def site_arrays(laws: list, F: int, T: float) -> Optional[tuple]:
+    """Per-feature law arrays (kind, a, b) for the kernel, or None if a law is not supported.
+
+    Gaussian-like laws (the default ``tilted_moments``): ``a, b`` = the mean and std of
+    ``gaussian_approx(T)``; half-Gaussians: ``a, b`` = lower edge and sigma.
+    """
+    from .distributions import Distribution, HalfGaussian
+    kind = np.zeros(F, dtype=np.int64)
+    a = np.zeros(F)
+    b = np.ones(F)
+    for lo, hi, law in laws:
+        if isinstance(law, HalfGaussian):
+            kind[lo:hi] = HALF
+            a[lo:hi] = np.broadcast_to(np.asarray(law.lower, dtype=float), (hi - lo,))
+            b[lo:hi] = np.broadcast_to(np.asarray(law.sigma, dtype=float), (hi - lo,))
+        elif type(law).tilted_moments is Distribution.tilted_moments:
+            approx = law.gaussian_approx(T)
+            if approx is None:
+                return None
+            a[lo:hi] = np.broadcast_to(np.asarray(approx[0], dtype=float), (hi - lo,))
+            b[lo:hi] = np.broadcast_to(np.asarray(approx[1], dtype=float), (hi - lo,))
+        else:
+            return None
+    return kind, a, b
+
+
+def ep_sweeps(J: np.ndarray, r: np.ndarray, laws: list, T: float, tau: np.ndarray, nu: np.ndarray,
+              lam0: np.ndarray, m0: np.ndarray, iters: int, damping: float = 0.8) -> Optional[tuple]:
+    """Compiled :func:`~.objective.expectation_propagation`; None when a law is not supported.
+
+    Parameters and returns as the reference: J (P, F, d), r (P, F), tau and nu (P, F),
+    lam0 and m0 (d,); returns ``(mu (P, d), Lam (P, d, d), tau, nu)``.
+    """
+    if not available():
+        return None
+    arrays = site_arrays(laws, J.shape[1], T)
+    if arrays is None:
+        return None
+    kind, a, b = arrays
+    J = np.ascontiguousarray(J, dtype=float)
+    r = np.ascontiguousarray(r, dtype=float)
+    tau = np.array(tau, dtype=float, copy=True, order="C")
+    nu = np.array(nu, dtype=float, copy=True, order="C")
+    mu = np.empty((J.shape[0], J.shape[2]))
+    Lam = np.empty((J.shape[0], J.shape[2], J.shape[2]))
+    _STATE["ep"](J, r, kind, a, b, float(T), tau, nu, np.asarray(lam0, dtype=float), np.asarray(m0, dtype=float),
+                 int(iters), float(damping), mu, Lam)
+    return mu, Lam, tau, nu
+
+
+# ---------------------------------------------------------------------- scalar math (plain Python)
+def erfcx(x: float) -> float:
+    """Scaled complementary error function ``exp(x^2) erfc(x)`` (asymptotic series for x > 25)."""
+    if x < 25.0:
+        return math.exp(x * x) * math.erfc(x) if x > -26.0 else math.inf
+    x2 = 1.0 / (x * x)
+    return (1.0 - 0.5 * x2 + 0.75 * x2 * x2 - 1.875 * x2 * x2 * x2) / (x * math.sqrt(math.pi))
+
+
+def log_ndtr(z: float) -> float:
+    """``log Phi(z)``, stable in the lower tail (through erfcx)."""
+    if z > -1.0:
+        return math.log(0.5 * math.erfc(-z / math.sqrt(2.0)))
+    return math.log(0.5 * erfcx(-z / math.sqrt(2.0))) - 0.5 * z * z
+
+
+def _piece(z: float, v: float, width: float, side: float) -> tuple:
+    """One side of the two-piece kernel: (log mass, mean, variance) of ``N(x; z, v) N(x; 0, width)`` on that side."""
+    vp = 1.0 / (1.0 / v + 1.0 / (width * width))
+    mp = vp * z / v
+    sp = math.sqrt(vp)
+    logC = 0.5 * math.log(vp / v) + 0.5 * (mp * mp / vp - z * z / v)
+    beta = side * mp / sp
+    lam = math.sqrt(2.0 / math.pi) / erfcx(-beta / math.sqrt(2.0))
+    vf = 1.0 - beta * lam - lam * lam
+    if beta < -4.0:
+        vf = max(vf, 0.5 / max(beta * beta, 16.0))
+    return logC + log_ndtr(beta), mp + side * sp * lam, vp * max(vf, 1e-12)
+
+
+def half_gauss_tilted(m: float, v: float, lower: float, sigma: float, T: float) -> tuple:
+    """Moments of ``N(x; m, v)`` times the relaxed half-Gaussian kernel (as ``HalfGaussian.tilted_moments``)."""
+    z = m - lower
+    l0, e0, v0 = _piece(z, v, sigma * (1.0 + T), 1.0)
+    if T <= 0.0:
+        return lower + e0, v0
+    l1, e1, v1 = _piece(z, v, sigma * T, -1.0)
+    top = max(l0, l1)
+    w0, w1 = math.exp(l0 - top), math.exp(l1 - top)
+    mean = (w0 * e0 + w1 * e1) / (w0 + w1)
+    m2 = (w0 * (v0 + e0 * e0) + w1 * (v1 + e1 * e1)) / (w0 + w1)
+    return lower + mean, max(m2 - mean * mean, 1e-300)
+
+
+def _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc):
+    """Site posterior of one individual: precision Lam, covariance Sig, mean mu; False if not positive definite."""
+    F, d = Jp.shape
+    for i in range(d):
+        eta[i] = lam0[i] * m0[i]
+        for j in range(d):
+            Lam[i, j] = lam0[i] if i == j else 0.0
+    for f in range(F):
+        w = nup[f] - taup[f] * rp[f]
+        for i in range(d):
+            ti = taup[f] * Jp[f, i]
+            eta[i] += Jp[f, i] * w
+            for j in range(d):
+                Lam[i, j] += ti * Jp[f, j]
+    # Cholesky Lam = Lc Lc^T, then Sig = Lam^-1 column by column
+    for i in range(d):
+        for j in range(i + 1):
+            acc = Lam[i, j]
+            for k in range(j):
+                acc -= Lc[i, k] * Lc[j, k]
+            if i == j:
+                if not acc > 0.0:
+                    return False
+                Lc[i, i] = math.sqrt(acc)
+            else:
+                Lc[i, j] = acc / Lc[j, j]
+    col = np.zeros(d)
+    for c in range(d):
+        for i in range(d):                       # forward: Lc y = e_c
+            acc = 1.0 if i == c else 0.0
+            for k in range(i):
+                acc -= Lc[i, k] * col[k]
+            col[i] = acc / Lc[i, i]
+        for i in range(d - 1, -1, -1):           # backward: Lc^T x = y
+            acc = col[i]
+            for k in range(i + 1, d):
+                acc -= Lc[k, i] * col[k]
+            col[i] = acc / Lc[i, i]
+        for i in range(d):
+            Sig[i, c] = col[i]
+    for i in range(d):
+        acc = 0.0
+        for j in range(d):
+            acc += Sig[i, j] * eta[j]
+        mu[i] = acc
+    return True
+
+
+def _ep_individual(Jp, rp, kind, a, b, T, taup, nup, lam0, m0, iters, damping, mu, Lam):
+    """EP sweeps of one individual, in place (the reference's per-individual semantics)."""
+    F, d = Jp.shape
+    Sig = np.empty((d, d))
+    eta = np.empty(d)
+    Lc = np.zeros((d, d))
+    mu_old = np.empty(d)
+    tau0 = taup.copy()
+    nu0 = nup.copy()
+    cap = 0.0
+    for f in range(F):
+        cap = max(cap, taup[f])
+    cap = 1e4 * cap + 1e-300
+    ok = _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc)
+    tn = np.empty(F)
+    nn = np.empty(F)
+    for _ in range(iters):
+        for f in range(F):
+            s = 0.0
+            mk = rp[f]
+            for i in range(d):
+                mk += Jp[f, i] * mu[i]
+                acc = 0.0
+                for j in range(d):
+                    acc += Sig[i, j] * Jp[f, j]
+                s += Jp[f, i] * acc
+            tn[f], nn[f] = taup[f], nup[f]
+            vc = 1.0 / (1.0 / s - taup[f]) if ok and s > 0.0 else math.nan
+            if not (vc > 0.0 and math.isfinite(vc)):
+                continue
+            mc = vc * (mk / s - nup[f])
+            if kind[f] == 1:
+                mt, vt = half_gauss_tilted(mc, vc, a[f], b[f], T)
+            else:
+                prec = 1.0 / vc + 1.0 / (b[f] * b[f])
+                mt, vt = (mc / vc + a[f] / (b[f] * b[f])) / prec, 1.0 / prec
+            t_new = 1.0 / vt - 1.0 / vc
+            n_new = mt / vt - mc / vc
+            if math.isfinite(t_new) and math.isfinite(n_new) and 0.0 < t_new < cap:
+                tn[f], nn[f] = t_new, n_new
+        for f in range(F):
+            taup[f] = (1.0 - damping) * taup[f] + damping * tn[f]
+            nup[f] = (1.0 - damping) * nup[f] + damping * nn[f]
+        for i in range(d):
+            mu_old[i] = mu[i]
+        ok = _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc)
+        converged = ok
+        for i in range(d):
+            if ok and not abs(mu[i] - mu_old[i]) < 0.1 * math.sqrt(max(Sig[i, i], 1e-300)):
+                converged = False
+        if converged:
+            break
+        if not ok:                                  # restart from the initial sites
+            for f in range(F):
+                taup[f], nup[f] = tau0[f], nu0[f]
+            ok = _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc)
+    if not ok:
+        for i in range(d):
+            mu[i] = math.nan
+
+
+def _ep_all(J, r, kind, a, b, T, tau, nu, lam0, m0, iters, damping, mu, Lam):
+    """EP of every individual (the compiled entry point)."""
+    for p in range(J.shape[0]):
+        _ep_individual(J[p], r[p], kind, a, b, T, tau[p], nu[p], lam0, m0, iters, damping, mu[p], Lam[p])
+
+
+def _build() -> Any:
+    """Compile (or load from numba's on-disk cache) the EP kernel; returns its entry point.
+
+    The scalar helpers are replaced in this module by their compiled versions, callees
+    first, because numba resolves the globals a compiled function calls when it compiles.
+    """
+    import numba
+    glb = globals()
+    for name in ("erfcx", "log_ndtr", "_piece", "half_gauss_tilted", "_posterior", "_ep_individual", "_ep_all"):
+        glb[name] = numba.njit(cache=True, nogil=True)(glb[name])
+    return glb["_ep_all"]
