@@ -45,7 +45,7 @@ class Distribution:
     """Base class: a law over one real parameter."""
 
     kind = "distribution"
-    fields = ()
+    fields: tuple = ()
 
     def __init__(self, **params):
         for k in self.fields:

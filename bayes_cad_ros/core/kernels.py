@@ -68,14 +68,15 @@ def site_arrays(laws: list, F: int, T: float) -> Optional[tuple]:
     for lo, hi, law in laws:
         if isinstance(law, HalfGaussian):
             kind[lo:hi] = HALF
-            a[lo:hi] = np.broadcast_to(np.asarray(law.lower, dtype=float), (hi - lo,))
-            b[lo:hi] = np.broadcast_to(np.asarray(law.sigma, dtype=float), (hi - lo,))
+            params = law.params()
+            a[lo:hi] = np.broadcast_to(np.asarray(params["lower"], dtype=np.float64), (hi - lo,))
+            b[lo:hi] = np.broadcast_to(np.asarray(params["sigma"], dtype=np.float64), (hi - lo,))
         elif type(law).tilted_moments is Distribution.tilted_moments:
             approx = law.gaussian_approx(T)
             if approx is None:
                 return None
-            a[lo:hi] = np.broadcast_to(np.asarray(approx[0], dtype=float), (hi - lo,))
-            b[lo:hi] = np.broadcast_to(np.asarray(approx[1], dtype=float), (hi - lo,))
+            a[lo:hi] = np.broadcast_to(np.asarray(approx[0], dtype=np.float64), (hi - lo,))
+            b[lo:hi] = np.broadcast_to(np.asarray(approx[1], dtype=np.float64), (hi - lo,))
         else:
             return None
     return kind, a, b

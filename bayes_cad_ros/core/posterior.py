@@ -78,10 +78,31 @@ def weighted_quantile(x, w, q):
 
 
 class PosteriorSample:
-    """Weighted posterior sample and its summaries."""
+    """Weighted posterior sample and its summaries.
+
+    Attributes
+    ----------
+    X : (n, dx) array
+        Draws; ``w`` (n,) their normalised weights, ``ess`` the effective sample size.
+    mean, std : (dx,) arrays
+    cov, corr : (dx, dx) arrays
+    ci95 : (dx, 2) array
+        Weighted 2.5 % and 97.5 % quantiles.
+    history : list of float
+        ESS of each importance round.
+    all_X, all_logG : (m, dx), (m,) arrays
+        Every evaluated draw and its log objective (for the quadratic mode).
+    """
+
+    history: list
+    all_X: np.ndarray
+    all_logG: np.ndarray
 
     def __init__(self, X, logw, rounds):
         self.X = X
+        self.history = []
+        self.all_X = X
+        self.all_logG = np.asarray(logw, dtype=float)
         w = np.exp(logw - np.max(logw))
         self.w = w / w.sum()
         self.ess = float(1.0 / np.sum(self.w ** 2))

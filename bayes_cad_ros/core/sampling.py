@@ -157,7 +157,8 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
     ll = lp - ref(x)
     if not np.all(np.isfinite(ll)):
         raise ValueError("elliptical_slice: every starting state must have a finite log density")
-    c = None if A is None else np.asarray(b, dtype=float) + np.asarray(A, dtype=float) @ mean
+    A = None if A is None else np.asarray(A, dtype=float)
+    c = None if A is None else np.asarray(b, dtype=float) + A @ mean
     out = np.empty((n_iter, C, d))
     out_lp = np.empty((n_iter, C))
     evals, stuck = C, 0
@@ -165,7 +166,7 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
         nu = rng.standard_normal((C, d)) @ chol.T
         f = x - mean
         log_y = ll + np.log(rng.random(C))
-        if c is None:
+        if A is None or c is None:
             ends = np.full((C, 1), TWO_PI)
             lengths = ends.copy()
         else:

@@ -101,7 +101,7 @@ class SolverOptions:
         return self
 
 
-_THREADPOOLS = []
+_THREADPOOLS: list = []
 
 
 @contextlib.contextmanager
