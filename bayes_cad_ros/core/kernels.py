@@ -106,6 +106,56 @@ def ep_sweeps(J: np.ndarray, r: np.ndarray, laws: list, T: float, tau: np.ndarra
     return mu, Lam, tau, nu
 
 
+def compose_rz(parents: np.ndarray, R_xy: np.ndarray, t: np.ndarray, theta: np.ndarray) -> Optional[np.ndarray]:
+    """Compiled :func:`~.model._compose_rz`: ``parents @ [R_xy Rz(theta), t]`` for B revolute frames.
+
+    Parameters
+    ----------
+    parents : (B, P', N', 4, 4) array
+    R_xy : (B, 3, 3) array
+    t : (B, 3) array
+    theta : (B, P'', N'') array
+        Broadcast against the parents' (P', N').
+
+    Returns
+    -------
+    (B, P, N, 4, 4) array, or None when the kernels are off or the shapes are not 5-D.
+    """
+    if not available() or parents.ndim != 5 or theta.ndim != 3:
+        return None
+    shape = np.broadcast_shapes(parents.shape[1:3], theta.shape[1:3])
+    out = np.empty((parents.shape[0],) + shape + (4, 4))
+    _STATE["rz"](np.ascontiguousarray(parents, dtype=float), np.ascontiguousarray(R_xy, dtype=float),
+                 np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(theta, dtype=float), out)
+    return out
+
+
+def _compose_rz_all(parents, R_xy, t, theta, out):
+    """Loop of :func:`compose_rz` (size-1 population or sample axes broadcast by index)."""
+    B, P, N = out.shape[0], out.shape[1], out.shape[2]
+    Pp, Np, Pt, Nt = parents.shape[1], parents.shape[2], theta.shape[1], theta.shape[2]
+    A = np.empty((3, 3))
+    for b in range(B):
+        for p in range(P):
+            for n in range(N):
+                M = parents[b, p if Pp > 1 else 0, n if Np > 1 else 0]
+                th = theta[b, p if Pt > 1 else 0, n if Nt > 1 else 0]
+                c, s = math.cos(th), math.sin(th)
+                for i in range(3):
+                    for j in range(3):
+                        A[i, j] = M[i, 0] * R_xy[b, 0, j] + M[i, 1] * R_xy[b, 1, j] + M[i, 2] * R_xy[b, 2, j]
+                    o = out[b, p, n]
+                    o[i, 0] = A[i, 0] * c + A[i, 1] * s
+                    o[i, 1] = A[i, 1] * c - A[i, 0] * s
+                    o[i, 2] = A[i, 2]
+                    o[i, 3] = M[i, 0] * t[b, 0] + M[i, 1] * t[b, 1] + M[i, 2] * t[b, 2] + M[i, 3]
+                o = out[b, p, n]
+                o[3, 0] = 0.0
+                o[3, 1] = 0.0
+                o[3, 2] = 0.0
+                o[3, 3] = 1.0
+
+
 # ---------------------------------------------------------------------- scalar math (plain Python)
 def erfcx(x: float) -> float:
     """Scaled complementary error function ``exp(x^2) erfc(x)`` (asymptotic series for x > 25)."""
@@ -273,6 +323,8 @@ def _build() -> Any:
     """
     import numba
     glb = globals()
-    for name in ("erfcx", "log_ndtr", "_piece", "half_gauss_tilted", "_posterior", "_ep_individual", "_ep_all"):
+    for name in ("erfcx", "log_ndtr", "_piece", "half_gauss_tilted", "_posterior", "_ep_individual", "_ep_all",
+                 "_compose_rz_all"):
         glb[name] = numba.njit(cache=True, nogil=True)(glb[name])
+    _STATE["rz"] = glb["_compose_rz_all"]
     return glb["_ep_all"]

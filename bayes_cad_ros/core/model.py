@@ -138,7 +138,8 @@ class Model:
         self.x_index = {n: i for i, n in enumerate(self.x_names)}
         self.l_index = {n: i for i, n in enumerate(self.l_names)}
         self.dx, self.dl = len(self.x_names), len(self.l_names)
-        self._plans = {}
+        self._plans: dict = {}
+        self.jit = False           # compiled chain kernel (set by the Solver, see kernels.compose_rz)
         self._build_groups(s)
         self.batches = self._build_batches(s)
         self.constraints = [(name, AffineMap([e], self.x_index, {}), lo, hi)
@@ -241,7 +242,12 @@ class Model:
                 # revolute joint with a fixed origin: compose rotations and translations
                 # directly (two GEMMs and a column mix) instead of 4x4 products
                 parents = self._gather(g.parents, store, B)
-                store[g.gid] = _compose_rz(parents, g.R_xy[:, :3, :3], g.t_const, p[..., 5])
+                fast = None
+                if self.jit:
+                    from .kernels import compose_rz
+                    fast = compose_rz(parents, g.R_xy[:, :3, :3], g.t_const, p[..., 5])
+                store[g.gid] = fast if fast is not None else _compose_rz(parents, g.R_xy[:, :3, :3], g.t_const,
+                                                                         p[..., 5])
                 self._drop(g, i, last_use, store)
                 continue
             M = _mat_rz(g.R_xy, p) if g.rz_only and p.shape[1:3] != (1, 1) else mat(p)
@@ -440,6 +446,10 @@ class Model:
         m = np.array([float(v.prior.moments()[0]) for v in self.l_vars])
         var = np.array([float(v.prior.moments()[1]) for v in self.l_vars])
         return m, var
+
+    def x_revolute_frames(self) -> int:
+        """Return the number of revolute-joint frames that depend on the unknowns (IK arms)."""
+        return sum(len(g.frames) for g in self.groups if g.cls in (X_CLS, XL_CLS) and g.fixed_t)
 
     def n_cycles(self):
         """Return the number of relation links evaluated per sample (closing and tree)."""

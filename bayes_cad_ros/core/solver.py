@@ -140,8 +140,9 @@ class Solver:
         self.opt = (options or SolverOptions()).validate()
         self.problem = problem
         self.rng = np.random.default_rng(self.opt.seed)
-        self.objective = Objective(self.model, self.rng, n_samples=self.opt.ga.n0, sampler=self.opt.sampler,
-                                   jit=self._use_jit())
+        jit = self._use_jit()
+        self.model.jit = jit
+        self.objective = Objective(self.model, self.rng, n_samples=self.opt.ga.n0, sampler=self.opt.sampler, jit=jit)
         self.space = SearchSpace.from_model(self.model)
         # a redundant or exactly determined task (no more constrained quantities than
         # unknowns: IK) gets the
@@ -165,15 +166,17 @@ class Solver:
         """Whether to use the compiled kernels.
 
         ``auto``: when numba is already loaded in this process (a worker or bench that
-        called :func:`~.kernels.warm`) or the problem has at least ``JIT_MIN_RELATIONS``
-        relation links: loading numba and the cached kernel costs ~1 s once per process
-        (measured 0.49 s import + 0.47 s cache load), which a 10-contact solve (EP ~0.35 s)
-        does not recover but a 100-contact one does.
+        called :func:`~.kernels.warm`), when the unknowns drive revolute chains (IK: the
+        chain kernel saves 1-1.5 s of a 3 s two-arm solve, measured), or when the problem
+        has at least ``JIT_MIN_RELATIONS`` relation links.  Loading numba and the cached
+        kernels costs ~1 s once per process (0.5 s import + 0.5 s cache load), which a
+        10-contact calibration (EP ~0.1-0.3 s) does not recover.
         """
         import sys
         if self.opt.jit == "off":
             return False
-        if self.opt.jit == "auto" and "numba" not in sys.modules and self.model.n_cycles() < self.JIT_MIN_RELATIONS:
+        big = self.model.n_cycles() >= self.JIT_MIN_RELATIONS or self.model.x_revolute_frames() >= 6
+        if self.opt.jit == "auto" and "numba" not in sys.modules and not big:
             return False
         from . import kernels
         return kernels.available()

@@ -1,0 +1,79 @@
+"""Compiled kernels against their numpy reference versions."""
+
+import numpy as np
+import pytest
+
+from bayes_cad_ros.core import kernels
+from bayes_cad_ros.core.distributions import Gaussian, HalfGaussian
+from bayes_cad_ros.core.model import Model, _compose_rz
+from bayes_cad_ros.core.objective import Objective, expectation_propagation
+
+pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba not installed or BAYES_CAD_JIT=0")
+
+
+@pytest.mark.parametrize("T", [0.0, 0.7, 5.0])
+def test_compiled_ep_equals_the_numpy_reference(T):
+    rng = np.random.default_rng(0)
+    P, F, d = 40, 12, 6
+    J = rng.standard_normal((P, F, d)) * 0.5
+    r = rng.standard_normal((P, F)) * 1e-3
+    laws = [(0, 8, HalfGaussian.stack([HalfGaussian(5e-4 * (1 + k)) for k in range(8)])),
+            (8, 12, Gaussian.stack([Gaussian(1e-4 * k, 1e-3) for k in range(4)]))]
+    tau = np.full((P, F), 1 / 5e-4 ** 2)
+    nu = np.zeros((P, F))
+    lam0, m0 = np.full(d, 1e4), rng.normal(0, 1e-3, d)
+    ref = expectation_propagation(J, r, laws, T, tau.copy(), nu.copy(), lam0, m0, 20)
+    fast = kernels.ep_sweeps(J, r, laws, T, tau.copy(), nu.copy(), lam0, m0, 20)
+    for a, b in zip(ref, fast):
+        # the same sweeps in another floating-point order (Cholesky vs inverse): agreement to
+        # round-off amplified by the sweeps, far below the sites' own scale
+        np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-8 * np.max(np.abs(a)))
+
+
+def test_scalar_tail_functions_match_scipy():
+    from scipy.special import erfcx, log_ndtr
+    for x in (-30.0, -5.0, -0.3, 0.0, 2.0, 24.9, 25.1, 80.0):
+        assert kernels.erfcx(x) == pytest.approx(erfcx(x), rel=1e-9) or np.isinf(erfcx(x))
+        assert kernels.log_ndtr(x) == pytest.approx(log_ndtr(x), rel=1e-9, abs=1e-12)
+    m, v = np.array([[-3e-3, 0.0, 2e-4]]), np.array([[1e-6, 4e-7, 1e-8]])
+    law = HalfGaussian.stack([HalfGaussian(5e-4)])
+    for T in (0.0, 0.5):
+        mt, vt = law.tilted_moments(m, v, T)
+        for k in range(3):
+            got = kernels.half_gauss_tilted(m[0, k], v[0, k], 0.0, 5e-4, T)
+            assert got[0] == pytest.approx(mt[0, k], rel=1e-9, abs=1e-15)
+            assert got[1] == pytest.approx(vt[0, k], rel=1e-7)
+
+
+@pytest.mark.parametrize("shapes", [((3, 1, 1), (3, 5, 4)), ((3, 5, 4), (3, 5, 4)), ((3, 5, 1), (3, 1, 4)),
+                                    ((3, 5, 4), (3, 5, 1))])
+def test_compiled_chain_step_equals_the_numpy_reference(shapes):
+    rng = np.random.default_rng(1)
+    (B, Pp, Np), th_shape = shapes
+    A = rng.standard_normal((B, Pp, Np, 4, 4))
+    A[..., 3, :] = [0, 0, 0, 1]
+    R_xy = np.linalg.qr(rng.standard_normal((B, 3, 3)))[0]
+    t = rng.standard_normal((B, 3))
+    theta = rng.uniform(-3, 3, th_shape)
+    np.testing.assert_allclose(kernels.compose_rz(A, R_xy, t, theta), _compose_rz(A, R_xy, t, theta), atol=1e-12)
+
+
+def test_objective_with_kernels_equals_numpy_on_the_two_arm_task(repo_root):
+    import os
+
+    from bayes_cad_ros.scene.loader import load_scene
+    graph = load_scene(os.path.join(repo_root, "config", "scenes", "paper_two_arm_ik.yaml")).graph()
+    X = np.random.default_rng(0).uniform(-2.5, 2.5, (30, 12))
+    out = []
+    for jit in (False, True):
+        model = Model(graph)
+        model.jit = jit
+        out.append(Objective(model, np.random.default_rng(2), n_samples=32, sampler="laplace", jit=jit)(X, 3.0).log_value)
+    np.testing.assert_allclose(out[1], out[0], rtol=1e-9, atol=1e-9)
+
+
+def test_calibration_objective_with_kernels_equals_numpy(paper_graph, truth):
+    X = truth + np.random.default_rng(3).normal(0, 2e-3, (20, 6))
+    out = [Objective(Model(paper_graph), np.random.default_rng(4), n_samples=64, sampler="laplace", jit=jit)(X).log_value
+           for jit in (False, True)]
+    np.testing.assert_allclose(out[1], out[0], rtol=1e-9, atol=1e-7)
