@@ -247,45 +247,8 @@ class KinematicGraph:
         s = Structure()
         self._check_variables()
         names = list(self.frames)
-        index = {n: i for i, n in enumerate(names)}
-        parent = list(range(len(names)))
-
-        def find(i):
-            while parent[i] != i:
-                parent[i] = parent[parent[i]]
-                i = parent[i]
-            return i
-
-        # Kruskal: non-closable links first, so that the links left out of the tree (the
-        # closing ones) are closable whenever any choice makes them so.
-        links = sorted(self.links.values(), key=lambda lk: self.closable(lk))
-        tree, closing = [], []
-        for lk in links:
-            a, b = find(index[lk.parent]), find(index[lk.child])
-            if a == b:
-                closing.append(lk)
-            else:
-                parent[a] = b
-                tree.append(lk)
-        adj = {n: [] for n in names}
-        for lk in tree:
-            adj[lk.parent].append((lk.child, lk, +1))
-            adj[lk.child].append((lk.parent, lk, -1))
-        s.depth[self.root] = 0
-        queue = deque([self.root])
-        while queue:
-            f = queue.popleft()
-            s.order.append(f)
-            for g, lk, d in adj[f]:
-                if g not in s.depth:
-                    s.depth[g] = s.depth[f] + 1
-                    s.tree_parent[g] = f
-                    s.tree_link[g] = (lk, d)
-                    queue.append(g)
-        unreached = [n for n in names if n not in s.depth]
-        if unreached:
-            raise GraphError(f"frame {unreached[0]!r} is not connected to the root frame {self.root!r}"
-                             + (f" (and {len(unreached) - 1} more)" if len(unreached) > 1 else ""))
+        tree, closing = self._spanning_tree(names)
+        self._breadth_first(s, names, tree)
         for lk in closing:
             cycle = self._cycle(s, lk)
             if not self.closable(lk):
@@ -308,6 +271,52 @@ class KinematicGraph:
         assert len(s.closing) == expected, (len(s.closing), expected)
         self._structure = s
         return s
+
+    def _spanning_tree(self, names):
+        """Kruskal over the links: (tree links, closing links)."""
+        index = {n: i for i, n in enumerate(names)}
+        parent = list(range(len(names)))
+
+        def find(i):
+            while parent[i] != i:
+                parent[i] = parent[parent[i]]
+                i = parent[i]
+            return i
+
+        # non-closable links first, so that the links left out of the tree (the closing
+        # ones) are closable whenever any choice makes them so
+        links = sorted(self.links.values(), key=lambda lk: self.closable(lk))
+        tree, closing = [], []
+        for lk in links:
+            a, b = find(index[lk.parent]), find(index[lk.child])
+            if a == b:
+                closing.append(lk)
+            else:
+                parent[a] = b
+                tree.append(lk)
+        return tree, closing
+
+    def _breadth_first(self, s, names, tree):
+        """Depths, tree parents and links of every frame from the root; GraphError if one is unreached."""
+        adj = {n: [] for n in names}
+        for lk in tree:
+            adj[lk.parent].append((lk.child, lk, +1))
+            adj[lk.child].append((lk.parent, lk, -1))
+        s.depth[self.root] = 0
+        queue = deque([self.root])
+        while queue:
+            f = queue.popleft()
+            s.order.append(f)
+            for g, lk, d in adj[f]:
+                if g not in s.depth:
+                    s.depth[g] = s.depth[f] + 1
+                    s.tree_parent[g] = f
+                    s.tree_link[g] = (lk, d)
+                    queue.append(g)
+        unreached = [n for n in names if n not in s.depth]
+        if unreached:
+            raise GraphError(f"frame {unreached[0]!r} is not connected to the root frame {self.root!r}"
+                             + (f" (and {len(unreached) - 1} more)" if len(unreached) > 1 else ""))
 
     def _cycle(self, s, lk):
         """Names of the links of the fundamental cycle that ``lk`` closes."""

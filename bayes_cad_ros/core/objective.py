@@ -364,6 +364,11 @@ class Objective:
                     active[idx] = ~np.all(np.abs(mu[idx] - mu_prev) < 0.1 * sd, axis=1)
                 if not np.any(active):
                     break
+        return self._inflated_cholesky(mu, Lam)
+
+    def _inflated_cholesky(self, mu, Lam):
+        """(mu, chol) of the inflated proposal covariances; failed individuals fall back to the prior."""
+        P = len(mu)
         cov = self.inflate ** 2 * _safe_inv(Lam)
         cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
         ok = np.all(np.isfinite(cov), axis=(1, 2)) & np.all(np.isfinite(mu), axis=1)

@@ -105,78 +105,94 @@ def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=12,
     # three points per quadratic term in low dimension; two in high dimension
     n_points = n_points or max((3 if k <= 8 else 2) * n_quad, 40)
     su = np.sqrt(np.maximum(np.diag(basis.T @ np.diag(np.asarray(scale, dtype=float) ** 2) @ basis), 1e-24))
-    C = np.diag(su ** 2)                                      # design covariance in tangent coordinates
     est = objective(x[None], 0.0)
-    fx, sx = float(est.log_value[0]), float(est.log_se[0])
-    history = [fx]
-    evals = 1
-    cov = basis @ C @ basis.T
-    small = 0
-    stale = 0
+    st = _RefineState(x=x, fx=float(est.log_value[0]), sx=float(est.log_se[0]), basis=basis, C=np.diag(su ** 2),
+                      trust=trust, cov=basis @ np.diag(su ** 2) @ basis.T)
+    st.history.append(st.fx)
     it = 0
     for it in range(iterations):
-        Lc = np.linalg.cholesky(C)
-        Z = rng.standard_normal((n_points, k))
-        Xs = fix(np.clip(x + (Z @ Lc.T) @ basis.T, lows, highs))
-        e = objective(Xs, 0.0)
-        evals += n_points
-        y = e.log_value
-        top = np.max(y[np.isfinite(y)], initial=-np.inf)
-        good = np.isfinite(y) & (y > min(top, fx) - window)
-        if good.sum() < n_quad + 4:
-            C = C * 0.1                                          # design too wide for the peak
-            history.append(fx)
-            continue
-        g, H = _fit_quadratic(Z[good], y[good])
-        w, V = np.linalg.eigh(H)
-        gv = V.T @ g
-        curved = w < -0.05
-        # concave directions: Newton step and curvature-based scale; flat or convex ones
-        # (typically the long ridge, seen at too small a scale): move along the gradient
-        # by the trust radius and widen the design so the next fit sees curvature
-        step_v = np.where(curved, -gv / np.where(curved, w, -1.0), np.sign(gv) * trust * (np.abs(gv) > 0.2))
-        cov_u = V @ np.diag(np.where(curved, -1.0 / np.where(curved, w, -1.0), 4.0)) @ V.T
-        flat = not np.all(curved)
-        norm = np.linalg.norm(step_v)
-        if norm > trust:
-            step_v *= trust / norm
-        step_u = V @ step_v
-        predicted = float(gv @ step_v + 0.5 * np.sum(w * step_v ** 2))
-        cand = fix(np.clip(x + basis @ (Lc @ step_u), lows, highs)[None])[0]
-        ec = objective(np.stack([cand, x]), 0.0)
-        evals += 2
-        f_old = fx
-        fc, fx_now = float(ec.log_value[0]), float(ec.log_value[1])
-        rho = (fc - fx_now) / predicted if predicted > 1e-12 else 0.0
-        if rho > 0.75 and np.linalg.norm(step_v) > 0.9 * trust:
-            trust = min(trust * 2.0, 30.0)
-        elif rho < 0.25:
-            trust = max(trust * 0.5, 0.5)
-        ib = int(np.argmax(np.where(good, y, -np.inf)))
-        # the best sampled point competes with the model's maximiser: the model can be
-        # wrong near the walls of the feasible region.  (The winner's-curse bias this
-        # brings in flat directions is removed at the end, see quadratic_mode.)
-        options = [(fc, cand, float(ec.log_se[0])), (fx_now, x, float(ec.log_se[1])),
-                   (float(y[ib]), Xs[ib], float(e.log_se[ib]))]
-        fx, x, sx = max(options, key=lambda t: t[0])
-        x = x.copy()
-        small = small + 1 if (fx - f_old < tol and np.linalg.norm(step_u) < 1.0 and not flat) else 0
-        cu = Lc @ cov_u @ Lc.T
-        cu = 0.5 * (cu + cu.T)
-        cov = basis @ cu @ basis.T
-        # next design: the model's covariance (allowed to change fast: with many contacts
-        # the peak is 100 times narrower in some directions than in others)
-        s_old = np.sqrt(np.diag(C))
-        s_new = np.clip(np.sqrt(np.maximum(np.diag(cu), 1e-300)), 0.01 * s_old, 100.0 * s_old)
-        corr = cu / np.sqrt(np.outer(np.diag(cu), np.diag(cu)))
-        C = corr * np.outer(s_new, s_new) + 1e-18 * np.eye(k)
-        if repair is not None:
-            # the manifold curves: new tangent basis at x, rotated to match the old one
-            new = repair.tangent(x)
-            Uo, _, Vt = np.linalg.svd(new.T @ basis)
-            basis = new @ (Uo @ Vt)
-        history.append(fx)
-        stale = stale + 1 if fx <= f_old else 0
-        if small >= 2 or stale >= 3:
+        if _refine_iteration(st, objective, fix, repair, rng, lows, highs, n_points, n_quad, tol, window):
             break
-    return RefineResult(x, fx, sx, cov, it + 1, evals, history)
+    return RefineResult(st.x, st.fx, st.sx, st.cov, it + 1, st.evals, st.history)
+
+
+class _RefineState:
+    """Mutable state of :func:`refine` (current point, design covariance, trust radius, counters)."""
+
+    def __init__(self, x, fx, sx, basis, C, trust, cov):
+        self.x, self.fx, self.sx, self.basis, self.C, self.trust, self.cov = x, fx, sx, basis, C, trust, cov
+        self.history = []
+        self.evals = 1
+        self.small = 0
+        self.stale = 0
+
+
+def _model_step(st, g, H):
+    """Trust-region step on the fitted quadratic: (step in tangent coords, predicted gain, model cov, flat)."""
+    w, V = np.linalg.eigh(H)
+    gv = V.T @ g
+    curved = w < -0.05
+    # concave directions: Newton step and curvature-based scale; flat or convex ones
+    # (typically the long ridge, seen at too small a scale): move along the gradient
+    # by the trust radius and widen the design so the next fit sees curvature
+    step_v = np.where(curved, -gv / np.where(curved, w, -1.0), np.sign(gv) * st.trust * (np.abs(gv) > 0.2))
+    cov_u = V @ np.diag(np.where(curved, -1.0 / np.where(curved, w, -1.0), 4.0)) @ V.T
+    norm = np.linalg.norm(step_v)
+    if norm > st.trust:
+        step_v *= st.trust / norm
+    predicted = float(gv @ step_v + 0.5 * np.sum(w * step_v ** 2))
+    return V @ step_v, step_v, predicted, cov_u, not np.all(curved)
+
+
+def _refine_iteration(st, objective, fix, repair, rng, lows, highs, n_points, n_quad, tol, window):
+    """One design, fit and step of :func:`refine`; returns True when it should stop."""
+    Lc = np.linalg.cholesky(st.C)
+    Z = rng.standard_normal((n_points, st.basis.shape[1]))
+    Xs = fix(np.clip(st.x + (Z @ Lc.T) @ st.basis.T, lows, highs))
+    e = objective(Xs, 0.0)
+    st.evals += n_points
+    y = e.log_value
+    top = np.max(y[np.isfinite(y)], initial=-np.inf)
+    good = np.isfinite(y) & (y > min(top, st.fx) - window)
+    if good.sum() < n_quad + 4:
+        st.C = st.C * 0.1                                        # design too wide for the peak
+        st.history.append(st.fx)
+        return False
+    g, H = _fit_quadratic(Z[good], y[good])
+    step_u, step_v, predicted, cov_u, flat = _model_step(st, g, H)
+    cand = fix(np.clip(st.x + st.basis @ (Lc @ step_u), lows, highs)[None])[0]
+    ec = objective(np.stack([cand, st.x]), 0.0)
+    st.evals += 2
+    f_old = st.fx
+    fc, fx_now = float(ec.log_value[0]), float(ec.log_value[1])
+    rho = (fc - fx_now) / predicted if predicted > 1e-12 else 0.0
+    if rho > 0.75 and np.linalg.norm(step_v) > 0.9 * st.trust:
+        st.trust = min(st.trust * 2.0, 30.0)
+    elif rho < 0.25:
+        st.trust = max(st.trust * 0.5, 0.5)
+    ib = int(np.argmax(np.where(good, y, -np.inf)))
+    # the best sampled point competes with the model's maximiser: the model can be
+    # wrong near the walls of the feasible region.  (The winner's-curse bias this
+    # brings in flat directions is removed at the end, see quadratic_mode.)
+    options = [(fc, cand, float(ec.log_se[0])), (fx_now, st.x, float(ec.log_se[1])),
+               (float(y[ib]), Xs[ib], float(e.log_se[ib]))]
+    st.fx, x, st.sx = max(options, key=lambda t: t[0])
+    st.x = x.copy()
+    st.small = st.small + 1 if (st.fx - f_old < tol and np.linalg.norm(step_u) < 1.0 and not flat) else 0
+    cu = Lc @ cov_u @ Lc.T
+    cu = 0.5 * (cu + cu.T)
+    st.cov = st.basis @ cu @ st.basis.T
+    # next design: the model's covariance (allowed to change fast: with many contacts
+    # the peak is 100 times narrower in some directions than in others)
+    s_old = np.sqrt(np.diag(st.C))
+    s_new = np.clip(np.sqrt(np.maximum(np.diag(cu), 1e-300)), 0.01 * s_old, 100.0 * s_old)
+    corr = cu / np.sqrt(np.outer(np.diag(cu), np.diag(cu)))
+    st.C = corr * np.outer(s_new, s_new) + 1e-18 * np.eye(len(s_new))
+    if repair is not None:
+        # the manifold curves: new tangent basis at x, rotated to match the old one
+        new = repair.tangent(st.x)
+        Uo, _, Vt = np.linalg.svd(new.T @ st.basis)
+        st.basis = new @ (Uo @ Vt)
+    st.history.append(st.fx)
+    st.stale = st.stale + 1 if st.fx <= f_old else 0
+    return st.small >= 2 or st.stale >= 3

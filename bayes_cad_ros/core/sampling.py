@@ -163,34 +163,9 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
     out_lp = np.empty((n_iter, C))
     evals, stuck = C, 0
     for it in range(burn + n_iter):
-        nu = rng.standard_normal((C, d)) @ chol.T
-        f = x - mean
-        log_y = ll + np.log(rng.random(C))
-        if A is None or c is None:
-            ends = np.full((C, 1), TWO_PI)
-            lengths = ends.copy()
-        else:
-            ends, lengths = feasible_arcs(f, nu, A, c)
-        total = lengths.sum(axis=1)
-        s = rng.random(C) * total
-        lo, hi = s - total, s.copy()
-        todo = np.arange(C)
-        for _ in range(max_shrink):
-            phi = _arc_angle(np.mod(s[todo], total[todo]), ends[todo], lengths[todo])
-            cand = mean + f[todo] * np.cos(phi)[:, None] + nu[todo] * np.sin(phi)[:, None]
-            ll_c = log_density(cand) - ref(cand)
-            evals += len(todo)
-            ok = np.isfinite(ll_c) & (ll_c > log_y[todo])
-            x[todo[ok]], ll[todo[ok]] = cand[ok], ll_c[ok]
-            rej = todo[~ok]
-            neg = s[rej] < 0.0
-            lo[rej[neg]] = s[rej[neg]]
-            hi[rej[~neg]] = s[rej[~neg]]
-            s[rej] = lo[rej] + rng.random(len(rej)) * (hi[rej] - lo[rej])
-            todo = rej
-            if len(todo) == 0:
-                break
-        stuck += len(todo)
+        n_ev, n_stuck = _slice_step(x, ll, log_density, ref, mean, chol, rng, A, c, max_shrink)
+        evals += n_ev
+        stuck += n_stuck
         lp = ll + ref(x)
         for move in moves:
             x, lp, n = move(x, lp, rng)
@@ -202,6 +177,43 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
     res = SliceChains(out, out_lp, evals, stuck)
     res.ess = effective_sample_size(out)
     return res
+
+
+def _slice_step(x, ll, log_density, ref, mean, chol, rng, A, c, max_shrink):
+    """One elliptical slice update of every chain, in place on x (C, d) and ll (C,).
+
+    Returns (evaluations, chains left where they were after ``max_shrink`` shrinkages).
+    """
+    C, d = x.shape
+    nu = rng.standard_normal((C, d)) @ chol.T
+    f = x - mean
+    log_y = ll + np.log(rng.random(C))
+    if A is None or c is None:
+        ends = np.full((C, 1), TWO_PI)
+        lengths = ends.copy()
+    else:
+        ends, lengths = feasible_arcs(f, nu, A, c)
+    total = lengths.sum(axis=1)
+    s = rng.random(C) * total
+    lo, hi = s - total, s.copy()
+    todo = np.arange(C)
+    evals = 0
+    for _ in range(max_shrink):
+        phi = _arc_angle(np.mod(s[todo], total[todo]), ends[todo], lengths[todo])
+        cand = mean + f[todo] * np.cos(phi)[:, None] + nu[todo] * np.sin(phi)[:, None]
+        ll_c = log_density(cand) - ref(cand)
+        evals += len(todo)
+        ok = np.isfinite(ll_c) & (ll_c > log_y[todo])
+        x[todo[ok]], ll[todo[ok]] = cand[ok], ll_c[ok]
+        rej = todo[~ok]
+        neg = s[rej] < 0.0
+        lo[rej[neg]] = s[rej[neg]]
+        hi[rej[~neg]] = s[rej[~neg]]
+        s[rej] = lo[rej] + rng.random(len(rej)) * (hi[rej] - lo[rej])
+        todo = rej
+        if len(todo) == 0:
+            break
+    return evals, len(todo)
 
 
 def effective_sample_size(chains: np.ndarray) -> np.ndarray:
