@@ -111,7 +111,7 @@ class SearchSpace:
         return cls([x.name for x in v], [x.bounds[0] for x in v], [x.bounds[1] for x in v],
                    [x.resolution for x in v])
 
-    def decode(self, bits):
+    def decode(self, bits: np.ndarray) -> np.ndarray:
         """(P, n_bits) uint8 -> (P, dx) values (reflected Gray code per parameter)."""
         out = np.empty((bits.shape[0], len(self.names)))
         for j in range(len(self.names)):
@@ -121,7 +121,7 @@ class SearchSpace:
             out[:, j] = self.lo[j] + k * self.resolution[j]
         return out
 
-    def encode(self, X):
+    def encode(self, X: np.ndarray) -> np.ndarray:
         """(P, dx) values -> nearest codes (P, n_bits)."""
         X = np.atleast_2d(X)
         out = np.zeros((X.shape[0], self.n_bits), dtype=np.uint8)
@@ -132,13 +132,15 @@ class SearchSpace:
             out[:, self.offsets[j]:self.offsets[j + 1]] = (k[:, None] >> shifts) & 1
         return out
 
-    def random(self, rng, n):
+    def random(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """Return n random codes."""
         return rng.integers(0, 2, size=(n, self.n_bits), dtype=np.uint8)
 
 
 class GeneticAlgorithm:
     """Stepper over the three phases; see the module docstring."""
+
+    NULL_ROUNDS = 20
 
     def __init__(self, objective, space, options, rng, repair=None):
         self.obj = objective
@@ -158,6 +160,7 @@ class GeneticAlgorithm:
         self._count = 0                 # generations at the current T or N
         self.history = []
         self.T0 = None
+        self._null_rounds = 0
 
     def _fix(self, bits):
         """Decode; with a repair operator, repair and write the result back (Lamarckian)."""
@@ -195,7 +198,7 @@ class GeneticAlgorithm:
         self._stale = True
 
     # ------------------------------------------------------------------ steps
-    def step(self):
+    def step(self) -> Progress:
         """One initialisation round or one generation; returns its Progress."""
         if self.phase == "init":
             self._init_round()
@@ -234,7 +237,12 @@ class GeneticAlgorithm:
             self.val, self.se = self._evaluate(self.X)
         null = self.val < LOG_ZERO
         if np.any(null):
-            self.T += self.opt.dT
+            # the paper's T += dT; after NULL_ROUNDS rounds T grows by 25 % per round instead
+            # (1000 contacts needed ~50 rounds of 0.5 to reach T ~ 25, 6-9 s of a solve; the
+            # paper's example needs 17-18 and is unchanged)
+            self._null_rounds += 1
+            grow = self._null_rounds > self.NULL_ROUNDS
+            self.T = max(self.T + self.opt.dT, 1.25 * self.T) if grow else self.T + self.opt.dT
             if self.T > self.opt.t_max:
                 raise RuntimeError(f"GA initialisation: individuals still have zero probability at "
                                    f"T={self.T:g}; check the problem's laws and search box")
@@ -313,7 +321,7 @@ class GeneticAlgorithm:
         return kids ^ flips.astype(np.uint8)
 
     # ------------------------------------------------------------------ results
-    def best(self):
+    def best(self) -> tuple[np.ndarray, float, float]:
         """(x, log value, log se) of the best individual of the current stage."""
         self._refresh()
         i = int(np.argmax(self.val))

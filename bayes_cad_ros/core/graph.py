@@ -19,7 +19,11 @@ entities, or a link whose six parameters all have laws): that link's pose ``O_i`
 computed from the rest of the cycle and its laws become ``p_Oi`` (paper eq. 2).
 """
 
+from __future__ import annotations
+
 from collections import deque
+
+from typing import Any, Optional
 
 import numpy as np
 
@@ -162,26 +166,27 @@ class Structure:
 class KinematicGraph:
     """Frames, links and variables of one geometric problem."""
 
-    def __init__(self, root="world"):
+    def __init__(self, root: str = "world") -> None:
         self.root = root
-        self.frames = {root: None}          # name -> entity or None
-        self.links = {}
-        self.variables = {}
-        self.constraints = []               # (name, Expr, low, high) inequalities on X
-        self._structure = None
+        self.frames: dict[str, Optional[Entity]] = {root: None}          # name -> entity or None
+        self.links: dict[str, Link] = {}
+        self.variables: dict[str, Variable] = {}
+        self.constraints: list = []               # (name, Expr, low, high) inequalities on X
+        self._structure: Optional[Structure] = None
 
     # ----------------------------------------------------------------- variables
-    def add_unknown(self, name, prior, unit="m", bounds=None, resolution=None):
+    def add_unknown(self, name: str, prior: Distribution, unit: str = "m", bounds: Optional[tuple] = None,
+                    resolution: Optional[float] = None) -> Expr:
         """Declare an unknown (X) variable with its prior; returns it as an Expr."""
         self._new_var(Variable(name, "X", prior, unit=unit, bounds=bounds, resolution=resolution))
         return Expr.of(name)
 
-    def add_free(self, name, prior, unit="rad"):
+    def add_free(self, name: str, prior: Distribution, unit: str = "rad") -> Expr:
         """Declare a shared free (L) variable with its law; returns it as an Expr."""
         self._new_var(Variable(name, "L", prior, unit=unit))
         return Expr.of(name)
 
-    def add_constraint(self, name, expr, low, high):
+    def add_constraint(self, name: str, expr: Any, low: float, high: float) -> None:
         """Return an inequality ``low <= expr <= high`` on unknowns (e.g. a joint limit)."""
         expr = Expr.of(expr)
         if not low < high:
@@ -196,7 +201,7 @@ class KinematicGraph:
         self._structure = None
 
     # ----------------------------------------------------------------- frames and links
-    def add_frame(self, name, entity=None):
+    def add_frame(self, name: str, entity: Optional[Entity] = None) -> str:
         """Declare a frame (attach() declares frames implicitly)."""
         if name in self.frames and self.frames[name] is not None and entity is not None \
                 and self.frames[name] is not entity:
@@ -206,7 +211,7 @@ class KinematicGraph:
         self._structure = None
         return name
 
-    def attach(self, parent, child, link):
+    def attach(self, parent: Any, child: Any, link: "Link") -> "Link":
         """``Attach(parent, child, link)``: frames or entities; entities add their relation."""
         if not isinstance(link, Link):
             raise GraphError(f"attach: expected a Link, got {type(link).__name__}")
@@ -240,7 +245,7 @@ class KinematicGraph:
             return not link.pose and not link.laws
         return not link.pose and all(p in link.laws for p in PARAMS)
 
-    def compile(self):
+    def compile(self) -> "Structure":
         """Check the graph and find its tree, cycles and closing links (cached)."""
         if self._structure is not None:
             return self._structure
@@ -378,7 +383,7 @@ class KinematicGraph:
                 if v not in self.variables or self.variables[v].kind != "X":
                     raise GraphError(f"constraint {name!r}: {v!r} is not a declared unknown")
 
-    def complexity(self):
+    def complexity(self) -> dict:
         """Return the paper's Table 1/2 figures for this graph."""
         s = self.compile()
         ineq = sum(lk.relation.inequality_count() for lk in list(s.closing) + list(s.tree_relations))

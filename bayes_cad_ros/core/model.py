@@ -17,6 +17,10 @@ relation batches (closing links grouped by relation signature) turn ``O`` into l
 kernels.  Arrays passed in: ``X`` of shape (P, dx) and ``L`` of shape (Pl, N, dl).
 """
 
+from __future__ import annotations
+
+from typing import Any, Optional, Sequence
+
 import numpy as np
 
 from .distributions import Inequality
@@ -123,7 +127,7 @@ class _Batch:
 class Model:
     """Batched evaluator of one compiled :class:`KinematicGraph`."""
 
-    def __init__(self, graph, extra_frames=()):
+    def __init__(self, graph: Any, extra_frames: Sequence[str] = ()) -> None:
         s = graph.compile()
         self.extra_frames = [f for f in extra_frames if f != graph.root]
         for f in self.extra_frames:
@@ -266,12 +270,12 @@ class Model:
             if last_use.get(gid) == i and gid not in self.keep and gid in store:
                 del store[gid]
 
-    def eval_free_frames(self, L):
+    def eval_free_frames(self, L: np.ndarray) -> dict:
         """Frames of class L for samples ``L`` (Pl, N, dl): the cache reused across X."""
         groups = [g for g in self.groups if g.cls == L_CLS]
         return self._eval_groups(groups, self._fixed_store, None, L)
 
-    def frames(self, X, L, free_store=None):
+    def frames(self, X: Optional[np.ndarray], L: np.ndarray, free_store: Optional[dict] = None) -> dict:
         """All needed frames: dict gid -> array; ``free_store`` from eval_free_frames."""
         store = free_store if free_store is not None else self.eval_free_frames(L)
         groups = [g for g in self.groups if g.cls in (X_CLS, XL_CLS)]
@@ -320,7 +324,8 @@ class Model:
             return R, t
         return lookup
 
-    def frame_poses(self, names, X, L, free_store=None):
+    def frame_poses(self, names: Sequence[str], X: np.ndarray, L: np.ndarray,
+                    free_store: Optional[dict] = None) -> np.ndarray:
         """Poses in the root frame of named frames, stacked (len(names), ...)."""
         store = self.frames(X, L, free_store)
         plan = self._gather_plan(names, self.loc)
@@ -411,14 +416,14 @@ class Model:
         shape = np.broadcast_shapes(*(o.shape[:-1] for o in out))
         return np.concatenate([np.broadcast_to(o, shape + o.shape[-1:]) for o in out], axis=-1)
 
-    def n_repair_features(self):
+    def n_repair_features(self) -> int:
         """How many standardised residuals the nominal repair would pull to zero."""
         r = self.repair_residuals(np.array([[0.5 * (v.bounds[0] + v.bounds[1]) for v in self.x_vars]]),
                                   self.l_moments()[0][None, None, :] if self.dl else np.zeros((1, 1, 0)))
         return 0 if r is None else r.shape[-1]
 
     # ------------------------------------------------------------------ priors
-    def log_prior_x(self, X, T=0.0):
+    def log_prior_x(self, X: np.ndarray, T: float = 0.0) -> np.ndarray:
         """Relaxed log prior of unknowns plus their inequality constraints: (P,)."""
         out = np.zeros(X.shape[0])
         for j, v in enumerate(self.x_vars):
@@ -428,20 +433,20 @@ class Model:
             out = out + Inequality(hi - lo).log_kernel(np.maximum(lo - e, e - hi), T)
         return out
 
-    def log_prior_l(self, L):
+    def log_prior_l(self, L: np.ndarray) -> np.ndarray:
         """Normalised log prior density of free samples (..., dl) -> (...)."""
         out = 0.0
         for j, v in enumerate(self.l_vars):
             out = out + v.prior.log_pdf(L[..., j])
         return np.asarray(out) + np.zeros(L.shape[:-1])
 
-    def sample_l(self, rng, n):
+    def sample_l(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """Return n samples (n, dl) from the free variables' priors."""
         if self.dl == 0:
             return np.zeros((n, 0))
         return np.stack([v.prior.sample(rng, n) for v in self.l_vars], axis=-1)
 
-    def l_moments(self):
+    def l_moments(self) -> tuple[np.ndarray, np.ndarray]:
         """Prior means and variances of the free variables."""
         m = np.array([float(v.prior.moments()[0]) for v in self.l_vars])
         var = np.array([float(v.prior.moments()[1]) for v in self.l_vars])
@@ -451,6 +456,6 @@ class Model:
         """Return the number of revolute-joint frames that depend on the unknowns (IK arms)."""
         return sum(len(g.frames) for g in self.groups if g.cls in (X_CLS, XL_CLS) and g.fixed_t)
 
-    def n_cycles(self):
+    def n_cycles(self) -> int:
         """Return the number of relation links evaluated per sample (closing and tree)."""
         return sum(len(b.links) for b in self.batches)

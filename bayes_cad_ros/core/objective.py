@@ -22,7 +22,11 @@ All randomness comes from the ``rng`` given at construction; a sample set is dra
 same samples.
 """
 
+from __future__ import annotations
+
 import math
+
+from typing import Optional
 
 import numpy as np
 
@@ -66,7 +70,7 @@ class LogEstimate:
         return f"LogEstimate(n={self.n}, mode={self.mode}, log_value={self.log_value!r})"
 
 
-def log_mean_exp(lw, axis=-1):
+def log_mean_exp(lw: np.ndarray, axis: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """log(mean(exp(lw))) with its log standard error and the ESS, along ``axis``."""
     lw = np.moveaxis(np.asarray(lw, dtype=float), axis, -1)
     n = lw.shape[-1]
@@ -204,9 +208,9 @@ class Objective:
         """Samples per individual of the current sample set."""
         return self.N
 
-    def resample(self, n_samples=None):
+    def resample(self, n_samples: Optional[int] = None) -> "Objective":
         """Draw a new common sample set of ``n_samples`` (default: the current N)."""
-        self.N = int(n_samples or self.N)
+        self.N: int = int(n_samples or self.N)
         if self.N < 1:
             raise ValueError("n_samples must be >= 1")
         dl = self.model.dl
@@ -231,7 +235,7 @@ class Objective:
         return self.arc if (self.arc is not None and self.arc.ok) else None
 
     # ------------------------------------------------------------------ evaluation
-    def __call__(self, X, T=0.0, mode=None):
+    def __call__(self, X: np.ndarray, T: float = 0.0, mode: Optional[str] = None) -> LogEstimate:
         """Estimate log G^T_N at individuals X (P, dx)."""
         X = np.atleast_2d(np.asarray(X, dtype=float))
         mode = mode or self.mode
@@ -312,7 +316,7 @@ class Objective:
         kw.pop("poly", None)
         return self.model.gauss_features(X, L, T, **kw)
 
-    def proposal(self, X, T):
+    def proposal(self, X: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
         """Per-individual Gaussian proposal around the conditional law of L: (mu, chol).
 
         The closing features are linearised in L (forward differences at the prior mean,
@@ -411,7 +415,7 @@ class Objective:
         return expectation_propagation(J, r, laws, T, tau, nu, lam0, self.m0, iters, self.ep_damping)
 
     # ------------------------------------------------------------------ adaptation
-    def prior_ess(self, x, T=0.0):
+    def prior_ess(self, x: np.ndarray, T: float = 0.0) -> float:
         """ESS of the paper's prior-sampling estimator at one individual x (dx,)."""
         if self.model.dl == 0:
             return float(self.N)
@@ -420,7 +424,7 @@ class Objective:
         self.draws -= self.N
         return float(est.ess[0])
 
-    def adapt(self, x_ref, T=0.0):
+    def adapt(self, x_ref: np.ndarray, T: float = 0.0) -> Optional[float]:
         """In ``auto`` mode, switch to importance sampling when the prior's ESS collapses.
 
         Returns the prior ESS at ``x_ref`` (None once switched).  The switch is one-way: once the data have
@@ -433,7 +437,7 @@ class Objective:
             self.mode = "laplace"
         return ess
 
-    def diagnostics(self):
+    def diagnostics(self) -> dict:
         """Return the counts and the arc model's fit, for the result."""
         out = {"evaluations": int(self.evaluations), "draws": int(self.draws), "mode": self.mode,
                "samples": int(self.N)}

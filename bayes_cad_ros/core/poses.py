@@ -16,13 +16,16 @@ Convention (used everywhere in the package):
 * ``vect`` is singular at ``ry = +-pi/2`` (gimbal lock), like any Euler sequence.
 """
 
+from __future__ import annotations
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 PARAMS = ("tx", "ty", "tz", "rx", "ry", "rz")
 UNITS = ("m", "m", "m", "rad", "rad", "rad")
 
 
-def rotation_matrix(rx, ry, rz):
+def rotation_matrix(rx: ArrayLike, ry: ArrayLike, rz: ArrayLike) -> np.ndarray:
     """Return ``Rx(rx) @ Ry(ry) @ Rz(rz)`` for broadcastable angle arrays, shape (..., 3, 3)."""
     rx, ry, rz = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (rx, ry, rz)))
     ca, sa = np.cos(rx), np.sin(rx)
@@ -41,7 +44,7 @@ def rotation_matrix(rx, ry, rz):
     return R
 
 
-def euler_from_matrix(R):
+def euler_from_matrix(R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Inverse of :func:`rotation_matrix`: (..., 3, 3) -> (rx, ry, rz) arrays."""
     rx = np.arctan2(-R[..., 1, 2], R[..., 2, 2])
     ry = np.arctan2(R[..., 0, 2], np.hypot(R[..., 0, 0], R[..., 0, 1]))
@@ -49,7 +52,7 @@ def euler_from_matrix(R):
     return rx, ry, rz
 
 
-def mat(v):
+def mat(v: ArrayLike) -> np.ndarray:
     """Pose 6-vector(s) (..., 6) -> homogeneous transform(s) (..., 4, 4)."""
     v = np.asarray(v, dtype=float)
     if v.shape[-1] != 6:
@@ -61,14 +64,14 @@ def mat(v):
     return T
 
 
-def vect(T):
+def vect(T: np.ndarray) -> np.ndarray:
     """Homogeneous transform(s) (..., 4, 4) -> pose 6-vector(s) (..., 6)."""
     T = np.asarray(T, dtype=float)
     rx, ry, rz = euler_from_matrix(T[..., :3, :3])
     return np.concatenate([T[..., :3, 3], np.stack([rx, ry, rz], axis=-1)], axis=-1)
 
 
-def invert(T):
+def invert(T: np.ndarray) -> np.ndarray:
     """Inverse of rigid transform(s) (..., 4, 4), using ``R^T`` rather than a general inverse."""
     T = np.asarray(T, dtype=float)
     Rt = np.swapaxes(T[..., :3, :3], -1, -2)
@@ -79,7 +82,7 @@ def invert(T):
     return out
 
 
-def compose(*transforms):
+def compose(*transforms: np.ndarray) -> np.ndarray:
     """Multiply broadcastable transform stacks left to right (B2A then C2B gives C2A)."""
     out = np.asarray(transforms[0], dtype=float)
     for T in transforms[1:]:
@@ -87,13 +90,13 @@ def compose(*transforms):
     return out
 
 
-def transform_points(A2B, points_A):
+def transform_points(A2B: np.ndarray, points_A: np.ndarray) -> np.ndarray:
     """Map points (..., 3) given in frame A to frame B with ``A2B`` (..., 4, 4)."""
     A2B = np.asarray(A2B, dtype=float)
     return np.einsum("...ij,...j->...i", A2B[..., :3, :3], points_A) + A2B[..., :3, 3]
 
 
-def relative(A2W, B2W):
+def relative(A2W: np.ndarray, B2W: np.ndarray) -> np.ndarray:
     """Pose of B in A, ``B2A = inv(A2W) @ B2W``, for broadcastable stacks."""
     A2W = np.asarray(A2W, dtype=float)
     B2W = np.asarray(B2W, dtype=float)
@@ -106,6 +109,6 @@ def relative(A2W, B2W):
     return out
 
 
-def wrap_angle(a):
+def wrap_angle(a: ArrayLike) -> np.ndarray:
     """Wrap angles to [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi

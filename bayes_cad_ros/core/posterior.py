@@ -9,9 +9,12 @@ the proposal is refitted to it for the next round (population Monte Carlo).  Bec
 pseudo-marginal argument); their noise only lowers the ESS, which is reported.
 """
 
+from __future__ import annotations
+
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 def _t_logpdf(Z, df, logdet):
@@ -22,7 +25,7 @@ def _t_logpdf(Z, df, logdet):
             - logdet - 0.5 * (df + d) * np.log1p(q / df))
 
 
-def positive_definite(cov, rel_floor=1e-10):
+def positive_definite(cov: np.ndarray, rel_floor: float = 1e-10) -> np.ndarray:
     """Symmetric positive definite version of ``cov`` (eigenvalues floored)."""
     cov = 0.5 * (cov + cov.T)
     if not np.all(np.isfinite(cov)):
@@ -69,12 +72,12 @@ def laplace_cov_on_task(model, x, tangent_cov, tangent_basis, h=1e-6):
     return (V / w) @ V.T
 
 
-def weighted_quantile(x, w, q):
+def weighted_quantile(x: np.ndarray, w: np.ndarray, q: ArrayLike) -> np.ndarray:
     """Quantiles ``q`` of samples x (n,) with normalised weights w (n,)."""
     order = np.argsort(x)
     cw = np.cumsum(w[order])
     cw = (cw - 0.5 * w[order]) / cw[-1]
-    return np.interp(q, cw, x[order])
+    return np.interp(np.asarray(q, dtype=float), cw, x[order])
 
 
 class PosteriorSample:

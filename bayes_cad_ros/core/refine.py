@@ -13,12 +13,17 @@ and at the end it is the Laplace covariance handed to the posterior sampler.
 All evaluations of one refinement use one sample set (common random numbers).
 """
 
+from __future__ import annotations
+
+from typing import Optional
+
 import numpy as np
 
 from .arcs import monomials
 
 
-def quadratic_mode(X, logG, center, cov, lows, highs):
+def quadratic_mode(X: np.ndarray, logG: np.ndarray, center: np.ndarray, cov: np.ndarray, lows: np.ndarray,
+                   highs: np.ndarray) -> Optional[np.ndarray]:
     """Mode of a quadratic fitted by least squares to log G at points X (n, d).
 
     Pooling many evaluations removes the noise that picks the maximum of single noisy

@@ -27,11 +27,11 @@ class NominalRepair:
         self.L0 = model.l_moments()[0][None, None, :] if model.dl else np.zeros((1, 1, 0))
         self.calls = 0
 
-    def residuals(self, X):
+    def residuals(self, X: np.ndarray) -> np.ndarray:
         """(P, F) standardised residuals at nominal free values."""
         return self.model.repair_residuals(X, self.L0)[:, 0, :]
 
-    def tangent(self, x):
+    def tangent(self, x: np.ndarray) -> np.ndarray:
         """Orthonormal basis (d, d - F) of the directions that keep the residuals (null space)."""
         d = len(x)
         X = np.asarray(x, dtype=float)[None] + np.concatenate([np.zeros((1, d)), self.h * np.eye(d)])
@@ -41,7 +41,7 @@ class NominalRepair:
         rank = int(np.sum(sv > 1e-9 * max(sv.max(), 1e-300)))
         return Vt[rank:].T
 
-    def __call__(self, X):
+    def __call__(self, X: np.ndarray) -> np.ndarray:
         X = np.array(X, dtype=float, copy=True)
         P, d = X.shape
         lam = np.full(P, 1e-3)

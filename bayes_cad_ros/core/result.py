@@ -1,6 +1,7 @@
 """The solver's result: MAP with its uncertainty, like scipy's ``OptimizeResult``."""
 
 import math
+from typing import Any
 
 
 class OptimizeResult(dict):
@@ -10,7 +11,7 @@ class OptimizeResult(dict):
     (``bayes-cad check`` needs none of it).
     """
 
-    def __getattr__(self, name):
+    def __getattr__(self, name: str) -> Any:
         try:
             return self[name]
         except KeyError as exc:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import time
 from dataclasses import dataclass, field, fields
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Callable, Optional
 
 import numpy as np
 
@@ -51,7 +51,7 @@ class SolverOptions:
     jit: str = "auto"                # compiled kernels (numba): auto | on | off (auto: see Solver._use_jit)
 
     @classmethod
-    def from_dict(cls, d, where="solver"):
+    def from_dict(cls, d: Optional[dict], where: str = "solver") -> "SolverOptions":
         """Build from a plain dict; unknown keys are errors naming ``where``."""
         d = dict(d or {})
         ga = d.pop("ga", {}) or {}
@@ -66,7 +66,7 @@ class SolverOptions:
         opts = cls(**d, ga=GAOptions(**ga))
         return opts.validate(where)
 
-    def validate(self, where="solver"):
+    def validate(self, where: str = "solver") -> "SolverOptions":
         """Raise ValueError naming the first bad option."""
         try:
             self.ga.validate()
@@ -132,7 +132,7 @@ def blas_threads(n):
 class Solver:
     """Stepper over GA generations, refinement and posterior sampling."""
 
-    def __init__(self, model, options=None, problem=""):
+    def __init__(self, model: Any, options: Optional[SolverOptions] = None, problem: str = "") -> None:
         from .model import Model
         from .objective import Objective
         from .repair import NominalRepair
@@ -152,13 +152,14 @@ class Solver:
         self.repair = NominalRepair(self.model) if use else None
         self.ga = GeneticAlgorithm(self.objective, self.space, self.opt.ga, self.rng, repair=self.repair)
         self.stage = "ga"
-        self.result = None
+        self.result: Any = None
         self._elapsed = 0.0
-        self._refined = None
+        self._refined: Any = None
         self._sampler = "importance"
         self._probe_ess = float("nan")
-        self._stage_seconds = {}
-        self._ga_stop = None
+        self._stage_seconds: dict = {}
+        self._ga_stop: Optional[str] = None
+        self._best_seen: Optional[np.ndarray] = None
 
     JIT_MIN_RELATIONS = 50
 
@@ -186,7 +187,7 @@ class Solver:
         """True when the result is ready."""
         return self.stage == "done"
 
-    def step(self):
+    def step(self) -> Progress:
         """Advance one step; returns a :class:`Progress`."""
         with blas_threads(self.opt.blas_threads):
             return self._step()
@@ -199,7 +200,7 @@ class Solver:
                 phase = self.ga.phase
                 p = self.ga.step()
                 over = self.opt.time_budget > 0 and self._elapsed + time.perf_counter() - t > self.opt.time_budget
-                if self.ga.done or over or (phase == "anneal" and self.ga.phase == "augment" and self._skip_augment()):
+                if self.ga.done or over or (phase == "anneal" and self._basin_found()):
                     self.stage = "refine"
                 return p
             if self.stage == "refine":
@@ -238,20 +239,36 @@ class Solver:
                 starts.append(i)
         return starts, order
 
-    def _skip_augment(self) -> bool:
-        """Whether to skip the GA's sample-growth phase: the objective's ESS at its best is too low to use.
+    BASIN_EVERY = 3          # generations between checks of the many-facet stop rule
+    BASIN_MOVE = 0.03        # the best moved less than this share of the search box meanwhile
 
-        Growing N from n0 to n_max sharpens the ranking only when the estimator works; with
-        many contacts its ESS stays at a few draws whatever N (measured 3.9 of 64 at 1000
-        contacts), the joint slice sampler will be used, and the phase would cost a
-        quarter of the GA (6 of 25 s).
+    def _basin_found(self) -> bool:
+        """Stop the GA early in the many-facet regime, once its best has settled in a basin.
+
+        When the objective's ESS at the GA's best (at T = 0, on the current sample set) is
+        below ``slice_below_ess`` of N, the joint slice sampler will take over: it needs a
+        point in the basin, not the GA's ranking by an estimator with a few effective draws
+        (measured at 1000 contacts: ESS 1-4 of 16, and the sampler recovers from a GA best
+        11 mm and 14 mrad off).  Checked every ``BASIN_EVERY`` annealing generations (and
+        when the annealing ends); the rule is off unless ``posterior_sampler`` is auto.
         """
         if self.opt.posterior_sampler != "auto" or self.repair is not None or self.model.dl == 0:
             return False
-        x_best = self.ga.X[int(np.nanargmax(self.ga.val))]
+        ga = self.ga
+        if ga.phase == "anneal" and ga.generation % self.BASIN_EVERY:
+            return False
+        x_best = ga.X[int(np.nanargmax(ga.val))]
+        prev, self._best_seen = self._best_seen, x_best.copy()
         ess = float(self.objective(x_best[None], 0.0).ess[0])
-        self._ga_stop = f"augment phase skipped: objective ESS {ess:.1f} of {self.objective.n} at the GA's best"
-        return ess < self.opt.slice_below_ess * self.objective.n
+        if ess >= self.opt.slice_below_ess * self.objective.n:
+            return False
+        span = self.space.hi - self.space.lo
+        settled = ga.phase != "anneal" or (prev is not None and np.all(np.abs(x_best - prev) < self.BASIN_MOVE * span))
+        if settled:
+            self._ga_stop = (f"stopped at generation {ga.generation} (T={ga.T:.3g}): objective ESS {ess:.1f} of "
+                             f"{self.objective.n} at the GA's best, which moved < {self.BASIN_MOVE:.0%} of the box "
+                             f"in {self.BASIN_EVERY} generations; the joint slice sampler takes over")
+        return bool(settled)
 
     def _probe(self) -> None:
         """Measure the objective's ESS at the GA's best and choose the posterior sampler.
@@ -449,7 +466,8 @@ class Solver:
             history=[h.as_dict() for h in self.ga.history],
             complexity=m.graph.complexity(), solve_seconds=0.0, diagnostics=diag)
 
-    def run(self, callback=None, should_stop=None):
+    def run(self, callback: Optional[Callable[[Progress], None]] = None,
+            should_stop: Optional[Callable[[], bool]] = None) -> SolveResult:
         """Step to the end; ``callback(progress)`` after each step; ``should_stop()`` cancels."""
         while not self.done:
             p = self.step()
@@ -465,10 +483,11 @@ class Cancelled(RuntimeError):
     """Raised by :meth:`Solver.run` when ``should_stop()`` returns True."""
 
 
-def solve(graph, options=None, callback=None, should_stop=None, problem=""):
+def solve(graph: Any, options: Optional[SolverOptions] = None, callback: Optional[Callable[[Progress], None]] = None,
+          should_stop: Optional[Callable[[], bool]] = None, problem: str = "") -> SolveResult:
     """Solve the problem of a :class:`~.graph.KinematicGraph`; returns a SolveResult."""
     t = time.perf_counter()
     solver = Solver(graph, options, problem=problem)
     res = solver.run(callback, should_stop)
-    res.solve_seconds = time.perf_counter() - t
+    res["solve_seconds"] = time.perf_counter() - t
     return res
