@@ -359,7 +359,19 @@ class Model:
         return lookup
 
     def log_integrand(self, X, L, T, free_store=None, lookup=None, store=None, poly=None):
-        """Sum over all relation links of log laws x inequality kernels: (P or 1, N)."""
+        """Sum over all relation links of log laws x inequality kernels.
+
+        Parameters
+        ----------
+        X : (P, dx) array
+        L : (Pl, N, dl) array
+            Free-variable samples, shared (``Pl = 1``) or per individual (``Pl = P``).
+        T : float
+
+        Returns
+        -------
+        (P or 1, N) array
+        """
         if store is None:
             store = self.frames(X, L, free_store)
         total = 0.0

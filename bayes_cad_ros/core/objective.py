@@ -236,7 +236,22 @@ class Objective:
 
     # ------------------------------------------------------------------ evaluation
     def __call__(self, X: np.ndarray, T: float = 0.0, mode: Optional[str] = None) -> LogEstimate:
-        """Estimate log G^T_N at individuals X (P, dx)."""
+        """Estimate ``log G^T_N`` at individuals X.
+
+        Parameters
+        ----------
+        X : (P, dx) array
+        T : float
+            Temperature of the relaxed kernels (0: the exact laws).
+        mode : str, optional
+            ``prior``, ``laplace`` or None (the objective's current mode).
+
+        Returns
+        -------
+        LogEstimate
+            ``log_value``, ``log_se`` and ``ess``, each (P,), on the current sample set of
+            ``n`` draws per individual.
+        """
         X = np.atleast_2d(np.asarray(X, dtype=float))
         mode = mode or self.mode
         if self.model.dl == 0:

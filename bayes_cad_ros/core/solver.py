@@ -485,7 +485,27 @@ class Cancelled(RuntimeError):
 
 def solve(graph: Any, options: Optional[SolverOptions] = None, callback: Optional[Callable[[Progress], None]] = None,
           should_stop: Optional[Callable[[], bool]] = None, problem: str = "") -> SolveResult:
-    """Solve the problem of a :class:`~.graph.KinematicGraph`; returns a SolveResult."""
+    """Solve the problem of a :class:`~.graph.KinematicGraph` (GA, refinement, posterior).
+
+    Parameters
+    ----------
+    graph : KinematicGraph or Model
+    options : SolverOptions, optional
+        Defaults: ``SolverOptions()`` (``config/solver.yaml``).
+    callback : callable, optional
+        Called with each step's :class:`~.genetic.Progress`.
+    should_stop : callable, optional
+        Polled after each step; returning True raises :class:`Cancelled`.
+    problem : str
+        Name recorded in the result.
+
+    Returns
+    -------
+    SolveResult
+        ``x`` (dx,), ``std`` (dx,), ``ci95`` (dx, 2), ``corr`` and ``cov`` (dx, dx),
+        ``samples`` (keep_samples, dx), ``diagnostics`` (which posterior sampler was
+        used and why, ESS, stage timings, warnings).
+    """
     t = time.perf_counter()
     solver = Solver(graph, options, problem=problem)
     res = solver.run(callback, should_stop)
