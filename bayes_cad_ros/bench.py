@@ -207,10 +207,6 @@ def main(args):
     if args.child:
         print(json.dumps(scaling_child(int(args.child))))
         return 0
-    if getattr(args, "engine", False):          # the engine sections (benchmarks/engine.py) alone
-        from .benchmarks import engine
-        engine.main(args)
-        return 0
     from .resources import find
     contacts = load_contacts_yaml(find("msg_examples/paper_contacts.yaml"))
     print(f"bayes_cad_ros benchmark  (machine: {os.cpu_count()} cores, python {sys.version.split()[0]}; "
@@ -276,5 +272,8 @@ def main(args):
                   f"{inside.mean() * 100:.1f}% of parameters (LS +-1.96 s.e.: {ls_inside.mean() * 100:.1f}%); "
                   f"mean position error Bayes {pe.mean():.2f} mm, LS {lpe.mean():.2f} mm; "
                   f"median solve {np.median([r['seconds'] for r in rows]):.2f} s")
+    if getattr(args, "engine", False):          # the engine sections (benchmarks/engine.py)
+        from .benchmarks import engine
+        engine.main(args)
     print(f"\nhost reference workload at the end: {host_reference_ms():.1f} ms")
     return 0
