@@ -40,3 +40,4 @@ solver:
     mutation: 0.2          # paper
     tournament: 2
     init_factor: 1         # draw init_factor x population random individuals, keep the best
+    augment_population: 50 # the sample-growth phase keeps the best this many (0: all)

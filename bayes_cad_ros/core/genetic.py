@@ -55,6 +55,7 @@ class GAOptions:
     mutation: float = 0.2        # probability of mutating a child
     tournament: int = 2
     init_factor: int = 1         # draw init_factor x population random individuals, keep the best
+    augment_population: int = 50  # phase 3 keeps the best this many (0: all)
 
     def validate(self):
         """Raise ValueError naming the first bad option."""
@@ -63,7 +64,8 @@ class GAOptions:
                   ("nc2", self.nc2 >= 1), ("t_eps", self.t_eps > 0), ("dT", self.dT > 0),
                   ("mutation", 0 <= self.mutation <= 1), ("tournament", self.tournament >= 1),
                   ("t_start", self.t_start >= 0), ("init_spread", self.init_spread >= 0),
-                  ("init_factor", self.init_factor >= 1)]
+                  ("init_factor", self.init_factor >= 1),
+                  ("augment_population", self.augment_population == 0 or self.augment_population >= 4)]
         for name, ok in checks:
             if not ok:
                 raise ValueError(f"GA option {name}={getattr(self, name)!r} is out of range")
@@ -213,6 +215,7 @@ class GeneticAlgorithm:
                 if self.T < self.opt.t_eps:
                     self.T = 0.0
                     self.phase = "augment"
+                    self._shrink(self.opt.augment_population)
                 self._new_stage()
             return p
         elif self.phase == "augment":
@@ -267,8 +270,18 @@ class GeneticAlgorithm:
         self.phase = "anneal" if self.T > 0 else "augment"
         self._new_stage()
 
+    def _shrink(self, n):
+        """Keep the best ``n`` individuals (0: all): the basin is found when annealing ends.
+
+        The sample-growth phase then only sharpens the ranking inside it, at up to n_max
+        samples per individual, the GA's most expensive generations.
+        """
+        if 0 < n < len(self.X):
+            keep = np.argsort(-np.where(np.isfinite(self.val), self.val, -np.inf), kind="stable")[:n]
+            self.pop, self.X, self.val, self.se = self.pop[keep], self.X[keep], self.val[keep], self.se[keep]
+
     def _generation(self):
-        P = self.opt.population
+        P = len(self.X)
         parents = self._select(P)
         kids = self._crossover(self.pop[parents])
         kids, Xk = self._fix(self._mutate(kids))
