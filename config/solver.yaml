@@ -22,7 +22,7 @@ solver:
   slice_iterations: 60
   slice_burn: 20
   time_budget: 0.0         # seconds for the GA (0: no limit); the GA stops early when exceeded
-  jit: auto                # compiled kernels (numba): auto (when numba is loaded or >= 50 relations) | on | off
+  jit: auto                # compiled kernels (numba): auto (IK chains or >= 50 relations) | on | off
   blas_threads: 1          # BLAS threads during a solve (0: the library's default); 1 is faster on small shared machines
   ga:
     population: 100        # paper 4.2.1

@@ -166,18 +166,18 @@ class Solver:
     def _use_jit(self) -> bool:
         """Whether to use the compiled kernels.
 
-        ``auto``: when numba is already loaded in this process (a worker or bench that
-        called :func:`~.kernels.warm`), when the unknowns drive revolute chains (IK: the
-        chain kernel saves 1-1.5 s of a 3 s two-arm solve, measured), or when the problem
-        has at least ``JIT_MIN_RELATIONS`` relation links.  Loading numba and the cached
-        kernels costs ~1 s once per process (0.5 s import + 0.5 s cache load), which a
-        10-contact calibration (EP ~0.1-0.3 s) does not recover.
+        ``auto``: when the unknowns drive revolute chains (IK: the chain kernel saves
+        1-1.5 s of a 3 s two-arm solve, measured) or the problem has at least
+        ``JIT_MIN_RELATIONS`` relation links.  Loading numba and the cached kernels costs
+        ~1 s once per process (0.5 s import + 0.5 s cache load), which a 10-contact
+        calibration (EP ~0.1-0.3 s) does not recover.  The choice depends on the problem
+        only, never on what the process has loaded: the compiled and numpy paths agree to
+        round-off, not bit for bit, and the node's worker must reproduce the CLI exactly.
         """
-        import sys
         if self.opt.jit == "off":
             return False
         big = self.model.n_cycles() >= self.JIT_MIN_RELATIONS or self.model.x_revolute_frames() >= 6
-        if self.opt.jit == "auto" and "numba" not in sys.modules and not big:
+        if self.opt.jit == "auto" and not big:
             return False
         from . import kernels
         return kernels.available()
