@@ -133,7 +133,7 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
         Lower Cholesky factor of the reference covariance.
     rng : numpy.random.Generator
     n_iter, burn : int
-        Iterations kept, and iterations run first and dropped.
+        Iterations kept; iterations run first and dropped.
     A, b : (K, d), (K,) arrays, optional
         Linear constraints ``A theta + b >= 0`` where the target is zero outside: the angle is
         drawn on the ellipse's feasible arcs only (linear elliptical slice sampling).
@@ -174,9 +174,7 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
         if it >= burn:
             out[it - burn] = x
             out_lp[it - burn] = lp
-    res = SliceChains(out, out_lp, evals, stuck)
-    res.ess = effective_sample_size(out)
-    return res
+    return SliceChains(out, out_lp, evals, stuck, effective_sample_size(out))
 
 
 def _slice_step(x, ll, log_density, ref, mean, chol, rng, A, c, max_shrink):
