@@ -104,10 +104,18 @@ def session_row(n_contacts: int, seed: int) -> dict:
             "warnings": d.get("warnings", [])}
 
 
+def _peak_rss_mb() -> float:
+    """This process's peak RSS (VmHWM: unlike ru_maxrss it does not carry the forking parent's peak over exec)."""
+    with open("/proc/self/status", encoding="ascii") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024.0
+    return float("nan")
+
+
 def _child_session(n_contacts: int, seed: int) -> None:
-    import resource
     row = session_row(n_contacts, seed)
-    row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    row["peak_rss_mb"] = _peak_rss_mb()
     print(json.dumps(row))
 
 
