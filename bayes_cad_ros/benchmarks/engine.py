@@ -105,7 +105,7 @@ def session_row(n_contacts: int, seed: int) -> dict:
 
 
 def _peak_rss_mb() -> float:
-    """This process's peak RSS (VmHWM: unlike ru_maxrss it does not carry the forking parent's peak over exec)."""
+    """Return this process's peak RSS in MB (VmHWM: unlike ru_maxrss, not the forking parent's peak)."""
     with open("/proc/self/status", encoding="ascii") as f:
         for line in f:
             if line.startswith("VmHWM:"):
