@@ -275,5 +275,8 @@ def main(args):
         print()
     if args.coverage:
         print_coverage(args.coverage, [int(c) for c in args.coverage_contacts.split(",") if c])
+    if getattr(args, "engine", False):          # the engine sections (benchmarks/engine.py)
+        from .benchmarks import engine
+        engine.main(args)
     print(f"\nhost reference workload at the end: {host_reference_ms():.1f} ms")
     return 0

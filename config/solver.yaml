@@ -16,7 +16,14 @@ solver:
   min_posterior_ess: 30    # below this the intervals come from the curvature, with a warning
   repair: auto             # nominal-task repair of GA individuals (auto: when the task is redundant, e.g. IK)
   posterior: auto          # sample the posterior of the unknowns (off: intervals from the local curvature)
+  posterior_sampler: auto  # auto | importance | slice (auto: slice when the objective's ESS at the GA's best is low)
+  slice_below_ess: 0.1     # auto: joint elliptical slice sampling when that ESS < this share of n_posterior
+  slice_chains: 48         # slice sampler: chains, kept iterations per chain, burn-in iterations
+  slice_iterations: 60
+  slice_burn: 20
   time_budget: 0.0         # seconds for the GA (0: no limit); the GA stops early when exceeded
+  jit: auto                # compiled kernels (numba): auto (IK chains or >= 50 relations) | on | off
+  blas_threads: 1          # BLAS threads during a solve (0: the library's default); 1 is faster on small shared machines
   ga:
     population: 100        # paper 4.2.1
     n0: 16                 # N_0, samples per individual while annealing
@@ -33,3 +40,4 @@ solver:
     mutation: 0.2          # paper
     tournament: 2
     init_factor: 1         # draw init_factor x population random individuals, keep the best
+    augment_population: 50 # the sample-growth phase keeps the best this many (0: all)

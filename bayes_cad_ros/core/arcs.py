@@ -63,6 +63,7 @@ class ArcModel:
         self.spread = spread
         self.frames, self.full = self._needed(model)
         self.index = {f: i for i, f in enumerate(self.frames)}
+        self._columns = {}
         self.degree = None
         self.errors = {}
         self.W = None
@@ -133,6 +134,23 @@ class ArcModel:
             out.append(self._flatten(self.model._gather(plan, store, len(self.frames))))
         return L, np.concatenate(out, axis=0)
 
+    def fusable(self, batch):
+        """Whether a batch's closing poses can be fused: modelled children, X-dependent parents (cached)."""
+        key = ("fusable", id(batch))
+        if key not in self._columns:
+            ok = (not batch.need_R and all(f in self.index for f in batch.children)
+                  and not any(f in self.index for f in batch.parents))
+            self._columns[key] = (batch, ok)
+        return self._columns[key][1]
+
+    def columns(self, batch):
+        """Coefficients (F, B, 3) of the translations of a batch's children (cached per batch)."""
+        key = id(batch)
+        if key not in self._columns:
+            cols = np.array([[3 * self.index[f] + i for i in range(3)] for f in batch.children])
+            self._columns[key] = (batch, np.ascontiguousarray(self.W[:, cols]))
+        return self._columns[key][1]
+
     def evaluate(self, L):
         """Modelled frames for samples L (Pl, N, dl), evaluated lazily (see _PolyFrames)."""
         Phi = monomials(((L - self.center) / self.scale).reshape(-1, self.model.dl), self.degree)
@@ -199,15 +217,12 @@ class _PolyFrames:
 
     def relative(self, model, batch, store, lookup):
         """Compute the closing pose (t, R) of a relation batch; fused when the batch allows it."""
-        fusable = (not batch.need_R and all(f in self.arc.index for f in batch.children)
-                   and not any(f in self.arc.index for f in batch.parents))
-        if not fusable:
+        if not self.arc.fusable(batch):
             return model._relative(batch, store, lookup)
         Ru, tu = model._lookup_exact(store)(batch.parents, True)        # (B, P', 1, 3, 3), (B, P', 1, 3)
         B = len(batch.children)
         Ru, tu = Ru[:, :, 0], tu[:, :, 0]                                # (B, P', 3, 3), (B, P', 3)
-        cols = np.array([[3 * self.arc.index[f] + i for i in range(3)] for f in batch.children])
-        Wv = self.arc.W[:, cols]                                         # (F, B, 3)
+        Wv = self.arc.columns(batch)                                     # (F, B, 3)
         Pl, N = self.lead if len(self.lead) == 2 else (1,) + tuple(self.lead)
         Pw = Ru.shape[1]
         F = self.Phi.shape[1]
@@ -216,7 +231,10 @@ class _PolyFrames:
             # then a per-sample rotation into the face frame, is cheaper than folding
             # the rotation into per-individual coefficients
             Y = (self.Phi @ Wv.reshape(F, -1)).reshape(Pl, N, B, 3)
-            return (np.moveaxis(Y, 2, 0) - tu[:, :, None, :]) @ Ru, None          # (B, P, N, 3)
+            d = np.moveaxis(Y, 2, 0) - tu[:, :, None, :]                           # (B, P, N, 3)
+            # d @ Ru written out: a broadcast matmul of (1, 3) x (3, 3) items is several times slower
+            Rb = Ru[:, :, None]
+            return d[..., 0, None] * Rb[..., 0, :] + d[..., 1, None] * Rb[..., 1, :] + d[..., 2, None] * Rb[..., 2, :], None
         # W'[p, f, b, i] = sum_j Wv[f, b, j] Ru[b, p, j, i]; offset folded into the constant feature
         Wp = np.matmul(np.swapaxes(Wv, 0, 1)[:, None], Ru)                # (B, P', F, 3)
         off = (tu[..., None, :] @ Ru)[..., 0, :]                         # (B, P', 3): Ru^T tu

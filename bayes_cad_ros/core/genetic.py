@@ -3,7 +3,7 @@
 Three phases (4.2.4):
 
 1. ``init``: random population; every individual whose value is 0.0 in double precision
-   (log below :data:`~.objective.LOG_ZERO`) is redrawn and the temperature raised by
+   (log below :data:`LOG_ZERO`) is redrawn and the temperature raised by
    ``dT`` until the whole population is non-null: the initial temperature adapts to the
    problem.  One redraw round per step.  Non-null still allows values that differ by
    factors up to e^745, a landscape too steep for selection to follow from random
@@ -28,11 +28,12 @@ tells when the schedule is over.  All randomness comes from ``rng``.
 """
 
 import math
+import sys
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .objective import LOG_ZERO
+LOG_ZERO = math.log(sys.float_info.min)   # below this the value is 0.0 in double
 
 
 @dataclass
@@ -54,6 +55,7 @@ class GAOptions:
     mutation: float = 0.2        # probability of mutating a child
     tournament: int = 2
     init_factor: int = 1         # draw init_factor x population random individuals, keep the best
+    augment_population: int = 50  # phase 3 keeps the best this many (0: all)
 
     def validate(self):
         """Raise ValueError naming the first bad option."""
@@ -62,7 +64,8 @@ class GAOptions:
                   ("nc2", self.nc2 >= 1), ("t_eps", self.t_eps > 0), ("dT", self.dT > 0),
                   ("mutation", 0 <= self.mutation <= 1), ("tournament", self.tournament >= 1),
                   ("t_start", self.t_start >= 0), ("init_spread", self.init_spread >= 0),
-                  ("init_factor", self.init_factor >= 1)]
+                  ("init_factor", self.init_factor >= 1),
+                  ("augment_population", self.augment_population == 0 or self.augment_population >= 4)]
         for name, ok in checks:
             if not ok:
                 raise ValueError(f"GA option {name}={getattr(self, name)!r} is out of range")
@@ -110,7 +113,7 @@ class SearchSpace:
         return cls([x.name for x in v], [x.bounds[0] for x in v], [x.bounds[1] for x in v],
                    [x.resolution for x in v])
 
-    def decode(self, bits):
+    def decode(self, bits: np.ndarray) -> np.ndarray:
         """(P, n_bits) uint8 -> (P, dx) values (reflected Gray code per parameter)."""
         out = np.empty((bits.shape[0], len(self.names)))
         for j in range(len(self.names)):
@@ -120,7 +123,7 @@ class SearchSpace:
             out[:, j] = self.lo[j] + k * self.resolution[j]
         return out
 
-    def encode(self, X):
+    def encode(self, X: np.ndarray) -> np.ndarray:
         """(P, dx) values -> nearest codes (P, n_bits)."""
         X = np.atleast_2d(X)
         out = np.zeros((X.shape[0], self.n_bits), dtype=np.uint8)
@@ -131,13 +134,15 @@ class SearchSpace:
             out[:, self.offsets[j]:self.offsets[j + 1]] = (k[:, None] >> shifts) & 1
         return out
 
-    def random(self, rng, n):
+    def random(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """Return n random codes."""
         return rng.integers(0, 2, size=(n, self.n_bits), dtype=np.uint8)
 
 
 class GeneticAlgorithm:
     """Stepper over the three phases; see the module docstring."""
+
+    NULL_ROUNDS = 20
 
     def __init__(self, objective, space, options, rng, repair=None):
         self.obj = objective
@@ -157,6 +162,7 @@ class GeneticAlgorithm:
         self._count = 0                 # generations at the current T or N
         self.history = []
         self.T0 = None
+        self._null_rounds = 0
 
     def _fix(self, bits):
         """Decode; with a repair operator, repair and write the result back (Lamarckian)."""
@@ -191,16 +197,10 @@ class GeneticAlgorithm:
         if resample is not None:
             self.obj.resample(resample)
         self.obj.adapt(self.X[int(np.argmax(self.val))], self.T)
-        self._mode_changed()
         self._stale = True
 
-    def _mode_changed(self):
-        changed = getattr(self, "_last_mode", self.obj.mode) != self.obj.mode
-        self._last_mode = self.obj.mode
-        return changed
-
     # ------------------------------------------------------------------ steps
-    def step(self):
+    def step(self) -> Progress:
         """One initialisation round or one generation; returns its Progress."""
         if self.phase == "init":
             self._init_round()
@@ -215,6 +215,7 @@ class GeneticAlgorithm:
                 if self.T < self.opt.t_eps:
                     self.T = 0.0
                     self.phase = "augment"
+                    self._shrink(self.opt.augment_population)
                 self._new_stage()
             return p
         elif self.phase == "augment":
@@ -239,7 +240,12 @@ class GeneticAlgorithm:
             self.val, self.se = self._evaluate(self.X)
         null = self.val < LOG_ZERO
         if np.any(null):
-            self.T += self.opt.dT
+            # the paper's T += dT; after NULL_ROUNDS rounds T grows by 25 % per round instead
+            # (1000 contacts needed ~50 rounds of 0.5 to reach T ~ 25, 6-9 s of a solve; the
+            # paper's example needs 17-18 and is unchanged)
+            self._null_rounds += 1
+            grow = self._null_rounds > self.NULL_ROUNDS
+            self.T = max(self.T + self.opt.dT, 1.25 * self.T) if grow else self.T + self.opt.dT
             if self.T > self.opt.t_max:
                 raise RuntimeError(f"GA initialisation: individuals still have zero probability at "
                                    f"T={self.T:g}; check the problem's laws and search box")
@@ -264,8 +270,18 @@ class GeneticAlgorithm:
         self.phase = "anneal" if self.T > 0 else "augment"
         self._new_stage()
 
+    def _shrink(self, n):
+        """Keep the best ``n`` individuals (0: all): the basin is found when annealing ends.
+
+        The sample-growth phase then only sharpens the ranking inside it, at up to n_max
+        samples per individual, the GA's most expensive generations.
+        """
+        if 0 < n < len(self.X):
+            keep = np.argsort(-np.where(np.isfinite(self.val), self.val, -np.inf), kind="stable")[:n]
+            self.pop, self.X, self.val, self.se = self.pop[keep], self.X[keep], self.val[keep], self.se[keep]
+
     def _generation(self):
-        P = self.opt.population
+        P = len(self.X)
         parents = self._select(P)
         kids = self._crossover(self.pop[parents])
         kids, Xk = self._fix(self._mutate(kids))
@@ -318,7 +334,7 @@ class GeneticAlgorithm:
         return kids ^ flips.astype(np.uint8)
 
     # ------------------------------------------------------------------ results
-    def best(self):
+    def best(self) -> tuple[np.ndarray, float, float]:
         """(x, log value, log se) of the best individual of the current stage."""
         self._refresh()
         i = int(np.argmax(self.val))

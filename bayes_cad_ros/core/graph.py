@@ -19,7 +19,11 @@ entities, or a link whose six parameters all have laws): that link's pose ``O_i`
 computed from the rest of the cycle and its laws become ``p_Oi`` (paper eq. 2).
 """
 
+from __future__ import annotations
+
 from collections import deque
+
+from typing import Any, Optional
 
 import numpy as np
 
@@ -162,26 +166,27 @@ class Structure:
 class KinematicGraph:
     """Frames, links and variables of one geometric problem."""
 
-    def __init__(self, root="world"):
+    def __init__(self, root: str = "world") -> None:
         self.root = root
-        self.frames = {root: None}          # name -> entity or None
-        self.links = {}
-        self.variables = {}
-        self.constraints = []               # (name, Expr, low, high) inequalities on X
-        self._structure = None
+        self.frames: dict[str, Optional[Entity]] = {root: None}          # name -> entity or None
+        self.links: dict[str, Link] = {}
+        self.variables: dict[str, Variable] = {}
+        self.constraints: list = []               # (name, Expr, low, high) inequalities on X
+        self._structure: Optional[Structure] = None
 
     # ----------------------------------------------------------------- variables
-    def add_unknown(self, name, prior, unit="m", bounds=None, resolution=None):
+    def add_unknown(self, name: str, prior: Distribution, unit: str = "m", bounds: Optional[tuple] = None,
+                    resolution: Optional[float] = None) -> Expr:
         """Declare an unknown (X) variable with its prior; returns it as an Expr."""
         self._new_var(Variable(name, "X", prior, unit=unit, bounds=bounds, resolution=resolution))
         return Expr.of(name)
 
-    def add_free(self, name, prior, unit="rad"):
+    def add_free(self, name: str, prior: Distribution, unit: str = "rad") -> Expr:
         """Declare a shared free (L) variable with its law; returns it as an Expr."""
         self._new_var(Variable(name, "L", prior, unit=unit))
         return Expr.of(name)
 
-    def add_constraint(self, name, expr, low, high):
+    def add_constraint(self, name: str, expr: Any, low: float, high: float) -> None:
         """Return an inequality ``low <= expr <= high`` on unknowns (e.g. a joint limit)."""
         expr = Expr.of(expr)
         if not low < high:
@@ -196,7 +201,7 @@ class KinematicGraph:
         self._structure = None
 
     # ----------------------------------------------------------------- frames and links
-    def add_frame(self, name, entity=None):
+    def add_frame(self, name: str, entity: Optional[Entity] = None) -> str:
         """Declare a frame (attach() declares frames implicitly)."""
         if name in self.frames and self.frames[name] is not None and entity is not None \
                 and self.frames[name] is not entity:
@@ -206,7 +211,7 @@ class KinematicGraph:
         self._structure = None
         return name
 
-    def attach(self, parent, child, link):
+    def attach(self, parent: Any, child: Any, link: "Link") -> "Link":
         """``Attach(parent, child, link)``: frames or entities; entities add their relation."""
         if not isinstance(link, Link):
             raise GraphError(f"attach: expected a Link, got {type(link).__name__}")
@@ -240,52 +245,15 @@ class KinematicGraph:
             return not link.pose and not link.laws
         return not link.pose and all(p in link.laws for p in PARAMS)
 
-    def compile(self):
+    def compile(self) -> "Structure":
         """Check the graph and find its tree, cycles and closing links (cached)."""
         if self._structure is not None:
             return self._structure
         s = Structure()
         self._check_variables()
         names = list(self.frames)
-        index = {n: i for i, n in enumerate(names)}
-        parent = list(range(len(names)))
-
-        def find(i):
-            while parent[i] != i:
-                parent[i] = parent[parent[i]]
-                i = parent[i]
-            return i
-
-        # Kruskal: non-closable links first, so that the links left out of the tree (the
-        # closing ones) are closable whenever any choice makes them so.
-        links = sorted(self.links.values(), key=lambda lk: self.closable(lk))
-        tree, closing = [], []
-        for lk in links:
-            a, b = find(index[lk.parent]), find(index[lk.child])
-            if a == b:
-                closing.append(lk)
-            else:
-                parent[a] = b
-                tree.append(lk)
-        adj = {n: [] for n in names}
-        for lk in tree:
-            adj[lk.parent].append((lk.child, lk, +1))
-            adj[lk.child].append((lk.parent, lk, -1))
-        s.depth[self.root] = 0
-        queue = deque([self.root])
-        while queue:
-            f = queue.popleft()
-            s.order.append(f)
-            for g, lk, d in adj[f]:
-                if g not in s.depth:
-                    s.depth[g] = s.depth[f] + 1
-                    s.tree_parent[g] = f
-                    s.tree_link[g] = (lk, d)
-                    queue.append(g)
-        unreached = [n for n in names if n not in s.depth]
-        if unreached:
-            raise GraphError(f"frame {unreached[0]!r} is not connected to the root frame {self.root!r}"
-                             + (f" (and {len(unreached) - 1} more)" if len(unreached) > 1 else ""))
+        tree, closing = self._spanning_tree(names)
+        self._breadth_first(s, names, tree)
         for lk in closing:
             cycle = self._cycle(s, lk)
             if not self.closable(lk):
@@ -308,6 +276,52 @@ class KinematicGraph:
         assert len(s.closing) == expected, (len(s.closing), expected)
         self._structure = s
         return s
+
+    def _spanning_tree(self, names):
+        """Kruskal over the links: (tree links, closing links)."""
+        index = {n: i for i, n in enumerate(names)}
+        parent = list(range(len(names)))
+
+        def find(i):
+            while parent[i] != i:
+                parent[i] = parent[parent[i]]
+                i = parent[i]
+            return i
+
+        # non-closable links first, so that the links left out of the tree (the closing
+        # ones) are closable whenever any choice makes them so
+        links = sorted(self.links.values(), key=lambda lk: self.closable(lk))
+        tree, closing = [], []
+        for lk in links:
+            a, b = find(index[lk.parent]), find(index[lk.child])
+            if a == b:
+                closing.append(lk)
+            else:
+                parent[a] = b
+                tree.append(lk)
+        return tree, closing
+
+    def _breadth_first(self, s, names, tree):
+        """Depths, tree parents and links of every frame from the root; GraphError if one is unreached."""
+        adj = {n: [] for n in names}
+        for lk in tree:
+            adj[lk.parent].append((lk.child, lk, +1))
+            adj[lk.child].append((lk.parent, lk, -1))
+        s.depth[self.root] = 0
+        queue = deque([self.root])
+        while queue:
+            f = queue.popleft()
+            s.order.append(f)
+            for g, lk, d in adj[f]:
+                if g not in s.depth:
+                    s.depth[g] = s.depth[f] + 1
+                    s.tree_parent[g] = f
+                    s.tree_link[g] = (lk, d)
+                    queue.append(g)
+        unreached = [n for n in names if n not in s.depth]
+        if unreached:
+            raise GraphError(f"frame {unreached[0]!r} is not connected to the root frame {self.root!r}"
+                             + (f" (and {len(unreached) - 1} more)" if len(unreached) > 1 else ""))
 
     def _cycle(self, s, lk):
         """Names of the links of the fundamental cycle that ``lk`` closes."""
@@ -369,7 +383,7 @@ class KinematicGraph:
                 if v not in self.variables or self.variables[v].kind != "X":
                     raise GraphError(f"constraint {name!r}: {v!r} is not a declared unknown")
 
-    def complexity(self):
+    def complexity(self) -> dict:
         """Return the paper's Table 1/2 figures for this graph."""
         s = self.compile()
         ineq = sum(lk.relation.inequality_count() for lk in list(s.closing) + list(s.tree_relations))

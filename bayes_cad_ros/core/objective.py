@@ -22,13 +22,19 @@ All randomness comes from the ``rng`` given at construction; a sample set is dra
 same samples.
 """
 
+from __future__ import annotations
+
 import math
+
+from typing import Optional
 
 import numpy as np
 
 from .arcs import ArcModel
 
-LOG_ZERO = math.log(np.finfo(float).tiny)   # below this the value is 0.0 in double
+from .genetic import LOG_ZERO  # noqa: F401  (re-exported: below this a value is 0.0 in double)
+
+__all__ = ["LOG_ZERO", "LogEstimate", "Objective", "expectation_propagation", "log_mean_exp"]
 
 
 def _safe_inv(A):
@@ -64,7 +70,7 @@ class LogEstimate:
         return f"LogEstimate(n={self.n}, mode={self.mode}, log_value={self.log_value!r})"
 
 
-def log_mean_exp(lw, axis=-1):
+def log_mean_exp(lw: np.ndarray, axis: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """log(mean(exp(lw))) with its log standard error and the ESS, along ``axis``."""
     lw = np.moveaxis(np.asarray(lw, dtype=float), axis, -1)
     n = lw.shape[-1]
@@ -82,12 +88,96 @@ def log_mean_exp(lw, axis=-1):
     return log_value, log_se, ess
 
 
+def _ep_posterior(J, r, tau, nu, lam0, m0):
+    """Gaussian posterior of the sites: (mean (P, d), precision (P, d, d), covariance (P, d, d))."""
+    Jt = np.swapaxes(J, 1, 2)
+    Lam = np.diag(lam0) + (Jt * tau[:, None, :]) @ J
+    eta = lam0 * m0 + (Jt @ (nu - tau * r)[..., None])[..., 0]
+    Sigma = _safe_inv(Lam)
+    return (Sigma @ eta[..., None])[..., 0], Lam, Sigma
+
+
+def _ep_site_update(laws, T, vc, mc, tau, nu, tau_cap):
+    """Return new site parameters from the laws' tilted moments at the cavities (vc, mc) (P, F)."""
+    tau_new, nu_new = tau.copy(), nu.copy()
+    for a, b, law in laws:
+        v_ok = np.isfinite(vc[:, a:b]) & (vc[:, a:b] > 0)
+        vcs = np.where(v_ok, vc[:, a:b], 1.0)
+        mcs = np.where(v_ok, mc[:, a:b], 0.0)
+        mt, vt = law.tilted_moments(mcs.T, vcs.T, T)                       # laws batch on axis 0
+        mt, vt = mt.T, vt.T
+        t_new = 1.0 / vt - 1.0 / vcs
+        n_new = mt / vt - mcs / vcs
+        good = v_ok & np.isfinite(t_new) & np.isfinite(n_new) & (t_new > 0) & (t_new < tau_cap)
+        tau_new[:, a:b] = np.where(good, t_new, tau[:, a:b])
+        nu_new[:, a:b] = np.where(good, n_new, nu[:, a:b])
+    return tau_new, nu_new
+
+
+def expectation_propagation(J, r, laws, T, tau, nu, lam0, m0, iters, damping=0.8):
+    """Parallel, damped EP for P Gaussian-prior models with sites on linear projections.
+
+    Parameters
+    ----------
+    J : (P, F, d) array
+        Feature Jacobians: the features are ``z = r + J theta``.
+    r : (P, F) array
+        Feature offsets.
+    laws : list of (start, stop, law)
+        Stacked laws of the features ``start:stop`` (their ``tilted_moments`` are used).
+    T : float
+        Temperature of the laws' kernels.
+    tau, nu : (P, F) arrays
+        Initial site precisions and precision-weighted means.
+    lam0, m0 : (d,) arrays
+        Diagonal prior precision and prior mean.
+    iters : int
+        Maximum parallel sweeps; an individual stops once its mean moves by < 0.1 std.
+    damping : float
+        Share of the new site parameters taken at each sweep.
+
+    Returns
+    -------
+    mu : (P, d) array
+    Lam : (P, d, d) array
+        Posterior precision.
+    tau, nu : (P, F) arrays
+        Final sites.
+    """
+    tau_cap = 1e4 * np.max(tau, axis=1, keepdims=True) + 1e-300
+    tau0, nu0 = tau.copy(), nu.copy()
+    mu, Lam, Sigma = _ep_posterior(J, r, tau, nu, lam0, m0)
+    active = np.ones(len(mu), dtype=bool)
+    for _ in range(iters):
+        s = np.sum((J @ Sigma) * J, axis=-1)                                    # marginal variances
+        mk = r + (J @ mu[..., None])[..., 0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            vc = 1.0 / (1.0 / s - tau)
+            mc = vc * (mk / s - nu)
+        tau_new, nu_new = _ep_site_update(laws, T, vc, mc, tau, nu, tau_cap)
+        d = damping * active[:, None]       # converged individuals keep their sites
+        tau = (1 - d) * tau + d * tau_new
+        nu = (1 - d) * nu + d * nu_new
+        mu_old = mu
+        mu, Lam, Sigma = _ep_posterior(J, r, tau, nu, lam0, m0)
+        # an individual has converged when its centre moved by < 0.1 posterior std
+        sd = np.sqrt(np.maximum(np.diagonal(Sigma, axis1=1, axis2=2), 1e-300))
+        active &= ~np.all(np.abs(mu - mu_old) < 0.1 * sd, axis=1)
+        if not np.any(active):
+            break
+        bad = ~(np.all(np.isfinite(Sigma), axis=(1, 2)) & np.all(np.isfinite(mu), axis=1))
+        if np.any(bad):                      # restart those individuals from their initial sites
+            tau[bad], nu[bad] = tau0[bad], nu0[bad]
+            mu, Lam, Sigma = _ep_posterior(J, r, tau, nu, lam0, m0)
+    return mu, Lam, tau, nu
+
+
 class Objective:
     """Batched estimator of ``log G_N^T(X)`` for a compiled :class:`~.model.Model`."""
 
     def __init__(self, model, rng, n_samples=64, sampler="auto", defensive=0.1, inflate=1.2,
                  gn_iters=3, ep_iters=20, ep_damping=0.8, fd_step=0.1, ess_switch=0.25,
-                 budget=500_000, arc_model=True):
+                 budget=500_000, arc_model=True, jit=False):
         if sampler not in ("auto", "prior", "laplace"):
             raise ValueError(f"sampler must be 'auto', 'prior' or 'laplace', got {sampler!r}")
         self.model = model
@@ -103,6 +193,7 @@ class Objective:
         self.ess_switch = float(ess_switch)
         self.budget = int(budget)
         self.use_arc_model = arc_model
+        self.jit = bool(jit)
         self.arc = None
         self._stencil_store = None
         self.evaluations = 0
@@ -117,9 +208,9 @@ class Objective:
         """Samples per individual of the current sample set."""
         return self.N
 
-    def resample(self, n_samples=None):
+    def resample(self, n_samples: Optional[int] = None) -> "Objective":
         """Draw a new common sample set of ``n_samples`` (default: the current N)."""
-        self.N = int(n_samples or self.N)
+        self.N: int = int(n_samples or self.N)
         if self.N < 1:
             raise ValueError("n_samples must be >= 1")
         dl = self.model.dl
@@ -144,8 +235,23 @@ class Objective:
         return self.arc if (self.arc is not None and self.arc.ok) else None
 
     # ------------------------------------------------------------------ evaluation
-    def __call__(self, X, T=0.0, mode=None):
-        """Estimate log G^T_N at individuals X (P, dx)."""
+    def __call__(self, X: np.ndarray, T: float = 0.0, mode: Optional[str] = None) -> LogEstimate:
+        """Estimate ``log G^T_N`` at individuals X.
+
+        Parameters
+        ----------
+        X : (P, dx) array
+        T : float
+            Temperature of the relaxed kernels (0: the exact laws).
+        mode : str, optional
+            ``prior``, ``laplace`` or None (the objective's current mode).
+
+        Returns
+        -------
+        LogEstimate
+            ``log_value``, ``log_se`` and ``ess``, each (P,), on the current sample set of
+            ``n`` draws per individual.
+        """
         X = np.atleast_2d(np.asarray(X, dtype=float))
         mode = mode or self.mode
         if self.model.dl == 0:
@@ -225,11 +331,11 @@ class Objective:
         kw.pop("poly", None)
         return self.model.gauss_features(X, L, T, **kw)
 
-    def proposal(self, X, T):
+    def proposal(self, X: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
         """Per-individual Gaussian proposal around the conditional law of L: (mu, chol).
 
-        The closing features are linearised in L (central differences at the current
-        centre); each feature's law is a site of expectation propagation (parallel,
+        The closing features are linearised in L (forward differences at the prior mean,
+        a tenth of a prior std); each feature's law is a site of expectation propagation (parallel,
         damped updates), so truncated laws such as the contact half-Gaussian are matched
         by the moments of the truncated posterior rather than by their own moments.
         The outer loop re-linearises at the new centre.
@@ -277,6 +383,11 @@ class Objective:
                     active[idx] = ~np.all(np.abs(mu[idx] - mu_prev) < 0.1 * sd, axis=1)
                 if not np.any(active):
                     break
+        return self._inflated_cholesky(mu, Lam)
+
+    def _inflated_cholesky(self, mu, Lam):
+        """(mu, chol) of the inflated proposal covariances; failed individuals fall back to the prior."""
+        P = len(mu)
         cov = self.inflate ** 2 * _safe_inv(Lam)
         cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
         ok = np.all(np.isfinite(cov), axis=(1, 2)) & np.all(np.isfinite(mu), axis=1)
@@ -306,55 +417,20 @@ class Objective:
         return tau, nu
 
     def _ep(self, J, r, laws, T, tau, nu, lam0, iters):
-        """Parallel EP on sites in the projections ``z = r + J L``; returns (mu, Lambda, tau, nu)."""
-        Jt = np.swapaxes(J, 1, 2)
-        tau_cap = 1e4 * np.max(tau, axis=1, keepdims=True) + 1e-300
-        tau0, nu0 = tau.copy(), nu.copy()
+        """Parallel EP on sites in the projections ``z = r + J L``; returns (mu, Lambda, tau, nu).
 
-        def posterior(tau, nu):
-            Lam = np.diag(lam0) + (Jt * tau[:, None, :]) @ J
-            eta = lam0 * self.m0 + (Jt @ (nu - tau * r)[..., None])[..., 0]
-            Sigma = _safe_inv(Lam)
-            return (Sigma @ eta[..., None])[..., 0], Lam, Sigma
-
-        mu, Lam, Sigma = posterior(tau, nu)
-        active = np.ones(len(mu), dtype=bool)
-        for _ in range(iters):
-            s = np.sum((J @ Sigma) * J, axis=-1)                                    # marginal variances
-            mk = r + (J @ mu[..., None])[..., 0]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                vc = 1.0 / (1.0 / s - tau)
-                mc = vc * (mk / s - nu)
-            tau_new, nu_new = tau.copy(), nu.copy()
-            for a, b, law in laws:
-                v_ok = np.isfinite(vc[:, a:b]) & (vc[:, a:b] > 0)
-                vcs = np.where(v_ok, vc[:, a:b], 1.0)
-                mcs = np.where(v_ok, mc[:, a:b], 0.0)
-                mt, vt = law.tilted_moments(mcs.T, vcs.T, T)                       # laws batch on axis 0
-                mt, vt = mt.T, vt.T
-                t_new = 1.0 / vt - 1.0 / vcs
-                n_new = mt / vt - mcs / vcs
-                good = v_ok & np.isfinite(t_new) & np.isfinite(n_new) & (t_new > 0) & (t_new < tau_cap)
-                tau_new[:, a:b] = np.where(good, t_new, tau[:, a:b])
-                nu_new[:, a:b] = np.where(good, n_new, nu[:, a:b])
-            d = self.ep_damping * active[:, None]       # converged individuals keep their sites
-            tau = (1 - d) * tau + d * tau_new
-            nu = (1 - d) * nu + d * nu_new
-            mu_old = mu
-            mu, Lam, Sigma = posterior(tau, nu)
-            # an individual has converged when its centre moved by < 0.1 posterior std
-            sd = np.sqrt(np.maximum(np.diagonal(Sigma, axis1=1, axis2=2), 1e-300))
-            active &= ~np.all(np.abs(mu - mu_old) < 0.1 * sd, axis=1)
-            if not np.any(active):
-                break
-            bad = ~(np.all(np.isfinite(Sigma), axis=(1, 2)) & np.all(np.isfinite(mu), axis=1))
-            if np.any(bad):                      # restart those individuals from their initial sites
-                tau[bad], nu[bad] = tau0[bad], nu0[bad]
-                mu, Lam, Sigma = posterior(tau, nu)
-        return mu, Lam, tau, nu
+        The compiled kernel (:mod:`.kernels`) when enabled and the laws allow it, else the
+        numpy reference.
+        """
+        if self.jit:
+            from . import kernels
+            out = kernels.ep_sweeps(J, r, laws, T, tau, nu, lam0, self.m0, iters, self.ep_damping)
+            if out is not None:
+                return out
+        return expectation_propagation(J, r, laws, T, tau, nu, lam0, self.m0, iters, self.ep_damping)
 
     # ------------------------------------------------------------------ adaptation
-    def prior_ess(self, x, T=0.0):
+    def prior_ess(self, x: np.ndarray, T: float = 0.0) -> float:
         """ESS of the paper's prior-sampling estimator at one individual x (dx,)."""
         if self.model.dl == 0:
             return float(self.N)
@@ -363,7 +439,7 @@ class Objective:
         self.draws -= self.N
         return float(est.ess[0])
 
-    def adapt(self, x_ref, T=0.0):
+    def adapt(self, x_ref: np.ndarray, T: float = 0.0) -> Optional[float]:
         """In ``auto`` mode, switch to importance sampling when the prior's ESS collapses.
 
         Returns the prior ESS at ``x_ref`` (None once switched).  The switch is one-way: once the data have
@@ -376,7 +452,7 @@ class Objective:
             self.mode = "laplace"
         return ess
 
-    def diagnostics(self):
+    def diagnostics(self) -> dict:
         """Return the counts and the arc model's fit, for the result."""
         out = {"evaluations": int(self.evaluations), "draws": int(self.draws), "mode": self.mode,
                "samples": int(self.N)}
