@@ -158,6 +158,24 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return bench.main(args)
 
 
+def _add_bench_parser(sub: argparse._SubParsersAction) -> None:
+    """Add the ``bench`` subcommand (one flag group per bench section)."""
+    b = sub.add_parser("bench", help="benchmark tables (timing, accuracy, uncertainty, scaling)")
+    b.add_argument("--runs", type=int, default=5, help="solves of the example for the median time")
+    b.add_argument("--scaling", default="10,100,1000", help="contact counts for the scaling table ('' to skip)")
+    b.add_argument("--coverage", type=int, default=0, help="simulated sessions for the coverage table (0 to skip)")
+    b.add_argument("--ik", type=int, default=5, help="solves of the two-arm IK example (0 to skip)")
+    b.add_argument("--coverage-contacts", default="10", help="contacts per coverage session, comma separated")
+    b.add_argument("--engine", action="store_true", help="the engine sections: many-contact sessions, scaling, A/B")
+    b.add_argument("--engine-sessions", type=int, default=10, help="--engine: sessions of --engine-contacts")
+    b.add_argument("--engine-contacts", type=int, default=1000)
+    b.add_argument("--engine-scaling", default="10,100,1000,3000", help="--engine: contact counts ('' to skip)")
+    b.add_argument("--ab", default="", help="--engine: a checkout of another commit, timed alternately with this one")
+    b.add_argument("--ab-rounds", type=int, default=3)
+    b.add_argument("--child", help=argparse.SUPPRESS)
+    b.set_defaults(func=cmd_bench)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Return the argument parser (subcommands)."""
     p = argparse.ArgumentParser(prog="bayes-cad", description="Bayesian CAD modeler (Mekhnacha et al. 2001) tools")
@@ -206,20 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--quiet", action="store_true", help="no progress lines")
     d.set_defaults(func=cmd_demo)
 
-    b = sub.add_parser("bench", help="benchmark tables (timing, accuracy, uncertainty, scaling)")
-    b.add_argument("--runs", type=int, default=5, help="solves of the example for the median time")
-    b.add_argument("--scaling", default="10,100,1000", help="contact counts for the scaling table ('' to skip)")
-    b.add_argument("--coverage", type=int, default=0, help="simulated sessions for the coverage table (0 to skip)")
-    b.add_argument("--ik", type=int, default=5, help="solves of the two-arm IK example (0 to skip)")
-    b.add_argument("--coverage-contacts", default="10", help="contacts per coverage session, comma separated")
-    b.add_argument("--engine", action="store_true", help="the engine sections: many-contact sessions, scaling, A/B")
-    b.add_argument("--engine-sessions", type=int, default=10, help="--engine: sessions of --engine-contacts")
-    b.add_argument("--engine-contacts", type=int, default=1000)
-    b.add_argument("--engine-scaling", default="10,100,1000,3000", help="--engine: contact counts ('' to skip)")
-    b.add_argument("--ab", default="", help="--engine: a checkout of another commit, timed alternately with this one")
-    b.add_argument("--ab-rounds", type=int, default=3)
-    b.add_argument("--child", help=argparse.SUPPRESS)
-    b.set_defaults(func=cmd_bench)
+    _add_bench_parser(sub)
     return p
 
 

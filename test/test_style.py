@@ -10,8 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TREES = ["bayes_cad_ros", "test", "tools", "setup.py"]
 PACKAGE = pathlib.Path(ROOT) / "bayes_cad_ros"
-# the shell around the engine; the engine (core/) joins these checks when its rewrite lands: add it here
-SHELL = [p for p in PACKAGE.rglob("*.py") if "core" not in p.relative_to(PACKAGE).parts]
+SOURCES = sorted(PACKAGE.rglob("*.py"))
 MAX_LINES = 60
 
 
@@ -36,7 +35,7 @@ def test_mypy_on_the_typed_packages():
 
 def test_functions_are_short_and_not_too_complex():
     long = []
-    for path in SHELL:
+    for path in SOURCES:
         for node in ast.walk(ast.parse(path.read_text())):
             if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 continue
@@ -45,7 +44,7 @@ def test_functions_are_short_and_not_too_complex():
                 long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({n} lines)")
     assert not long, long
     # radon grades D and worse (cyclomatic complexity > 20)
-    out = _run("radon", "cc", "-n", "D", "-s", trees=[str(p.relative_to(ROOT)) for p in SHELL])
+    out = _run("radon", "cc", "-n", "D", "-s", trees=[str(p.relative_to(ROOT)) for p in SOURCES])
     assert out.returncode == 0 and not out.stdout.strip(), out.stdout + out.stderr
 
 

@@ -24,6 +24,17 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 
+def _parameter_rows(names: Sequence[str], D: np.ndarray, post: Optional[np.ndarray]) -> list:
+    """Per-unknown prior std and (when a posterior is given) posterior-to-prior std ratio."""
+    rows = []
+    for j, name in enumerate(names):
+        row = {"name": name, "prior_std": float(D[j])}
+        if post is not None:
+            row["posterior_to_prior_std"] = float(np.sqrt(max(post[j, j], 0.0)))
+        rows.append(row)
+    return rows
+
+
 def analyse(J: ArrayLike, prior_std: ArrayLike, names: Sequence[str], noise_cov: Optional[ArrayLike] = None,
             posterior_cov: Optional[ArrayLike] = None, weak_below: float = 1.0, min_weight: float = 0.05,
             rank_tol: float = 1e-8) -> dict:
@@ -76,12 +87,7 @@ def analyse(J: ArrayLike, prior_std: ArrayLike, names: Sequence[str], noise_cov:
         d["weak"] = bool(s[k] < weak_below)
         directions.append(d)
     weak = [d for d in directions if d["weak"]]
-    params = []
-    for j, name in enumerate(names):
-        row = {"name": name, "prior_std": float(D[j])}
-        if post is not None:
-            row["posterior_to_prior_std"] = float(np.sqrt(max(post[j, j], 0.0)))
-        params.append(row)
+    params = _parameter_rows(names, D, post)
     return {"singular_values": [float(v) for v in s], "rank": rank, "condition_number": cond, "observability_index_o1": o1,
             "measurements": int(m), "weak_below": float(weak_below), "directions": directions,
             "weak_directions": weak, "parameters": params,

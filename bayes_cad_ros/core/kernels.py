@@ -200,8 +200,8 @@ def half_gauss_tilted(m: float, v: float, lower: float, sigma: float, T: float) 
     return lower + mean, max(m2 - mean * mean, 1e-300)
 
 
-def _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc):
-    """Site posterior of one individual: precision Lam, covariance Sig, mean mu; False if not positive definite."""
+def _site_precision(Jp, rp, taup, nup, lam0, m0, Lam, eta):
+    """Natural parameters of one individual's site posterior: precision Lam, shift eta (in place)."""
     F, d = Jp.shape
     for i in range(d):
         eta[i] = lam0[i] * m0[i]
@@ -214,10 +214,14 @@ def _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc):
             eta[i] += Jp[f, i] * w
             for j in range(d):
                 Lam[i, j] += ti * Jp[f, j]
-    # Cholesky Lam = Lc Lc^T, then Sig = Lam^-1 column by column
+
+
+def _cholesky(A, Lc):
+    """Lower Cholesky factor of A into Lc (in place); False if A is not positive definite."""
+    d = A.shape[0]
     for i in range(d):
         for j in range(i + 1):
-            acc = Lam[i, j]
+            acc = A[i, j]
             for k in range(j):
                 acc -= Lc[i, k] * Lc[j, k]
             if i == j:
@@ -226,6 +230,12 @@ def _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc):
                 Lc[i, i] = math.sqrt(acc)
             else:
                 Lc[i, j] = acc / Lc[j, j]
+    return True
+
+
+def _cholesky_inverse(Lc, out):
+    """(Lc Lc^T)^-1 into out, column by column (forward then backward substitution)."""
+    d = Lc.shape[0]
     col = np.zeros(d)
     for c in range(d):
         for i in range(d):                       # forward: Lc y = e_c
@@ -239,12 +249,56 @@ def _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc):
                 acc -= Lc[k, i] * col[k]
             col[i] = acc / Lc[i, i]
         for i in range(d):
-            Sig[i, c] = col[i]
+            out[i, c] = col[i]
+
+
+def _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc):
+    """Site posterior of one individual: precision Lam, covariance Sig, mean mu; False if not positive definite."""
+    d = Jp.shape[1]
+    _site_precision(Jp, rp, taup, nup, lam0, m0, Lam, eta)
+    if not _cholesky(Lam, Lc):
+        return False
+    _cholesky_inverse(Lc, Sig)
     for i in range(d):
         acc = 0.0
         for j in range(d):
             acc += Sig[i, j] * eta[j]
         mu[i] = acc
+    return True
+
+
+def _site_update(Jp, rp, f, kind, a, b, T, taup, nup, mu, Sig, ok, cap):
+    """New (tau, nu) of site f from its cavity and tilted moments; the old ones when the update is not valid."""
+    d = Jp.shape[1]
+    s = 0.0
+    mk = rp[f]
+    for i in range(d):
+        mk += Jp[f, i] * mu[i]
+        acc = 0.0
+        for j in range(d):
+            acc += Sig[i, j] * Jp[f, j]
+        s += Jp[f, i] * acc
+    vc = 1.0 / (1.0 / s - taup[f]) if ok and s > 0.0 else math.nan
+    if not (vc > 0.0 and math.isfinite(vc)):
+        return taup[f], nup[f]
+    mc = vc * (mk / s - nup[f])
+    if kind[f] == 1:
+        mt, vt = half_gauss_tilted(mc, vc, a[f], b[f], T)
+    else:
+        prec = 1.0 / vc + 1.0 / (b[f] * b[f])
+        mt, vt = (mc / vc + a[f] / (b[f] * b[f])) / prec, 1.0 / prec
+    t_new = 1.0 / vt - 1.0 / vc
+    n_new = mt / vt - mc / vc
+    if math.isfinite(t_new) and math.isfinite(n_new) and 0.0 < t_new < cap:
+        return t_new, n_new
+    return taup[f], nup[f]
+
+
+def _moved_little(mu, mu_old, Sig):
+    """True when every component of the mean moved by less than a tenth of its posterior std."""
+    for i in range(mu.shape[0]):
+        if not abs(mu[i] - mu_old[i]) < 0.1 * math.sqrt(max(Sig[i, i], 1e-300)):
+            return False
     return True
 
 
@@ -257,56 +311,26 @@ def _ep_individual(Jp, rp, kind, a, b, T, taup, nup, lam0, m0, iters, damping, m
     mu_old = np.empty(d)
     tau0 = taup.copy()
     nu0 = nup.copy()
-    cap = 0.0
-    for f in range(F):
-        cap = max(cap, taup[f])
-    cap = 1e4 * cap + 1e-300
+    cap = 1e4 * np.max(taup) + 1e-300 if F > 0 else 1e-300
     ok = _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc)
     tn = np.empty(F)
     nn = np.empty(F)
     for _ in range(iters):
         for f in range(F):
-            s = 0.0
-            mk = rp[f]
-            for i in range(d):
-                mk += Jp[f, i] * mu[i]
-                acc = 0.0
-                for j in range(d):
-                    acc += Sig[i, j] * Jp[f, j]
-                s += Jp[f, i] * acc
-            tn[f], nn[f] = taup[f], nup[f]
-            vc = 1.0 / (1.0 / s - taup[f]) if ok and s > 0.0 else math.nan
-            if not (vc > 0.0 and math.isfinite(vc)):
-                continue
-            mc = vc * (mk / s - nup[f])
-            if kind[f] == 1:
-                mt, vt = half_gauss_tilted(mc, vc, a[f], b[f], T)
-            else:
-                prec = 1.0 / vc + 1.0 / (b[f] * b[f])
-                mt, vt = (mc / vc + a[f] / (b[f] * b[f])) / prec, 1.0 / prec
-            t_new = 1.0 / vt - 1.0 / vc
-            n_new = mt / vt - mc / vc
-            if math.isfinite(t_new) and math.isfinite(n_new) and 0.0 < t_new < cap:
-                tn[f], nn[f] = t_new, n_new
+            tn[f], nn[f] = _site_update(Jp, rp, f, kind, a, b, T, taup, nup, mu, Sig, ok, cap)
         for f in range(F):
             taup[f] = (1.0 - damping) * taup[f] + damping * tn[f]
             nup[f] = (1.0 - damping) * nup[f] + damping * nn[f]
-        for i in range(d):
-            mu_old[i] = mu[i]
+        mu_old[:] = mu
         ok = _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc)
-        converged = ok
-        for i in range(d):
-            if ok and not abs(mu[i] - mu_old[i]) < 0.1 * math.sqrt(max(Sig[i, i], 1e-300)):
-                converged = False
-        if converged:
+        if ok and _moved_little(mu, mu_old, Sig):
             break
         if not ok:                                  # restart from the initial sites
-            for f in range(F):
-                taup[f], nup[f] = tau0[f], nu0[f]
+            taup[:] = tau0
+            nup[:] = nu0
             ok = _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc)
     if not ok:
-        for i in range(d):
-            mu[i] = math.nan
+        mu[:] = math.nan
 
 
 def _ep_all(J, r, kind, a, b, T, tau, nu, lam0, m0, iters, damping, mu, Lam):
@@ -323,7 +347,8 @@ def _build() -> Any:
     """
     import numba
     glb = globals()
-    for name in ("erfcx", "log_ndtr", "_piece", "half_gauss_tilted", "_posterior", "_ep_individual", "_ep_all",
+    for name in ("erfcx", "log_ndtr", "_piece", "half_gauss_tilted", "_site_precision", "_cholesky",
+                 "_cholesky_inverse", "_posterior", "_site_update", "_moved_little", "_ep_individual", "_ep_all",
                  "_compose_rz_all"):
         glb[name] = numba.njit(cache=True, nogil=True)(glb[name])
     _STATE["rz"] = glb["_compose_rz_all"]

@@ -153,27 +153,7 @@ class Model:
 
     # ------------------------------------------------------------------ compile
     def _build_groups(self, s):
-        needed = set(self.extra_frames)
-        for lk in list(s.closing) + list(s.tree_relations):
-            needed.update((lk.parent, lk.child))
-        closure = set()
-        for f in needed:
-            while f not in closure and f != self.graph.root:
-                closure.add(f)
-                f = s.tree_parent[f]
-        cls = {self.graph.root: F_CLS}
-        info = {}
-        for f in s.order[1:]:
-            if f not in closure:
-                continue
-            lk, d = s.tree_link[f]
-            params = s.params[lk.name]
-            amap_uses_x = any(v in self.x_index for e in params for v in e.coefs)
-            amap_uses_l = any(v in self.l_index for e in params for v in e.coefs)
-            c = cls[s.tree_parent[f]] | (X_CLS if amap_uses_x else 0) | (L_CLS if amap_uses_l else 0)
-            cls[f] = c
-            info[f] = (s.depth[f], c, lk, d, params)
-        self.frame_class = cls
+        info = self._frame_info(s, self._needed_frames(s))
         keys = sorted({(dep, c) for dep, c, *_ in info.values()})
         self.groups = []
         self.loc = {self.graph.root: (ROOT, 0)}
@@ -186,15 +166,50 @@ class Model:
             self.groups.append(g)
         for g in self.groups:
             g.parents = self._gather_plan([s.tree_parent[f] for f in g.frames], self.loc)
-        # arrays that must survive an evaluation: read by a group of another class (evaluated
-        # in another pass) or by relation batches
-        self.keep = {ROOT}
+        self.keep = self._kept_arrays(s)
+
+    def _needed_frames(self, s):
+        """Frames some relation, estimate or descendant needs, with their tree ancestors."""
+        needed = set(self.extra_frames)
+        for lk in list(s.closing) + list(s.tree_relations):
+            needed.update((lk.parent, lk.child))
+        closure = set()
+        for f in needed:
+            while f not in closure and f != self.graph.root:
+                closure.add(f)
+                f = s.tree_parent[f]
+        return closure
+
+    def _frame_info(self, s, closure):
+        """Dependency class of each needed frame and what its group needs: {frame: (depth, class, link, dir, params)}."""
+        cls = {self.graph.root: F_CLS}
+        info = {}
+        for f in s.order[1:]:
+            if f not in closure:
+                continue
+            lk, d = s.tree_link[f]
+            params = s.params[lk.name]
+            uses_x = any(v in self.x_index for e in params for v in e.coefs)
+            uses_l = any(v in self.l_index for e in params for v in e.coefs)
+            cls[f] = cls[s.tree_parent[f]] | (X_CLS if uses_x else 0) | (L_CLS if uses_l else 0)
+            info[f] = (s.depth[f], cls[f], lk, d, params)
+        self.frame_class = cls
+        return info
+
+    def _kept_arrays(self, s):
+        """Group arrays that must survive an evaluation.
+
+        Those read by a group of another class (evaluated in another pass), by relation
+        batches, or as estimated frames.
+        """
+        keep = {ROOT}
         cls_of = {g.gid: g.cls for g in self.groups}
         for g in self.groups:
-            self.keep.update(gid for gid, _, _ in g.parents if gid == ROOT or cls_of[gid] != g.cls)
+            keep.update(gid for gid, _, _ in g.parents if gid == ROOT or cls_of[gid] != g.cls)
         for lk in list(s.closing) + list(s.tree_relations):
-            self.keep.update((self.loc[lk.parent][0], self.loc[lk.child][0]))
-        self.keep.update(self.loc[f][0] for f in self.extra_frames)
+            keep.update((self.loc[lk.parent][0], self.loc[lk.child][0]))
+        keep.update(self.loc[f][0] for f in self.extra_frames)
+        return keep
 
     @staticmethod
     def _gather_plan(frames, loc):
