@@ -30,6 +30,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-threadpoolctl</exec_depend>
   <exec_depend>urdfdom_py</exec_depend>
   <!-- mcap, mcap-ros2-support and rosbags (MCAP recording, replay, recovery), numba (fused kernels)
        and dask/distributed (design sweeps) have no rosdep keys: pip install them (they are pinned

@@ -16,21 +16,9 @@ from dataclasses import replace
 import numpy as np
 
 from .core.result import complexity_table
-from .core.solver import SolverOptions, solve
 from .problems import calibration as cal
+from .benchmarks.common import SCALE, SHOW_UNIT, TRUTH, host_reference_ms, solve_calibration
 from .problems.contacts import load_contacts_yaml
-
-TRUTH = np.array([cal.TRUTH[n] for n in cal.NAMES])
-SCALE = np.array([1e3 if cal.UNITS[n] == "m" else 1e3 for n in cal.NAMES])     # m -> mm, rad -> mrad
-SHOW_UNIT = ["mm" if cal.UNITS[n] == "m" else "mrad" for n in cal.NAMES]
-
-
-def solve_calibration(contacts, seed=0, progress=None, options=None):
-    """Solve the calibration problem for contacts; returns (result, graph)."""
-    graph = cal.build_graph(contacts)
-    opts = options or SolverOptions(seed=seed)
-    res = solve(graph, opts, callback=progress, problem="paper_calibration")
-    return res, graph
 
 
 def calibration_report(contacts_path, seed=0, progress=None):
@@ -173,30 +161,6 @@ def print_ik_benchmark(b):
     from .problems.ik import PAPER_TABLE1
     print("   complexity beside the paper's Table 1:")
     print("   " + complexity_table(res[0].result.complexity, PAPER_TABLE1, statistics.median(times)).replace("\n", "\n   "))
-
-
-def host_reference_ms(repeats=5):
-    """Median wall time (ms) of a fixed numpy workload shaped like one GA generation.
-
-    This VM's speed changes by up to 2x over a day (CPU steal); printing this beside the
-    solve times lets figures taken at different times be compared.
-    """
-    rng = np.random.default_rng(0)
-    A = rng.standard_normal((200, 6, 6))
-    A = A @ np.swapaxes(A, 1, 2) + 6.0 * np.eye(6)
-    Phi = rng.standard_normal((3200, 84))
-    W = rng.standard_normal((84, 30))
-    R = rng.standard_normal((10, 200, 3, 3))
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        for _ in range(20):
-            np.linalg.inv(A)
-            Y = (Phi @ W).reshape(200, 16, 10, 3)
-            np.moveaxis(Y, 2, 0) @ R
-            np.exp(-0.5 * Phi * Phi).sum(axis=1)
-        times.append((time.perf_counter() - t) * 1e3)
-    return statistics.median(times)
 
 
 def print_example(runs, contacts):

@@ -21,7 +21,7 @@ PROVIDED_BY = {
     "rclpy": "rclpy", "std_msgs": "std_msgs", "sensor_msgs": "sensor_msgs", "geometry_msgs": "geometry_msgs",
     "std_srvs": "std_srvs", "visualization_msgs": "visualization_msgs", "diagnostic_msgs": "diagnostic_msgs",
     "builtin_interfaces": "builtin_interfaces", "rcl_interfaces": "rcl_interfaces", "tf2_msgs": "tf2_msgs",
-    "ament_index_python": "ament_index_python",
+    "ament_index_python": "ament_index_python", "threadpoolctl": "python3-threadpoolctl",
 }
 # pip-only dependencies (no rosdep key; pinned in requirements.lock, named in a package.xml comment)
 PIP_ONLY = {"mcap", "mcap_ros2", "rosbags", "numba", "dask", "distributed"}

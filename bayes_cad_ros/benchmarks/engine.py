@@ -87,7 +87,7 @@ def check_seconds(path: Optional[str] = None, runs: int = 5) -> list:
 
 def session_row(n_contacts: int, seed: int) -> dict:
     """Solve one simulated session (joint zeros from their prior); errors in reported std."""
-    from ..bench import SCALE, TRUTH, solve_calibration
+    from .common import SCALE, TRUTH, solve_calibration
     from ..problems import calibration as cal
     rng = np.random.default_rng(seed)
     t = time.perf_counter()
@@ -187,7 +187,7 @@ def print_ab(base: Optional[str], rounds: int, runs: int = 5) -> None:
 
 def main(args: Any) -> None:
     """``bayes-cad bench --engine``: the engine sections (see the module docstring)."""
-    from ..bench import host_reference_ms
+    from .common import host_reference_ms
     print(f"engine sections (host reference workload {host_reference_ms():.1f} ms)")
     if args.engine_sessions:
         print_sessions(args.engine_sessions, args.engine_contacts)

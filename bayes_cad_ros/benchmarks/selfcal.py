@@ -123,7 +123,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0, help="simulation seed (arm k uses 10000 * seed + k)")
     ap.add_argument("--contacts-per-sphere", type=int, default=10)
     args = ap.parse_args(argv)
-    from ..bench import host_reference_ms
+    from .common import host_reference_ms
     print(f"Self-calibration (issue 11): RX90, 11 unknowns, 4 datum spheres with free centres, "
           f"{4 * args.contacts_per_sphere} contacts per arm, 60 held-out poses; host reference workload "
           f"{host_reference_ms():.1f} ms")

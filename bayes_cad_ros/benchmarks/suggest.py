@@ -264,7 +264,7 @@ def main(argv=None):
     ap.add_argument("--json", default=None, help="write the per-arm rows and the summary here")
     args = ap.parse_args(argv)
     args.target = args.target.split(",") if args.target else None
-    from ..bench import host_reference_ms
+    from .common import host_reference_ms
 
     def log(s):
         print(s, flush=True)

@@ -268,7 +268,7 @@ def _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc):
 
 
 def _site_update(Jp, rp, f, kind, a, b, T, taup, nup, mu, Sig, ok, cap):
-    """New (tau, nu) of site f from its cavity and tilted moments; the old ones when the update is not valid."""
+    """Return site f's new (tau, nu) from its cavity and tilted moments (the old ones if the update is not valid)."""
     d = Jp.shape[1]
     s = 0.0
     mk = rp[f]
@@ -295,7 +295,7 @@ def _site_update(Jp, rp, f, kind, a, b, T, taup, nup, mu, Sig, ok, cap):
 
 
 def _moved_little(mu, mu_old, Sig):
-    """True when every component of the mean moved by less than a tenth of its posterior std."""
+    """Tell whether every component of the mean moved by less than a tenth of its posterior std."""
     for i in range(mu.shape[0]):
         if not abs(mu[i] - mu_old[i]) < 0.1 * math.sqrt(max(Sig[i, i], 1e-300)):
             return False
