@@ -1,0 +1,162 @@
+"""Evaluation of independent candidates on Dask distributed (the one module that imports Dask).
+
+A design sweep scores many independent candidates (heat-map cells, chunks of an
+optimiser's population).  :class:`CandidatePool` runs a picklable function over them
+
+* in this process (``workers=None`` or ``0``: no Dask at all),
+* on a ``dask.distributed`` ``LocalCluster`` of ``workers`` processes (one thread each,
+  bound to 127.0.0.1, no dashboard), or
+* on any running Dask scheduler (``scheduler="tcp://host:8786"``), i.e. a multi-machine
+  cluster whose workers have this package installed.
+
+Candidate ``i`` of a stage always gets the random stream
+``SeedSequence(seed, spawn_key=(stage_key, i))``, whatever the chunking or the worker that
+runs it, so the same seed gives the same answer with 1, 2 or 20 workers.  At most
+``max_in_flight`` chunks are submitted at a time (bounded memory on the scheduler), results
+are reassembled in candidate order, and ``progress(done, total)`` is called as chunks finish.
+"""
+
+import logging
+import math
+import zlib
+from typing import Any, Callable, Optional, Sequence
+
+import numpy as np
+
+
+def stage_key(stage: str) -> int:
+    """Return a stable integer for a stage name (part of every candidate's spawn key)."""
+    return zlib.crc32(stage.encode("utf-8"))
+
+
+def candidate_seeds(seed: int, stage: str, n: int, start: int = 0) -> list:
+    """Return the ``SeedSequence`` of candidates ``start .. start + n - 1`` of a stage."""
+    key = stage_key(stage)
+    return [np.random.SeedSequence(int(seed), spawn_key=(key, start + i)) for i in range(n)]
+
+
+def _run_chunk(fn, items, seeds, args):
+    """Worker side: one chunk of candidates, each with its own seed."""
+    return fn(items, seeds, *args)
+
+
+class CandidatePool:
+    """Run ``fn(items, seeds, *args) -> list`` over chunks of candidates; see the module docstring.
+
+    Parameters
+    ----------
+    workers : int or None
+        Number of LocalCluster worker processes; None or 0 runs in this process.
+    scheduler : str, optional
+        Address of a running Dask scheduler (overrides ``workers``).
+    max_in_flight : int, optional
+        Chunks submitted at once (default 2 per worker).
+    timeout : float, optional
+        Seconds one ``map`` call may take before it raises ``TimeoutError`` (default: no limit).
+    """
+
+    def __init__(self, workers: Optional[int] = None, scheduler: Optional[str] = None,
+                 max_in_flight: Optional[int] = None, timeout: Optional[float] = None):
+        if workers is not None and (not isinstance(workers, int) or workers < 0):
+            raise ValueError(f"workers: expected an integer >= 0, got {workers!r}")
+        self.timeout = timeout
+        self.cluster = None
+        self.client = None
+        self.scheduler = scheduler
+        if scheduler:
+            from distributed import Client
+            self.client = Client(scheduler, timeout=30)
+        elif workers:
+            from distributed import Client, LocalCluster
+            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                        dashboard_address=None, silence_logs=logging.WARNING,
+                                        scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
+            self.client = Client(self.cluster)
+        self.max_in_flight = max_in_flight or 2 * max(1, self.n_workers)
+
+    @property
+    def n_workers(self) -> int:
+        """Workers that run chunks (1 in-process)."""
+        if self.client is None:
+            return 1
+        return max(1, len(self.client.scheduler_info().get("workers", {})))
+
+    @property
+    def kind(self) -> str:
+        """'inline', 'local' (LocalCluster) or 'scheduler'."""
+        return "inline" if self.client is None else ("scheduler" if self.scheduler else "local")
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self):
+        """Close the client and the cluster this pool started (a remote scheduler stays up)."""
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+        self.client = self.cluster = None
+
+    def map(self, fn: Callable, items: Sequence, seed: int, stage: str, args: tuple = (),
+            chunk_size: Optional[int] = None, progress: Optional[Callable[[int, int], Any]] = None) -> list:
+        """Return ``[result of candidate i for i in range(len(items))]``.
+
+        ``fn(items_chunk, seeds_chunk, *args)`` must return one result per item; it and
+        ``args`` must be picklable (module-level function).  ``args`` are sent to the
+        workers once per call.
+        """
+        items = list(items)
+        n = len(items)
+        if n == 0:
+            return []
+        size = chunk_size or max(1, math.ceil(n / (4 * self.n_workers)))
+        seeds = candidate_seeds(seed, stage, n)
+        chunks = [(a, min(n, a + size)) for a in range(0, n, size)]
+        if self.client is None:
+            return self._map_inline(fn, items, seeds, args, chunks, progress)
+        return self._map_dask(fn, items, seeds, args, chunks, progress)
+
+    @staticmethod
+    def _check(out, a, b):
+        if len(out) != b - a:
+            raise RuntimeError(f"candidate function returned {len(out)} results for {b - a} candidates")
+        return out
+
+    def _map_inline(self, fn, items, seeds, args, chunks, progress):
+        results = []
+        for a, b in chunks:
+            results.extend(self._check(fn(items[a:b], seeds[a:b], *args), a, b))
+            if progress is not None:
+                progress(b, len(items))
+        return results
+
+    def _map_dask(self, fn, items, seeds, args, chunks, progress):
+        from distributed import as_completed
+        n = len(items)
+        # the arguments (the problem) go to every worker once, not with every chunk
+        shared = self.client.scatter(list(args), broadcast=True) if args else []
+        results = [None] * n
+        pending = list(reversed(chunks))
+        where = {}
+        done = 0
+
+        def submit():
+            a, b = pending.pop()
+            fut = self.client.submit(_run_chunk, fn, items[a:b], seeds[a:b], shared, pure=False)
+            where[fut.key] = (a, b)
+            return fut
+
+        queue = as_completed([submit() for _ in range(min(self.max_in_flight, len(pending)))], timeout=self.timeout)
+        for fut in queue:
+            a, b = where.pop(fut.key)
+            results[a:b] = self._check(fut.result(), a, b)
+            fut.release()
+            done += b - a
+            if progress is not None:
+                progress(done, n)
+            if pending:
+                queue.add(submit())
+        return results

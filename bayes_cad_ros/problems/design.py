@@ -1,0 +1,708 @@
+"""Workcell design for maximum accuracy: where to place a robot so a task is done with the highest probability.
+
+The paper's third use ("robotic workcell design to obtain a configuration that can
+accomplish a given task with maximum accuracy"); its Figure 5 positions a robot arm to
+mount a car wheel.  :func:`wheel_mounting_problem` builds that example: the paper's RX90
+with joint zeros ~ N(0, 0.01 rad), a nut-runner 0.15 m along the flange z axis, a hub face
+in the plane x = 1.0 m (outward normal -x, centre (1.0, 0, 0.5)), five bolts on a
+114.3 mm pitch circle at 90 deg + k 72 deg (angles in the face plane from +y towards +z).
+Task per bolt: the tool point on the bolt, the tool axis along +x (into the hub), the spin
+free; tolerances as laws on the tool frame in the bolt frame: tx, ty, tz ~ N(0, 0.5 mm),
+rx, ry ~ N(0, 0.01 rad), rz uniform.  Unknowns: ``base_x`` in [0.2, 0.8] m, ``base_y`` in
+[-0.6, 0.6] m, ``base_yaw`` in [-pi, pi], and six joint angles per bolt.
+
+**The graph** (:func:`design_graph`) is one probabilistic kinematic graph: the link
+``world -> robot/base`` carries the placement unknowns; one arm chain per bolt starts at
+``robot/base`` with that bolt's joint unknowns and the SAME shared free variables
+``j1_zero .. j6_zero`` (one robot); each bolt's task link closes one cycle.  Its objective
+(the engine's :class:`~bayes_cad_ros.core.objective.Objective`, at T = 0) is
+
+    log G(X) = log p(X) + log E_delta[ prod_k p_task(e_k(X, delta)) ],
+
+the expectation over the one set of joint zeros of the product of the five task laws: the
+probability that all five bolts are done within tolerance by the same robot, not a product
+of five marginals.
+
+**The strategy: nested** (outer: placement; inner: the most precise IK at a placement),
+optimising that same log G.  Why (measured: ``bayes-cad bench`` design section and the
+report): (1) at a placement the task fixes the tool point and axis of each bolt, 5
+equations for joints 1-5 (joint 6 spins the tool about its own axis, which the task and
+the joint-zero errors of joint 6 ignore), so the inner problem has a finite set of nominal
+solutions, the closed-form IK branches (shoulder x elbow x wrist); the most probable
+joints sit within ~1e-4 rad of a nominal solution (moving off it costs ``|e|^2/sigma^2``
+against a log-det gain of O(1) per rad), so the inner maximum is a choice of branch, made
+by evaluating log G of the whole five-bolt graph for each branch set; (2) the base yaw
+and joint 1 turn about the same axis, so yaw changes no lever arm and no joint-zero effect:
+log G is flat in yaw wherever the joint-1 limits allow the branch (the yaw is set to put
+joint 1 mid-range, and its flat interval is reported); (3) the 33-unknown graph solved
+whole by the engine's GA spends its budget on 30 joint unknowns whose optimum is known
+in closed form.  The outer search then works in (base_x, base_y) only, where each
+candidate is independent: grid cells and population chunks go to Dask
+(:mod:`bayes_cad_ros.distributed`).
+
+A robot keeps one arm configuration across the five bolts (no reconfiguration between
+bolts 57 mm apart): a branch set is one (shoulder, elbow) choice for all five, the wrist
+flip chosen by joint-limit margin (flipping the wrist for every bolt leaves log G exactly
+unchanged: it negates joint 5's effect, whose zero law is symmetric).
+
+Outputs (:func:`design` -> :class:`DesignResult`): the best placement, the joints per
+bolt, per-bolt predicted 95 % tool position error over ``draws`` joint-zero draws (with
+its Monte Carlo s.e. from order statistics), the worst bolt, a heat map of the worst-bolt
+95 % error (and log G) over (base_x, base_y) with the yaw and branch optimised per cell,
+and two comparison placements judged by the same evaluator: the one that maximises the
+smallest Yoshikawa manipulability over the bolts, and a person's choice (centred in
+front of the hub, 0.6 m away, facing it).
+"""
+
+import math
+import time
+from dataclasses import dataclass, field, fields
+from typing import Callable, Optional
+
+import numpy as np
+
+from ..core.distributions import Distribution, Gaussian, Uniform
+from ..core.graph import KinematicGraph, Link
+from ..core.model import Model
+from ..core.objective import Objective
+from ..core.poses import PARAMS, invert, mat, relative
+from ..core.robots import rx90
+from . import placement as pl
+
+PLACEMENT = ("base_x", "base_y", "base_yaw")
+WHEEL = {"hub_x": 1.0, "hub_centre": (1.0, 0.0, 0.5), "pitch_diameter": 0.1143, "bolts": 5, "first_angle": 90.0,
+         "tool_z": 0.15, "zero_sigma": 0.01, "position_sigma": 0.0005, "axis_sigma": 0.01}
+
+
+def _task_laws(position_sigma, axis_sigma):
+    laws = {p: Gaussian(0.0, position_sigma) for p in ("tx", "ty", "tz")}
+    laws.update(rx=Gaussian(0.0, axis_sigma), ry=Gaussian(0.0, axis_sigma), rz=Uniform(-math.pi, math.pi))
+    return laws
+
+
+@dataclass
+class DesignProblem:
+    """A placement-design problem: one arm, tool targets, task laws, placement bounds.
+
+    ``arm``: a :class:`~bayes_cad_ros.core.robots.SerialChain` with its base at the
+    identity (the placement puts it on the floor at height ``base_z``) and its tool set;
+    ``targets``: ``[(name, pose 6-vector in the world)]``, the tool frame must coincide
+    with each (its z axis is the tool axis); ``task_laws``: a law per pose parameter of
+    the tool frame in the target frame; ``bounds``: ``{base_x, base_y, base_yaw: (low,
+    high)}``.  ``hub``: display geometry only.
+    """
+
+    name: str
+    arm: object
+    targets: list
+    task_laws: dict
+    bounds: dict
+    base_z: float = 0.0
+    hub: dict = field(default_factory=dict)
+    description: str = ""
+
+    def __post_init__(self):
+        missing = [p for p in PARAMS if p not in self.task_laws]
+        if missing:
+            raise ValueError(f"design {self.name!r}: task_laws needs a law on every pose parameter; missing {missing}")
+        for p, law in self.task_laws.items():
+            if p not in PARAMS or not isinstance(law, Distribution):
+                raise ValueError(f"design {self.name!r}: task_laws.{p}: expected a law on one of {PARAMS}")
+        for n in PLACEMENT:
+            lo, hi = self.bounds.get(n, (None, None))
+            if lo is None or not float(lo) < float(hi):
+                raise ValueError(f"design {self.name!r}: bounds.{n}: expected [low, high] with low < high")
+        if not self.targets:
+            raise ValueError(f"design {self.name!r}: at least one target is needed")
+        names = [t for t, _ in self.targets]
+        if len(set(names)) != len(names):
+            raise ValueError(f"design {self.name!r}: target names must be unique")
+        if not np.allclose(self.arm.base, 0.0):
+            raise ValueError(f"design {self.name!r}: the arm's base must be the identity (the placement moves it)")
+        pl.rx90_geometry(self.arm)
+        self.targets = [(str(t), np.asarray(v, dtype=float)) for t, v in self.targets]
+        self._cache = {}
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_cache"] = {}                   # compiled models are rebuilt where they are used
+        return state
+
+    @property
+    def target_names(self):
+        """Names of the targets, in order."""
+        return [t for t, _ in self.targets]
+
+    def target_matrices(self):
+        """Target frames (B, 4, 4) in the world."""
+        return mat(np.stack([v for _, v in self.targets]))
+
+    def joint_names(self, target):
+        """Unknown names of one target's joints."""
+        return [f"{target}_{j.name}" for j in self.arm.joints]
+
+    def graph(self):
+        """Return the design's kinematic graph, built once."""
+        if "graph" not in self._cache:
+            self._cache["graph"] = design_graph(self)
+        return self._cache["graph"]
+
+    def model(self):
+        """Return the compiled model of :meth:`graph` (cached)."""
+        if "model" not in self._cache:
+            self._cache["model"] = Model(self.graph())
+        return self._cache["model"]
+
+    def x_vector(self, placement, joints):
+        """Unknowns (dx,) in the model's order from a placement (3,) and joints (B, 6)."""
+        model = self.model()
+        x = np.empty(model.dx)
+        for n, v in zip(PLACEMENT, placement):
+            x[model.x_index[n]] = v
+        for (t, _), q in zip(self.targets, joints):
+            for n, v in zip(self.joint_names(t), q):
+                x[model.x_index[n]] = v
+        return x
+
+    def split(self, x):
+        """(placement (3,), joints (B, 6)) of an unknowns vector."""
+        idx = self.model().x_index
+        p = np.array([x[idx[n]] for n in PLACEMENT])
+        return p, np.array([[x[idx[n]] for n in self.joint_names(t)] for t, _ in self.targets])
+
+
+def wheel_mounting_problem(position_sigma=WHEEL["position_sigma"], axis_sigma=WHEEL["axis_sigma"],
+                           zero_sigma=WHEEL["zero_sigma"], bolts=WHEEL["bolts"]):
+    """Return the paper's Figure 5 example as a :class:`DesignProblem` (see the module docstring)."""
+    arm = rx90("robot", tool=(0, 0, WHEEL["tool_z"], 0, 0, 0), zero_sigma=zero_sigma, joint_prefix="j")
+    cx, cy, cz = WHEEL["hub_centre"]
+    r = 0.5 * WHEEL["pitch_diameter"]
+    targets = []
+    for k in range(bolts):
+        a = math.radians(WHEEL["first_angle"] + k * 360.0 / bolts)
+        # bolt frame: z along +x (into the hub), so the tool frame coincides with it when aligned
+        targets.append((f"bolt{k}", np.array([cx, cy + r * math.cos(a), cz + r * math.sin(a), 0.0, math.pi / 2, 0.0])))
+    bounds = {"base_x": (0.2, 0.8), "base_y": (-0.6, 0.6), "base_yaw": (-math.pi, math.pi)}
+    hub = {"centre": [cx, cy, cz], "normal": [-1.0, 0.0, 0.0], "pitch_radius": r, "radius": 0.2}
+    return DesignProblem("wheel_mounting_design", arm, targets, _task_laws(position_sigma, axis_sigma), bounds,
+                         hub=hub, description="place an RX90 to tighten five wheel bolts with the highest probability")
+
+
+def design_graph(problem):
+    """Return the whole design problem as one kinematic graph (see the module docstring)."""
+    g = KinematicGraph("world")
+    b = problem.bounds
+    for n in PLACEMENT:
+        g.add_unknown(n, Uniform(*b[n]), unit="rad" if n == "base_yaw" else "m", bounds=b[n])
+    for t in problem.target_names:
+        for j, n in zip(problem.arm.joints, problem.joint_names(t)):
+            g.add_unknown(n, Uniform(*j.limits), unit="rad", bounds=j.limits)
+            g.add_constraint(f"{n}_limits", n, *j.limits)
+    zeros = problem.arm.declare_zeros(g)                        # ONE robot: shared by every bolt's chain
+    base_pose = {"tx": "base_x", "ty": "base_y", "tz": problem.base_z, "rz": "base_yaw"}
+    g.attach("world", "robot/base", Link("robot/base", pose=base_pose))
+    for t, pose in problem.targets:
+        g.attach("world", t, Link(t, pose=dict(zip(PARAMS, pose.tolist()))))
+        tool = problem.arm.add_to_graph(g, t, problem.joint_names(t), base_frame="robot/base", zero_vars=zeros,
+                                        tool_frame=f"{t}/tool")
+        g.attach(t, tool, Link(f"{t}/task", laws=dict(problem.task_laws)))
+    return g
+
+
+# ---------------------------------------------------------------------- inner problem: joints at a placement
+def joint_candidates(problem, xy, yaw=None):
+    """Nominal joint solutions of every target for placements, one per arm set.
+
+    ``xy`` (M, 2); ``yaw`` None (centred per shoulder, see :func:`.placement.centred_yaw`)
+    or (M,) fixed yaws.  Returns ``X`` (M, S, dx) unknowns vectors, ``feasible`` (M, S)
+    (every target reached within the joint limits) and ``yaws`` (M, S), S =
+    len(:data:`.placement.ARM_SETS`).
+    """
+    xy = np.atleast_2d(np.asarray(xy, dtype=float))
+    M, arm = len(xy), problem.arm
+    Tt = problem.target_matrices()
+    W = pl.wrist_centres(arm, Tt)
+    model = problem.model()
+    S = len(pl.ARM_SETS)
+    X = np.zeros((M, S, model.dx))
+    feasible = np.zeros((M, S), dtype=bool)
+    yaws = np.zeros((M, S))
+    for a, (s, e) in enumerate(pl.ARM_SETS):
+        yw = pl.centred_yaw(W, xy[:, 0], xy[:, 1], s) if yaw is None else np.broadcast_to(yaw, (M,)).astype(float)
+        base = pl.placement_matrix(xy[:, 0], xy[:, 1], yw, problem.base_z)
+        q, reach = pl.closed_form_ik(arm, invert(base)[:, None] @ Tt[None])          # (M, B, 8, 6)
+        best, best_margin = None, np.full(M, -np.inf)
+        for f in (1, -1):
+            k = pl.BRANCH_LABELS.index((s, e, f))
+            margin = pl.limit_margin(arm, q[:, :, k]).min(axis=1)
+            ok = reach[:, :, k].all(axis=1) & (margin >= 0)
+            take = ok & (margin > best_margin)
+            best = np.where(take[:, None, None], q[:, :, k], q[:, :, k] if best is None else best)
+            best_margin = np.where(take, margin, best_margin)
+        feasible[:, a] = np.isfinite(best_margin)
+        yaws[:, a] = yw
+        for m in range(M):
+            X[m, a] = problem.x_vector((xy[m, 0], xy[m, 1], yw[m]), best[m])
+    return X, feasible, yaws
+
+
+def quantile_se(values, p=0.95):
+    """Quantile of ``values`` (..., n) along the last axis with its Monte Carlo s.e. (order statistics).
+
+    The s.e. is the half-width of the distribution-free 95 % interval of the quantile
+    (order statistics ``n p -+ 1.96 sqrt(n p (1 - p))``) divided by 1.96.
+    """
+    v = np.sort(values, axis=-1)
+    n = v.shape[-1]
+    h = 1.96 * math.sqrt(n * p * (1 - p))
+    lo, hi = max(0, int(math.floor(n * p - h)) - 1), min(n - 1, int(math.ceil(n * p + h)) - 1)
+    return np.quantile(values, p, axis=-1), (v[..., hi] - v[..., lo]) / (2 * 1.96)
+
+
+def tool_errors(problem, x, rng, draws):
+    """Per-target tool errors under ``draws`` joint-zero draws (shared by all targets).
+
+    Returns a dict: ``q95`` and ``q95_se`` (B,) of the tool position error norm (m),
+    ``axis_q95`` (B,) of the tool axis angle (rad), and the nominal (delta = 0) position
+    and axis errors (B,).
+    """
+    model = problem.model()
+    tools = [f"{t}/tool" for t in problem.target_names]
+    Tt = problem.target_matrices()[:, None, None]
+    L = model.sample_l(rng, draws)[None]
+    O = relative(Tt, model.frame_poses(tools, x[None], L))                  # tool in target frames (B, 1, n)
+    pos = np.linalg.norm(O[..., :3, 3], axis=-1).reshape(len(tools), -1)
+    axis = np.arccos(np.clip(O[..., 2, 2], -1.0, 1.0)).reshape(len(tools), -1)
+    q95, se = quantile_se(pos)
+    O0 = relative(Tt, model.frame_poses(tools, x[None], model.l_moments()[0][None, None]))
+    return {"q95": q95, "q95_se": se, "axis_q95": np.quantile(axis, 0.95, axis=-1),
+            "nominal_position": np.linalg.norm(O0[..., :3, 3], axis=-1).reshape(-1),
+            "nominal_axis": np.arccos(np.clip(O0[..., 2, 2], -1.0, 1.0)).reshape(-1)}
+
+
+def score_placement(problem, item, rng, n_samples=256, draws=0):
+    """Solve the inner problem at one placement: the most probable branch set and its log G.
+
+    ``item``: (x, y) (yaw centred per shoulder) or (x, y, yaw) (fixed yaw).  Returns a
+    dict: ``feasible``; then ``log_g``, ``log_g_se``, ``ess``, ``x`` (the unknowns),
+    ``arm_set`` (shoulder, elbow), ``yaw``, ``log_g_sets`` (every arm set, -inf when
+    infeasible), and with ``draws`` the :func:`tool_errors` entries.
+    """
+    item = tuple(float(v) for v in item)
+    yaw = None if len(item) == 2 else np.array([item[2]])
+    X, feas, yaws = joint_candidates(problem, np.array([item[:2]]), yaw)
+    out = {"feasible": bool(feas.any()), "item": item}
+    if not out["feasible"]:
+        return out
+    obj = Objective(problem.model(), rng, n_samples=n_samples, sampler="laplace", arc_model=False)
+    est = obj(X[0, feas[0]], 0.0)
+    vals = np.full(len(pl.ARM_SETS), -np.inf)
+    vals[feas[0]] = est.log_value
+    i = int(np.argmax(vals))
+    j = int(np.flatnonzero(feas[0]).tolist().index(i))
+    out.update(log_g=float(vals[i]), log_g_se=float(est.log_se[j]), ess=float(est.ess[j]), x=X[0, i],
+               arm_set=pl.ARM_SETS[i], yaw=float(yaws[0, i]), log_g_sets=vals.tolist(), n_samples=int(est.n))
+    if draws:
+        out.update(tool_errors(problem, X[0, i], rng, draws))
+    return out
+
+
+def score_chunk(items, seeds, problem, options):
+    """Worker function of :class:`~bayes_cad_ros.distributed.CandidatePool`: one result per placement."""
+    return [score_placement(problem, it, np.random.default_rng(s), **options) for it, s in zip(items, seeds)]
+
+
+# ---------------------------------------------------------------------- comparison placements
+def manipulability_placement(problem, grid=41):
+    """Return the placement that maximises the smallest Yoshikawa manipulability over the targets.
+
+    What manipulability-scored placement tools pick: the score of a placement is the best
+    arm set's smallest manipulability over the targets (joint limits respected); a grid
+    search over (base_x, base_y), then Nelder-Mead from the best cell (the score is
+    deterministic).  The yaw is centred like the design's (manipulability does not
+    depend on it either).  Returns ((x, y, yaw), score).
+    """
+    from scipy.optimize import minimize
+    bx, by = problem.bounds["base_x"], problem.bounds["base_y"]
+    gx, gy = np.meshgrid(np.linspace(*bx, grid), np.linspace(*by, grid), indexing="ij")
+    xy = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    score, _ = _manipulability_scores(problem, xy)
+    best = int(np.argmax(score))
+    if not np.isfinite(score[best]):
+        raise ValueError(f"design {problem.name!r}: no placement in the bounds reaches every target")
+    lo, hi = np.array([bx[0], by[0]]), np.array([bx[1], by[1]])
+
+    def f(v):
+        v = np.asarray(v)
+        if np.any(v < lo) or np.any(v > hi):
+            return 1e3
+        s = _manipulability_scores(problem, v[None])[0][0]
+        return -s if np.isfinite(s) else 1e3
+    step = (hi - lo) / (grid - 1)
+    res = minimize(f, xy[best], method="Nelder-Mead",
+                   options={"initial_simplex": [xy[best], xy[best] + [step[0], 0], xy[best] + [0, step[1]]],
+                            "xatol": 1e-4, "fatol": 1e-9, "maxiter": 400})
+    v = res.x if res.fun < -score[best] else xy[best]
+    s, yaw = _manipulability_scores(problem, v[None])
+    return (float(v[0]), float(v[1]), float(yaw[0])), float(s[0])
+
+
+def _manipulability_scores(problem, xy):
+    """Best arm set's smallest manipulability (M,) over targets and its yaw (M,)."""
+    X, feas, yaws = joint_candidates(problem, xy)
+    M, S = feas.shape
+    score = np.full((M, S), -np.inf)
+    for a in range(S):
+        q = np.stack([problem.split(X[m, a])[1] for m in range(M)])            # (M, B, 6)
+        w = pl.manipulability(problem.arm, q).min(axis=1)
+        score[:, a] = np.where(feas[:, a], w, -np.inf)
+    k = np.argmax(score, axis=1)
+    return score[np.arange(M), k], yaws[np.arange(M), k]
+
+
+def person_placement(problem, distance=0.6):
+    """Return a person's choice: centred in front of the hub, ``distance`` away on the floor, facing it."""
+    c = np.asarray(problem.hub.get("centre", np.mean([v[:3] for _, v in problem.targets], axis=0)), dtype=float)
+    n = np.asarray(problem.hub.get("normal", [-1.0, 0.0, 0.0]), dtype=float)
+    p = c[:2] + distance * n[:2] / np.linalg.norm(n[:2])
+    return float(p[0]), float(p[1]), float(math.atan2(-n[1], -n[0]))
+
+
+# ---------------------------------------------------------------------- the design
+@dataclass
+class DesignOptions:
+    """Options of :func:`design` (sample sizes, optimiser, comparisons)."""
+
+    n_samples: int = 256            # Monte Carlo samples of log G per candidate (heat map, optimiser)
+    n_final: int = 2048             # ... for the finalists and the judged placements
+    draws: int = 10000              # joint-zero draws of the judged placements' 95 % errors
+    map_draws: int = 2000           # ... of each heat-map cell
+    population: int = 40            # optimiser: candidates per generation
+    generations: int = 8
+    elites: int = 10
+    finalists: int = 5              # best distinct candidates re-evaluated with n_final samples
+    manipulability_grid: int = 41
+    person_distance: float = 0.6
+    chunk_size: int = 0             # candidates per Dask task (0: about four tasks per worker)
+
+    def validate(self):
+        """Raise ValueError naming the first bad option."""
+        for f in fields(self):
+            v = getattr(self, f.name)
+            low = 0 if f.name == "chunk_size" else 1
+            if f.name == "person_distance":
+                if not (isinstance(v, (int, float)) and v > 0):
+                    raise ValueError(f"design.person_distance: expected a positive number, got {v!r}")
+            elif not isinstance(v, int) or v < low:
+                raise ValueError(f"design.{f.name}: expected an integer >= {low}, got {v!r}")
+        if self.elites > self.population:
+            raise ValueError("design.elites: must not exceed design.population")
+        return self
+
+
+class DesignResult(dict):
+    """Result of :func:`design` (a dict with attribute access); :meth:`as_dict` is the JSON document.
+
+    Keys: ``problem``, ``success``, ``message``, ``seed``, ``strategy``, ``placement``
+    (base_x, base_y, base_yaw, yaw_interval), ``chosen``, ``manipulability``, ``person``
+    (each judged by the same evaluator: log G with its s.e., joints per target, per-target
+    95 % tool position error with s.e., the worst target, nominal errors, limits),
+    ``ratios``, ``heat_map``, ``optimiser``, ``agreement``, ``acceptance``, ``yaw_check``,
+    ``timings``, ``pool``, ``options``, ``warnings``.
+    """
+
+    __getattr__ = dict.__getitem__
+
+    def as_dict(self):
+        """Return the JSON-safe document (NaN and infinities as null)."""
+        return _json_safe(dict(self))
+
+
+def _json_safe(v):
+    if isinstance(v, dict):
+        return {str(k): _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_safe(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _json_safe(v.tolist())
+    if isinstance(v, (np.bool_, bool)):
+        return bool(v)
+    if isinstance(v, (np.integer, int)):
+        return int(v)
+    if isinstance(v, (np.floating, float)):
+        return float(v) if math.isfinite(float(v)) else None
+    return v
+
+
+def _optimise(pool, problem, opt, seed, progress):
+    """Cross-entropy search over (base_x, base_y) with elitism; each generation goes to the pool.
+
+    Generation 0 is uniform over the box; each next one is drawn from a Gaussian fitted to
+    the ``elites`` best candidates seen so far.  Returns (points (K, 2), log G (K,), history).
+    """
+    from ..distributed import stage_key
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(stage_key("optimiser"),)))
+    lo = np.array([problem.bounds["base_x"][0], problem.bounds["base_y"][0]])
+    hi = np.array([problem.bounds["base_x"][1], problem.bounds["base_y"][1]])
+    pts = lo + (hi - lo) * rng.random((opt.population, 2))
+    all_p, all_v, history = np.zeros((0, 2)), np.zeros(0), []
+    for g in range(opt.generations):
+        res = pool.map(score_chunk, [tuple(p) for p in pts], seed, f"optimise/{g}",
+                       args=(problem, {"n_samples": opt.n_samples}), chunk_size=opt.chunk_size or None,
+                       progress=_stage_progress(progress, f"optimise {g + 1}/{opt.generations}"))
+        all_p = np.concatenate([all_p, pts])
+        all_v = np.concatenate([all_v, [r["log_g"] if r["feasible"] else -np.inf for r in res]])
+        elite = np.argsort(-all_v, kind="stable")[:opt.elites]
+        E = all_p[elite[np.isfinite(all_v[elite])]]
+        if len(E) < 2:
+            pts = lo + (hi - lo) * rng.random((opt.population, 2))
+            continue
+        mean = E.mean(axis=0)
+        cov = np.cov(E.T) + np.diag((1e-3 * (hi - lo)) ** 2)
+        history.append({"generation": g, "best_log_g": float(all_v[elite[0]]), "mean": mean.tolist(),
+                        "std": np.sqrt(np.diag(cov)).tolist()})
+        pts = np.clip(rng.multivariate_normal(mean, cov, size=opt.population), lo, hi)
+    return all_p, all_v, history
+
+
+def _stage_progress(progress, stage):
+    if progress is None:
+        return None
+    return lambda done, total: progress(stage, done, total)
+
+
+def _finalists(points, values, k, min_dist=1e-3):
+    """Return the indices of the k best distinct (farther apart than ``min_dist``) finite candidates."""
+    out = []
+    for i in np.argsort(-values, kind="stable"):
+        if not np.isfinite(values[i]) or len(out) >= k:
+            break
+        if all(np.max(np.abs(points[i] - points[j])) > min_dist for j in out):
+            out.append(int(i))
+    return out
+
+
+def _heat_map(pool, problem, grid, opt, seed, progress):
+    """Worst-target 95 % error and log G over a grid x grid of (base_x, base_y) cell centres."""
+    xs = np.linspace(*problem.bounds["base_x"], grid)
+    ys = np.linspace(*problem.bounds["base_y"], grid)
+    items = [(x, y) for x in xs for y in ys]
+    options = {"n_samples": opt.n_samples, "draws": opt.map_draws}
+    res = pool.map(score_chunk, items, seed, "heat_map", args=(problem, options),
+                   chunk_size=opt.chunk_size or None, progress=_stage_progress(progress, "heat map"))
+    worst = np.full(len(items), np.nan)
+    log_g = np.full(len(items), -np.inf)
+    se = np.full(len(items), np.nan)
+    yaw = np.full(len(items), np.nan)
+    arm_set = np.full(len(items), -1)
+    for i, r in enumerate(res):
+        if r["feasible"]:
+            worst[i], log_g[i], se[i], yaw[i] = np.max(r["q95"]), r["log_g"], r["log_g_se"], r["yaw"]
+            arm_set[i] = pl.ARM_SETS.index(tuple(r["arm_set"]))
+    shape = (grid, grid)
+    out = {"base_x": xs, "base_y": ys, "worst_error_95": worst.reshape(shape), "log_g": log_g.reshape(shape),
+           "log_g_se": se.reshape(shape), "yaw": yaw.reshape(shape), "arm_set": arm_set.reshape(shape),
+           "arm_sets": [list(a) for a in pl.ARM_SETS], "draws": opt.map_draws, "n_samples": opt.n_samples,
+           "layout": "[i][j] = cell (base_x[i], base_y[j]); NaN / -inf where no arm set reaches every target"}
+    if np.isfinite(log_g).any():
+        out["best_cell_log_g"] = [int(v) for v in np.unravel_index(int(np.argmax(log_g)), shape)]
+        out["best_cell_error"] = [int(v) for v in np.unravel_index(int(np.nanargmin(worst)), shape)]
+    return out
+
+
+def _summary(problem, r):
+    """Summarise a judged placement as a JSON-ready dict (``r`` from :func:`score_placement` with draws)."""
+    if not r["feasible"]:
+        return {"feasible": False, "placement": list(r["item"])}
+    p, q = problem.split(r["x"])
+    names = problem.target_names
+    worst = int(np.argmax(r["q95"]))
+    lim = np.array([j.limits for j in problem.arm.joints])
+    tol_p, tol_a = _tolerances(problem)
+    nominal = bool(np.all(r["nominal_position"] < tol_p) and np.all(r["nominal_axis"] < tol_a))
+    within = bool(np.all((q >= lim[:, 0]) & (q <= lim[:, 1])))
+    return {"feasible": True, "placement": {n: float(v) for n, v in zip(PLACEMENT, p)},
+            "arm_set": {"shoulder": int(r["arm_set"][0]), "elbow": int(r["arm_set"][1])},
+            "log_g": r["log_g"], "log_g_se": r["log_g_se"], "ess": r["ess"], "n_samples": r["n_samples"],
+            "joints": {t: {j.name: float(v) for j, v in zip(problem.arm.joints, qt)} for t, qt in zip(names, q)},
+            "per_target": [{"target": t, "error_95_m": float(r["q95"][k]), "error_95_se_m": float(r["q95_se"][k]),
+                            "axis_95_rad": float(r["axis_q95"][k]), "nominal_position_m": float(r["nominal_position"][k]),
+                            "nominal_axis_rad": float(r["nominal_axis"][k])} for k, t in enumerate(names)],
+            "worst": {"target": names[worst], "error_95_m": float(r["q95"][worst]),
+                      "error_95_se_m": float(r["q95_se"][worst])},
+            "nominal_met": nominal, "joints_within_limits": within,
+            "joint_limit_margin_rad": float(pl.limit_margin(problem.arm, q).min())}
+
+
+def _tolerances(problem):
+    """Nominal tolerances: one standard deviation of the position and axis-tilt laws."""
+    sd = {p: math.sqrt(float(np.max(problem.task_laws[p].moments()[1]))) for p in ("tx", "ty", "tz", "rx", "ry")}
+    return max(sd["tx"], sd["ty"], sd["tz"]), max(sd["rx"], sd["ry"])
+
+
+def _yaw_interval(problem, summary):
+    """Yaws that keep every target's joint 1 within its limits (log G is the same over it)."""
+    lo, hi = problem.arm.joints[0].limits
+    q1 = np.array([list(v.values())[0] for v in summary["joints"].values()])
+    yaw = summary["placement"]["base_yaw"]
+    return [float(yaw + q1.max() - hi), float(yaw + q1.min() - lo)]
+
+
+def _mirror_symmetric(problem):
+    """Tell whether the targets and the base_y bounds are symmetric under y -> -y (mirror optima)."""
+    T = problem.target_matrices()
+    p = T[:, :3, 3]
+    m = p * np.array([1.0, -1.0, 1.0])
+    same = all(np.min(np.linalg.norm(p - mi, axis=1)) < 1e-9 for mi in m)
+    lo, hi = problem.bounds["base_y"]
+    return bool(same and abs(lo + hi) < 1e-12 and np.allclose(T[:, 1, 2], 0.0))
+
+
+def _agreement(problem, heat, placement):
+    """Where the optimiser's placement falls on the heat map, against its best cells."""
+    if "best_cell_log_g" not in heat:
+        return {"within_one_cell": False, "reason": "no feasible cell"}
+    xs, ys = heat["base_x"], heat["base_y"]
+    cell = [int(np.argmin(np.abs(xs - placement[0]))), int(np.argmin(np.abs(ys - placement[1])))]
+    sym = _mirror_symmetric(problem)
+    out = {"optimiser_cell": cell, "mirror_symmetric": sym}
+    for key in ("best_cell_log_g", "best_cell_error"):
+        best = heat[key]
+        d = max(abs(cell[0] - best[0]), abs(cell[1] - best[1]))
+        if sym:                       # the mirror image of the best cell is an equally good optimum
+            d = min(d, max(abs(cell[0] - best[0]), abs(cell[1] - (len(ys) - 1 - best[1]))))
+        out[key.replace("best_cell", "cells_from_best")] = int(d)
+    out["within_one_cell"] = out["cells_from_best_log_g"] <= 1
+    return out
+
+
+def _yaw_check(problem, summary, seed, n_samples, offsets=(-1.0, -0.5, 0.5, 1.0)):
+    """Evaluate log G at yaw offsets within the flat interval, on common random numbers (should not change)."""
+    from ..distributed import stage_key
+    p = summary["placement"]
+    lo, hi = summary["yaw_interval"]
+    out = {"offsets_rad": [], "log_g": []}
+    for d in (0.0,) + tuple(offsets):
+        if not lo <= p["base_yaw"] + d <= hi:
+            continue
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(stage_key("yaw_check"),)))
+        r = score_placement(problem, (p["base_x"], p["base_y"], p["base_yaw"] + d), rng, n_samples)
+        out["offsets_rad"].append(d)
+        out["log_g"].append(r["log_g"] if r["feasible"] else -np.inf)
+    v = np.asarray(out["log_g"])
+    out["max_change"] = float(np.max(np.abs(v - v[0]))) if len(v) else float("nan")
+    return out
+
+
+def design(problem: DesignProblem, grid: int = 15, workers: Optional[int] = None, scheduler: Optional[str] = None,
+           seed: int = 0, progress: Optional[Callable[[str, int, int], None]] = None,
+           options: Optional[DesignOptions] = None, pool=None) -> DesignResult:
+    """Design the placement: heat map, optimiser, finalists, comparison placements.
+
+    Parameters
+    ----------
+    problem : DesignProblem
+    grid : int
+        Heat-map cells per axis (grid x grid over base_x, base_y).
+    workers, scheduler
+        Where candidates are evaluated (see :class:`~bayes_cad_ros.distributed.CandidatePool`):
+        None/0 in this process, K LocalCluster processes, or a Dask scheduler address.
+    seed : int
+        Every random stream derives from it (per candidate: same answer for any worker count).
+    progress : callable, optional
+        ``progress(stage, done, total)`` as candidate chunks finish.
+    options : DesignOptions, optional
+    pool : CandidatePool, optional
+        An open pool to reuse (then ``workers``/``scheduler`` are ignored and it stays open).
+
+    Returns
+    -------
+    DesignResult
+    """
+    from ..distributed import CandidatePool
+    opt = (options or DesignOptions()).validate()
+    if not isinstance(grid, int) or grid < 2:
+        raise ValueError(f"design: grid must be an integer >= 2, got {grid!r}")
+    if not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"design: seed must be an integer >= 0, got {seed!r}")
+    t0 = time.perf_counter()
+    own = pool is None
+    pool = pool if pool is not None else CandidatePool(workers, scheduler)
+    timings = {"pool_start": time.perf_counter() - t0}
+    try:
+        out = _run_design(pool, problem, grid, opt, seed, progress, timings)
+        out["pool"] = {"kind": pool.kind, "workers": pool.n_workers}
+    finally:
+        if own:
+            pool.close()
+    timings["total"] = time.perf_counter() - t0
+    out["timings"] = timings
+    return out
+
+
+def _timed(timings, name, fn, *args):
+    t = time.perf_counter()
+    value = fn(*args)
+    timings[name] = time.perf_counter() - t
+    return value
+
+
+def _run_design(pool, problem, grid, opt, seed, progress, timings):
+    heat = _timed(timings, "heat_map", _heat_map, pool, problem, grid, opt, seed, progress)
+    P, V, history = _timed(timings, "optimiser", _optimise, pool, problem, opt, seed, progress)
+    base = {"problem": problem.name, "seed": seed, "strategy": "nested: outer placement (base_x, base_y), "
+            "inner most-precise IK branch set at that placement, both on the whole graph's log G",
+            "heat_map": heat, "options": {f.name: getattr(opt, f.name) for f in fields(opt)}, "warnings": []}
+    fin = _finalists(P, V, opt.finalists)
+    if not fin:
+        return DesignResult(base, success=False, message="no candidate placement reaches every target within the "
+                            "joint limits")
+    t = time.perf_counter()
+    res = pool.map(score_chunk, [tuple(P[i]) for i in fin], seed, "finalists", args=(problem, {"n_samples": opt.n_final}),
+                   progress=_stage_progress(progress, "finalists"))
+    k = int(np.argmax([r["log_g"] for r in res]))
+    manip, manip_score = manipulability_placement(problem, opt.manipulability_grid)
+    person = person_placement(problem, opt.person_distance)
+    judged = pool.map(score_chunk, [tuple(P[fin[k]]), manip[:2], person], seed, "judge",
+                      args=(problem, {"n_samples": opt.n_final, "draws": opt.draws}),
+                      progress=_stage_progress(progress, "judge"))
+    timings["finalists_and_judge"] = time.perf_counter() - t
+    chosen, m_sum, p_sum = (_summary(problem, r) for r in judged)
+    m_sum["min_manipulability"] = manip_score
+    base["optimiser"] = {"method": "cross-entropy with elitism over (base_x, base_y)", "evaluations": int(len(V)),
+                         "history": history, "finalists": [{"base_x": float(P[i][0]), "base_y": float(P[i][1]),
+                                                            "log_g": r["log_g"], "log_g_se": r["log_g_se"]}
+                                                           for i, r in zip(fin, res)]}
+    return _assemble(problem, base, chosen, m_sum, p_sum, seed, opt)
+
+
+def _assemble(problem, base, chosen, manip, person, seed, opt):
+    """Add the comparisons, ratios, acceptance figures and checks to the result."""
+    out = DesignResult(base, chosen=chosen, manipulability=manip, person=person)
+    if not chosen["feasible"]:
+        out.update(success=False, message="the chosen placement does not reach every target")
+        return out
+    chosen["yaw_interval"] = _yaw_interval(problem, chosen)
+    out["placement"] = dict(chosen["placement"], yaw_interval=chosen["yaw_interval"])
+    out["yaw_check"] = _yaw_check(problem, chosen, seed, opt.n_samples)
+    pc = chosen["placement"]
+    out["agreement"] = _agreement(problem, base["heat_map"], (pc["base_x"], pc["base_y"]))
+    wc, sc = chosen["worst"]["error_95_m"], chosen["worst"]["error_95_se_m"]
+    ratios, acc = {}, {}
+    for name, other in (("manipulability", manip), ("person", person)):
+        if not other["feasible"]:
+            continue
+        wo, so = other["worst"]["error_95_m"], other["worst"]["error_95_se_m"]
+        ratios[f"chosen/{name}"] = wc / wo
+        acc[f"lower_than_{name}"] = {"difference_m": wo - wc, "chosen_se_m": sc, "difference_se_m": math.hypot(sc, so),
+                                     "holds": bool(wo - wc > math.hypot(sc, so))}
+    acc["ratio_manipulability_at_most_0.7"] = bool(ratios.get("chosen/manipulability", np.inf) <= 0.7)
+    acc["heat_map_agrees"] = bool(out["agreement"]["within_one_cell"])
+    acc["nominal_and_within_limits"] = bool(chosen["nominal_met"] and chosen["joints_within_limits"])
+    out.update(ratios=ratios, acceptance=acc)
+    for name, s in (("chosen", chosen), ("manipulability", manip), ("person", person)):
+        if s["feasible"] and s["ess"] < 30:
+            out["warnings"].append(f"{name}: Monte Carlo ESS {s['ess']:.1f} at its log G: the value is unreliable")
+    ok = acc["nominal_and_within_limits"]
+    out.update(success=ok, message="ok" if ok else "the chosen joints miss a target nominally or leave the limits")
+    return out
