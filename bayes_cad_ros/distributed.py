@@ -105,8 +105,8 @@ class CandidatePool:
         """Return ``[result of candidate i for i in range(len(items))]``.
 
         ``fn(items_chunk, seeds_chunk, *args)`` must return one result per item; it and
-        ``args`` must be picklable (module-level function).  ``args`` are sent to the
-        workers once per call.
+        ``args`` must be picklable (a module-level function; small arguments: they are
+        sent with every chunk).
         """
         items = list(items)
         n = len(items)
@@ -136,8 +136,9 @@ class CandidatePool:
     def _map_dask(self, fn, items, seeds, args, chunks, progress):
         from distributed import as_completed
         n = len(items)
-        # the arguments (the problem) go to every worker once, not with every chunk
-        shared = self.client.scatter(list(args), broadcast=True) if args else []
+        # the arguments travel with each chunk: a design problem pickles to a few kB, and
+        # scattered data released while replicas are still being made cancels the tasks
+        # that read it ("lost dependencies")
         results = [None] * n
         pending = list(reversed(chunks))
         where = {}
@@ -145,7 +146,7 @@ class CandidatePool:
 
         def submit():
             a, b = pending.pop()
-            fut = self.client.submit(_run_chunk, fn, items[a:b], seeds[a:b], shared, pure=False)
+            fut = self.client.submit(_run_chunk, fn, items[a:b], seeds[a:b], args, pure=False)
             where[fut.key] = (a, b)
             return fut
 

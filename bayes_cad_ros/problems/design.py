@@ -153,22 +153,28 @@ class DesignProblem:
             self._cache["model"] = Model(self.graph())
         return self._cache["model"]
 
+    def layout(self):
+        """Return the indices in the unknowns vector of the placement (3,) and joints (B, 6), in the model's order."""
+        if "layout" not in self._cache:
+            idx = self.model().x_index
+            self._cache["layout"] = (np.array([idx[n] for n in PLACEMENT]),
+                                     np.array([[idx[n] for n in self.joint_names(t)] for t in self.target_names]))
+        return self._cache["layout"]
+
     def x_vector(self, placement, joints):
-        """Unknowns (dx,) in the model's order from a placement (3,) and joints (B, 6)."""
-        model = self.model()
-        x = np.empty(model.dx)
-        for n, v in zip(PLACEMENT, placement):
-            x[model.x_index[n]] = v
-        for (t, _), q in zip(self.targets, joints):
-            for n, v in zip(self.joint_names(t), q):
-                x[model.x_index[n]] = v
+        """Unknowns (..., dx) in the model's order from placements (..., 3) and joints (..., B, 6)."""
+        ip, iq = self.layout()
+        placement, joints = np.asarray(placement, dtype=float), np.asarray(joints, dtype=float)
+        x = np.empty(joints.shape[:-2] + (self.model().dx,))
+        x[..., ip] = placement
+        x[..., iq.ravel()] = joints.reshape(joints.shape[:-2] + (-1,))
         return x
 
     def split(self, x):
-        """(placement (3,), joints (B, 6)) of an unknowns vector."""
-        idx = self.model().x_index
-        p = np.array([x[idx[n]] for n in PLACEMENT])
-        return p, np.array([[x[idx[n]] for n in self.joint_names(t)] for t, _ in self.targets])
+        """(placements (..., 3), joints (..., B, 6)) of unknowns vectors (..., dx)."""
+        ip, iq = self.layout()
+        x = np.asarray(x)
+        return x[..., ip], x[..., iq]
 
 
 def wheel_mounting_problem(position_sigma=WHEEL["position_sigma"], axis_sigma=WHEEL["axis_sigma"],
@@ -222,9 +228,8 @@ def joint_candidates(problem, xy, yaw=None):
     M, arm = len(xy), problem.arm
     Tt = problem.target_matrices()
     W = pl.wrist_centres(arm, Tt)
-    model = problem.model()
     S = len(pl.ARM_SETS)
-    X = np.zeros((M, S, model.dx))
+    X = np.zeros((M, S, problem.model().dx))
     feasible = np.zeros((M, S), dtype=bool)
     yaws = np.zeros((M, S))
     for a, (s, e) in enumerate(pl.ARM_SETS):
@@ -241,8 +246,7 @@ def joint_candidates(problem, xy, yaw=None):
             best_margin = np.where(take, margin, best_margin)
         feasible[:, a] = np.isfinite(best_margin)
         yaws[:, a] = yw
-        for m in range(M):
-            X[m, a] = problem.x_vector((xy[m, 0], xy[m, 1], yw[m]), best[m])
+        X[:, a] = problem.x_vector(np.stack([xy[:, 0], xy[:, 1], yw], axis=1), best)
     return X, feasible, yaws
 
 
@@ -313,49 +317,42 @@ def score_chunk(items, seeds, problem, options):
 
 
 # ---------------------------------------------------------------------- comparison placements
-def manipulability_placement(problem, grid=41):
+def manipulability_placement(problem, grid=41, zooms=3):
     """Return the placement that maximises the smallest Yoshikawa manipulability over the targets.
 
     What manipulability-scored placement tools pick: the score of a placement is the best
-    arm set's smallest manipulability over the targets (joint limits respected); a grid
-    search over (base_x, base_y), then Nelder-Mead from the best cell (the score is
-    deterministic).  The yaw is centred like the design's (manipulability does not
-    depend on it either).  Returns ((x, y, yaw), score).
+    arm set's smallest manipulability over the targets (joint limits respected).  A grid
+    search over (base_x, base_y), then ``zooms`` finer 9 x 9 grids spanning two cells
+    around the best point (the score is deterministic and cheap, so no Monte Carlo).  The
+    yaw is centred like the design's (manipulability does not depend on it either).
+    Returns ((x, y, yaw), score).
     """
-    from scipy.optimize import minimize
-    bx, by = problem.bounds["base_x"], problem.bounds["base_y"]
-    gx, gy = np.meshgrid(np.linspace(*bx, grid), np.linspace(*by, grid), indexing="ij")
-    xy = np.stack([gx.ravel(), gy.ravel()], axis=1)
-    score, _ = _manipulability_scores(problem, xy)
-    best = int(np.argmax(score))
-    if not np.isfinite(score[best]):
-        raise ValueError(f"design {problem.name!r}: no placement in the bounds reaches every target")
-    lo, hi = np.array([bx[0], by[0]]), np.array([bx[1], by[1]])
-
-    def f(v):
-        v = np.asarray(v)
-        if np.any(v < lo) or np.any(v > hi):
-            return 1e3
-        s = _manipulability_scores(problem, v[None])[0][0]
-        return -s if np.isfinite(s) else 1e3
-    step = (hi - lo) / (grid - 1)
-    res = minimize(f, xy[best], method="Nelder-Mead",
-                   options={"initial_simplex": [xy[best], xy[best] + [step[0], 0], xy[best] + [0, step[1]]],
-                            "xatol": 1e-4, "fatol": 1e-9, "maxiter": 400})
-    v = res.x if res.fun < -score[best] else xy[best]
-    s, yaw = _manipulability_scores(problem, v[None])
-    return (float(v[0]), float(v[1]), float(yaw[0])), float(s[0])
+    lo = np.array([problem.bounds["base_x"][0], problem.bounds["base_y"][0]])
+    hi = np.array([problem.bounds["base_x"][1], problem.bounds["base_y"][1]])
+    best, best_score, step = None, -np.inf, (hi - lo) / (grid - 1)
+    centre, n = 0.5 * (lo + hi), grid
+    for _ in range(zooms + 1):
+        axes = [np.clip(np.linspace(centre[i] - step[i] * (n - 1) / 2, centre[i] + step[i] * (n - 1) / 2, n), lo[i], hi[i])
+                for i in range(2)]
+        gx, gy = np.meshgrid(*axes, indexing="ij")
+        xy = np.unique(np.stack([gx.ravel(), gy.ravel()], axis=1), axis=0)
+        score, _ = _manipulability_scores(problem, xy)
+        k = int(np.argmax(score))
+        if score[k] > best_score:
+            best, best_score = xy[k], float(score[k])
+        if best is None:
+            raise ValueError(f"design {problem.name!r}: no placement in the bounds reaches every target")
+        centre, step, n = best, step / 4.0, 9
+    s, yaw = _manipulability_scores(problem, best[None])
+    return (float(best[0]), float(best[1]), float(yaw[0])), float(s[0])
 
 
 def _manipulability_scores(problem, xy):
     """Best arm set's smallest manipulability (M,) over targets and its yaw (M,)."""
     X, feas, yaws = joint_candidates(problem, xy)
-    M, S = feas.shape
-    score = np.full((M, S), -np.inf)
-    for a in range(S):
-        q = np.stack([problem.split(X[m, a])[1] for m in range(M)])            # (M, B, 6)
-        w = pl.manipulability(problem.arm, q).min(axis=1)
-        score[:, a] = np.where(feas[:, a], w, -np.inf)
+    M = feas.shape[0]
+    w = pl.manipulability(problem.arm, problem.split(X)[1]).min(axis=-1)            # (M, S)
+    score = np.where(feas, w, -np.inf)
     k = np.argmax(score, axis=1)
     return score[np.arange(M), k], yaws[np.arange(M), k]
 
