@@ -112,7 +112,7 @@ class CandidatePool:
         n = len(items)
         if n == 0:
             return []
-        size = chunk_size or max(1, math.ceil(n / (4 * self.n_workers)))
+        size = chunk_size or max(1, math.ceil(n / (8 * self.n_workers)))       # ~8 tasks per worker: balance
         seeds = candidate_seeds(seed, stage, n)
         chunks = [(a, min(n, a + size)) for a in range(0, n, size)]
         if self.client is None:

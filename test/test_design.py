@@ -228,3 +228,40 @@ def test_design_result_document(coarse):
     stages = {s for s, _, _ in seen}
     assert {"heat map", "finalists", "judge"} <= stages
     assert [d for s, d, n in seen if s == "heat map"][-1] == 36
+
+
+def test_shipped_scene_file_holds_the_python_problem(repo_root, wheel):
+    """The YAML scene (read by the loader in a later phase) has the numbers of wheel_mounting_problem()."""
+    import os
+    import yaml
+    from bayes_cad_ros.core.distributions import from_spec
+    from bayes_cad_ros.core.poses import PARAMS, mat
+    from bayes_cad_ros.core.robots import SerialChain
+    from bayes_cad_ros.scene.exprs import parse_expr
+    with open(os.path.join(repo_root, "config", "scenes", "wheel_mounting_design.yaml")) as f:
+        doc = yaml.safe_load(f)
+
+    def num(v):
+        return parse_expr(v).const if isinstance(v, str) else float(v)
+
+    def pose(d):
+        return mat([num(d.get(p, 0.0)) for p in PARAMS])
+    hub = pose(doc["links"]["hub"]["pose"])
+    assert doc["design"]["targets"] == wheel.target_names
+    for t, v in wheel.targets:
+        np.testing.assert_allclose(hub @ pose(doc["links"][t]["pose"]), mat(v), atol=1e-12)
+    robot = doc["robots"]["robot"]
+    rows = [dict(name=r["name"], d=num(r["d"]), a=num(r["a"]), alpha=num(r["alpha"]), offset=num(r["offset"]))
+            for r in robot["dh"]["joints"]]
+    chain = SerialChain.from_dh("robot", rows, tool=[num(robot["tool"].get(p, 0.0)) for p in PARAMS])
+    q = np.random.default_rng(0).uniform(-2.9, 2.9, (20, 6))
+    np.testing.assert_allclose(chain.fk(q), wheel.arm.fk(q), atol=1e-12)
+    assert [num(v) for v in robot["limits"]["default"]] == pytest.approx(list(wheel.arm.joints[0].limits))
+    assert num(robot["joint_zero"]["sigma"]) == wheel.arm.joints[0].zero_sigma
+    for n in D.PLACEMENT:
+        prior = doc["unknowns"][n]["prior"]
+        assert (num(prior["low"]), num(prior["high"])) == pytest.approx(wheel.bounds[n])
+    for p, spec in doc["design"]["task_distribution"].items():
+        spec = {k: num(v) if k != "type" else v for k, v in spec.items()}
+        assert from_spec(spec) == wheel.task_laws[p]
+    assert doc["design"]["comparisons"]["person"]["distance"] == 0.6

@@ -380,7 +380,7 @@ class DesignOptions:
     finalists: int = 5              # best distinct candidates re-evaluated with n_final samples
     manipulability_grid: int = 41
     person_distance: float = 0.6
-    chunk_size: int = 0             # candidates per Dask task (0: about four tasks per worker)
+    chunk_size: int = 0             # candidates per Dask task (0: about eight tasks per worker)
 
     def validate(self):
         """Raise ValueError naming the first bad option."""

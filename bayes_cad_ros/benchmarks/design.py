@@ -1,0 +1,142 @@
+"""Benchmark of the workcell design (wheel mounting): time, 1 -> 2 worker speed-up, accuracy ratios.
+
+Not a test: it prints what it measured.  Run it alone with
+``python -m bayes_cad_ros.benchmarks.design [--pairs 2] [--grid 15] [--full-graph 2]``.
+
+* **Speed**: full designs with a 1-worker and a 2-worker ``LocalCluster``, interleaved
+  (1, 2, 2, 1, 1, 2, ...) so that a change of the host's load hits both alike; each row
+  gives the host's load averages before and after (other jobs share the cores).  The
+  time includes starting the cluster.  Speed-up = median(1-worker) / median(2-worker).
+* **Accuracy**: worst-bolt 95 % tool position error of the chosen placement, the
+  manipulability placement and the person's choice (same evaluator), their ratios, the
+  heat map's agreement, the nominal check.
+* **Strategy** (``--full-graph K``): the engine's own solver on the whole 33-unknown graph
+  (GA with nominal repair, refinement) for K seeds, against the nested answer, both judged
+  by one Objective with common random numbers.
+"""
+
+import argparse
+import os
+import statistics
+import time
+
+import numpy as np
+
+from ..core.objective import Objective
+from ..core.solver import SolverOptions, solve
+from ..problems import design as D
+
+
+def _load():
+    return tuple(round(v, 2) for v in os.getloadavg())
+
+
+def timed_design(problem, workers, grid=15, seed=0, options=None):
+    """One full design on a fresh LocalCluster of ``workers`` (None: in-process); (seconds, result, loads)."""
+    before = _load()
+    t = time.perf_counter()
+    res = D.design(problem, grid=grid, workers=workers, seed=seed, options=options)
+    return time.perf_counter() - t, res, (before, _load())
+
+
+def speed(problem, pairs=2, grid=15, seed=0, options=None):
+    """Interleaved 1- and 2-worker designs; returns a dict with every run and the medians."""
+    order = []
+    for k in range(pairs):
+        order += [1, 2] if k % 2 == 0 else [2, 1]
+    runs, docs = [], {}
+    for w in order:
+        sec, res, (before, after) = timed_design(problem, w, grid, seed, options)
+        runs.append({"workers": w, "seconds": sec, "pool_start": res.timings["pool_start"],
+                     "load_before": before, "load_after": after})
+        doc = res.as_dict()
+        doc.pop("timings")
+        doc.pop("pool")
+        docs.setdefault(w, doc)
+    t1 = [r["seconds"] for r in runs if r["workers"] == 1]
+    t2 = [r["seconds"] for r in runs if r["workers"] == 2]
+    return {"runs": runs, "median_1": statistics.median(t1), "median_2": statistics.median(t2),
+            "speedup": statistics.median(t1) / statistics.median(t2), "same_answer": docs.get(1) == docs.get(2),
+            "result": res}
+
+
+def full_graph(problem, seeds=(0, 1), nested=None, judge_samples=4096):
+    """Solve the whole graph with the engine for each seed; judge it beside the nested answer ``nested`` (x)."""
+    rows = []
+    model = problem.model()
+    for s in seeds:
+        t = time.perf_counter()
+        res = solve(problem.graph(), SolverOptions(seed=int(s), posterior="off"), problem="design_full_graph")
+        rows.append({"seed": int(s), "seconds": time.perf_counter() - t, "x": res.x})
+    X = np.stack([r["x"] for r in rows] + ([nested] if nested is not None else []))
+    est = Objective(model, np.random.default_rng(12345), n_samples=judge_samples, sampler="laplace",
+                    arc_model=False)(X, 0.0)
+    for i, r in enumerate(rows):
+        err = D.tool_errors(problem, r["x"], np.random.default_rng(7), 10000)
+        p, _ = problem.split(r["x"])
+        r.update(log_g=float(est.log_value[i]), log_g_se=float(est.log_se[i]), worst_error_95=float(err["q95"].max()),
+                 placement=p.tolist(), nominal_position=float(err["nominal_position"].max()))
+        del r["x"]
+    out = {"rows": rows}
+    if nested is not None:
+        out["nested_log_g"], out["nested_log_g_se"] = float(est.log_value[-1]), float(est.log_se[-1])
+    return out
+
+
+def report(sp, fg=None):
+    """Format the tables."""
+    res = sp["result"]
+    lines = ["Workcell design (wheel mounting, paper Figure 5)", "",
+             f"{'run':>4}{'workers':>9}{'seconds':>10}{'cluster start':>15}   load before -> after (1, 5, 15 min)"]
+    for i, r in enumerate(sp["runs"]):
+        lines.append(f"{i + 1:>4}{r['workers']:>9}{r['seconds']:>10.1f}{r['pool_start']:>15.1f}   "
+                     f"{r['load_before']} -> {r['load_after']}")
+    lines += ["", f"median full design: 1 worker {sp['median_1']:.1f} s, 2 workers {sp['median_2']:.1f} s "
+              f"(goal <= 60 s); speed-up 1 -> 2 workers {sp['speedup']:.2f}x (goal >= 1.6x); "
+              f"same answer with 1 and 2 workers: {sp['same_answer']}", ""]
+    lines.append(f"{'placement':<16}{'base_x':>8}{'base_y':>8}{'yaw':>8}{'log G':>9}{'+-':>6}"
+                 f"{'worst bolt':>12}{'95% error mm':>14}{'+- mm':>8}")
+    for name in ("chosen", "manipulability", "person"):
+        s = res[name]
+        p, w = s["placement"], s["worst"]
+        lines.append(f"{name:<16}{p['base_x']:>8.3f}{p['base_y']:>8.3f}{p['base_yaw']:>8.3f}{s['log_g']:>9.2f}"
+                     f"{s['log_g_se']:>6.2f}{w['target']:>12}{w['error_95_m'] * 1e3:>14.2f}{w['error_95_se_m'] * 1e3:>8.2f}")
+    r, a = res["ratios"], res["acceptance"]
+    lines += ["", f"ratios: chosen/manipulability {r['chosen/manipulability']:.3f} (compass <= 0.7), "
+              f"chosen/person {r['chosen/person']:.3f}",
+              f"lower by more than the s.e.: manipulability {a['lower_than_manipulability']['holds']}, "
+              f"person {a['lower_than_person']['holds']}; heat map agrees: {a['heat_map_agrees']} "
+              f"({res['agreement']}); nominal and within limits: {a['nominal_and_within_limits']}",
+              f"yaw interval {np.round(res['placement']['yaw_interval'], 3).tolist()} rad, "
+              f"log G change over it {res['yaw_check']['max_change']:.1e}"]
+    if fg is not None:
+        lines += ["", "Strategy: the engine's solver on the whole 33-unknown graph vs the nested answer "
+                  f"(judge: common random numbers; nested log G {fg.get('nested_log_g', float('nan')):.2f} "
+                  f"+- {fg.get('nested_log_g_se', float('nan')):.2f})"]
+        for row in fg["rows"]:
+            lines.append(f"  seed {row['seed']}: {row['seconds']:.1f} s, log G {row['log_g']:.2f} +- {row['log_g_se']:.2f}, "
+                         f"worst 95% error {row['worst_error_95'] * 1e3:.2f} mm, placement "
+                         f"{np.round(row['placement'], 3).tolist()}")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    """Command line: print the design benchmark."""
+    ap = argparse.ArgumentParser(prog="python -m bayes_cad_ros.benchmarks.design")
+    ap.add_argument("--pairs", type=int, default=2, help="1-worker/2-worker pairs of full designs")
+    ap.add_argument("--grid", type=int, default=15)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--full-graph", type=int, default=0, help="seeds of the whole-graph engine solve to compare")
+    a = ap.parse_args(argv)
+    problem = D.wheel_mounting_problem()
+    sp = speed(problem, a.pairs, a.grid, a.seed)
+    fg = None
+    if a.full_graph:
+        fg = full_graph(problem, range(a.full_graph), nested=problem.x_vector(
+            [sp["result"].chosen["placement"][n] for n in D.PLACEMENT],
+            [[v for v in sp["result"].chosen["joints"][t].values()] for t in problem.target_names]))
+    print(report(sp, fg))
+
+
+if __name__ == "__main__":
+    main()
