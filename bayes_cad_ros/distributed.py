@@ -14,6 +14,17 @@ Candidate ``i`` of a stage always gets the random stream
 runs it, so the same seed gives the same answer with 1, 2 or 20 workers.  At most
 ``max_in_flight`` chunks are submitted at a time (bounded memory on the scheduler), results
 are reassembled in candidate order, and ``progress(done, total)`` is called as chunks finish.
+
+Running a design on several machines: install this package and ``requirements.lock`` (the
+same versions) on every machine, then start a scheduler on one and workers on the others::
+
+    dask scheduler --host 10.0.0.5 --port 8786 --no-dashboard
+    dask worker tcp://10.0.0.5:8786 --nworkers 2 --nthreads 1      # on each machine, one process per core
+
+and pass ``scheduler="tcp://10.0.0.5:8786"`` to :func:`bayes_cad_ros.problems.design.design`.
+One thread per worker process: the evaluations are numpy-bound and hold the GIL between
+calls.  The Dask protocol is unauthenticated: keep the scheduler on a trusted network
+(or configure Dask's TLS security).  The answer does not depend on the number of workers.
 """
 
 import logging
@@ -101,12 +112,15 @@ class CandidatePool:
         self.client = self.cluster = None
 
     def map(self, fn: Callable, items: Sequence, seed: int, stage: str, args: tuple = (),
-            chunk_size: Optional[int] = None, progress: Optional[Callable[[int, int], Any]] = None) -> list:
+            chunk_size: Optional[int] = None, progress: Optional[Callable[[int, int], Any]] = None,
+            timeout: Optional[float] = None) -> list:
         """Return ``[result of candidate i for i in range(len(items))]``.
 
         ``fn(items_chunk, seeds_chunk, *args)`` must return one result per item; it and
         ``args`` must be picklable (a module-level function; small arguments: they are
-        sent with every chunk).
+        sent with every chunk).  ``timeout`` (seconds, default the pool's) bounds the whole
+        call on a cluster: past it, ``TimeoutError`` and the outstanding chunks are cancelled;
+        so are they when a chunk raises (its exception is re-raised here).
         """
         items = list(items)
         n = len(items)
@@ -117,7 +131,7 @@ class CandidatePool:
         chunks = [(a, min(n, a + size)) for a in range(0, n, size)]
         if self.client is None:
             return self._map_inline(fn, items, seeds, args, chunks, progress)
-        return self._map_dask(fn, items, seeds, args, chunks, progress)
+        return self._map_dask(fn, items, seeds, args, chunks, progress, self.timeout if timeout is None else timeout)
 
     @staticmethod
     def _check(out, a, b):
@@ -133,7 +147,7 @@ class CandidatePool:
                 progress(b, len(items))
         return results
 
-    def _map_dask(self, fn, items, seeds, args, chunks, progress):
+    def _map_dask(self, fn, items, seeds, args, chunks, progress, timeout):
         from distributed import as_completed
         n = len(items)
         # the arguments travel with each chunk: a design problem pickles to a few kB, and
@@ -147,17 +161,23 @@ class CandidatePool:
         def submit():
             a, b = pending.pop()
             fut = self.client.submit(_run_chunk, fn, items[a:b], seeds[a:b], args, pure=False)
-            where[fut.key] = (a, b)
+            where[fut.key] = (a, b, fut)
             return fut
 
-        queue = as_completed([submit() for _ in range(min(self.max_in_flight, len(pending)))], timeout=self.timeout)
-        for fut in queue:
-            a, b = where.pop(fut.key)
-            results[a:b] = self._check(fut.result(), a, b)
-            fut.release()
-            done += b - a
-            if progress is not None:
-                progress(done, n)
-            if pending:
-                queue.add(submit())
+        queue = as_completed([submit() for _ in range(min(self.max_in_flight, len(pending)))], timeout=timeout)
+        try:
+            for fut in queue:
+                a, b, _ = where.pop(fut.key)
+                results[a:b] = self._check(fut.result(), a, b)
+                fut.release()
+                done += b - a
+                if progress is not None:
+                    progress(done, n)
+                if pending:
+                    queue.add(submit())
+        except BaseException:
+            # nothing of this call may keep the workers busy after it failed
+            if where:
+                self.client.cancel([f for _, _, f in where.values()])
+            raise
         return results

@@ -1,5 +1,7 @@
 """Candidate evaluation on Dask: same seed, same answer, whatever the number of workers."""
 
+import time
+
 import numpy as np
 import pytest
 
@@ -18,6 +20,12 @@ def wrong_count(items, seeds):
 
 def fails(items, seeds):
     raise ValueError("bad candidate")
+
+
+def sleepy(items, seeds):
+    import time
+    time.sleep(1.5)
+    return list(items)
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +72,11 @@ def test_pool_errors_are_clear(pool2):
         pool2.map(wrong_count, [1, 2, 3], 0, "s", chunk_size=3)
     with pytest.raises(ValueError, match="bad candidate"):
         pool2.map(fails, [1, 2], 0, "s")
+    t = time.perf_counter()
+    with pytest.raises(TimeoutError):
+        pool2.map(sleepy, list(range(8)), 0, "s", chunk_size=1, timeout=0.5)
+    assert time.perf_counter() - t < 1.4                            # bounded: it did not wait for the chunks
+    assert pool2.map(draw, [1], 0, "s", args=(1.0,)) == draw([1], candidate_seeds(0, "s", 1), 1.0)
     with pytest.raises(ValueError, match="workers"):
         CandidatePool(workers=-1)
     assert CandidatePool().map(draw, [], 0, "s", args=(1.0,)) == []

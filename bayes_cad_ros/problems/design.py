@@ -284,36 +284,55 @@ def tool_errors(problem, x, rng, draws):
             "nominal_axis": np.arccos(np.clip(O0[..., 2, 2], -1.0, 1.0)).reshape(-1)}
 
 
-def score_placement(problem, item, rng, n_samples=256, draws=0):
+def score_placement(problem, item, rng, n_samples=256, draws=0, candidates=None):
     """Solve the inner problem at one placement: the most probable branch set and its log G.
 
     ``item``: (x, y) (yaw centred per shoulder) or (x, y, yaw) (fixed yaw).  Returns a
     dict: ``feasible``; then ``log_g``, ``log_g_se``, ``ess``, ``x`` (the unknowns),
     ``arm_set`` (shoulder, elbow), ``yaw``, ``log_g_sets`` (every arm set, -inf when
-    infeasible), and with ``draws`` the :func:`tool_errors` entries.
+    infeasible), and with ``draws`` the :func:`tool_errors` entries.  ``candidates``:
+    this placement's ``(X (S, dx), feasible (S,), yaws (S,))`` from
+    :func:`joint_candidates`, when already computed.
     """
     item = tuple(float(v) for v in item)
-    yaw = None if len(item) == 2 else np.array([item[2]])
-    X, feas, yaws = joint_candidates(problem, np.array([item[:2]]), yaw)
+    if candidates is None:
+        yaw = None if len(item) == 2 else np.array([item[2]])
+        X, feas, yaws = (a[0] for a in joint_candidates(problem, np.array([item[:2]]), yaw))
+    else:
+        X, feas, yaws = candidates
     out = {"feasible": bool(feas.any()), "item": item}
     if not out["feasible"]:
         return out
     obj = Objective(problem.model(), rng, n_samples=n_samples, sampler="laplace", arc_model=False)
-    est = obj(X[0, feas[0]], 0.0)
+    est = obj(X[feas], 0.0)
     vals = np.full(len(pl.ARM_SETS), -np.inf)
-    vals[feas[0]] = est.log_value
+    vals[feas] = est.log_value
     i = int(np.argmax(vals))
-    j = int(np.flatnonzero(feas[0]).tolist().index(i))
-    out.update(log_g=float(vals[i]), log_g_se=float(est.log_se[j]), ess=float(est.ess[j]), x=X[0, i],
-               arm_set=pl.ARM_SETS[i], yaw=float(yaws[0, i]), log_g_sets=vals.tolist(), n_samples=int(est.n))
+    j = int(np.flatnonzero(feas).tolist().index(i))
+    out.update(log_g=float(vals[i]), log_g_se=float(est.log_se[j]), ess=float(est.ess[j]), x=X[i],
+               arm_set=pl.ARM_SETS[i], yaw=float(yaws[i]), log_g_sets=vals.tolist(), n_samples=int(est.n))
     if draws:
-        out.update(tool_errors(problem, X[0, i], rng, draws))
+        out.update(tool_errors(problem, X[i], rng, draws))
     return out
 
 
 def score_chunk(items, seeds, problem, options):
-    """Worker function of :class:`~bayes_cad_ros.distributed.CandidatePool`: one result per placement."""
-    return [score_placement(problem, it, np.random.default_rng(s), **options) for it, s in zip(items, seeds)]
+    """Worker function of :class:`~bayes_cad_ros.distributed.CandidatePool`: one result per placement.
+
+    The nominal IK of the whole chunk is one batched call (it is deterministic); each
+    placement's Monte Carlo uses its own seed.
+    """
+    items = [tuple(float(v) for v in it) for it in items]
+    cands = [None] * len(items)
+    for fixed in (False, True):
+        idx = [k for k, it in enumerate(items) if (len(it) == 3) == fixed]
+        if idx:
+            xy = np.array([items[k][:2] for k in idx])
+            X, feas, yaws = joint_candidates(problem, xy, np.array([items[k][2] for k in idx]) if fixed else None)
+            for m, k in enumerate(idx):
+                cands[k] = (X[m], feas[m], yaws[m])
+    return [score_placement(problem, it, np.random.default_rng(s), candidates=c, **options)
+            for it, s, c in zip(items, seeds, cands)]
 
 
 # ---------------------------------------------------------------------- comparison placements
