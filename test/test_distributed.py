@@ -67,6 +67,14 @@ def test_local_cluster_is_local_and_bounded(pool2):
     assert host == ["127.0.0.1"]
 
 
+def test_any_running_scheduler_by_address(pool2):
+    address = pool2.cluster.scheduler_address
+    with CandidatePool(scheduler=address) as remote:
+        assert remote.kind == "scheduler" and remote.n_workers == 2
+        assert remote.map(draw, [1, 2, 3], 9, "s", args=(3.0,)) == draw([1, 2, 3], candidate_seeds(9, "s", 3), 3.0)
+    assert pool2.map(draw, [4], 9, "s", args=(1.0,))[0][0] == 4.0             # closing a client leaves the cluster up
+
+
 def test_pool_errors_are_clear(pool2):
     with pytest.raises(RuntimeError, match="returned 4 results for 3"):
         pool2.map(wrong_count, [1, 2, 3], 0, "s", chunk_size=3)
