@@ -16,6 +16,7 @@ Not a test: it prints what it measured.  Run it alone with
 """
 
 import argparse
+import itertools
 import os
 import statistics
 import time
@@ -24,7 +25,9 @@ import numpy as np
 
 from ..core.objective import Objective
 from ..core.solver import SolverOptions, solve
+from ..core.poses import invert
 from ..problems import design as D
+from ..problems import placement as pl
 
 
 def _load():
@@ -83,7 +86,63 @@ def full_graph(problem, seeds=(0, 1), nested=None, judge_samples=4096):
     return out
 
 
-def report(sp, fg=None):
+def _judge(problem, X, n=4096, seed=2):
+    """Estimate log G of many unknowns vectors on one sample set (common random numbers)."""
+    return Objective(problem.model(), np.random.default_rng(seed), n_samples=n, sampler="laplace",
+                     arc_model=False)(np.stack(X), 0.0)
+
+
+def off_nominal(problem, x, steps=(1e-5, 1e-4, 1e-3), directions=10, seed=1):
+    """Change of log G when the joints leave the nominal solution by ``step`` rad in random directions.
+
+    Checks the inner problem's premise: the most probable joints are the nominal IK
+    solution (every change negative, or within noise for the smallest step).
+    """
+    _, iq = problem.layout()
+    rng = np.random.default_rng(seed)
+    X = [x]
+    for eps in steps:
+        for _ in range(directions):
+            d = np.zeros_like(x)
+            d[iq[:, :5].ravel()] = rng.standard_normal(iq[:, :5].size)
+            X.append(x + eps * d / np.linalg.norm(d))
+    v = _judge(problem, X).log_value
+    return [{"step_rad": eps, "max_change": float(np.max(v[1 + k * directions:1 + (k + 1) * directions] - v[0])),
+             "min_change": float(np.min(v[1 + k * directions:1 + (k + 1) * directions] - v[0]))}
+            for k, eps in enumerate(steps)]
+
+
+def branch_mixing(problem, x):
+    """Every per-target elbow mix at the placement of ``x`` (its shoulder and yaw), judged jointly.
+
+    Checks that a consistent arm configuration is the joint objective's best: returns
+    the best mix, its log G and the consistent sets' values.
+    """
+    place, joints = problem.split(x)
+    base = pl.placement_matrix(*place)
+    q, reach = pl.closed_form_ik(problem.arm, invert(base)[None] @ problem.target_matrices())      # (B, 8, 6)
+    shoulder = 1 if any(pl.BRANCH_LABELS[k][0] == 1 and np.allclose(q[0, k, :5], joints[0, :5]) for k in range(8)) else -1
+    combos, X = [], []
+    for elbows in itertools.product((1, -1), repeat=len(problem.targets)):
+        Q = []
+        for b, e in enumerate(elbows):
+            opts = [q[b, pl.BRANCH_LABELS.index((shoulder, e, f))] for f in (1, -1)]
+            opts = [o for o, f in zip(opts, (1, -1)) if reach[b, pl.BRANCH_LABELS.index((shoulder, e, f))]
+                    and pl.limit_margin(problem.arm, o) >= 0]
+            if not opts:
+                break
+            Q.append(max(opts, key=lambda o: pl.limit_margin(problem.arm, o)))
+        if len(Q) == len(problem.targets):
+            combos.append(elbows)
+            X.append(problem.x_vector(place, np.array(Q)))
+    est = _judge(problem, X)
+    k = int(np.argmax(est.log_value))
+    return {"mixes": len(combos), "best": list(combos[k]), "best_log_g": float(est.log_value[k]),
+            "best_se": float(est.log_se[k]), "consistent": {str(c[0]): float(v) for c, v in zip(combos, est.log_value)
+                                                            if len(set(c)) == 1}}
+
+
+def report(sp, fg=None, checks=None):
     """Format the tables."""
     res = sp["result"]
     lines = ["Workcell design (wheel mounting, paper Figure 5)", "",
@@ -109,6 +168,14 @@ def report(sp, fg=None):
               f"({res['agreement']}); nominal and within limits: {a['nominal_and_within_limits']}",
               f"yaw interval {np.round(res['placement']['yaw_interval'], 3).tolist()} rad, "
               f"log G change over it {res['yaw_check']['max_change']:.1e}"]
+    if checks is not None:
+        lines += ["", "Inner problem checks at the chosen placement (common random numbers, N = 4096):"]
+        for row in checks["off_nominal"]:
+            lines.append(f"  joints {row['step_rad']:.0e} rad off the nominal IK: log G change "
+                         f"[{row['min_change']:.2e}, {row['max_change']:.2e}]")
+        m = checks["mixing"]
+        lines.append(f"  {m['mixes']} per-bolt elbow mixes: best {m['best']} log G {m['best_log_g']:.3f} "
+                     f"+- {m['best_se']:.3f}; consistent sets {m['consistent']}")
     if fg is not None:
         lines += ["", "Strategy: the engine's solver on the whole 33-unknown graph vs the nested answer "
                   f"(judge: common random numbers; nested log G {fg.get('nested_log_g', float('nan')):.2f} "
@@ -130,12 +197,12 @@ def main(argv=None):
     a = ap.parse_args(argv)
     problem = D.wheel_mounting_problem()
     sp = speed(problem, a.pairs, a.grid, a.seed)
-    fg = None
-    if a.full_graph:
-        fg = full_graph(problem, range(a.full_graph), nested=problem.x_vector(
-            [sp["result"].chosen["placement"][n] for n in D.PLACEMENT],
-            [[v for v in sp["result"].chosen["joints"][t].values()] for t in problem.target_names]))
-    print(report(sp, fg))
+    chosen = sp["result"].chosen
+    x = problem.x_vector([chosen["placement"][n] for n in D.PLACEMENT],
+                         [list(chosen["joints"][t].values()) for t in problem.target_names])
+    checks = {"off_nominal": off_nominal(problem, x), "mixing": branch_mixing(problem, x)}
+    fg = full_graph(problem, range(a.full_graph), nested=x) if a.full_graph else None
+    print(report(sp, fg, checks))
 
 
 if __name__ == "__main__":
