@@ -42,8 +42,10 @@ candidate is independent: grid cells and population chunks go to Dask
 
 A robot keeps one arm configuration across the five bolts (no reconfiguration between
 bolts 57 mm apart): a branch set is one (shoulder, elbow) choice for all five, the wrist
-flip chosen by joint-limit margin (flipping the wrist for every bolt leaves log G exactly
-unchanged: it negates joint 5's effect, whose zero law is symmetric).
+flip chosen by joint-limit margin (flipping the wrist for every bolt leaves log G unchanged
+in law: it negates joint 5's zero error, whose law is symmetric; measured 63.804 and 63.804
++- 0.008).  The benchmark checks both premises at the answer: joints moved off the nominal
+IK lower log G, and no per-bolt mix of elbows beats the best consistent set.
 
 Outputs (:func:`design` -> :class:`DesignResult`): the best placement, the joints per
 bolt, per-bolt predicted 95 % tool position error over ``draws`` joint-zero draws (with
