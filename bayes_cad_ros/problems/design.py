@@ -397,7 +397,9 @@ class DesignOptions:
     map_draws: int = 2000           # ... of each heat-map cell
     population: int = 40            # optimiser: candidates per generation
     generations: int = 8
+    n_growth: int = 4               # optimiser: samples at the last generation / n_samples
     elites: int = 10
+    polish: int = 2                 # zoom grids around the best finalist (0: none)
     finalists: int = 5              # best distinct candidates re-evaluated with n_final samples
     manipulability_grid: int = 41
     person_distance: float = 0.6
@@ -407,7 +409,7 @@ class DesignOptions:
         """Raise ValueError naming the first bad option."""
         for f in fields(self):
             v = getattr(self, f.name)
-            low = 0 if f.name == "chunk_size" else 1
+            low = 0 if f.name in ("chunk_size", "polish") else 1
             if f.name == "person_distance":
                 if not (isinstance(v, (int, float)) and v > 0):
                     raise ValueError(f"design.person_distance: expected a positive number, got {v!r}")
@@ -453,34 +455,70 @@ def _json_safe(v):
 
 
 def _optimise(pool, problem, opt, seed, progress):
-    """Cross-entropy search over (base_x, base_y) with elitism; each generation goes to the pool.
+    """Cross-entropy search over (base_x, base_y); each generation goes to the pool.
 
-    Generation 0 is uniform over the box; each next one is drawn from a Gaussian fitted to
-    the ``elites`` best candidates seen so far.  Returns (points (K, 2), log G (K,), history).
+    Generation 0 is uniform over the box; each next one keeps the ``elites`` best of the
+    last (re-evaluated with fresh seeds, so a lucky Monte Carlo value does not survive)
+    and draws the rest from a Gaussian fitted to them.  The samples per log G grow
+    geometrically from ``n_samples`` to ``n_growth`` times it at the last generation: near
+    the optimum log G changes by ~0.1 per cm, comparable to its noise at N = 256.
+    Returns the last generation's (points (P, 2), log G (P,)), the evaluation count and
+    the history.
     """
     from ..distributed import stage_key
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(stage_key("optimiser"),)))
     lo = np.array([problem.bounds["base_x"][0], problem.bounds["base_y"][0]])
     hi = np.array([problem.bounds["base_x"][1], problem.bounds["base_y"][1]])
     pts = lo + (hi - lo) * rng.random((opt.population, 2))
-    all_p, all_v, history = np.zeros((0, 2)), np.zeros(0), []
-    for g in range(opt.generations):
+    history, count, G = [], 0, opt.generations
+    for g in range(G):
+        n = int(round(opt.n_samples * opt.n_growth ** (g / max(1, G - 1))))
         res = pool.map(score_chunk, [tuple(p) for p in pts], seed, f"optimise/{g}",
-                       args=(problem, {"n_samples": opt.n_samples}), chunk_size=opt.chunk_size or None,
-                       progress=_stage_progress(progress, f"optimise {g + 1}/{opt.generations}"))
-        all_p = np.concatenate([all_p, pts])
-        all_v = np.concatenate([all_v, [r["log_g"] if r["feasible"] else -np.inf for r in res]])
-        elite = np.argsort(-all_v, kind="stable")[:opt.elites]
-        E = all_p[elite[np.isfinite(all_v[elite])]]
-        if len(E) < 2:
+                       args=(problem, {"n_samples": n}), chunk_size=opt.chunk_size or None,
+                       progress=_stage_progress(progress, f"optimise {g + 1}/{G}"))
+        count += len(pts)
+        v = np.array([r["log_g"] if r["feasible"] else -np.inf for r in res])
+        if g == G - 1:
+            break
+        elite = np.argsort(-v, kind="stable")[:opt.elites]
+        elite = elite[np.isfinite(v[elite])]
+        if len(elite) < 2:
             pts = lo + (hi - lo) * rng.random((opt.population, 2))
             continue
+        E = pts[elite]
         mean = E.mean(axis=0)
         cov = np.cov(E.T) + np.diag((1e-3 * (hi - lo)) ** 2)
-        history.append({"generation": g, "best_log_g": float(all_v[elite[0]]), "mean": mean.tolist(),
+        history.append({"generation": g, "n_samples": n, "best_log_g": float(v[elite[0]]), "mean": mean.tolist(),
                         "std": np.sqrt(np.diag(cov)).tolist()})
-        pts = np.clip(rng.multivariate_normal(mean, cov, size=opt.population), lo, hi)
-    return all_p, all_v, history
+        fresh = np.clip(rng.multivariate_normal(mean, cov, size=opt.population - len(elite)), lo, hi)
+        pts = np.concatenate([E, fresh])
+    return pts, v, count, history
+
+
+def _polish(pool, problem, opt, seed, start, value, scale, progress):
+    """Zoom grids (5 x 5) around the best finalist at ``n_final`` samples; the half-width shrinks by 3.
+
+    The optimum sits where the arm folds closest to the hub, beside placements it cannot
+    reach at all (log G falls off a cliff there): the cross-entropy mean is pulled away
+    from such a wall; a local grid is not.  Returns (point, log G, evaluations).
+    """
+    lo = np.array([problem.bounds["base_x"][0], problem.bounds["base_y"][0]])
+    hi = np.array([problem.bounds["base_x"][1], problem.bounds["base_y"][1]])
+    best, best_v, count = np.asarray(start, dtype=float), float(value), 0
+    half = np.clip(2.0 * np.asarray(scale, dtype=float), 0.01, 0.03)
+    for r in range(opt.polish):
+        gx, gy = np.meshgrid(*(np.linspace(best[i] - half[i], best[i] + half[i], 5) for i in range(2)), indexing="ij")
+        pts = np.unique(np.clip(np.stack([gx.ravel(), gy.ravel()], axis=1), lo, hi), axis=0)
+        res = pool.map(score_chunk, [tuple(p) for p in pts], seed, f"polish/{r}",
+                       args=(problem, {"n_samples": opt.n_final}), chunk_size=opt.chunk_size or None,
+                       progress=_stage_progress(progress, f"polish {r + 1}/{opt.polish}"))
+        count += len(pts)
+        v = np.array([x["log_g"] if x["feasible"] else -np.inf for x in res])
+        k = int(np.argmax(v))
+        if v[k] > best_v:
+            best, best_v = pts[k], float(v[k])
+        half = half / 3.0
+    return best, best_v, count
 
 
 def _stage_progress(progress, stage):
@@ -667,7 +705,7 @@ def _timed(timings, name, fn, *args):
 
 def _run_design(pool, problem, grid, opt, seed, progress, timings):
     heat = _timed(timings, "heat_map", _heat_map, pool, problem, grid, opt, seed, progress)
-    P, V, history = _timed(timings, "optimiser", _optimise, pool, problem, opt, seed, progress)
+    P, V, count, history = _timed(timings, "optimiser", _optimise, pool, problem, opt, seed, progress)
     base = {"problem": problem.name, "seed": seed, "strategy": "nested: outer placement (base_x, base_y), "
             "inner most-precise IK branch set at that placement, both on the whole graph's log G",
             "heat_map": heat, "options": {f.name: getattr(opt, f.name) for f in fields(opt)}, "warnings": []}
@@ -679,15 +717,19 @@ def _run_design(pool, problem, grid, opt, seed, progress, timings):
     res = pool.map(score_chunk, [tuple(P[i]) for i in fin], seed, "finalists", args=(problem, {"n_samples": opt.n_final}),
                    progress=_stage_progress(progress, "finalists"))
     k = int(np.argmax([r["log_g"] for r in res]))
+    scale = history[-1]["std"] if history else [0.01, 0.01]
+    xy, xy_log_g, n_polish = _polish(pool, problem, opt, seed, P[fin[k]], res[k]["log_g"], scale, progress)
     manip, manip_score = manipulability_placement(problem, opt.manipulability_grid)
     person = person_placement(problem, opt.person_distance)
-    judged = pool.map(score_chunk, [tuple(P[fin[k]]), manip[:2], person], seed, "judge",
+    judged = pool.map(score_chunk, [tuple(xy), manip[:2], person], seed, "judge",
                       args=(problem, {"n_samples": opt.n_final, "draws": opt.draws}),
                       progress=_stage_progress(progress, "judge"))
-    timings["finalists_and_judge"] = time.perf_counter() - t
+    timings["finalists_polish_judge"] = time.perf_counter() - t
     chosen, m_sum, p_sum = (_summary(problem, r) for r in judged)
     m_sum["min_manipulability"] = manip_score
-    base["optimiser"] = {"method": "cross-entropy with elitism over (base_x, base_y)", "evaluations": int(len(V)),
+    base["optimiser"] = {"method": "cross-entropy over (base_x, base_y), elites re-evaluated, growing N",
+                         "evaluations": count, "polish_evaluations": n_polish,
+                         "polished": {"base_x": float(xy[0]), "base_y": float(xy[1]), "log_g": xy_log_g},
                          "history": history, "finalists": [{"base_x": float(P[i][0]), "base_y": float(P[i][1]),
                                                             "log_g": r["log_g"], "log_g_se": r["log_g_se"]}
                                                            for i, r in zip(fin, res)]}
