@@ -633,21 +633,24 @@ def _agreement(problem, heat, placement):
 
 
 def _yaw_check(problem, summary, seed, n_samples, offsets=(-1.0, -0.5, 0.5, 1.0)):
-    """Evaluate log G at yaw offsets within the flat interval, on common random numbers (should not change)."""
+    """Evaluate log G with the base yaw turned by each offset and every joint 1 turned back (one sample set).
+
+    Offsets outside the flat interval (a joint 1 would leave its limits) are skipped.
+    The values agree to rounding: the yaw is only a joint-1 shift.
+    """
     from ..distributed import stage_key
     p = summary["placement"]
     lo, hi = summary["yaw_interval"]
-    out = {"offsets_rad": [], "log_g": []}
-    for d in (0.0,) + tuple(offsets):
-        if not lo <= p["base_yaw"] + d <= hi:
-            continue
-        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(stage_key("yaw_check"),)))
-        r = score_placement(problem, (p["base_x"], p["base_y"], p["base_yaw"] + d), rng, n_samples)
-        out["offsets_rad"].append(d)
-        out["log_g"].append(r["log_g"] if r["feasible"] else -np.inf)
-    v = np.asarray(out["log_g"])
-    out["max_change"] = float(np.max(np.abs(v - v[0]))) if len(v) else float("nan")
-    return out
+    x = problem.x_vector([p[n] for n in PLACEMENT], [list(v.values()) for v in summary["joints"].values()])
+    ip, iq = problem.layout()
+    offs = [d for d in (0.0,) + tuple(offsets) if lo <= p["base_yaw"] + d <= hi]
+    X = np.repeat(x[None], len(offs), axis=0)
+    for k, d in enumerate(offs):
+        X[k, ip[2]] += d
+        X[k, iq[:, 0]] -= d
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(stage_key("yaw_check"),)))
+    v = Objective(problem.model(), rng, n_samples=n_samples, sampler="laplace", arc_model=False)(X, 0.0).log_value
+    return {"offsets_rad": offs, "log_g": v.tolist(), "max_change": float(np.max(np.abs(v - v[0])))}
 
 
 def design(problem: DesignProblem, grid: int = 15, workers: Optional[int] = None, scheduler: Optional[str] = None,
