@@ -3,9 +3,9 @@
 A design sweep scores many independent candidates (heat-map cells, chunks of an
 optimiser's population).  :class:`CandidatePool` runs a picklable function over them
 
-* in this process (``workers=None`` or ``0``: no Dask at all),
-* on a ``dask.distributed`` ``LocalCluster`` of ``workers`` processes (one thread each,
-  bound to 127.0.0.1, no dashboard), or
+* on a ``dask.distributed`` ``LocalCluster`` of ``workers`` processes (the default: one per
+  core; one thread each, bound to 127.0.0.1, no dashboard),
+* in this process (``workers=0``: no Dask at all), or
 * on any running Dask scheduler (``scheduler="tcp://host:8786"``), i.e. a multi-machine
   cluster whose workers have this package installed.
 
@@ -29,6 +29,7 @@ calls.  The Dask protocol is unauthenticated: keep the scheduler on a trusted ne
 
 import logging
 import math
+import os
 import zlib
 from typing import Any, Callable, Optional, Sequence
 
@@ -57,7 +58,7 @@ class CandidatePool:
     Parameters
     ----------
     workers : int or None
-        Number of LocalCluster worker processes; None or 0 runs in this process.
+        Number of LocalCluster worker processes (None: one per core); 0 runs in this process.
     scheduler : str, optional
         Address of a running Dask scheduler (overrides ``workers``).
     max_in_flight : int, optional
@@ -77,10 +78,10 @@ class CandidatePool:
         if scheduler:
             from distributed import Client
             self.client = Client(scheduler, timeout=30)
-        elif workers:
+        elif workers != 0:
             from distributed import Client, LocalCluster
-            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                        dashboard_address=None, silence_logs=logging.WARNING,
+            self.cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                                        host="127.0.0.1", dashboard_address=None, silence_logs=logging.WARNING,
                                         scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
             self.client = Client(self.cluster)
         self.max_in_flight = max_in_flight or 2 * max(1, self.n_workers)

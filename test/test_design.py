@@ -122,7 +122,7 @@ def test_problem_validation_names_the_field(wheel):
     with pytest.raises(ValueError, match="bounds.base_x"):
         D.DesignProblem("x", wheel.arm, wheel.targets, wheel.task_laws, dict(wheel.bounds, base_x=(0.8, 0.2)))
     with pytest.raises(ValueError, match="grid"):
-        D.design(wheel, grid=1)
+        D.design(wheel, grid=1, workers=0)
 
 
 def _log_mean(w):
@@ -184,7 +184,7 @@ COARSE = D.DesignOptions(n_samples=64, n_final=512, draws=4000, map_draws=500, p
 @pytest.fixture(scope="module")
 def coarse(wheel):
     seen = []
-    res = D.design(wheel, grid=6, seed=1, options=COARSE, progress=lambda s, d, n: seen.append((s, d, n)))
+    res = D.design(wheel, grid=6, seed=1, workers=0, options=COARSE, progress=lambda s, d, n: seen.append((s, d, n)))
     return res, seen
 
 

@@ -45,7 +45,7 @@ def test_candidate_streams_do_not_depend_on_chunking(pool2):
     want = [(i * 2.0, float(np.random.default_rng(np.random.SeedSequence(5, spawn_key=(stage_key("s"), i))).random()))
             for i in items]
     seen = []
-    with CandidatePool() as inline:
+    with CandidatePool(workers=0) as inline:
         assert inline.kind == "inline" and inline.n_workers == 1
         assert inline.map(draw, items, 5, "s", args=(2.0,), chunk_size=4) == want
     assert pool2.map(draw, items, 5, "s", args=(2.0,), chunk_size=3, progress=lambda d, n: seen.append((d, n))) == want
@@ -65,6 +65,13 @@ def test_local_cluster_is_local_and_bounded(pool2):
     host = pool2.client.run_on_scheduler(lambda dask_scheduler: sorted(
         {s.getsockname()[0] for s in dask_scheduler.http_server._sockets.values()}))
     assert host == ["127.0.0.1"]
+
+
+def test_default_is_a_local_cluster_of_one_process_per_core():
+    import os
+    with CandidatePool() as pool:
+        assert pool.kind == "local" and pool.n_workers == os.cpu_count()
+        assert pool.map(draw, [1, 2], 0, "s", args=(1.0,)) == draw([1, 2], candidate_seeds(0, "s", 2), 1.0)
 
 
 def test_any_running_scheduler_by_address(pool2):
@@ -87,7 +94,7 @@ def test_pool_errors_are_clear(pool2):
     assert pool2.map(draw, [1], 0, "s", args=(1.0,)) == draw([1], candidate_seeds(0, "s", 1), 1.0)
     with pytest.raises(ValueError, match="workers"):
         CandidatePool(workers=-1)
-    assert CandidatePool().map(draw, [], 0, "s", args=(1.0,)) == []
+    assert CandidatePool(workers=0).map(draw, [], 0, "s", args=(1.0,)) == []
 
 
 COARSE = D.DesignOptions(n_samples=32, n_final=128, draws=1000, map_draws=200, population=8, generations=2,
@@ -107,5 +114,5 @@ def test_coarse_sweep_two_workers_equals_one_worker(pool1, pool2):
     two = D.design(wheel, grid=4, seed=3, options=COARSE, pool=pool2)
     assert one.pool == {"kind": "local", "workers": 1} and two.pool == {"kind": "local", "workers": 2}
     assert _doc(one) == _doc(two)
-    assert _doc(D.design(wheel, grid=4, seed=3, options=COARSE)) == _doc(one)                  # and in-process
+    assert _doc(D.design(wheel, grid=4, seed=3, workers=0, options=COARSE)) == _doc(one)                  # and in-process
     assert _doc(D.design(wheel, grid=4, seed=4, options=COARSE, pool=pool2)) != _doc(one)     # the seed matters

@@ -35,7 +35,7 @@ def _load():
 
 
 def timed_design(problem, workers, grid=15, seed=0, options=None):
-    """One full design on a fresh LocalCluster of ``workers`` (None: in-process); (seconds, result, loads)."""
+    """One full design on a fresh LocalCluster of ``workers`` (0: in-process); (seconds, result, loads)."""
     before = _load()
     t = time.perf_counter()
     res = D.design(problem, grid=grid, workers=workers, seed=seed, options=options)

@@ -665,7 +665,8 @@ def design(problem: DesignProblem, grid: int = 15, workers: Optional[int] = None
         Heat-map cells per axis (grid x grid over base_x, base_y).
     workers, scheduler
         Where candidates are evaluated (see :class:`~bayes_cad_ros.distributed.CandidatePool`):
-        None/0 in this process, K LocalCluster processes, or a Dask scheduler address.
+        K LocalCluster processes (None: one per core), 0 in this process, or a Dask scheduler
+        address.
     seed : int
         Every random stream derives from it (per candidate: same answer for any worker count).
     progress : callable, optional
