@@ -5,8 +5,10 @@ Not a test: it prints what it measured.  Run it alone with
 
 * **Speed**: full designs with a 1-worker and a 2-worker ``LocalCluster``, interleaved
   (1, 2, 2, 1, 1, 2, ...) so that a change of the host's load hits both alike; each row
-  gives the host's load averages before and after (other jobs share the cores).  The
-  time includes starting the cluster.  Speed-up = median(1-worker) / median(2-worker).
+  gives the host's load averages before and after (other jobs share the cores) and the
+  CPU seconds of this process and of the workers (the work done, whatever share of the
+  cores the other jobs left).  The time includes starting and closing the cluster.
+  Speed-up = median(1-worker) / median(2-worker).
 * **Accuracy**: worst-bolt 95 % tool position error of the chosen placement, the
   manipulability placement and the person's choice (same evaluator), their ratios, the
   heat map's agreement, the nominal check.
@@ -18,6 +20,7 @@ Not a test: it prints what it measured.  Run it alone with
 import argparse
 import itertools
 import os
+import resource
 import statistics
 import time
 
@@ -25,6 +28,7 @@ import numpy as np
 
 from ..core.objective import Objective
 from ..core.solver import SolverOptions, solve
+from ..distributed import CandidatePool
 from ..core.poses import invert
 from ..problems import design as D
 from ..problems import placement as pl
@@ -34,12 +38,28 @@ def _load():
     return tuple(round(v, 2) for v in os.getloadavg())
 
 
+def _cpu_seconds():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def timed_design(problem, workers, grid=15, seed=0, options=None):
-    """One full design on a fresh LocalCluster of ``workers`` (0: in-process); (seconds, result, loads)."""
-    before = _load()
+    """One full design on a fresh LocalCluster of ``workers`` (0: in-process).
+
+    Returns (seconds, result, (load before, load after), cpu) where ``cpu`` holds the CPU
+    seconds of this process and of the workers during the design: the work, whatever
+    share of the cores the host's other jobs leave.
+    """
+    before, cpu0 = _load(), _cpu_seconds()
     t = time.perf_counter()
-    res = D.design(problem, grid=grid, workers=workers, seed=seed, options=options)
-    return time.perf_counter() - t, res, (before, _load())
+    pool = CandidatePool(workers)
+    try:
+        res = D.design(problem, grid=grid, seed=seed, options=options, pool=pool)
+        workers_cpu = sum(pool.client.run(_cpu_seconds).values()) if pool.client is not None else 0.0
+    finally:
+        pool.close()
+    sec = time.perf_counter() - t
+    return sec, res, (before, _load()), {"main": _cpu_seconds() - cpu0, "workers": workers_cpu}
 
 
 def speed(problem, pairs=2, grid=15, seed=0, options=None):
@@ -49,9 +69,9 @@ def speed(problem, pairs=2, grid=15, seed=0, options=None):
         order += [1, 2] if k % 2 == 0 else [2, 1]
     runs, docs = [], {}
     for w in order:
-        sec, res, (before, after) = timed_design(problem, w, grid, seed, options)
-        runs.append({"workers": w, "seconds": sec, "pool_start": res.timings["pool_start"],
-                     "load_before": before, "load_after": after})
+        sec, res, (before, after), cpu = timed_design(problem, w, grid, seed, options)
+        runs.append({"workers": w, "seconds": sec, "load_before": before, "load_after": after,
+                     "cpu_main": cpu["main"], "cpu_workers": cpu["workers"]})
         doc = res.as_dict()
         doc.pop("timings")
         doc.pop("pool")
@@ -146,9 +166,10 @@ def report(sp, fg=None, checks=None):
     """Format the tables."""
     res = sp["result"]
     lines = ["Workcell design (wheel mounting, paper Figure 5)", "",
-             f"{'run':>4}{'workers':>9}{'seconds':>10}{'cluster start':>15}   load before -> after (1, 5, 15 min)"]
+             f"{'run':>4}{'workers':>9}{'seconds':>10}{'CPU s main':>12}{'CPU s workers':>15}"
+             "   load before -> after (1, 5, 15 min)"]
     for i, r in enumerate(sp["runs"]):
-        lines.append(f"{i + 1:>4}{r['workers']:>9}{r['seconds']:>10.1f}{r['pool_start']:>15.1f}   "
+        lines.append(f"{i + 1:>4}{r['workers']:>9}{r['seconds']:>10.1f}{r['cpu_main']:>12.1f}{r['cpu_workers']:>15.1f}   "
                      f"{r['load_before']} -> {r['load_after']}")
     lines += ["", f"median full design: 1 worker {sp['median_1']:.1f} s, 2 workers {sp['median_2']:.1f} s "
               f"(goal <= 60 s); speed-up 1 -> 2 workers {sp['speedup']:.2f}x (goal >= 1.6x); "
