@@ -125,3 +125,14 @@ def test_fixed_law_and_plain_closing_link():
     g.attach("a", "a2", Link("close", laws=full_laws(ty=Fixed(0.0))))
     s = g.compile()
     assert s.closing[0].name == "close" and s.closing[0].relation.kind == "pose"
+
+
+def test_expressions_pickle_for_process_pools():
+    import pickle
+
+    from bayes_cad_ros.core.expressions import Expr
+    e = Expr(0.5, {"sx": 0.5, "delta_1": -1.0})
+    back = pickle.loads(pickle.dumps(e))
+    assert back == e and back.const == 0.5 and back.coefs == {"sx": 0.5, "delta_1": -1.0}
+    with pytest.raises(AttributeError):
+        back.const = 1.0

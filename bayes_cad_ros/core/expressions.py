@@ -24,6 +24,10 @@ class Expr:
     def __setattr__(self, key, value):
         raise AttributeError("Expr is immutable")
 
+    def __reduce__(self):
+        # pickling (process pools, Dask workers) rebuilds through __init__: slot assignment is refused
+        return (Expr, (self.const, self.coefs))
+
     @staticmethod
     def of(value):
         """Coerce a number, a variable name or an Expr to an Expr."""
