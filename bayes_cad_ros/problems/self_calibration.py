@@ -20,14 +20,16 @@ nominal model that the bench shows beside the Bayesian answer.
 """
 
 import math
-from typing import Callable, Optional, Sequence, Tuple
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, Optional, Tuple, Union
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.optimize import least_squares
 
-from ..core.distributions import Gaussian
+from ..core.distributions import Distribution, Gaussian
 from ..core.expressions import Expr
-from ..core.geometry import Cylinder, Face, Sphere, Vertex
+from ..core.geometry import Cylinder, Entity, Face, Sphere, Vertex
 from ..core.graph import KinematicGraph, Link
 from ..core.identifiability import identifiability
 from ..core.model import Model
@@ -56,9 +58,17 @@ CENTRE_SIGMA = 5e-5
 CONTACT_SIGMA = 5e-5
 VOLUME = ((0.40, 0.75), (-0.40, 0.35), (0.10, 0.55))
 LIMIT = math.radians(170.0)
+# the relation a touch of the probe tip on an artefact takes, by entity type: the law's name
+# (point-on-face: distance along the normal; point-on-sphere / point-on-cylinder: radial distance)
+TOUCH_LAWS: dict[type, str] = {Face: "tz", Sphere: "distance", Cylinder: "distance"}
+# the keys a self-calibration adds to the result document
+REPORT_KEYS = ("identifiability", "tcp_error_map")
+
+Value = Union[float, str, Expr]
 
 
-def calibration_arm(name="arm", zero_names=ZERO_NAMES, a2="a2", d4="d4", tool=TOOL_NAMES + (0.0, 0.0, 0.0)):
+def calibration_arm(name: str = "arm", zero_names: Sequence[Optional[str]] = ZERO_NAMES, a2: Value = "a2",
+                    d4: Value = "d4", tool: Sequence[Value] = TOOL_NAMES + (0.0, 0.0, 0.0)) -> SerialChain:
     """Return the RX90 whose joint zeros, a2, d4 and probe tip are expressions of unknowns.
 
     Pass numbers instead of names to fix a parameter (e.g. ``a2=0.45``).
@@ -71,12 +81,13 @@ def calibration_arm(name="arm", zero_names=ZERO_NAMES, a2="a2", d4="d4", tool=TO
     return SerialChain.from_dh(name, rows, tool=tool)
 
 
-def nominal_values(names=NAMES):
+def nominal_values(names: Sequence[str] = NAMES) -> dict[str, float]:
     """Prior means of the unknowns (the nominal model)."""
-    return {n: float(PRIORS[n].mu) for n in names}
+    return {n: float(PRIORS[n].moments()[0]) for n in names}
 
 
-def declare_unknowns(graph, priors=None, names=NAMES):
+def declare_unknowns(graph: KinematicGraph, priors: Optional[Mapping[str, Distribution]] = None,
+                     names: Sequence[str] = NAMES) -> None:
     """Declare the calibration unknowns with their priors (GA box: +-6 sigma)."""
     priors = dict(PRIORS, **(priors or {}))
     for n in names:
@@ -84,20 +95,23 @@ def declare_unknowns(graph, priors=None, names=NAMES):
 
 
 # ---------------------------------------------------------------------- artefacts
-def add_sphere(graph, name, centre, radius, parent=None):
+def add_sphere(graph: KinematicGraph, name: str, centre: Sequence[Value], radius: Value,
+               parent: Optional[str] = None) -> Sphere:
     """Place a sphere entity at ``centre`` (3 numbers or expressions) in ``parent`` (default root)."""
     sphere = Sphere(name, radius)
     graph.attach(parent or graph.root, sphere, Link(f"{name}/place", pose=dict(zip(("tx", "ty", "tz"), centre))))
     return sphere
 
 
-def datum_sphere(graph, name, nominal, radius=SPHERE_RADIUS, sigma=CENTRE_SIGMA):
+def datum_sphere(graph: KinematicGraph, name: str, nominal: Sequence[float], radius: float = SPHERE_RADIUS,
+                 sigma: float = CENTRE_SIGMA) -> Sphere:
     """Return a datum sphere whose true centre is free: N(nominal, sigma) per axis, integrated."""
     centre = [graph.add_free(f"{name}_{a}", Gaussian(float(c), sigma), unit="m") for a, c in zip("xyz", nominal)]
     return add_sphere(graph, name, centre, radius)
 
 
-def add_plane(graph, name, pose, half_sizes=(1.0, 1.0), parent=None):
+def add_plane(graph: KinematicGraph, name: str, pose: Union[Mapping[str, Value], Sequence[Value]],
+              half_sizes: Tuple[Value, Value] = (1.0, 1.0), parent: Optional[str] = None) -> Face:
     """Place a rectangular face (a table, a fixture face): frame z = outward normal.
 
     ``pose``: 6 entries or a mapping of PARAMS (numbers or expressions, e.g. a free
@@ -109,7 +123,8 @@ def add_plane(graph, name, pose, half_sizes=(1.0, 1.0), parent=None):
     return face
 
 
-def add_cylinder(graph, name, pose, radius, length, parent=None):
+def add_cylinder(graph: KinematicGraph, name: str, pose: Union[Mapping[str, Value], Sequence[Value]], radius: Value,
+                 length: Value, parent: Optional[str] = None) -> Cylinder:
     """Place a cylinder (axis = frame z, centred); pose entries may be expressions."""
     cyl = Cylinder(name, radius, length)
     pose = dict(pose) if isinstance(pose, dict) else dict(zip(PARAMS, pose))
@@ -117,20 +132,29 @@ def add_cylinder(graph, name, pose, radius, length, parent=None):
     return cyl
 
 
-def contact_laws(artefact, law):
-    """Return the relation laws of a touch on ``artefact``: distance along the normal, or radial distance."""
-    if isinstance(artefact, Face):
-        return {"tz": law}
-    if isinstance(artefact, (Sphere, Cylinder)):
-        return {"distance": law}
+def touch_law_name(artefact: Entity) -> str:
+    """Return the name of the law a touch on ``artefact`` takes (``tz`` or ``distance``); ValueError otherwise."""
+    for kind, law in TOUCH_LAWS.items():
+        if isinstance(artefact, kind):
+            return law
     raise ValueError(f"artefact {artefact.name!r}: a touch needs a face, sphere or cylinder, got a {artefact.kind}")
 
 
-def add_contact(graph, arm, artefacts, contact, index, laws=None, base_frame="arm/base", prefix="c"):
+def contact_laws(artefact: Entity, law: Distribution) -> dict[str, Distribution]:
+    """Return the relation laws of a touch on ``artefact``: distance along the normal, or radial distance."""
+    return {touch_law_name(artefact): law}
+
+
+def add_contact(graph: KinematicGraph, arm: SerialChain, artefacts: Mapping[str, Entity], contact: Contact, index: int,
+                laws: Optional[Mapping[str, Distribution]] = None, base_frame: str = "arm/base", prefix: str = "c",
+                zero_vars: Optional[Sequence[str]] = None) -> None:
     """One contact: the arm chain at its readings and the artefact's relation to the tip.
 
     ``artefacts``: name -> entity; ``laws``: name -> law of the touch (default
-    N(0, 0.05 mm)).  Raises KeyError naming an unknown artefact.
+    N(0, 0.05 mm)); ``zero_vars``: the arm's joint-zero free variables (None: its zeros
+    are not variables, e.g. unknowns inside the offsets).  Part calibration (a scene's
+    :class:`~bayes_cad_ros.scene.scene.GraphBuilder`) and self-calibration both add their
+    contacts here.  Raises KeyError naming an unknown artefact.
     """
     if contact.face not in artefacts:
         raise KeyError(f"contact {index}: unknown artefact {contact.face!r}; expected one of {sorted(artefacts)}")
@@ -138,14 +162,14 @@ def add_contact(graph, arm, artefacts, contact, index, laws=None, base_frame="ar
     law = (laws or {}).get(contact.face, Gaussian(0.0, CONTACT_SIGMA))
     tip = Vertex(f"{prefix}{index}/tip")
     arm.add_to_graph(graph, f"{prefix}{index}", list(contact.reading(arm.joint_names)), base_frame=base_frame,
-                     tool_frame=tip.frame)
+                     zero_vars=zero_vars, tool_frame=tip.frame)
     graph.add_frame(tip.frame, tip)
     graph.attach(art, tip, Link(f"{prefix}{index}/contact", laws=contact_laws(art, law)))
 
 
 def build_graph(contacts: Sequence[Contact], arm: Optional[SerialChain] = None, spheres: Optional[dict] = None,
                 priors: Optional[dict] = None, laws: Optional[dict] = None,
-                extra_artefacts: Optional[Callable] = None) -> KinematicGraph:
+                extra_artefacts: Optional[Callable[[KinematicGraph], dict[str, Entity]]] = None) -> KinematicGraph:
     """Return the self-calibration graph for a list of :class:`~.contacts.Contact`.
 
     ``spheres``: name -> nominal centre (default the issue's four); ``extra_artefacts``:
@@ -155,7 +179,7 @@ def build_graph(contacts: Sequence[Contact], arm: Optional[SerialChain] = None, 
     g = KinematicGraph("world")
     declare_unknowns(g, priors, names=[n for n in NAMES if n in arm.variables()])
     g.attach("world", "arm/base", Link("arm/base", pose=dict(zip(PARAMS, arm.base.tolist()))))
-    artefacts = {n: datum_sphere(g, n, c) for n, c in (SPHERES if spheres is None else spheres).items()}
+    artefacts: dict[str, Entity] = {n: datum_sphere(g, n, c) for n, c in (SPHERES if spheres is None else spheres).items()}
     if extra_artefacts is not None:
         artefacts.update(extra_artefacts(g))
     for k, c in enumerate(contacts):
@@ -163,7 +187,8 @@ def build_graph(contacts: Sequence[Contact], arm: Optional[SerialChain] = None, 
     return g
 
 
-def contacts_from_readings(readings, joint_names=("j1", "j2", "j3", "j4", "j5", "j6")):
+def contacts_from_readings(readings: Sequence[Tuple[str, ArrayLike]],
+                           joint_names: Sequence[str] = ("j1", "j2", "j3", "j4", "j5", "j6")) -> list[Contact]:
     """Return Contacts from (artefact name, joint readings) pairs, stamped 0, 1, 2, ..."""
     return [Contact(name, list(joint_names), np.asarray(q, dtype=float), float(k)) for k, (name, q) in
             enumerate(readings)]
@@ -195,9 +220,29 @@ def default_options(seed: int = 0) -> SolverOptions:
     return SolverOptions.from_dict(dict(SOLVER, seed=seed))
 
 
+def add_reports(res: SolveResult, graph: KinematicGraph, arm: SerialChain, tcp_grid: Optional[Sequence[int]] = (4, 4, 3),
+                volume: Sequence[Tuple[float, float]] = VOLUME, level: float = 0.95) -> SolveResult:
+    """Add ``identifiability`` (and ``tcp_error_map`` unless ``tcp_grid`` is None) to a solved result, in place.
+
+    The identifiability report is taken at the MAP with the posterior covariance; each
+    weak direction's message goes to ``diagnostics.notes`` (its interval is then about
+    its prior).  The TCP map is :func:`tcp_error_map` of ``arm`` over ``volume``.
+    Returns ``res``.
+    """
+    report = identifiability(Model(graph), res.x, posterior_cov=res.cov)
+    res["identifiability"] = report
+    for w in report["weak_directions"]:
+        res.diagnostics.setdefault("notes", []).append(w["message"])
+    if tcp_grid:
+        res["tcp_error_map"] = tcp_error_map(arm, res.names, res.x, res.samples, shape=tuple(tcp_grid), volume=volume,
+                                             level=level)
+    return res
+
+
 def solve_self_calibration(contacts: Sequence[Contact], options: Optional[SolverOptions] = None,
-                           arm: Optional[SerialChain] = None, tcp_grid: Optional[tuple] = (4, 4, 3),
-                           callback: Optional[Callable] = None, **graph_kw) -> Tuple[SolveResult, KinematicGraph]:
+                           arm: Optional[SerialChain] = None, tcp_grid: Optional[Sequence[int]] = (4, 4, 3),
+                           callback: Optional[Callable[[Any], None]] = None,
+                           **graph_kw: Any) -> Tuple[SolveResult, KinematicGraph]:
     """Solve; the result also carries ``identifiability`` and ``tcp_error_map``.
 
     Returns ``(result, graph)``.  Unobservable directions are named in
@@ -206,25 +251,22 @@ def solve_self_calibration(contacts: Sequence[Contact], options: Optional[Solver
     arm = arm or calibration_arm()
     graph = build_graph(contacts, arm=arm, **graph_kw)
     res = solve(graph, options or default_options(), callback=callback, problem="rx90_self_calibration")
-    report = identifiability(Model(graph), res.x, posterior_cov=res.cov)
-    res["identifiability"] = report
-    for w in report["weak_directions"]:
-        res.diagnostics.setdefault("notes", []).append(w["message"])
-    if tcp_grid:
-        res["tcp_error_map"] = tcp_error_map(arm, res.names, res.x, res.samples, shape=tcp_grid)
-    return res, graph
+    return add_reports(res, graph, arm, tcp_grid), graph
 
 
-def result_document(res, samples=100):
+def report_document(res: Mapping[str, Any]) -> dict[str, Any]:
+    """Return the self-calibration keys of a result (those present) as strict JSON (non-finite numbers as null)."""
+    return {key: _json_safe(res[key]) for key in REPORT_KEYS if key in res}
+
+
+def result_document(res: SolveResult, samples: int = 100) -> dict[str, Any]:
     """Return the result JSON with the self-calibration keys at the top level (non-finite numbers as null)."""
-    out = res.as_dict(samples=samples)
-    for key in ("identifiability", "tcp_error_map"):
-        if key in res:
-            out[key] = _json_safe(res[key])
+    out: dict[str, Any] = res.as_dict(samples=samples)
+    out.update(report_document(res))
     return out
 
 
-def _json_safe(v):
+def _json_safe(v: Any) -> Any:
     if isinstance(v, dict):
         return {k: _json_safe(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
@@ -237,18 +279,19 @@ def _json_safe(v):
 
 
 # ---------------------------------------------------------------------- predictions
-def values_of(names, x):
+def values_of(names: Sequence[str], x: ArrayLike) -> dict[str, Any]:
     """Return {name: value} (x (d,)) or {name: column} (x (S, d)) for chain evaluation."""
     x = np.asarray(x, dtype=float)
     return {n: x[..., j] for j, n in enumerate(names)}
 
 
-def predict_tips(arm, names, x, q):
+def predict_tips(arm: SerialChain, names: Sequence[str], x: ArrayLike, q: ArrayLike) -> np.ndarray:
     """Tip positions (..., 3) of the model at unknowns x for readings q (broadcasting)."""
     return arm.fk(q, values=values_of(names, x))[..., :3, 3]
 
 
-def tool_ik(arm, values, target, axis, q0=None):
+def tool_ik(arm: SerialChain, values: Mapping[str, Any], target: np.ndarray, axis: np.ndarray,
+            q0: Optional[np.ndarray] = None) -> Tuple[np.ndarray, float]:
     """Return joint readings putting the tip at ``target`` with the tool z axis along ``axis`` (least squares).
 
     The spin about the tool axis is free: a small pull towards ``q0`` (elbow up, wrist
@@ -257,7 +300,7 @@ def tool_ik(arm, values, target, axis, q0=None):
     yaw = math.atan2(target[1], target[0])
     q0 = np.array([yaw, 0.5, 1.5, 0.0, 1.1, 0.0]) if q0 is None else q0
 
-    def res(q):
+    def res(q: np.ndarray) -> np.ndarray:
         T = arm.fk(q, values=values)
         return np.concatenate([T[:3, 3] - target, 0.1 * (T[:3, 2] - axis), 1e-6 * (q - q0)])
 
@@ -265,7 +308,9 @@ def tool_ik(arm, values, target, axis, q0=None):
     return sol.x, float(np.linalg.norm(sol.fun[:3]))
 
 
-def reach_with_tool_down(arm, values, target, tilts=np.radians([0, 15, 30, 45, 60])):
+def reach_with_tool_down(arm: SerialChain, values: Mapping[str, Any], target: np.ndarray,
+                         tilts: Sequence[float] = tuple(np.radians([0, 15, 30, 45, 60]))
+                         ) -> Tuple[Optional[np.ndarray], Optional[float]]:
     """Return readings at ``target`` with the tool straight down, or tilted outwards (tip away from the base).
 
     The far top corners of the working volume are out of reach with a vertical tool (the
@@ -283,8 +328,9 @@ def reach_with_tool_down(arm, values, target, tilts=np.radians([0, 15, 30, 45, 6
     return q, None
 
 
-def tcp_error_map(arm: SerialChain, names: Sequence[str], x_map, samples, shape=(4, 4, 3), volume=VOLUME,
-                  level: float = 0.95) -> dict:
+def tcp_error_map(arm: SerialChain, names: Sequence[str], x_map: ArrayLike, samples: ArrayLike,
+                  shape: Sequence[int] = (4, 4, 3), volume: Sequence[Tuple[float, float]] = VOLUME,
+                  level: float = 0.95) -> dict[str, Any]:
     """Predicted ``level`` tip position error over a grid of the working volume.
 
     At each grid point the joint readings of the MAP model with the tool straight down
@@ -313,7 +359,7 @@ def tcp_error_map(arm: SerialChain, names: Sequence[str], x_map, samples, shape=
 
 # ---------------------------------------------------------------------- baseline
 def least_squares_fit(contacts: Sequence[Contact], arm: Optional[SerialChain] = None, spheres: Optional[dict] = None,
-                      x0=None, names: Sequence[str] = NAMES) -> Tuple[np.ndarray, np.ndarray, float]:
+                      x0: Optional[ArrayLike] = None, names: Sequence[str] = NAMES) -> Tuple[np.ndarray, np.ndarray, float]:
     """Plain least squares from the nominal model: radial residuals to the nominal spheres.
 
     No priors, sphere centres fixed at their nominal values (scipy ``least_squares``,
@@ -326,7 +372,7 @@ def least_squares_fit(contacts: Sequence[Contact], arm: Optional[SerialChain] = 
     x0 = np.array([nominal_values(names)[n] for n in names]) if x0 is None else np.asarray(x0, dtype=float)
     scale = np.array([ZERO_SIGMA if UNITS[n] == "rad" else TOOL_SIGMA for n in names])
 
-    def res(x):
+    def res(x: np.ndarray) -> np.ndarray:
         return np.linalg.norm(predict_tips(arm, names, x, q) - centres, axis=-1) - SPHERE_RADIUS
 
     sol = least_squares(res, x0, x_scale=scale)

@@ -9,11 +9,12 @@ can grow one graph as contacts arrive and an offline solve builds the same graph
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from ..core.geometry import Entity, Vertex
+from ..core.geometry import Entity
 from ..core.graph import KinematicGraph, Link
 from ..core.poses import PARAMS
 from ..core.solver import SolverOptions
 from ..problems.contacts import Contact, ContactValidator, screen_contacts
+from ..problems.self_calibration import add_contact, touch_law_name
 from .specs import (ConstraintSpec, FreeSpec, HeaderSpec, LinkSpec, MeasurementSpec, ProblemSpec, RobotSpec,
                     UnknownSpec)
 
@@ -116,7 +117,7 @@ class GraphBuilder:
     ----------
     graph : KinematicGraph
     zero_vars : dict of str to list of str
-        Per robot, the names of its joint-zero free variables.
+        Per robot with joint-zero free variables, their names (none for ``joint_zero: none``).
     contacts : int
         Contacts added so far (the next one's index).
     """
@@ -135,14 +136,15 @@ class GraphBuilder:
         for f in sc.free:
             g.add_free(f.name, f.prior, unit=f.unit)
         for r in sc.robots.values():
-            self.zero_vars[r.name] = r.chain.declare_zeros(g, prefix=r.zero_prefix)
+            if r.zeros:
+                self.zero_vars[r.name] = r.chain.declare_zeros(g, prefix=r.zero_prefix)
         for c in sc.all_constraints:
             g.add_constraint(c.name, c.expr, c.low, c.high)
         for r in sc.robots.values():
             g.attach(r.base_parent, r.base_frame, Link(r.base_frame, pose=dict(zip(PARAMS, r.chain.base.tolist()))))
             if r.mode == "unknown":
                 r.chain.add_to_graph(g, r.name, r.chain.joint_names, base_frame=r.base_frame,
-                                     zero_vars=self.zero_vars[r.name], tool_frame=r.tool_frame)
+                                     zero_vars=self.zero_vars.get(r.name), tool_frame=r.tool_frame)
         for lk in sc.links:
             g.attach(sc.entities.get(lk.parent, lk.parent), sc.entities.get(lk.child, lk.child),
                      Link(lk.name, pose=dict(lk.pose), laws=dict(lk.laws)))
@@ -151,6 +153,11 @@ class GraphBuilder:
 
     def add_contact(self, contact: Contact) -> int:
         """Add one validated contact's arm chain and contact link; returns its index.
+
+        The contact link takes the relation of the touched artefact: point-on-face (law
+        ``tz``), point-on-sphere or point-on-cylinder (law ``distance``), added by
+        :func:`~bayes_cad_ros.problems.self_calibration.add_contact` (the path the Python
+        problems take too).
 
         Parameters
         ----------
@@ -167,10 +174,9 @@ class GraphBuilder:
             raise ValueError(f"{self.scene.file}: the scene declares no measurements")
         robot = self.scene.robots[m.robot]
         k = self.contacts
-        tip = Vertex(f"{m.prefix}{k}/tip")
-        robot.chain.add_to_graph(self.graph, f"{m.prefix}{k}", list(contact.reading(robot.chain.joint_names)),
-                                 base_frame=robot.base_frame, zero_vars=self.zero_vars[robot.name], tool_frame=tip.frame)
-        self.graph.add_frame(tip.frame, tip)
-        self.graph.attach(self.scene.entities[contact.face], tip, Link(f"{m.prefix}{k}/contact", laws=dict(m.laws)))
+        entity = self.scene.entities[contact.face]
+        add_contact(self.graph, robot.chain, {contact.face: entity}, contact, k,
+                    laws={contact.face: m.laws[touch_law_name(entity)]}, base_frame=robot.base_frame, prefix=m.prefix,
+                    zero_vars=self.zero_vars.get(robot.name))
         self.contacts += 1
         return k

@@ -15,9 +15,10 @@ Extending the format:
   returning its spec, add ``Section("design", "design", parse_design)`` to
   :data:`SECTIONS` after the sections it refers to, and a ``design`` field to ``Scene``;
 * a new entity type (a plane): one entry in :data:`ENTITY_KINDS`;
-* a new measurement kind, or contacts on other artefacts (spheres, cylinders): one entry
-  in :data:`MEASUREMENT_KINDS`, or one in :data:`PROBE_TARGETS` (the entity type and the
-  law names its relation with a probe tip takes).
+* a new measurement kind: one entry in :data:`MEASUREMENT_KINDS`; a new kind of touched
+  artefact (faces, spheres and cylinders are): one entry in
+  :data:`~bayes_cad_ros.problems.self_calibration.TOUCH_LAWS` (the entity type and the law
+  its relation with a probe tip takes), which :data:`PROBE_TARGETS` follows.
 """
 
 from collections.abc import Callable
@@ -31,7 +32,9 @@ from ..core.poses import PARAMS
 from ..core.solver import SolverOptions
 from .robots import parse_robots
 from .schema import Node, ParseContext, SceneError
-from .specs import (ConstraintSpec, FreeSpec, HeaderSpec, LinkSpec, MeasurementSpec, ProblemSpec, UnknownSpec)
+from ..problems.self_calibration import TOUCH_LAWS
+from .specs import (ConstraintSpec, FreeSpec, HeaderSpec, LinkSpec, MeasurementSpec, ProblemSpec, TcpMapSpec,
+                    UnknownSpec)
 
 RELATION_LAWS = {"tz", "rx", "ry", "distance"}
 PARAM_UNITS = ("m", "m", "m", "rad", "rad", "rad")
@@ -239,32 +242,53 @@ def parse_constraints(node: Node, ctx: ParseContext) -> tuple[ConstraintSpec, ..
 
 # ---------------------------------------------------------------------- measurements
 # entity types a probe tip may touch, with the law names of that relation's contact link
-PROBE_TARGETS: dict[type, frozenset[str]] = {Face: frozenset({"tz"})}
+# (problems.self_calibration.TOUCH_LAWS: the relation each contact link takes)
+PROBE_TARGETS: dict[type, frozenset[str]] = {kind: frozenset({law}) for kind, law in TOUCH_LAWS.items()}
+LAW_MEANING = {"tz": "distance along a face normal", "distance": "radial distance to a sphere or cylinder"}
+
+
+def _probe_artefacts(n: Node, entities: dict[str, Entity]) -> list[str]:
+    """The entity names a contact may touch: ``artefacts`` (faces, spheres, cylinders) or ``faces``."""
+    if n.has("artefacts") == n.has("faces"):
+        raise n.error("exactly one of 'artefacts' (faces, spheres or cylinders) or 'faces'",
+                      got="both" if n.has("faces") else "neither")
+    key = "artefacts" if n.has("artefacts") else "faces"
+    kinds = tuple(PROBE_TARGETS) if key == "artefacts" else (Face,)
+    targets = sorted(k for k, e in entities.items() if isinstance(e, kinds))
+    what = "a face, sphere or cylinder entity" if key == "artefacts" else "a face entity"
+    out = []
+    for fn in n.get(key).list(min_length=1):
+        if fn.string() not in targets:
+            raise fn.error(f"{what} ({key}: {targets})", got=f"{fn.value!r}")
+        out.append(fn.value)
+    return out
+
+
+def _probe_laws(n: Node, needed: set[str]) -> dict[str, Any]:
+    """The contact laws by name: exactly those the touched artefacts' relations take."""
+    laws = {}
+    for key, dn in n.get("distribution").items():
+        if key not in needed:
+            expected = " or ".join(f"'{k}' ({LAW_MEANING[k]})" for k in sorted(needed))
+            raise dn.error(f"the law {expected}", got=f"key {key!r}")
+        laws[key] = dn.distribution()
+    for key in sorted(needed - set(laws)):
+        raise n.get("distribution").error(f"a law '{key}' ({LAW_MEANING[key]})")
+    return laws
 
 
 def _touch_probe(name: str, n: Node, ctx: ParseContext) -> MeasurementSpec:
-    n.mapping(allowed={"kind", "robot", "faces", "distribution", "prefix"},
-              required=("kind", "robot", "faces", "distribution"))
+    n.mapping(allowed={"kind", "robot", "faces", "artefacts", "distribution", "prefix"},
+              required=("kind", "robot", "distribution"))
     robots, entities = ctx.specs.get("robots", {}), ctx.specs.get("entities", {})
     robot = n.get("robot").string()
     if robot not in robots:
         raise n.get("robot").error(f"a robot of the scene (one of {sorted(robots)})")
     if robots[robot].mode != "measured":
         raise n.get("robot").error("a robot with 'joints: measured'")
-    targets = sorted(k for k, e in entities.items() if type(e) in PROBE_TARGETS)
-    artefacts = []
-    for fn in n.get("faces").list(min_length=1):
-        if fn.string() not in targets:
-            raise fn.error(f"a face entity (faces: {targets})", got=f"{fn.value!r}")
-        artefacts.append(fn.value)
-    allowed = frozenset().union(*(PROBE_TARGETS[type(entities[a])] for a in artefacts))
-    laws = {}
-    for key, dn in n.get("distribution").items():
-        if key not in allowed:
-            raise dn.error("the law 'tz' (distance along the face normal)", got=f"key {key!r}")
-        laws[key] = dn.distribution()
-    if "tz" not in laws:
-        raise n.get("distribution").error("a law 'tz'")
+    artefacts = _probe_artefacts(n, entities)
+    needed = set().union(*(PROBE_TARGETS[type(entities[a])] for a in artefacts))
+    laws = _probe_laws(n, needed)
     return MeasurementSpec(name, "touch_probe", robot, tuple(artefacts), laws, n.get("prefix", "c").string(), n.path)
 
 
@@ -272,12 +296,14 @@ MEASUREMENT_KINDS: dict[str, Callable[[str, Node, ParseContext], MeasurementSpec
 
 
 def parse_measurements(node: Node, ctx: ParseContext) -> MeasurementSpec | None:
-    """Parse ``measurements: {NAME: {kind: touch_probe, robot, faces, distribution, prefix}}`` (at most one).
+    """Parse ``measurements: {NAME: {kind: touch_probe, robot, artefacts | faces, distribution, prefix}}`` (at most one).
 
     Returns
     -------
     MeasurementSpec or None
-        None when the scene takes no contacts (an IK task).
+        None when the scene takes no contacts (an IK task).  ``artefacts`` name faces,
+        spheres or cylinders (``faces``: faces only); ``distribution`` holds ``tz`` when a
+        face is touched and ``distance`` when a sphere or cylinder is.
     """
     items = node.items()
     if len(items) > 1:
@@ -289,16 +315,73 @@ def parse_measurements(node: Node, ctx: ParseContext) -> MeasurementSpec | None:
 
 
 # ---------------------------------------------------------------------- problem, solver
+PROBLEM_KINDS = {"calibration", "ik", "self_calibration"}
+
+
+def _tcp_error_map(n: Node) -> TcpMapSpec:
+    n.mapping(allowed={"volume", "shape", "level"}, required=("volume",))
+    volume = []
+    for vn in n.get("volume").list(length=3):
+        lo, hi = (v.number() for v in vn.list(length=2))
+        if not lo < hi:
+            raise vn.error("[low, high] with low < high", got=f"[{lo}, {hi}]")
+        volume.append((lo, hi))
+    shape = tuple(v.integer(minimum=1) for v in n.get("shape", [4, 4, 3]).list(length=3))
+    level = n.get("level", 0.95).number(positive=True)
+    if not level < 1.0:
+        raise n.get("level").error("a quantile level in (0, 1)")
+    return TcpMapSpec(tuple(volume), shape, level)
+
+
+def _calibrated_robot(node: Node, ctx: ParseContext) -> str:
+    """``problem.robot`` of a self-calibration: the measuring robot, whose kinematics depend on unknowns only."""
+    measurement = ctx.specs.get("measurements")
+    robots = ctx.specs.get("robots", {})
+    if measurement is None:
+        raise node.error("a 'measurements' section (the contacts a self-calibration is solved on)", got="none")
+    rn = node.get("robot", measurement.robot)
+    robot = rn.string()
+    if robot != measurement.robot:
+        raise rn.error(f"the measuring robot {measurement.robot!r} (measurements.{measurement.name}.robot)")
+    chain = robots[robot].chain
+    free = {f.name for f in ctx.specs.get("free", ())}
+    if not chain.variables():
+        raise rn.error("a robot whose kinematics depend on unknowns (DH fields, offsets or tool as expressions)",
+                       got=f"robot {robot!r} with numeric kinematics")
+    others = sorted(chain.variables() & free)
+    if others:
+        raise rn.error("a robot whose kinematics depend on unknowns only (the calibrated model is their MAP)",
+                       got=f"free variables {others} in robot {robot!r}")
+    return robot
+
+
+def _self_calibration(node: Node, ctx: ParseContext) -> dict[str, Any]:
+    out: dict[str, Any] = {"robot": _calibrated_robot(node, ctx)}
+    if node.has("tcp_error_map"):
+        out["tcp_error_map"] = _tcp_error_map(node.get("tcp_error_map"))
+    if node.has("export"):
+        en = node.get("export")
+        en.mapping(allowed={"tool_link"})
+        out["export_tool_link"] = en.get("tool_link", "tool").string()
+    return out
+
+
 def parse_problem(node: Node, ctx: ParseContext) -> ProblemSpec:
-    """Parse ``problem: {kind: calibration | ik, estimate: [frames], task: link}``.
+    """Parse ``problem: {kind: calibration | ik | self_calibration, estimate, task, robot, tcp_error_map, export}``.
 
     Returns
     -------
     ProblemSpec
-        An ``ik`` problem must name its ``task`` link.
+        An ``ik`` problem must name its ``task`` link; a ``self_calibration`` names the
+        calibrated ``robot`` (default: the measuring one), an optional ``tcp_error_map:
+        {volume, shape, level}`` and ``export: {tool_link}``.
     """
-    node.mapping(allowed={"kind", "estimate", "task"})
-    kind = node.get("kind", "calibration").string(choices={"calibration", "ik"})
+    node.mapping(allowed={"kind", "estimate", "task", "robot", "tcp_error_map", "export"})
+    kind = node.get("kind", "calibration").string(choices=PROBLEM_KINDS)
+    for key in ("robot", "tcp_error_map", "export"):
+        if node.has(key) and kind != "self_calibration":
+            raise node.get(key).error(f"no key {key!r} for a {kind} problem (it belongs to kind: self_calibration)",
+                                      got="an unexpected key")
     estimate = []
     for en in node.get("estimate", []).list():
         if en.string() not in ctx.frames:
@@ -312,7 +395,8 @@ def parse_problem(node: Node, ctx: ParseContext) -> ProblemSpec:
             raise node.get("task").error(f"a link name (one of {sorted(links)})")
     if kind == "ik" and task is None:
         raise node.error("a 'task' link for an ik problem", got="none")
-    return ProblemSpec(kind, tuple(estimate), task)
+    extra = _self_calibration(node, ctx) if kind == "self_calibration" else {}
+    return ProblemSpec(kind, tuple(estimate), task, **extra)
 
 
 def parse_solver(node: Node, ctx: ParseContext) -> SolverOptions:

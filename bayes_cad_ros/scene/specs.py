@@ -55,13 +55,24 @@ class ConstraintSpec:
 
 
 @dataclass(frozen=True)
+class UrdfSourceSpec:
+    """Where a URDF robot's chain came from: the text and the links it runs between (export keeps the file)."""
+
+    xml: str
+    base_link: str
+    tip_link: str
+
+
+@dataclass(frozen=True)
 class RobotSpec:
     """A robot block: its chain and how its joints enter the problem.
 
     ``mode`` is ``"measured"`` (readings come with each contact) or ``"unknown"`` (the
     joint angles are unknowns: IK).  For an unknown-joint robot ``joint_unknowns`` and
     ``joint_limits`` are the unknowns and limit constraints its joints add.
-    ``zero_prefix`` prefixes the names of its joint-zero free variables.
+    ``zero_prefix`` prefixes the names of its joint-zero free variables; ``zeros`` is
+    False for ``joint_zero: none`` (no such variables: the zeros are unknowns inside the
+    offsets, or the arm is taken as exact).  ``urdf`` is the source of a URDF robot.
     """
 
     name: str
@@ -73,6 +84,8 @@ class RobotSpec:
     joint_unknowns: tuple[UnknownSpec, ...] = ()
     joint_limits: tuple[ConstraintSpec, ...] = ()
     path: str = ""
+    zeros: bool = True
+    urdf: UrdfSourceSpec | None = None
 
     @property
     def base_frame(self) -> str:
@@ -107,8 +120,10 @@ class LinkSpec:
 class MeasurementSpec:
     """A measurement kind: touch-probe contacts of a robot's tool tip on named artefacts.
 
-    ``artefacts`` are the entity names a contact may touch (its ``header.frame_id``);
-    ``laws`` the relation's laws of each contact link (``tz``: distance along a face normal).
+    ``artefacts`` are the entity names a contact may touch (its ``header.frame_id``):
+    faces, spheres or cylinders; ``laws`` the relation's laws by name, of which each
+    contact link takes its artefact's (``tz``: distance along a face normal; ``distance``:
+    radial distance to a sphere or a cylinder).
     """
 
     name: str
@@ -121,9 +136,21 @@ class MeasurementSpec:
 
 
 @dataclass(frozen=True)
+class TcpMapSpec:
+    """The predicted tip error map of a self-calibration: a grid over a box, and the quantile reported."""
+
+    volume: tuple[tuple[float, float], ...]         # ((x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi)), m
+    shape: tuple[int, ...]                          # grid points per axis
+    level: float = 0.95
+
+
+@dataclass(frozen=True)
 class ProblemSpec:
     """The ``problem:`` block: what is solved and what is reported."""
 
-    kind: str = "calibration"                       # "calibration" or "ik"
+    kind: str = "calibration"                       # "calibration", "ik" or "self_calibration"
     estimate: tuple[str, ...] = ()                  # frames published as poses with covariance
     task: str | None = None                         # IK: the link whose precision is reported
+    robot: str | None = None                        # self-calibration: the robot calibrated
+    tcp_error_map: TcpMapSpec | None = None         # self-calibration: the predicted tip error map
+    export_tool_link: str = "tool"                  # self-calibration: the probe tip's link in the exported URDF
