@@ -1,15 +1,16 @@
 """The library's entry points: one function per job, used by the CLI, the node's worker, the bench and the tests.
 
-Today: :func:`solve_scene` (a calibration or IK scene, with its contacts) returning a
-:class:`SceneResult`, :func:`load_contacts` (a YAML or MCAP contact file) and
-:func:`scene_geometry` (what the displays draw).  Later jobs
-(workcell design, where to touch next, self-calibration export) are sibling functions
-here, each taking a loaded :class:`~bayes_cad_ros.scene.scene.Scene` and returning a
-result object; the command line and the node only translate arguments and messages.
+Today: :func:`solve_scene` (a calibration, self-calibration or IK scene, with its
+contacts) returning a :class:`SceneResult`, :func:`load_contacts` (a YAML or MCAP contact
+file), :func:`scene_geometry` (what the displays draw), and :func:`export_urdf` (the
+calibrated URDF and ``calibration.yaml`` of a self-calibration; :func:`write_calibration`
+is the node's never-raising form).  Later jobs (workcell design, where to touch next) are
+sibling functions here, each taking a loaded :class:`~bayes_cad_ros.scene.scene.Scene` and
+returning a result object; the command line and the node only translate arguments and messages.
 """
 
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -20,12 +21,16 @@ from .core.graph import KinematicGraph
 from .core.model import Model
 from .core.result import SolveResult
 from .core.solver import SolverOptions, solve
+from .errors import BayesCadError
 from .io.bag import read_contacts
 from .problems.contacts import Contact, ContactFileError, Rejected, load_contacts_yaml, screen_contacts
 from .problems.display import SceneGeometry
 from .problems.estimates import frame_estimate, frame_poses_at
 from .problems.ik import Arm, precision_report
+from .problems.self_calibration import VOLUME, add_reports, report_document
 from .scene.scene import GraphBuilder, Scene
+from .scene.specs import RobotSpec
+from .scene.urdf_export import ExportError, export_calibration
 
 
 @dataclass
@@ -47,7 +52,8 @@ class SceneResult:
         Poses of each estimated frame at the posterior samples of the unknowns.
     precision, extra : dict or None
         IK scenes: the predicted precision of the task and per-arm metrics
-        (:func:`~bayes_cad_ros.problems.ik.precision_report`).
+        (:func:`~bayes_cad_ros.problems.ik.precision_report`).  Self-calibration scenes carry
+        ``identifiability`` and ``tcp_error_map`` in ``result`` (keys of the SolveResult).
     graph : KinematicGraph or None
         The graph solved (None once :meth:`detached`, e.g. sent between processes).
     """
@@ -73,6 +79,7 @@ class SceneResult:
             doc["frames"] = self.estimates
         if self.precision is not None:
             doc["precision"], doc["extra"] = self.precision, self.extra
+        doc.update(report_document(self.result))        # self-calibration: identifiability, tcp_error_map
         doc["contacts"] = len(self.contacts)
         return doc
 
@@ -124,7 +131,110 @@ def solve_scene(scene: Scene, contacts: Iterable[Contact] = (), options: SolverO
         out.frame_samples = {f: frame_poses_at(model, f, res.samples) for f in scene.problem.estimate}
     if scene.problem.kind == "ik" and scene.problem.task is not None:
         out.precision, out.extra = precision_report(graph, res, scene.problem.task, arms(scene, builder))
+    if scene.problem.kind == "self_calibration":
+        self_calibration_reports(scene, out)
     return out
+
+
+def self_calibration_reports(scene: Scene, out: SceneResult) -> None:
+    """Add the identifiability report and the predicted TCP error map to a solved self-calibration, in place.
+
+    Parameters
+    ----------
+    scene : Scene
+        A ``problem.kind: self_calibration`` scene.
+    out : SceneResult
+        Its solve, with the graph.  ``out.result`` gains ``identifiability`` (at the MAP,
+        weak directions also in ``diagnostics.notes``) and, when the scene asks for one,
+        ``tcp_error_map`` (:func:`~bayes_cad_ros.problems.self_calibration.tcp_error_map`).
+    """
+    p = scene.problem
+    assert p.robot is not None and out.graph is not None
+    tcp = p.tcp_error_map
+    add_reports(out.result, out.graph, scene.robots[p.robot].chain, tcp.shape if tcp else None,
+                volume=tcp.volume if tcp else VOLUME, level=tcp.level if tcp else 0.95)
+
+
+def calibrated_robot(scene: Scene) -> RobotSpec:
+    """Return the robot a self-calibration scene calibrates (ExportError for another kind of scene)."""
+    p = scene.problem
+    if p.kind != "self_calibration" or p.robot is None:
+        raise ExportError(f"{scene.file}: problem.kind is {p.kind!r}: only a self_calibration scene has a "
+                          "calibrated robot to export")
+    return scene.robots[p.robot]
+
+
+def _result_document(scene: Scene, result: "SceneResult | Mapping[str, Any]", force: bool) -> dict[str, Any]:
+    doc = result.as_dict() if isinstance(result, SceneResult) else dict(result)
+    if not isinstance(doc.get("parameters"), list):
+        raise ExportError("not a bayes-cad result (no 'parameters')")
+    if doc.get("problem") not in (None, "", scene.name):
+        raise ExportError(f"the result is of problem {doc.get('problem')!r}, not of this scene ({scene.name!r})")
+    if not doc.get("success", False) and not force:
+        raise ExportError(f"the result says it cannot be trusted (success: false, {doc.get('message')!r}); "
+                          "not exporting it (force to export anyway)")
+    return doc
+
+
+def export_urdf(scene: Scene, result: "SceneResult | Mapping[str, Any]", urdf_path: str,
+                force: bool = False) -> tuple[str, str]:
+    """Write the calibrated robot's URDF and ``calibration.yaml`` beside it.
+
+    Parameters
+    ----------
+    scene : Scene
+        A self-calibration scene.
+    result : SceneResult or dict
+        Its solve, or the result JSON document (``bayes-cad solve --json``, the node's ``~/result``).
+    urdf_path : str
+        The URDF written.  A URDF robot gets its original file with corrected joint origins
+        and the probe tip as link ``problem.export.tool_link``; a DH robot a generated one
+        (:mod:`~bayes_cad_ros.scene.urdf_export`).
+    force : bool
+        Export a result that says ``success: false`` (refused otherwise).
+
+    Returns
+    -------
+    (str, str)
+        The URDF and ``calibration.yaml`` paths.
+
+    Raises
+    ------
+    ExportError
+        Not a self-calibration scene, a result of another scene or lacking an unknown of the
+        robot, or an untrusted result.
+    """
+    robot = calibrated_robot(scene)
+    doc = _result_document(scene, result, force)
+    src = robot.urdf
+    return export_calibration(robot.chain, doc, urdf_path, source_xml=src.xml if src else None,
+                              base_link=src.base_link if src else None, tip_link=src.tip_link if src else None,
+                              tool_link=scene.problem.export_tool_link)
+
+
+def write_calibration(scene: Scene, out: SceneResult, path: str) -> tuple[bool, str]:
+    """Export a solved self-calibration where the node's parameter says, never raising.
+
+    Parameters
+    ----------
+    scene : Scene
+    out : SceneResult
+    path : str
+        A ``.urdf`` file, or a directory (then ``<dir>/<scene name>_calibrated.urdf``);
+        ``calibration.yaml`` goes beside it.  Each solve overwrites the previous files.
+
+    Returns
+    -------
+    (bool, str)
+        Whether the files were written, and a sentence saying where (or why not).
+    """
+    urdf = path if path.endswith(".urdf") else os.path.join(path, f"{scene.name}_calibrated.urdf")
+    try:
+        os.makedirs(os.path.dirname(os.path.abspath(urdf)), exist_ok=True)
+        written = export_urdf(scene, out, urdf)
+    except (BayesCadError, OSError) as exc:
+        return False, f"calibrated URDF not written: {exc}"
+    return True, f"calibrated URDF written to {written[0]} (values and std in {written[1]})"
 
 
 def load_contacts(path: str) -> list[Contact]:

@@ -1,8 +1,9 @@
 """``bayes-cad``: the command line (also ``python -m bayes_cad_ros``).
 
 Subcommands: ``solve`` (a scene, with contacts from YAML or MCAP), ``check`` (validate a
-scene), ``recover``/``play`` (MCAP session files), ``render`` (pictures), ``demo`` (the
-paper's calibration on the shipped data), ``bench`` (benchmark tables).  The work is done
+scene), ``recover``/``play`` (MCAP session files), ``render`` (pictures), ``export-urdf``
+(the calibrated URDF of a self-calibration), ``demo`` (the paper's calibration on the
+shipped data), ``bench`` (benchmark tables).  The work is done
 by :mod:`bayes_cad_ros.api`; this module translates arguments and prints.  Errors the
 input causes (:class:`~bayes_cad_ros.errors.BayesCadError`, the engine's ``GraphError``, a
 file that cannot be read or written) go to stderr as one line with exit status 2; any
@@ -69,7 +70,27 @@ def result_text(out: Any, name: str) -> str:
         lines.append("predicted precision at the solution (Monte Carlo over the arms' uncertainties):")
         for k, v in out.precision.items():
             lines.append(f"  {k:<4} mean {v['mean']:+.6f}  std {v['std']:.6f}")
+    lines += calibration_text(res)
     return "\n".join(lines)
+
+
+def calibration_text(res: Any) -> list[str]:
+    """Return the identifiability and TCP-map lines of a self-calibration result (none for other results)."""
+    lines = []
+    ident = res.get("identifiability")
+    if ident:
+        cond = ident["condition_number"]
+        lines.append(f"identifiability: rank {ident['rank']} of {len(ident['singular_values'])}, condition number "
+                     f"{'inf' if cond is None or cond == float('inf') else f'{cond:.3g}'}, "
+                     f"O1 {ident['observability_index_o1']:.3g} ({ident['measurements']} measurements)")
+        for w in ident["weak_directions"]:
+            lines.append(f"  weak: {w['message']}")
+    tcp = res.get("tcp_error_map")
+    if tcp and tcp.get("max_m") is not None:
+        lines.append(f"predicted {100 * tcp['level']:.0f} % tip error over the working volume ({len(tcp['points'])} "
+                     f"points, {sum(tcp['reachable'])} reachable): median {tcp['median_m'] * 1e3:.3f} mm, "
+                     f"max {tcp['max_m'] * 1e3:.3f} mm")
+    return lines
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
@@ -139,6 +160,16 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export_urdf(args: argparse.Namespace) -> int:
+    """Write the calibrated URDF of a self-calibration result and calibration.yaml beside it."""
+    from .api import export_urdf
+    from .render import load_result
+    from .scene.loader import load_scene
+    urdf, cal = export_urdf(load_scene(args.scene), load_result(args.result), args.output, force=args.force)
+    print(f"wrote {urdf} and {cal}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     """Return the paper's calibration example, end to end, on msg_examples/paper_contacts.yaml."""
     from .bench import calibration_report
@@ -156,6 +187,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
     """Benchmark tables (not a test): timing, accuracy, uncertainty, scaling."""
     from . import bench
     return bench.main(args)
+
+
+def _export_urdf_parser(sub: Any) -> None:
+    ex = sub.add_parser("export-urdf", help="write the calibrated URDF (and calibration.yaml) of a self-calibration")
+    ex.add_argument("scene", help="the self-calibration scene YAML")
+    ex.add_argument("--result", required=True, help="its result JSON (`solve --json`, or the node's ~/result)")
+    ex.add_argument("-o", "--output", required=True, help="URDF file; calibration.yaml is written beside it")
+    ex.add_argument("--force", action="store_true", help="export even a result that says success: false")
+    ex.set_defaults(func=cmd_export_urdf)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -199,6 +239,8 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("-o", "--output", required=True, help="PNG file")
     rn.set_defaults(func=cmd_render)
 
+    _export_urdf_parser(sub)
+
     d = sub.add_parser("demo", help="the paper's calibration example on the shipped contacts")
     d.add_argument("--contacts", help="YAML contact file (default: msg_examples/paper_contacts.yaml)")
     d.add_argument("--seed", type=_seed, default=0)
@@ -212,6 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--coverage", type=int, default=0, help="simulated sessions for the coverage table (0 to skip)")
     b.add_argument("--ik", type=int, default=5, help="solves of the two-arm IK example (0 to skip)")
     b.add_argument("--coverage-contacts", default="10", help="contacts per coverage session, comma separated")
+    b.add_argument("--selfcal", type=int, default=0, help="simulated arms for the self-calibration table (0 to skip)")
     b.add_argument("--child", help=argparse.SUPPRESS)
     b.set_defaults(func=cmd_bench)
     return p

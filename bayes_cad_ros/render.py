@@ -3,7 +3,9 @@
 For a calibration: the box at the estimate, outlines of the box at posterior samples, and
 the contact points.  For IK: the arms at the solution and outlines of the held parts at
 poses drawn from the arms' joint-zero uncertainty.  ``--compare`` draws two solutions side
-by side on the same axes, as the paper compares solutions (5.2.2).
+by side on the same axes, as the paper compares solutions (5.2.2).  A self-calibration
+result also gets a panel of its predicted TCP error map (:func:`draw_tcp_map`): the grid
+over the working volume, each point coloured by the predicted tip error.
 """
 
 import json
@@ -101,10 +103,11 @@ def render(scene: Scene, graph: KinematicGraph, docs: Sequence[dict[str, Any]], 
     if geo.model is None:
         raise SceneError(f"{scene.file}: the scene has no faces, spheres or cylinders to draw")
     kind = ghost_kind(scene)
-    fig = plt.figure(figsize=(size[0] * len(docs), size[1]), dpi=dpi)
+    maps = [doc for doc in docs if doc.get("tcp_error_map")]
+    fig = plt.figure(figsize=(size[0] * (len(docs) + len(maps)), size[1]), dpi=dpi)
     axes, drawn = [], []
     for i, doc in enumerate(docs):
-        ax = fig.add_subplot(1, len(docs), i + 1, projection="3d")
+        ax = fig.add_subplot(1, len(docs) + len(maps), i + 1, projection="3d")
         x = result_x(doc, geo.model.x_names)
         samples = np.asarray(doc.get("samples") or np.zeros((0, len(x))))
         title = f"{doc.get('problem', scene.name)}  log p = {doc.get('log_posterior') or float('nan'):.2f}"
@@ -120,9 +123,47 @@ def render(scene: Scene, graph: KinematicGraph, docs: Sequence[dict[str, Any]], 
         ax.set_zlim(c[2] - half, c[2] + half)
         ax.set_box_aspect((1, 1, 1))
     fig.tight_layout()
+    for j, doc in enumerate(maps):
+        draw_tcp_map(fig, fig.add_subplot(1, len(docs) + len(maps), len(docs) + j + 1, projection="3d"),
+                     doc["tcp_error_map"], title=f"{doc.get('problem', scene.name)}\n")
     fig.savefig(out, dpi=dpi)
     plt.close(fig)
     return out
+
+
+def draw_tcp_map(fig: Any, ax: Any, tcp: dict[str, Any], title: str = "") -> int:
+    """Draw a predicted TCP error map (a result's ``tcp_error_map``) on a 3D axis.
+
+    Parameters
+    ----------
+    fig : matplotlib Figure
+        For the colour bar.
+    ax : matplotlib 3D Axes
+    tcp : dict
+        ``points`` (G, 3), ``error_m`` (G, null where unreachable), ``level``, ``reachable``.
+    title : str
+        Prefix of the panel's title.
+
+    Returns
+    -------
+    int
+        The number of reachable points drawn (unreachable ones are grey crosses).
+    """
+    P = np.asarray(tcp["points"], dtype=float).reshape(-1, 3)
+    err = np.array([np.nan if e is None else 1e3 * float(e) for e in tcp["error_m"]])
+    ok = np.isfinite(err)
+    if np.any(ok):
+        sc = ax.scatter(P[ok, 0], P[ok, 1], P[ok, 2], c=err[ok], cmap="viridis", s=60, depthshade=False,
+                        vmin=0.0, vmax=float(np.max(err[ok])))
+        fig.colorbar(sc, ax=ax, shrink=0.6, pad=0.1, label=f"predicted {100 * tcp['level']:.0f} % tip error (mm)")
+    if np.any(~ok):
+        ax.scatter(P[~ok, 0], P[~ok, 1], P[~ok, 2], color="0.6", marker="x", s=40, depthshade=False)
+    worst = f", max {np.max(err[ok]):.3f} mm" if np.any(ok) else ""
+    ax.set_title(f"{title}TCP error map, {int(ok.sum())}/{len(P)} points reachable{worst}", fontsize=9)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    return int(ok.sum())
 
 
 def load_result(path: str) -> dict[str, Any]:

@@ -94,14 +94,17 @@ class SceneGeometry:
             (pose, radius, length), ``points`` (n, 3) and ``chain`` (joint origins) primitives.
         """
         out = []
+        values: dict[str, float] = {}
         if self.model is not None:
             L = self.nominal_L() if L is None else L
             T = self.poses(np.asarray(x)[None], L).reshape(len(self.frames), 4, 4)
             values = {n: float(x[i]) for i, n in enumerate(self.model.x_names)}
+            values.update({n: float(v) for n, v in zip(self.model.l_names, np.asarray(L).reshape(-1)[:self.model.dl])})
             for name, Ti in zip(self.frames, T):
                 out.append(_primitive(name, self.entities[name], Ti, values))
         if contacts and self.probe is not None:
-            out.append({"kind": "points", "name": "contacts", "points": contact_points(self.probe, contacts)})
+            # a self-calibrated probe's kinematics are expressions of the unknowns: the tips at x
+            out.append({"kind": "points", "name": "contacts", "points": contact_points(self.probe, contacts, values)})
         if self.model is not None:
             out += [_chain(r, np.array([x[self.model.x_index[j]] for j in r.chain.joint_names])) for r in self.arms]
         return out
@@ -154,7 +157,8 @@ def _primitive(name: str, ent: Entity, T: np.ndarray, values: dict[str, float]) 
             "length": ent.length.evaluate(values)}
 
 
-def contact_points(probe: SerialChain, contacts: Iterable[Contact]) -> np.ndarray:
+def contact_points(probe: SerialChain, contacts: Iterable[Contact], values: Mapping[str, float] | None = None
+                   ) -> np.ndarray:
     """Return the nominal probe tip positions of contacts in the root frame.
 
     Parameters
@@ -162,12 +166,14 @@ def contact_points(probe: SerialChain, contacts: Iterable[Contact]) -> np.ndarra
     probe : SerialChain
         The measuring arm (base and tool included).
     contacts : iterable of Contact
+    values : mapping of str to float, optional
+        Values of the variables the probe's kinematics depend on (self-calibration).
 
     Returns
     -------
     ndarray, shape (n, 3)
     """
-    return np.array([probe.fk(c.reading(probe.joint_names))[:3, 3] for c in contacts]).reshape(-1, 3)
+    return np.array([probe.fk(c.reading(probe.joint_names), values=values)[:3, 3] for c in contacts]).reshape(-1, 3)
 
 
 def bounds(prims: Iterable[Primitive]) -> np.ndarray:

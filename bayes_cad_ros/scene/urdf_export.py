@@ -32,13 +32,14 @@ from scipy.spatial.transform import Rotation
 
 from ..core.poses import invert, mat
 from ..core.robots import FIXED, PRISMATIC, REVOLUTE, SerialChain
+from ..errors import BayesCadError
 from .urdf import chain_from_urdf
 
 
 _PROLOG = re.compile(r"\A(?:\s+|<\?.*?\?>|<!--.*?-->|<!DOCTYPE[^>]*>)*", re.DOTALL)
 
 
-class ExportError(ValueError):
+class ExportError(BayesCadError, ValueError):
     """A robot or result that cannot be exported, with the reason."""
 
 

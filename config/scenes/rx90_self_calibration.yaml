@@ -5,10 +5,10 @@
 # to 0.05 mm per axis: free variables, integrated over, not fixed.
 #
 # The same problem is built in Python by bayes_cad_ros.problems.self_calibration.build_graph (frame,
-# link and variable names are the same); test/test_self_calibration.py checks this file against it.
-# NOTE: today's scene loader cannot read this file yet.  It needs: expressions in the DH fields and in
-# the tool, `joint_zero: none`, `measurements.*.artefacts` (spheres, cylinders and faces) with the
-# `distance` law, and `problem.kind: self_calibration` (see the keys marked NEW below).
+# link and variable names are the same); test/test_self_calibration.py checks this file's geometry
+# against it and test/test_selfcal_scene.py that the loaded graph gives the same objective values.
+# Solve:  bayes-cad solve config/scenes/rx90_self_calibration.yaml --contacts msg_examples/rx90_selfcal_contacts.yaml --json r.json
+# Export: bayes-cad export-urdf config/scenes/rx90_self_calibration.yaml --result r.json -o calibrated.urdf
 scene:
   name: rx90_self_calibration
   root: world
@@ -43,7 +43,7 @@ free:                          # L: true sphere centres, N(nominal, 0.05 mm) per
 
 robots:
   arm:                         # frames arm/base, and per contact c<k>/j1..j6, c<k>/tip
-    dh:                        # NEW: d, a, alpha, offset may be affine expressions of unknowns
+    dh:                        # d, a, alpha, offset: numbers or affine expressions of unknowns
       joints:
         - {name: j1, d: 0.42, a: 0.0, alpha: -pi/2, offset: zero_j1}
         - {name: j2, d: 0.0, a: a2, alpha: 0, offset: -pi/2 + zero_j2}
@@ -52,8 +52,8 @@ robots:
         - {name: j5, d: 0.0, a: 0.0, alpha: pi/2, offset: zero_j5}
         - {name: j6, d: 0.085, a: 0.0, alpha: 0, offset: zero_j6}
     base: {parent: world, pose: {tx: 0.0, ty: 0.0}}                    # at the world origin
-    tool: {tx: tool_tx, ty: tool_ty, tz: tool_tz}                      # NEW: expressions in the tool
-    joint_zero: none           # NEW: the zeros are unknowns (in the offsets), no free joint-zero variables
+    tool: {tx: tool_tx, ty: tool_ty, tz: tool_tz}                      # the probe tip: expressions of unknowns
+    joint_zero: none           # the zeros are unknowns (in the offsets): no free joint-zero variables
     limits: {default: [-2.9670597283903604, 2.9670597283903604]}     # +-170 deg
     joints: measured           # readings come with each contact
 
@@ -62,9 +62,6 @@ entities:
   sphere_b: {type: sphere, radius: 0.0125}
   sphere_c: {type: sphere, radius: 0.0125}
   sphere_d: {type: sphere, radius: 0.0125}
-
-parts:
-  datums: {frame: world, entities: [sphere_a, sphere_b, sphere_c, sphere_d]}
 
 links:                         # each sphere centre at its free position in the world
   sphere_a/place: {parent: world, child: sphere_a, pose: {tx: sphere_a_x, ty: sphere_a_y, tz: sphere_a_z}}
@@ -76,14 +73,14 @@ measurements:
   contacts:                    # one sensor_msgs/JointState per contact, header.frame_id = the sphere
     kind: touch_probe
     robot: arm
-    artefacts: [sphere_a, sphere_b, sphere_c, sphere_d]   # NEW: faces, spheres or cylinders (was `faces`)
-    distribution:              # NEW: `distance` (point-on-sphere / point-on-cylinder); `tz` for faces
+    artefacts: [sphere_a, sphere_b, sphere_c, sphere_d]   # faces, spheres or cylinders a contact may touch
+    distribution:              # `distance` (point-on-sphere / point-on-cylinder); `tz` for faces
       distance: {type: gaussian, mu: 0.0, sigma: 0.00005}
 
 problem:
-  kind: self_calibration       # NEW: result carries identifiability and tcp_error_map
+  kind: self_calibration       # the result carries identifiability and tcp_error_map
   robot: arm
-  tcp_error_map:               # predicted 95 % tip error over a grid, tool straight down
+  tcp_error_map:               # predicted 95 % tip error over a grid (robot base frame), tool straight down
     volume: [[0.40, 0.75], [-0.40, 0.35], [0.10, 0.55]]
     shape: [4, 4, 3]
     level: 0.95
