@@ -14,6 +14,7 @@ bayes_cad_node:
     ghost_count: 30             # uncertainty "ghosts" (sampled copies of the uncertain parts) on ~/markers
     ghost_mode: all             # all: every ghost at once on ~/markers; cycle: one set at a time on ~/ghosts
     ghost_rate: 10.0            # ghost sets per second in cycle mode (the paper's display)
+    calibration_output: ""      # self-calibration scenes: write the calibrated URDF here (.urdf file or directory) after each solve
     # solver.<option> and solver.ga.<option> override the scene's `solver:` block (see config/solver.yaml),
     # e.g.:
     solver:

@@ -26,6 +26,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from ..api import write_calibration
 from ..io.bag import BagError, read_contacts
 from ..io.recorder import Recorder
 from ..resources import find
@@ -73,6 +74,8 @@ PARAMETERS = (
     ("ghost_mode", "all", _desc("'all': every ghost at once on ~/markers; 'cycle': one ghost set at a time on "
                                 "~/ghosts at ghost_rate (the paper's display)")),
     ("ghost_rate", 10.0, _desc("ghost sets per second in cycle mode", float_range=(0.1, 100.0))),
+    ("calibration_output", "", _desc("self-calibration scenes: after each solve write the calibrated URDF here (a .urdf "
+                                     "file or a directory) and calibration.yaml beside it; empty: not written")),
 )
 
 
@@ -321,6 +324,10 @@ class BayesCadNode(Node):
             self.get_logger().error(f"solve failed: {error}")
             return
         res = out.result
+        where = self.get_parameter("calibration_output").value
+        if where and self.scene.problem.kind == "self_calibration":
+            ok, text = write_calibration(self.scene, out, where)      # never raises
+            (self.get_logger().info if ok else self.get_logger().error)(text)
         self._publish_estimates(out, stamp)
         if self.scene.problem.kind == "ik":
             js = cv.ik_solution_msg(res.names, res.x, stamp)
