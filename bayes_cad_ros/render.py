@@ -115,13 +115,7 @@ def render(scene: Scene, graph: KinematicGraph, docs: Sequence[dict[str, Any]], 
             title += f"\n predicted tz std {doc['precision']['tz']['std'] * 1e3:.2f} mm"
         drawn.append(_draw(ax, geo, x, samples, contacts, title, n_ghosts, kind, np.random.default_rng(seed)))
         axes.append(ax)
-    b = bounds([p for d in drawn for p in d])
-    c, half = b.mean(axis=0), max(float(np.max(b[1] - b[0])) / 2.0, 0.05) * 1.1
-    for ax in axes:                                   # one scale for every panel
-        ax.set_xlim(c[0] - half, c[0] + half)
-        ax.set_ylim(c[1] - half, c[1] + half)
-        ax.set_zlim(c[2] - half, c[2] + half)
-        ax.set_box_aspect((1, 1, 1))
+    _one_scale(axes, bounds([p for d in drawn for p in d]))
     fig.tight_layout()
     for j, doc in enumerate(maps):
         draw_tcp_map(fig, fig.add_subplot(1, len(docs) + len(maps), len(docs) + j + 1, projection="3d"),
@@ -129,6 +123,16 @@ def render(scene: Scene, graph: KinematicGraph, docs: Sequence[dict[str, Any]], 
     fig.savefig(out, dpi=dpi)
     plt.close(fig)
     return out
+
+
+def _one_scale(axes: Sequence[Any], b: np.ndarray) -> None:
+    """Give every panel the same cubic limits around the bounds ``b`` (2, 3)."""
+    c, half = b.mean(axis=0), max(float(np.max(b[1] - b[0])) / 2.0, 0.05) * 1.1
+    for ax in axes:
+        ax.set_xlim(c[0] - half, c[0] + half)
+        ax.set_ylim(c[1] - half, c[1] + half)
+        ax.set_zlim(c[2] - half, c[2] + half)
+        ax.set_box_aspect((1, 1, 1))
 
 
 def draw_tcp_map(fig: Any, ax: Any, tcp: dict[str, Any], title: str = "") -> int:

@@ -55,7 +55,7 @@ def _tool_pose(n: Node, variables: Collection[str]) -> list[Expr]:
 
 
 def _joint_zero(n: Node) -> tuple[D.Distribution | None, dict[str, D.Distribution]]:
-    """The default law of the joint zeros (None for ``joint_zero: none``) and the per-joint laws."""
+    """Return the default law of the joint zeros (None for ``joint_zero: none``) and the per-joint laws."""
     if n.has("joint_zero") and n.get("joint_zero").value == "none":
         if n.has("joint_zeros"):
             raise n.get("joint_zeros").error("no per-joint zero laws with 'joint_zero: none' (the robot then has no "
@@ -103,7 +103,7 @@ def _urdf_xml(un: Node, base_dir: str) -> str:
 
 
 def _urdf_ends(xml: str, base_link: str | None, tip_link: str | None) -> tuple[str, str]:
-    """The chain's end links, defaults resolved as the importer resolves them (root; the one leaf)."""
+    """Return the chain's end links, defaults resolved as the importer resolves them (root; the one leaf)."""
     robot = parse_urdf(xml)
     parents = {j.parent for j in robot.joints}
     leaves = [lk.name for lk in robot.links if lk.name not in parents]
@@ -111,7 +111,7 @@ def _urdf_ends(xml: str, base_link: str | None, tip_link: str | None) -> tuple[s
 
 
 def _with_unknowns(chain: SerialChain, offsets: dict[str, Expr], tool: list[Expr], n: Node) -> SerialChain:
-    """The imported chain with joint offsets and a tool that may be expressions of unknowns.
+    """Return the imported chain with joint offsets and a tool that may be expressions of unknowns.
 
     The importer folds the tool numerically into the last link's axis alignment; an
     expression tool is folded with :func:`~bayes_cad_ros.core.robots.fold_tool`, affine
@@ -169,7 +169,7 @@ def _joint_unknowns(n: Node, chain: SerialChain) -> tuple[tuple[UnknownSpec, ...
 
 def _chain(name: str, n: Node, base_dir: str, variables: Collection[str]
            ) -> tuple[SerialChain, UrdfSourceSpec | None, D.Distribution | None, dict[str, D.Distribution]]:
-    """The robot's chain from its ``dh`` or ``urdf`` block, its URDF source, and its joint-zero laws."""
+    """Return the robot's chain from its ``dh`` or ``urdf`` block, its URDF source, and its joint-zero laws."""
     if n.has("dh") == n.has("urdf"):
         raise n.error("exactly one of 'dh' or 'urdf'", got="both" if n.has("dh") else "neither")
     default_zero, zeros = _joint_zero(n)

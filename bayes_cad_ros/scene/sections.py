@@ -248,7 +248,7 @@ LAW_MEANING = {"tz": "distance along a face normal", "distance": "radial distanc
 
 
 def _probe_artefacts(n: Node, entities: dict[str, Entity]) -> list[str]:
-    """The entity names a contact may touch: ``artefacts`` (faces, spheres, cylinders) or ``faces``."""
+    """Return the entity names a contact may touch: ``artefacts`` (faces, spheres, cylinders) or ``faces``."""
     if n.has("artefacts") == n.has("faces"):
         raise n.error("exactly one of 'artefacts' (faces, spheres or cylinders) or 'faces'",
                       got="both" if n.has("faces") else "neither")
@@ -265,7 +265,7 @@ def _probe_artefacts(n: Node, entities: dict[str, Entity]) -> list[str]:
 
 
 def _probe_laws(n: Node, needed: set[str]) -> dict[str, Any]:
-    """The contact laws by name: exactly those the touched artefacts' relations take."""
+    """Return the contact laws by name: exactly those the touched artefacts' relations take."""
     laws = {}
     for key, dn in n.get("distribution").items():
         if key not in needed:
@@ -334,7 +334,7 @@ def _tcp_error_map(n: Node) -> TcpMapSpec:
 
 
 def _calibrated_robot(node: Node, ctx: ParseContext) -> str:
-    """``problem.robot`` of a self-calibration: the measuring robot, whose kinematics depend on unknowns only."""
+    """Return ``problem.robot`` of a self-calibration: the measuring robot, whose kinematics depend on unknowns only."""
     measurement = ctx.specs.get("measurements")
     robots = ctx.specs.get("robots", {})
     if measurement is None:

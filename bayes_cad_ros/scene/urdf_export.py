@@ -24,7 +24,8 @@ import os
 import re
 import warnings
 import xml.etree.ElementTree as ET
-from typing import Optional, Tuple
+from collections.abc import Mapping
+from typing import Any, Optional, Tuple, Union
 
 import numpy as np
 import yaml
@@ -43,19 +44,23 @@ class ExportError(BayesCadError, ValueError):
     """A robot or result that cannot be exported, with the reason."""
 
 
-def origin_attributes(T):
+# a result: a SolveResult (or anything with as_dict), its JSON document, or {name: value}
+Result = Union[Any, Mapping[str, Any]]
+
+
+def origin_attributes(T: np.ndarray) -> Tuple[str, str]:
     """URDF ``xyz`` and ``rpy`` strings of a transform (4, 4), exact to double precision."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)          # gimbal lock: the angles are still exact
         rpy = Rotation.from_matrix(T[:3, :3]).as_euler("xyz")
     fmt = " ".join(["{:.17g}"] * 3)
 
-    def clean(v):            # products of cos(pi/2) leave 1e-64 debris; -0.0 reads badly
+    def clean(v: np.ndarray) -> list[float]:    # products of cos(pi/2) leave 1e-64 debris; -0.0 reads badly
         return [0.0 if abs(x) < 1e-20 else float(x) for x in v]
     return fmt.format(*clean(T[:3, 3])), fmt.format(*clean(rpy))
 
 
-def _values_from(result):
+def _values_from(result: Result) -> dict[str, float]:
     """{name: MAP value} from a SolveResult, its JSON dict or a plain mapping of numbers."""
     if hasattr(result, "as_dict"):
         result = result.as_dict(samples=0)
@@ -64,13 +69,13 @@ def _values_from(result):
     return {k: float(v) for k, v in dict(result).items()}
 
 
-def _check(chain, values):
+def _check(chain: SerialChain, values: Mapping[str, float]) -> None:
     missing = sorted(chain.variables() - set(values))
     if missing:
         raise ExportError(f"robot {chain.name!r} depends on {missing}, which the result does not give")
 
 
-def _motion(kind, value):
+def _motion(kind: str, value: float) -> np.ndarray:
     """Return the joint motion by ``value``: Rz (revolute), Tz (prismatic), identity (fixed)."""
     if kind == REVOLUTE:
         return mat([0, 0, 0, 0, 0, value])
@@ -79,18 +84,21 @@ def _motion(kind, value):
     return np.eye(4)
 
 
-def _joint_xml(name, kind, parent, child, T, limits=None):
+def _joint_xml(name: str, kind: str, parent: str, child: str, T: np.ndarray,
+               limits: Optional[Tuple[float, float]] = None) -> list[str]:
     xyz, rpy = origin_attributes(T)
     lines = [f'  <joint name="{name}" type="{kind}">', f'    <parent link="{parent}"/>', f'    <child link="{child}"/>',
              f'    <origin xyz="{xyz}" rpy="{rpy}"/>']
     if kind != FIXED:
+        assert limits is not None
         lo, hi = limits
         lines += ['    <axis xyz="0 0 1"/>',
                   f'    <limit lower="{lo:.17g}" upper="{hi:.17g}" effort="100" velocity="2"/>']
     return lines + ["  </joint>"]
 
 
-def chain_urdf(chain, values, robot_name=None, tool_link="tool"):
+def chain_urdf(chain: SerialChain, values: Mapping[str, float], robot_name: Optional[str] = None,
+               tool_link: str = "tool") -> str:
     """Return a generated URDF text of a chain (e.g. a DH robot) at calibrated ``values`` (no meshes)."""
     _check(chain, values)
     name = robot_name or chain.name
@@ -115,13 +123,13 @@ def chain_urdf(chain, values, robot_name=None, tool_link="tool"):
     return "\n".join(lines + ["</robot>"]) + "\n"
 
 
-def _tool_matrix(chain, values):
+def _tool_matrix(chain: SerialChain, values: Mapping[str, float]) -> np.ndarray:
     return mat(np.array([e.evaluate(values) for e in chain.tool_exprs], dtype=float))
 
 
-def _path(root, base_link, tip_link):
+def _path(root: ET.Element, base_link: str, tip_link: str) -> list[ET.Element]:
     """URDF joint elements from ``base_link`` to ``tip_link``, in chain order."""
-    by_child = {}
+    by_child: dict[Optional[str], ET.Element] = {}
     for j in root.findall("joint"):
         c = j.find("child")
         if c is not None:
@@ -131,11 +139,15 @@ def _path(root, base_link, tip_link):
         if cur not in by_child:
             raise ExportError(f"the URDF has no chain from {base_link!r} to {tip_link!r}")
         path.append(by_child[cur])
-        cur = by_child[cur].find("parent").get("link")
+        parent = by_child[cur].find("parent")
+        link = parent.get("link") if parent is not None else None
+        if link is None:
+            raise ExportError(f"URDF joint {by_child[cur].get('name')!r} has no parent link")
+        cur = link
     return path[::-1]
 
 
-def _urdf_origin(joint_el):
+def _urdf_origin(joint_el: ET.Element) -> np.ndarray:
     T = np.eye(4)
     o = joint_el.find("origin")
     if o is not None:
@@ -144,7 +156,8 @@ def _urdf_origin(joint_el):
     return T
 
 
-def corrected_origins(source_xml, chain, values, base_link, tip_link):
+def corrected_origins(source_xml: str, chain: SerialChain, values: Mapping[str, float], base_link: str,
+                      tip_link: str) -> Tuple[dict[str, np.ndarray], np.ndarray]:
     """Return the corrected URDF origins {joint: (4, 4)} and the tool in the tip link's frame (4, 4)."""
     _check(chain, values)
     root = ET.fromstring(source_xml)
@@ -165,7 +178,8 @@ def corrected_origins(source_xml, chain, values, base_link, tip_link):
     return out, invert(P) @ _tool_matrix(chain, values)
 
 
-def source_urdf(source_xml, chain, values, base_link, tip_link, tool_link="tool"):
+def source_urdf(source_xml: str, chain: SerialChain, values: Mapping[str, float], base_link: str, tip_link: str,
+                tool_link: str = "tool") -> str:
     """Return the original URDF text with corrected joint origins along the chain and the tool link added."""
     origins, tool = corrected_origins(source_xml, chain, values, base_link, tip_link)
     parser = ET.XMLParser(target=ET.TreeBuilder(insert_comments=True))
@@ -176,8 +190,8 @@ def source_urdf(source_xml, chain, values, base_link, tip_link, tool_link="tool"
         o = el.find("origin")
         if o is None:
             o = ET.SubElement(el, "origin")
-        o.set("xyz", origin_attributes(origins[el.get("name")])[0])
-        o.set("rpy", origin_attributes(origins[el.get("name")])[1])
+        o.set("xyz", origin_attributes(origins[el.get("name", "")])[0])
+        o.set("rpy", origin_attributes(origins[el.get("name", "")])[1])
     root.append(ET.Comment(" calibrated by bayes_cad_ros: joint origins along the chain corrected, "
                            "tool link added; values and std in calibration.yaml "))
     ET.SubElement(root, "link", name=tool_link)
@@ -188,13 +202,15 @@ def source_urdf(source_xml, chain, values, base_link, tip_link, tool_link="tool"
     ET.SubElement(j, "origin", xyz=xyz, rpy=rpy)
     ET.indent(root, "  ")
     # ElementTree drops what precedes the root element (declaration, header comments): keep it
-    prolog = _PROLOG.match(source_xml).group(0).rstrip()
+    head = _PROLOG.match(source_xml)               # matches at least the empty string
+    prolog = head.group(0).rstrip() if head else ""
     if not prolog.startswith("<?xml"):
         prolog = '<?xml version="1.0"?>\n' + prolog
     return prolog.rstrip() + "\n" + ET.tostring(root, encoding="unicode") + "\n"
 
 
-def calibration_yaml(result, chain, urdf_file=None, tool_link="tool"):
+def calibration_yaml(result: Result, chain: SerialChain, urdf_file: Optional[str] = None,
+                     tool_link: str = "tool") -> str:
     """Return the ``calibration.yaml`` text: every calibrated value with its std and 95 % interval."""
     doc = result.as_dict(samples=0) if hasattr(result, "as_dict") else dict(result)
     used = chain.variables()
@@ -217,11 +233,11 @@ def calibration_yaml(result, chain, urdf_file=None, tool_link="tool"):
     return head + yaml.safe_dump(out, sort_keys=False, default_flow_style=None, width=120)
 
 
-def _finite(v):
+def _finite(v: Optional[float]) -> Optional[float]:
     return None if v is None or not math.isfinite(v) else float(v)
 
 
-def export_calibration(chain: SerialChain, result, urdf_path: str, source_xml: Optional[str] = None,
+def export_calibration(chain: SerialChain, result: Result, urdf_path: str, source_xml: Optional[str] = None,
                        base_link: Optional[str] = None, tip_link: Optional[str] = None,
                        tool_link: str = "tool") -> Tuple[str, str]:
     """Write the calibrated URDF and ``calibration.yaml`` beside it; returns both paths.
