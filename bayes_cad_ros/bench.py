@@ -258,6 +258,16 @@ def print_coverage(sessions, contact_counts):
               f"median solve {np.median([r['seconds'] for r in rows]):.2f} s")
 
 
+def print_selfcal(n_arms, seed=0):
+    """Section 5: robot self-calibration on simulated arms (issue 11; ``benchmarks/selfcal.py``)."""
+    from .benchmarks import selfcal
+    print(f"5. Robot self-calibration (issue 11): {n_arms} simulated RX90 arms, 11 unknowns, 4 datum spheres with free "
+          "centres, 40 contacts each, 60 held-out poses; Bayes beside plain least squares from the nominal model")
+    print(selfcal.HEADER, flush=True)
+    rows = selfcal.selfcal_bench(n_arms, seed, progress=lambda r: print(selfcal.format_row(r), flush=True))
+    print("\n".join(selfcal.summary(rows)))
+
+
 def main(args):
     """``bayes-cad bench``."""
     if args.child:
@@ -275,5 +285,8 @@ def main(args):
         print()
     if args.coverage:
         print_coverage(args.coverage, [int(c) for c in args.coverage_contacts.split(",") if c])
+    if getattr(args, "selfcal", 0):
+        print()
+        print_selfcal(args.selfcal)
     print(f"\nhost reference workload at the end: {host_reference_ms():.1f} ms")
     return 0
