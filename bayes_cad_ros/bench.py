@@ -259,13 +259,16 @@ def print_coverage(sessions, contact_counts):
 
 
 def print_selfcal(n_arms, seed=0):
-    """Section 5: robot self-calibration on simulated arms (issue 11; ``benchmarks/selfcal.py``)."""
-    from .benchmarks import selfcal
-    print(f"5. Robot self-calibration (issue 11): {n_arms} simulated RX90 arms, 11 unknowns, 4 datum spheres with free "
-          "centres, 40 contacts each, 60 held-out poses; Bayes beside plain least squares from the nominal model")
-    print(selfcal.HEADER, flush=True)
-    rows = selfcal.selfcal_bench(n_arms, seed, progress=lambda r: print(selfcal.format_row(r), flush=True))
-    print("\n".join(selfcal.summary(rows)))
+    """Section 5: robot self-calibration on simulated arms (issue 11), ``benchmarks/selfcal.py`` in a child process.
+
+    A child, as the scaling rows: that module imports this one's host reference workload.
+    """
+    print(f"5. Robot self-calibration (issue 11): {n_arms} simulated arms; Bayes beside plain least squares from the "
+          "nominal model", flush=True)
+    out = subprocess.run([sys.executable, "-m", "bayes_cad_ros.benchmarks.selfcal", "--arms", str(n_arms), "--seed",
+                          str(seed)], env=os.environ.copy())
+    if out.returncode != 0:
+        print(f"   failed (exit status {out.returncode})")
 
 
 def main(args):

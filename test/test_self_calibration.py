@@ -179,7 +179,7 @@ def test_a_cylinders_axis_and_radius_are_calibrated_from_touches():
 
 
 def test_yaml_scene_states_the_python_problem(repo_root):
-    """The shipped scene (read by the loader in the next phase) has the issue's exact geometry."""
+    """The shipped scene has the issue's exact geometry (test_selfcal_scene.py: it loads to the same objective)."""
     import yaml
     from bayes_cad_ros.core.robots import RX90_DH
     from bayes_cad_ros.scene.exprs import parse_expr
