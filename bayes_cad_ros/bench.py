@@ -222,6 +222,19 @@ def print_coverage(sessions, contact_counts):
               f"median solve {np.median([r['seconds'] for r in rows]):.2f} s")
 
 
+def print_selfcal(n_arms, seed=0):
+    """Section 5: robot self-calibration on simulated arms (issue 11), ``benchmarks/selfcal.py`` in a child process.
+
+    A child, as the scaling rows: that module imports this one's host reference workload.
+    """
+    print(f"5. Robot self-calibration (issue 11): {n_arms} simulated arms; Bayes beside plain least squares from the "
+          "nominal model", flush=True)
+    out = subprocess.run([sys.executable, "-m", "bayes_cad_ros.benchmarks.selfcal", "--arms", str(n_arms), "--seed",
+                          str(seed)], env=os.environ.copy())
+    if out.returncode != 0:
+        print(f"   failed (exit status {out.returncode})")
+
+
 def main(args):
     """``bayes-cad bench``."""
     if args.child:
@@ -242,5 +255,8 @@ def main(args):
     if getattr(args, "engine", False):          # the engine sections (benchmarks/engine.py)
         from .benchmarks import engine
         engine.main(args)
+    if getattr(args, "selfcal", 0):
+        print()
+        print_selfcal(args.selfcal)
     print(f"\nhost reference workload at the end: {host_reference_ms():.1f} ms")
     return 0
