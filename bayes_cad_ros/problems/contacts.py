@@ -14,8 +14,15 @@ line, a message received by the node, a bag resumed): :class:`ContactValidator` 
 each contact with the normalised contact or a :class:`Rejected` value whose
 :class:`Rejection` category is what the node counts; :func:`screen_contacts` applies the
 node's policy to a whole list (duplicates are skipped, anything else is an error).
+
+Contact files are untrusted input, read by :mod:`bayes_cad_ros.safe_input`: a regular
+file of at most :data:`MAX_CONTACT_FILE_BYTES` and :data:`MAX_YAML_CONTACTS` contacts
+(larger sessions are MCAP files), plain YAML data; stamps are integral ROS times, readings
+finite and within :data:`MAX_READING`.  :func:`save_contacts_yaml` writes what
+:func:`load_contacts_yaml` reads back exactly.
 """
 
+import json
 import math
 from collections import Counter
 from collections.abc import Collection, Iterable, Sequence
@@ -24,9 +31,15 @@ from enum import StrEnum
 from typing import Any
 
 import numpy as np
-import yaml
 
 from ..errors import BayesCadError
+from ..safe_input import YamlLimits, parse_yaml, read_text
+
+MAX_CONTACT_FILE_BYTES = 8 * 2 ** 20
+MAX_YAML_CONTACTS = 10_000        # a YAML file; the node records MCAP
+MAX_CONTACTS = 100_000            # contacts of one solve, from any source
+MAX_READING = 1e6                 # |joint reading| (rad or m): beyond it the arm's poses lose every digit
+CONTACT_YAML = YamlLimits(max_depth=16, max_nodes=500_000, max_root_items=MAX_YAML_CONTACTS, root_items="contacts")
 
 
 class ContactFileError(BayesCadError, ValueError):
@@ -39,6 +52,7 @@ class Rejection(StrEnum):
     NO_MEASUREMENTS = "no_measurements"          # the scene takes no contacts (an IK task)
     UNKNOWN_FACE = "unknown_face"                # header.frame_id names no measured artefact
     NON_FINITE = "non_finite"                    # NaN or inf in a stamp or a reading
+    OUT_OF_RANGE = "out_of_range"                # a reading beyond MAX_READING
     LENGTH_MISMATCH = "length_mismatch"          # name and position differ in length
     DUPLICATE_JOINT = "duplicate_joint"          # a joint name twice in one message
     UNKNOWN_JOINT = "unknown_joint"              # a joint the measuring arm does not have
@@ -84,7 +98,9 @@ class Contact:
     stamp : float
         Time of contact (s).
     meta : dict
-        Provenance, e.g. ``{"from": "joint_states"}`` when the readings were interpolated.
+        Provenance, e.g. ``{"from": "joint_states"}`` when the readings were interpolated;
+        ``stamp_ns``: the exact stamp in integer nanoseconds when it was read from a message
+        (a float of seconds keeps only ~0.2 us at today's epoch times).
     """
 
     face: str
@@ -117,9 +133,19 @@ class Contact:
         return np.array([self.positions[index[n]] for n in joint_names], dtype=float)
 
     def to_msg_dict(self) -> dict[str, Any]:
-        """Return the JointState layout as plain data (header, name, position)."""
-        sec = int(math.floor(self.stamp))
-        return {"header": {"stamp": {"sec": sec, "nanosec": int(round((self.stamp - sec) * 1e9))},
+        """Return the JointState layout as plain data (header, name, position).
+
+        The stamp is the exact one it was read with (``meta["stamp_ns"]``) when that still
+        matches ``stamp``, and is kept within builtin_interfaces/Time (int32 seconds,
+        nanoseconds below 1e9) otherwise.
+        """
+        ns = self.meta.get("stamp_ns")
+        if not isinstance(ns, int) or abs(ns * 1e-9 - self.stamp) > 1e-6 * max(1.0, abs(self.stamp)):
+            sec = math.floor(self.stamp)
+            ns = sec * 1_000_000_000 + int(round((self.stamp - sec) * 1e9))
+        ns = min(max(ns, -2 ** 31 * 1_000_000_000), (2 ** 31) * 1_000_000_000 - 1)
+        sec, nsec = divmod(ns, 1_000_000_000)
+        return {"header": {"stamp": {"sec": sec, "nanosec": nsec},
                            "frame_id": self.face},
                 "name": list(self.joint_names),
                 "position": [float(v) for v in self.positions]}
@@ -226,6 +252,8 @@ class ContactValidator:
         q = contact.reading(self.joint_names)
         if not np.all(np.isfinite(q)):
             return Rejected(Rejection.NON_FINITE, "non-finite joint positions (NaN or inf)")
+        if np.any(np.abs(q) > MAX_READING):
+            return Rejected(Rejection.OUT_OF_RANGE, f"joint positions beyond +-{MAX_READING:g} (rad or m)")
         return Contact(contact.face, list(self.joint_names), q, contact.stamp, dict(contact.meta))
 
     def novel(self, contact: Contact, accepted: Iterable[Contact]) -> Rejected | None:
@@ -296,11 +324,14 @@ def screen_contacts(contacts: Iterable[Contact], validator: ContactValidator
     Raises
     ------
     ContactError
-        For the first contact that is not usable for another reason, with its index.
+        For the first contact that is not usable for another reason, with its index, or
+        past :data:`MAX_CONTACTS`.
     """
     accepted: list[Contact] = []
     skipped: list[tuple[int, Rejected]] = []
     for k, c in enumerate(contacts):
+        if len(accepted) >= MAX_CONTACTS:
+            raise ContactError(Rejected(Rejection.OUT_OF_RANGE, f"more than {MAX_CONTACTS} contacts in one solve"), k)
         out = validator.check(c, accepted)
         if isinstance(out, Contact):
             accepted.append(out)
@@ -312,17 +343,26 @@ def screen_contacts(contacts: Iterable[Contact], validator: ContactValidator
 
 
 # ---------------------------------------------------------------------- message layout and YAML files
-def _stamp(header: dict[str, Any], where: str) -> float:
+def _integer(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _stamp(header: dict[str, Any], where: str) -> tuple[int, int]:
+    """``header.stamp`` (builtin_interfaces/Time: int32 sec, nanosec in [0, 1e9))."""
     stamp = header.get("stamp", {"sec": 0, "nanosec": 0})
-    try:
-        return float(stamp.get("sec", 0)) + 1e-9 * float(stamp.get("nanosec", 0))
-    except (AttributeError, TypeError, ValueError):
-        raise ContactFileError(f"{where}.header.stamp: expected {{sec: int, nanosec: int}}") from None
+    if not isinstance(stamp, dict) or set(stamp) - {"sec", "nanosec"}:
+        raise ContactFileError(f"{where}.header.stamp: expected {{sec: int, nanosec: int}}")
+    sec, nsec = stamp.get("sec", 0), stamp.get("nanosec", 0)
+    if not _integer(sec) or not -2 ** 31 <= sec < 2 ** 31:
+        raise ContactFileError(f"{where}.header.stamp.sec: expected an integer in [-2^31, 2^31) (int32), got {sec!r}")
+    if not _integer(nsec) or not 0 <= nsec < 1_000_000_000:
+        raise ContactFileError(f"{where}.header.stamp.nanosec: expected an integer in [0, 1e9), got {nsec!r}")
+    return sec, nsec
 
 
 def _names_positions(d: dict[str, Any], where: str) -> tuple[list[str], list[float]]:
     names, pos = d.get("name", []), d.get("position", [])
-    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+    if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
         raise ContactFileError(f"{where}.name: expected a list of joint names")
     if not isinstance(pos, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pos):
         raise ContactFileError(f"{where}.position: expected a list of numbers (rad)")
@@ -330,7 +370,9 @@ def _names_positions(d: dict[str, Any], where: str) -> tuple[list[str], list[flo
         raise ContactFileError(f"{where}: name has {len(names)} entries but position has {len(pos)}")
     if not all(math.isfinite(v) for v in pos):
         raise ContactFileError(f"{where}.position: values must be finite")
-    return names, pos
+    if not all(abs(v) <= MAX_READING for v in pos):
+        raise ContactFileError(f"{where}.position: values must be within +-{MAX_READING:g} (rad or m)")
+    return names, [float(v) for v in pos]
 
 
 def contact_from_msg_dict(d: object, where: str = "contact") -> Contact:
@@ -357,13 +399,16 @@ def contact_from_msg_dict(d: object, where: str = "contact") -> Contact:
         raise ContactFileError(f"{where}: expected a mapping with header/name/position, got {type(d).__name__}")
     unknown = set(d) - {"header", "name", "position", "velocity", "effort"}
     if unknown:
-        raise ContactFileError(f"{where}: unknown keys {sorted(unknown)}")
+        raise ContactFileError(f"{where}: unknown keys {sorted(map(str, unknown))[:10]}")
     header = d.get("header")
     if not isinstance(header, dict) or not isinstance(header.get("frame_id"), str) or not header["frame_id"]:
         raise ContactFileError(f"{where}.header.frame_id: expected the touched face name (a string)")
-    t = _stamp(header, where)
+    if set(header) - {"stamp", "frame_id"}:
+        raise ContactFileError(f"{where}.header: unknown keys {sorted(map(str, set(header) - {'stamp', 'frame_id'}))}")
+    sec, nsec = _stamp(header, where)
     names, pos = _names_positions(d, where)
-    return Contact(header["frame_id"], list(names), np.array(pos, dtype=float), t)
+    return Contact(header["frame_id"], list(names), np.array(pos, dtype=float), sec + 1e-9 * nsec,
+                   {"stamp_ns": sec * 1_000_000_000 + nsec})
 
 
 def load_contacts_yaml(path: str) -> list[Contact]:
@@ -382,22 +427,36 @@ def load_contacts_yaml(path: str) -> list[Contact]:
     Raises
     ------
     ContactFileError
-        The file cannot be read, is not YAML, or an item is not a contact message.
+        The file cannot be read, is not a regular file, is too large or holds too many
+        contacts, is not plain YAML, or an item is not a contact message.
     """
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = yaml.safe_load(f)
-    except OSError as exc:
-        raise ContactFileError(f"{path}: cannot read ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise ContactFileError(f"{path}: not valid YAML ({exc})") from None
+    data = parse_yaml(read_text(path, MAX_CONTACT_FILE_BYTES, ContactFileError), path, ContactFileError, CONTACT_YAML)
     if not isinstance(data, list):
         raise ContactFileError(f"{path}: expected a list of contact messages")
     return [contact_from_msg_dict(item, f"{path}: [{i}]") for i, item in enumerate(data)]
 
 
+def yaml_float(v: float) -> str:
+    """A float as YAML text every reader reads back to the same float.
+
+    ``repr`` is exact, but ``1e-05`` is a string to YAML 1.1 readers (PyYAML's
+    ``safe_load``): the mantissa gets its ``.0`` (``1.0e-05``).
+    """
+    v = float(v)
+    if not math.isfinite(v):
+        return ".nan" if math.isnan(v) else (".inf" if v > 0 else "-.inf")
+    r = repr(v)
+    mantissa, e, exponent = r.partition("e")
+    if e and "." not in mantissa:
+        r = f"{mantissa}.0e{exponent}"
+    return r
+
+
 def save_contacts_yaml(path: str, contacts: Iterable[Contact], comment: str | None = None) -> None:
     """Write contacts in the message layout, one flow-style header per item.
+
+    Numbers are written exactly (:func:`yaml_float`) and names quoted, so that
+    :func:`load_contacts_yaml` returns the same contacts.
 
     Parameters
     ----------
@@ -413,8 +472,8 @@ def save_contacts_yaml(path: str, contacts: Iterable[Contact], comment: str | No
         d = c.to_msg_dict()
         h = d["header"]
         lines.append(f"- header: {{stamp: {{sec: {h['stamp']['sec']}, nanosec: {h['stamp']['nanosec']}}}, "
-                     f"frame_id: \"{h['frame_id']}\"}}")
-        lines.append(f"  name: [{', '.join(d['name'])}]")
-        lines.append(f"  position: [{', '.join(repr(v) for v in d['position'])}]")
+                     f"frame_id: {json.dumps(h['frame_id'])}}}")
+        lines.append(f"  name: [{', '.join(json.dumps(n) for n in d['name'])}]")
+        lines.append(f"  position: [{', '.join(yaml_float(v) for v in d['position'])}]")
     with open(path, "w", encoding="utf-8") as f:
         f.write("\n".join(lines) + "\n")

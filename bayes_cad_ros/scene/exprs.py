@@ -3,7 +3,10 @@
 Scene files are untrusted: nothing is evaluated as Python.  The grammar is sums of
 terms, products and quotients by numbers, parentheses, unary signs, numbers, ``pi``
 and variable names; a product of two non-constant factors is refused (links and
-entity dimensions are affine in the variables).
+entity dimensions are affine in the variables).  The text is bounded (:data:`MAX_LENGTH`
+characters, :data:`MAX_DEPTH` nested parentheses or signs) and every number and
+intermediate result must be finite, so ``'1e999'`` or ``'1e308*10*sx'`` is an error here
+rather than an infinity that reaches the solver.
 """
 
 import math
@@ -13,6 +16,8 @@ from ..core.expressions import Expr
 
 _TOKEN = re.compile(r"\s*(?:(\d+\.?\d*(?:[eE][-+]?\d+)?|\.\d+(?:[eE][-+]?\d+)?)|([A-Za-z_][A-Za-z0-9_.]*)|(\S))")
 CONSTANTS = {"pi": math.pi}
+MAX_LENGTH = 10_000        # characters of one expression
+MAX_DEPTH = 50             # nested parentheses and unary signs
 
 
 class ExprSyntaxError(ValueError):
@@ -29,7 +34,17 @@ def constant(e: Expr) -> float:
 Token = tuple[str | None, float | str | None]
 
 
+def _finite(e: Expr, what: str) -> Expr:
+    """Return ``e`` when its constant and coefficients are finite numbers."""
+    values = [constant(e), *e.coefs.values()]  # type: ignore[attr-defined]
+    if not all(math.isfinite(v) for v in values):
+        raise ExprSyntaxError(f"{what} is not a finite number (it overflows)")
+    return e
+
+
 def _tokens(text: str) -> list[Token]:
+    if len(text) > MAX_LENGTH:
+        raise ExprSyntaxError(f"longer than {MAX_LENGTH} characters")
     pos = 0
     out: list[Token] = []
     text = text.strip()
@@ -39,6 +54,8 @@ def _tokens(text: str) -> list[Token]:
             raise ExprSyntaxError(f"cannot read {text[pos:]!r}")
         num, name, op = m.groups()
         if num is not None:
+            if not math.isfinite(float(num)):
+                raise ExprSyntaxError(f"the number {num} is not finite (it overflows)")
             out.append(("num", float(num)))
         elif name is not None:
             out.append(("name", name))
@@ -56,6 +73,7 @@ class _Parser:
     def __init__(self, toks: list[Token]) -> None:
         self.toks = toks
         self.i = 0
+        self.depth = 0
 
     def peek(self) -> Token:
         return self.toks[self.i] if self.i < len(self.toks) else (None, None)
@@ -69,7 +87,7 @@ class _Parser:
         while self.peek() in (("op", "+"), ("op", "-")):
             op = self.take()[1]
             rhs = self.term()
-            val = val + rhs if op == "+" else val - rhs
+            val = _finite(val + rhs if op == "+" else val - rhs, "a sum")
         return val
 
     def term(self) -> Expr:
@@ -80,27 +98,30 @@ class _Parser:
             if op == "*":
                 if not val.is_const and not rhs.is_const:
                     raise ExprSyntaxError("a product of two variables is not affine")
-                val = val * constant(rhs) if rhs.is_const else rhs * constant(val)
+                val = _finite(val * constant(rhs) if rhs.is_const else rhs * constant(val), "a product")
             else:
                 if not rhs.is_const:
                     raise ExprSyntaxError("division by a variable is not affine")
                 if constant(rhs) == 0:
                     raise ExprSyntaxError("division by zero")
-                val = val / constant(rhs)
+                val = _finite(val / constant(rhs), "a quotient")
         return val
 
     def factor(self) -> Expr:
         kind, v = self.peek()
-        if kind == "op" and v in ("+", "-"):
+        if kind == "op" and v in ("+", "-", "("):
+            self.depth += 1
+            if self.depth > MAX_DEPTH:
+                raise ExprSyntaxError(f"nested deeper than {MAX_DEPTH} levels of parentheses or signs")
             self.take()
-            f = self.factor()
-            return f if v == "+" else -f
-        if kind == "op" and v == "(":
-            self.take()
-            e = self.expr()
-            if self.peek() != ("op", ")"):
-                raise ExprSyntaxError("missing ')'")
-            self.take()
+            if v == "(":
+                e = self.expr()
+                if self.peek() != ("op", ")"):
+                    raise ExprSyntaxError("missing ')'")
+                self.take()
+            else:
+                e = self.factor() if v == "+" else -self.factor()
+            self.depth -= 1
             return e
         if kind == "num":
             self.take()

@@ -1,21 +1,30 @@
 """YAML scene files -> :class:`~bayes_cad_ros.scene.scene.Scene` (the paper's specification language, 5.1).
 
 See the README ("Scene files") for the format and a full reference of keys.  A scene is
-untrusted input: it is read with ``yaml.safe_load``, expressions are parsed by a small
-affine-expression parser (never ``eval``), and any error stops loading with one message
-naming the file, the key path and what was expected.  Each top-level section has its own
-parser (:mod:`bayes_cad_ros.scene.sections`); this module reads the file, runs them in
-order and checks that the static graph compiles.
+untrusted input: it is read by :mod:`bayes_cad_ros.safe_input` (a regular file of at most
+:data:`MAX_SCENE_BYTES`; plain YAML data: no aliases, duplicate keys or tags, nesting and
+size bounded), expressions are parsed by a small affine-expression parser (never
+``eval``), and any error stops loading with one message naming the file, the key path and
+what was expected.  Each top-level section has its own parser
+(:mod:`bayes_cad_ros.scene.sections`); this module reads the file, runs them in order and
+checks that the static graph compiles and that the problem is one the solver can search
+(:func:`check_search`).
 """
 
+import math
 import os
 
-import yaml
-
-from ..core.graph import GraphError
+from ..core.expressions import Expr
+from ..core.graph import GraphError, KinematicGraph
+from ..safe_input import YamlLimits, parse_yaml, read_text
+from .exprs import constant
 from .scene import Scene
 from .schema import Node, ParseContext, SceneError
 from .sections import SECTIONS
+
+MAX_SCENE_BYTES = 16 * 2 ** 20       # a scene may carry a robot_description inline
+SCENE_YAML = YamlLimits(max_depth=64, max_nodes=200_000)
+MAX_SEARCH_BITS = 52                 # the GA codes each unknown on at most this many bits
 
 
 def load_scene(path: str | None = None, text: str | None = None, label: str | None = None) -> Scene:
@@ -43,17 +52,10 @@ def load_scene(path: str | None = None, text: str | None = None, label: str | No
     if text is None:
         if path is None:
             raise SceneError("load_scene: give a path or the YAML text")
-        try:
-            with open(path, encoding="utf-8") as f:
-                text = f.read()
-        except OSError as exc:
-            raise SceneError(f"{file}: cannot read ({exc.strerror or exc})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise SceneError(f"{file}: not valid YAML{where}: {getattr(exc, 'problem', exc)}") from None
+        text = read_text(path, MAX_SCENE_BYTES, SceneError, label=file)
+    elif len(text) > MAX_SCENE_BYTES:
+        raise SceneError(f"{file}: too large ({len(text)} characters; the limit is {MAX_SCENE_BYTES} bytes)")
+    data = parse_yaml(text, file, SceneError, SCENE_YAML)
     base_dir = os.path.dirname(os.path.abspath(path)) if path else os.getcwd()
     return build_scene(Node(data, file), base_dir)
 
@@ -96,4 +98,49 @@ def build_scene(root: Node, base_dir: str) -> Scene:
         msg = str(exc)
         path = next((lk.path for lk in scene.links if f"'{lk.name}'" in msg), "links")
         raise SceneError(f"{root.file}: {path}: {msg}") from None
+    check_search(scene)
     return scene
+
+
+def _interval(expr: Expr, box: dict[str, tuple[float, float]]) -> tuple[float, float] | None:
+    """Range of an affine expression over the unknowns' boxes (None if it uses another variable)."""
+    lo = hi = constant(expr)
+    for name, c in expr.coefs.items():  # type: ignore[attr-defined]
+        if name not in box:
+            return None
+        a, b = c * box[name][0], c * box[name][1]
+        lo, hi = lo + min(a, b), hi + max(a, b)
+    return lo, hi
+
+
+def check_search(scene: Scene) -> None:
+    """Refuse a problem the solver cannot search, before it starts.
+
+    Each unknown's search box must be codable (at most :data:`MAX_SEARCH_BITS` bits at its
+    resolution), and no inequality may be unsatisfiable over the boxes (its expression's
+    range misses ``[low, high]``): the GA would otherwise redraw zero-probability
+    individuals until its temperature limit.
+
+    Raises
+    ------
+    SceneError
+        Naming the unknown's or the constraint's key path.
+    """
+    graph: KinematicGraph = scene.graph()
+    paths = {u.name: u.path for u in scene.all_unknowns}
+    box = {}
+    for name, v in graph.variables.items():
+        if v.kind != "X":
+            continue
+        lo, hi = v.bounds
+        box[name] = (lo, hi)
+        if math.log2((hi - lo) / v.resolution + 1.0) > MAX_SEARCH_BITS:
+            raise SceneError(f"{scene.file}: {paths.get(name, name)}: expected a search box of at most 2^52 steps of "
+                             f"its resolution, got [{lo:g}, {hi:g}] at {v.resolution:g} (give bounds or a coarser "
+                             "resolution)")
+    for c in scene.all_constraints:
+        rng = _interval(Expr.of(c.expr), box)
+        if rng is not None and (rng[1] < c.low or rng[0] > c.high):
+            raise SceneError(f"{scene.file}: {c.path or 'constraints'}: expected a constraint some point of the "
+                             f"unknowns' search boxes satisfies, got {c.name!r} whose expression ranges over "
+                             f"[{rng[0]:g}, {rng[1]:g}], outside [{c.low:g}, {c.high:g}]")

@@ -16,9 +16,10 @@ from typing import Any
 
 from ..core import distributions as D
 from ..core.robots import SerialChain
+from ..safe_input import InputError, read_text
 from .schema import Node, ParseContext
 from .specs import ConstraintSpec, RobotSpec, UnknownSpec
-from .urdf import UrdfError, chain_from_urdf
+from .urdf import MAX_URDF_BYTES, UrdfError, chain_from_urdf
 
 ROBOT_KEYS = {"dh", "urdf", "base", "tool", "joint_zero", "joint_zeros", "limits", "joints", "joint_prior", "tool_frame"}
 DH_DEFAULT_LIMITS = (-math.radians(170), math.radians(170))
@@ -68,11 +69,10 @@ def _urdf_xml(un: Node, base_dir: str) -> str:
         return un.get("xml").string()
     p = un.get("path").string()
     full = p if os.path.isabs(p) else os.path.join(base_dir, p)
-    try:
-        with open(full, encoding="utf-8") as f:
-            return f.read()
-    except OSError as exc:
-        raise un.get("path").error("a readable URDF file", got=f"{p!r} ({exc.strerror})") from None
+    try:        # a regular file, size capped: never a device or a FIFO (safe_input)
+        return read_text(full, MAX_URDF_BYTES, InputError, label=repr(p))
+    except InputError as exc:
+        raise un.get("path").error("a readable URDF file", got=str(exc)) from None
 
 
 def _urdf_chain(name: str, un: Node, base_dir: str, zeros: dict[str, D.Distribution], default_zero: D.Distribution,
@@ -81,7 +81,7 @@ def _urdf_chain(name: str, un: Node, base_dir: str, zeros: dict[str, D.Distribut
     links = {k: un.get(k).string() if un.has(k) else None for k in ("base_link", "tip_link")}
     try:
         return chain_from_urdf(xml, name, base_link=links["base_link"], tip_link=links["tip_link"], zero_priors=zeros,
-                               limits={k: v for k, v in limits.items() if k != "default"}, base=base, tool=tool,
+                               limits=limits, base=base, tool=tool,
                                default_zero=default_zero)
     except UrdfError as exc:
         raise un.error("a URDF with a serial chain", got=str(exc)) from None

@@ -30,7 +30,7 @@ from ..core.geometry import Cylinder, Edge, Entity, Face, Sphere, Vertex
 from ..core.poses import PARAMS
 from ..core.solver import SolverOptions
 from .robots import parse_robots
-from .schema import Node, ParseContext, SceneError
+from .schema import Node, ParseContext, SceneError, check_solver_options
 from .specs import (ConstraintSpec, FreeSpec, HeaderSpec, LinkSpec, MeasurementSpec, ProblemSpec, UnknownSpec)
 
 RELATION_LAWS = {"tz", "rx", "ry", "distance"}
@@ -323,9 +323,9 @@ def parse_solver(node: Node, ctx: ParseContext) -> SolverOptions:
     SolverOptions
         Validated; an unknown or out-of-range option is a SceneError naming it.
     """
-    node.mapping()
+    options = check_solver_options(node)          # types and ranges first, naming the key (scene/schema.py)
     try:
-        return SolverOptions.from_dict(node.value, where=f"{ctx.file}: solver")
+        return SolverOptions.from_dict(options, where=f"{ctx.file}: solver")
     except (TypeError, ValueError) as exc:
         raise SceneError(str(exc) if str(exc).startswith(ctx.file) else f"{ctx.file}: solver: {exc}") from None
 
