@@ -437,7 +437,7 @@ def load_contacts_yaml(path: str) -> list[Contact]:
 
 
 def yaml_float(v: float) -> str:
-    """A float as YAML text every reader reads back to the same float.
+    """Return a float as YAML text that every reader reads back to the same float.
 
     ``repr`` is exact, but ``1e-05`` is a string to YAML 1.1 readers (PyYAML's
     ``safe_load``): the mantissa gets its ``.0`` (``1.0e-05``).

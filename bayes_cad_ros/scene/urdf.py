@@ -327,7 +327,7 @@ def _limits(j: UrdfJoint, kind: str, limits: dict[str, tuple[float, float]]) -> 
 
 
 def _mimicked(model: UrdfModel, j: UrdfJoint) -> tuple[UrdfJoint, float, float]:
-    """Return the independent joint ``j`` follows, and ``k, o`` with ``q_j = k q_m + o`` (mimics of mimics composed)."""
+    """Return the independent joint ``j`` follows, and ``k, o``: ``q_j = k q_m + o`` (mimics of mimics composed)."""
     k, o, cur, seen = 1.0, 0.0, j, {j.name}
     while cur.mimic is not None:
         name, km, om = cur.mimic
@@ -401,7 +401,7 @@ class CoupledChain(SerialChain):
 
 def _zero_prior(name: str, kind: str, zero_priors: dict[str, Distribution], default_zero: Distribution | None
                 ) -> Distribution:
-    """Return the joint-zero law: its own, else ``default_zero`` (revolute joints: it is in rad), else N(0, 0.01 rad | 0.1 mm)."""
+    """Return the joint-zero law: its own, else ``default_zero`` (revolute: it is in rad), else N(0, 0.01 rad | 0.1 mm)."""
     if name in zero_priors:
         return zero_priors[name]
     if kind == REVOLUTE and default_zero is not None:
