@@ -8,6 +8,7 @@ here, each taking a loaded :class:`~bayes_cad_ros.scene.scene.Scene` and returni
 result object; the command line and the node only translate arguments and messages.
 """
 
+import math
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
@@ -19,6 +20,7 @@ from .core.genetic import Progress
 from .core.graph import KinematicGraph
 from .core.model import Model
 from .core.result import SolveResult
+from .core.expressions import Expr
 from .core.solver import SolverOptions, solve
 from .io.bag import read_contacts
 from .problems.contacts import Contact, ContactFileError, Rejected, load_contacts_yaml, screen_contacts
@@ -26,6 +28,10 @@ from .problems.display import SceneGeometry
 from .problems.estimates import frame_estimate, frame_poses_at
 from .problems.ik import Arm, precision_report
 from .scene.scene import GraphBuilder, Scene
+
+MIN_ESS_AT_MAP = 2.0          # below: the MAP's value rests on one Monte Carlo draw
+PRIOR_SPREAD = 0.98           # posterior std >= this x the prior's (within the search box): not determined
+ON_BOUND = 1e-6               # a MAP within this fraction of its range from a bound is on it
 
 
 @dataclass
@@ -124,6 +130,98 @@ def solve_scene(scene: Scene, contacts: Iterable[Contact] = (), options: SolverO
         out.frame_samples = {f: frame_poses_at(model, f, res.samples) for f in scene.problem.estimate}
     if scene.problem.kind == "ik" and scene.problem.task is not None:
         out.precision, out.extra = precision_report(graph, res, scene.problem.task, arms(scene, builder))
+    review(out, scene, graph)
+    return out
+
+
+def review(out: SceneResult, scene: Scene, graph: KinematicGraph) -> None:
+    """Say, in the result itself, when the answer cannot be trusted.
+
+    ``success`` becomes False, with the reasons in ``message``, when the task is not met at
+    the solution (IK: a constrained parameter more than
+    :data:`~bayes_cad_ros.problems.ik.INFEASIBLE_MISS` scales of its law off, e.g. a goal
+    out of reach) or when the Monte Carlo estimate at the MAP rests on a single draw (ESS
+    below :data:`MIN_ESS_AT_MAP`: no draw of the free variables makes the laws hold
+    together).  Warnings are added for a MAP outside its own 95 % interval and for a MAP on
+    a joint limit, a constraint bound or the edge of its search box; a note names the
+    unknowns whose posterior keeps the prior's spread (``diagnostics.prior_spread``), whose
+    std and interval therefore describe the prior and not the answer.
+
+    Parameters
+    ----------
+    out : SceneResult
+        Modified in place (``out.result``'s ``success``, ``message`` and ``diagnostics``).
+    scene : Scene
+    graph : KinematicGraph
+        The graph solved.
+    """
+    res = out.result
+    diag = res.setdefault("diagnostics", {})
+    warnings, notes = diag.setdefault("warnings", []), diag.setdefault("notes", [])
+    reasons = [] if res.success else [str(res.message)]
+    if out.extra and out.extra.get("infeasible"):
+        reasons.append(str(out.extra["infeasible"]))
+    ess = diag.get("ess_at_map")
+    if res.success and ess is not None and ess < MIN_ESS_AT_MAP:
+        reasons.append(f"Monte Carlo ESS at the MAP is {ess:.2f}: its probability rests on at most one draw of the "
+                       "free variables, so the laws cannot all be met together (an infeasible problem or inconsistent "
+                       "data)")
+    warnings += boundary_warnings(scene, graph, res)
+    diag["prior_spread"] = spread = prior_spread(graph, res)
+    if spread:
+        what = "any value within the limits does the task as well" if scene.problem.kind == "ik" else \
+            "the data do not inform them"
+        notes.append(f"{len(spread)} of {len(res.names)} unknowns keep their prior's spread ({', '.join(spread)}): "
+                     f"{what}; their std and 95 % interval describe the prior, not the uncertainty of the MAP")
+    if reasons:
+        res.success, res.message = False, "; ".join(reasons)
+
+
+def _bounds_of(scene: Scene, graph: KinematicGraph) -> dict[str, list[tuple[float, float, str]]]:
+    """Per unknown: (low, high, what) of the single-variable constraints on it, then of its search box."""
+    out: dict[str, list[tuple[float, float, str]]] = {}
+    joint_limits = {c.name for r in scene.robots.values() for c in r.joint_limits}
+    for c in scene.all_constraints:
+        e = Expr.of(c.expr)
+        coefs = e.coefs  # type: ignore[attr-defined]
+        if len(coefs) == 1 and e.const == 0.0 and list(coefs.values()) == [1.0]:  # type: ignore[attr-defined]
+            what = "joint limit" if c.name in joint_limits else f"constraint {c.name!r}"
+            out.setdefault(next(iter(coefs)), []).append((c.low, c.high, what))
+    for name, v in graph.variables.items():
+        if v.kind == "X":
+            out.setdefault(name, []).append((v.bounds[0], v.bounds[1], "search box"))
+    return out
+
+
+def boundary_warnings(scene: Scene, graph: KinematicGraph, res: SolveResult) -> list[str]:
+    """Return warnings for MAPs outside their own 95 % interval and MAPs on a bound (limit, constraint, box)."""
+    out = []
+    bounds = _bounds_of(scene, graph)
+    for j, name in enumerate(res.names):
+        x, (lo, hi), unit = float(res.x[j]), (float(v) for v in res.ci95[j]), res.units[j]
+        if not lo - 1e-12 * max(1.0, abs(x)) <= x <= hi + 1e-12 * max(1.0, abs(x)):
+            out.append(f"{name}: the MAP {x:.6g} {unit} lies outside its own 95 % interval [{lo:.6g}, {hi:.6g}] (a "
+                       "multi-modal posterior or one cut by a bound: the interval describes the posterior around "
+                       "its mass, not the MAP)")
+        for b_lo, b_hi, what in bounds.get(name, []):
+            tol = ON_BOUND * (b_hi - b_lo)
+            side = "lower" if abs(x - b_lo) <= tol else "upper" if abs(x - b_hi) <= tol else None
+            if side is not None:
+                out.append(f"{name}: the MAP {x:.6g} {unit} is on the {side} bound of its {what} "
+                           f"[{b_lo:.6g}, {b_hi:.6g}]: the most probable answer may lie beyond it")
+                break
+    return out
+
+
+def prior_spread(graph: KinematicGraph, res: SolveResult) -> list[str]:
+    """Return the unknowns whose posterior std is at least :data:`PRIOR_SPREAD` of their prior's (within the box)."""
+    out = []
+    for j, name in enumerate(res.names):
+        v = graph.variables[name]
+        lo, hi = v.bounds
+        prior_sd = min(math.sqrt(max(float(v.prior.moments()[1]), 0.0)), (hi - lo) / math.sqrt(12.0))
+        if prior_sd > 0 and float(res.std[j]) >= PRIOR_SPREAD * prior_sd:
+            out.append(name)
     return out
 
 

@@ -3,10 +3,14 @@
 Subcommands: ``solve`` (a scene, with contacts from YAML or MCAP), ``check`` (validate a
 scene), ``recover``/``play`` (MCAP session files), ``render`` (pictures), ``demo`` (the
 paper's calibration on the shipped data), ``bench`` (benchmark tables).  The work is done
-by :mod:`bayes_cad_ros.api`; this module translates arguments and prints.  Errors the
-input causes (:class:`~bayes_cad_ros.errors.BayesCadError`, the engine's ``GraphError``, a
-file that cannot be read or written) go to stderr as one line with exit status 2; any
-other exception is a bug and keeps its traceback, with a line asking to report it.
+by :mod:`bayes_cad_ros.api`; this module translates arguments and prints.
+
+Exit status (:data:`EXIT_STATUS`, also in ``--help``): 0 success; 2 bad input (errors the
+input causes -- :class:`~bayes_cad_ros.errors.BayesCadError`, the engine's ``GraphError``, a
+file that cannot be read or written -- go to stderr as one line); 3 the problem was solved
+but the answer is not good (``success: false``: an infeasible or unreachable goal, a failed
+calibration; the result is still printed and written); 130 interrupted.  Any other
+exception is a bug and keeps its traceback (exit 1), with a line asking to report it.
 """
 
 import argparse
@@ -18,6 +22,14 @@ from typing import Any, Callable, TextIO
 from .core.graph import GraphError
 from .errors import BayesCadError
 
+EXIT_OK, EXIT_BAD_INPUT, EXIT_NOT_GOOD, EXIT_INTERRUPTED = 0, 2, 3, 130
+EXIT_STATUS = """exit status:
+  0    success
+  2    bad input: a scene, contact file, bag, result or command line that cannot be used (one message on stderr)
+  3    solved, but the answer is not good (success: false, e.g. an infeasible or unreachable goal, a failed
+       calibration): the result is printed and written with the reason
+  130  interrupted
+  1    an internal error (a bug: the traceback is printed)"""
 BUG_HINT = ("bayes-cad: internal error (a bug, not a problem with your input); please report it with the command "
             "and the traceback below")
 
@@ -55,16 +67,35 @@ def _scene_and_contacts(args: argparse.Namespace) -> tuple[Any, list]:
     return scene, load_contacts(args.contacts) if args.contacts else []
 
 
-def result_text(out: Any, name: str) -> str:
+def parameter_table(res: Any, kind: str) -> str:
+    """Return the parameter table, each row of an unknown that keeps its prior's spread marked, and what it means."""
+    rows = res.table().splitlines()
+    spread = set(res.diagnostics.get("prior_spread", []))
+    for i, n in enumerate(res.names, start=1):          # table(): a header, then one row per unknown in order
+        if n in spread and i < len(rows):
+            rows[i] += "   prior spread: not determined"
+    if kind == "ik":
+        rows.append("std and 95% interval: the spread of the joint angles over the equally probable solutions (the "
+                    "posterior), not the error of the MAP; the task's error at the MAP is the predicted precision below")
+    if spread:
+        rows.append(f"rows marked 'prior spread': the posterior keeps the prior's spread, so std and interval describe "
+                    f"the prior ({'uniform over the joint limits' if kind == 'ik' else 'its law'}), not the answer")
+    return "\n".join(rows)
+
+
+def result_text(out: Any, name: str, kind: str = "calibration") -> str:
     """Return the result table printed by ``solve`` for a :class:`~bayes_cad_ros.api.SceneResult`."""
     res = out.result
-    lines = [f"{name}: {res.message}", "", res.table(), "",
+    status = res.message if res.success else f"NOT SOLVED: {res.message}"
+    lines = [f"{name}: {status}", "", parameter_table(res, kind), "",
              f"evaluations {res.nfev} individuals, {res.draws} Monte Carlo draws; solve {res.solve_seconds:.2f} s"]
     c = res.complexity
     keys = ("integration_dim", "optimization_dim", "cycles", "frames", "inequality_constraints")
     lines.append("complexity: " + ", ".join(f"{k} {c[k]}" for k in keys))
     for w in res.diagnostics.get("warnings", []):
         lines.append(f"warning: {w}")
+    for note in res.diagnostics.get("notes", []):
+        lines.append(f"note: {note}")
     if out.precision is not None:
         lines.append("predicted precision at the solution (Monte Carlo over the arms' uncertainties):")
         for k, v in out.precision.items():
@@ -82,12 +113,15 @@ def cmd_solve(args: argparse.Namespace) -> int:
     out = solve_scene(scene, contacts, opts, progress=None if args.quiet else _progress_printer(sys.stderr))
     for k, why in out.skipped:
         print(f"bayes-cad: warning: contact {k} skipped: {why.reason}", file=sys.stderr)
-    print(result_text(out, scene.name))
+    print(result_text(out, scene.name, scene.problem.kind))
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump(out.as_dict(), f, indent=1)
         print(f"wrote {args.json}")
-    return 0
+    if not out.result.success:
+        print(f"bayes-cad: the answer is not good: {out.result.message}", file=sys.stderr)
+        return EXIT_NOT_GOOD
+    return EXIT_OK
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -160,10 +194,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """Return the argument parser (subcommands)."""
-    p = argparse.ArgumentParser(prog="bayes-cad", description="Bayesian CAD modeler (Mekhnacha et al. 2001) tools")
+    p = argparse.ArgumentParser(prog="bayes-cad", description="Bayesian CAD modeler (Mekhnacha et al. 2001) tools",
+                                epilog=EXIT_STATUS, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
 
-    so = sub.add_parser("solve", help="solve a scene and print (and write) the result")
+    so = sub.add_parser("solve", help="solve a scene and print (and write) the result", epilog=EXIT_STATUS,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
     so.add_argument("scene", help="scene YAML file")
     so.add_argument("--contacts", help="contact messages: a YAML list or an MCAP bag")
     so.add_argument("--seed", type=_seed, help="override the scene's solver seed")
@@ -225,11 +261,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except (BayesCadError, GraphError, OSError) as exc:
         # the input's fault (a scene, contacts, a bag, a result, a file named here): one line
         print(f"bayes-cad: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     except Exception:
         print(BUG_HINT, file=sys.stderr)
         raise

@@ -1,8 +1,9 @@
 """``bayes-cad render``: pictures of a solution with its uncertainty clouds (headless matplotlib).
 
 For a calibration: the box at the estimate, outlines of the box at posterior samples, and
-the contact points.  For IK: the arms at the solution and outlines of the held parts at
-poses drawn from the arms' joint-zero uncertainty.  ``--compare`` draws two solutions side
+the contact points.  For IK: the arms at the solution and outlines of the held parts (and
+thin copies of the arms) at poses drawn from the arms' joint-zero uncertainty; a scene
+with no entity, a pose goal, draws its arms alone.  ``--compare`` draws two solutions side
 by side on the same axes, as the paper compares solutions (5.2.2).
 """
 
@@ -45,9 +46,11 @@ def _draw(ax: Any, geo: SceneGeometry, x: np.ndarray, samples: np.ndarray, conta
     segs = []
     for g in ghosts:
         for p in g:
+            P = np.asarray(p.get("points", np.zeros((0, 3))))
             if p["kind"] == "polygon":
-                P = np.asarray(p["points"])
                 segs += [np.stack([P[i], P[(i + 1) % len(P)]]) for i in range(len(P))]
+            elif p["kind"] == "chain":
+                segs += [P[i:i + 2] for i in range(len(P) - 1)]
     if segs:
         ax.add_collection3d(Line3DCollection(segs, colors=[(0.95, 0.45, 0.1, 0.25)], linewidths=0.6))
     for p in solid:
@@ -99,7 +102,8 @@ def render(scene: Scene, graph: KinematicGraph, docs: Sequence[dict[str, Any]], 
     import matplotlib.pyplot as plt
     geo = scene_geometry(scene, graph)
     if geo.model is None:
-        raise SceneError(f"{scene.file}: the scene has no faces, spheres or cylinders to draw")
+        raise SceneError(f"{scene.file}: nothing to draw: the scene has no faces, spheres, cylinders or arms with "
+                         "unknown joints")
     kind = ghost_kind(scene)
     fig = plt.figure(figsize=(size[0] * len(docs), size[1]), dpi=dpi)
     axes, drawn = [], []

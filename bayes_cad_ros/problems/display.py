@@ -10,7 +10,9 @@ pictures (:mod:`bayes_cad_ros.render`) both draw these primitives, so the two vi
 
 Ghosts are the same entities drawn at poses sampled from the uncertainty: for a
 calibration, the posterior samples of the unknowns; for an IK solution, the arms'
-joint-zero errors drawn from their priors (the spread of the held parts).
+joint-zero errors drawn from their priors (the spread of the held parts and of the arms
+themselves: the unknown-joint arms are drawn from the graph's frames, so a scene with no
+entity at all, a pose goal, still has its arms and their spread to draw).
 """
 
 from collections.abc import Iterable, Mapping, Sequence
@@ -50,7 +52,9 @@ class SceneGeometry:
         self.frames = [n for n, e in self.entities.items() if isinstance(e, (Face, Sphere, Cylinder)) and n in graph.frames]
         self.arms = list(arms)
         self.probe = probe
-        self.model = Model(graph, extra_frames=self.frames) if self.frames else None
+        self.arm_frames = {a.name: fr for a in self.arms if (fr := _arm_frames(graph, a)) is not None}
+        extra = self.frames + [f for fr in self.arm_frames.values() for f in fr]
+        self.model = Model(graph, extra_frames=extra) if extra else None
 
     def poses(self, X: np.ndarray, L: np.ndarray) -> np.ndarray:
         """Return the entity frames' poses.
@@ -96,14 +100,21 @@ class SceneGeometry:
         out = []
         if self.model is not None:
             L = self.nominal_L() if L is None else L
-            T = self.poses(np.asarray(x)[None], L).reshape(len(self.frames), 4, 4)
-            values = {n: float(x[i]) for i, n in enumerate(self.model.x_names)}
-            for name, Ti in zip(self.frames, T):
-                out.append(_primitive(name, self.entities[name], Ti, values))
+            if self.frames:
+                T = self.poses(np.asarray(x)[None], L).reshape(len(self.frames), 4, 4)
+                values = {n: float(x[i]) for i, n in enumerate(self.model.x_names)}
+                for name, Ti in zip(self.frames, T):
+                    out.append(_primitive(name, self.entities[name], Ti, values))
         if contacts and self.probe is not None:
             out.append({"kind": "points", "name": "contacts", "points": contact_points(self.probe, contacts)})
         if self.model is not None:
-            out += [_chain(r, np.array([x[self.model.x_index[j]] for j in r.chain.joint_names])) for r in self.arms]
+            for r in self.arms:
+                if r.name in self.arm_frames:          # from the graph: with the free values L (joint zeros)
+                    F = self.model.frame_poses(self.arm_frames[r.name], np.asarray(x)[None], L)
+                    pts = np.asarray(F).reshape(len(self.arm_frames[r.name]), 4, 4)[:, :3, 3]
+                    out.append({"kind": "chain", "name": r.name, "points": pts})
+                else:
+                    out.append(_chain(r, np.array([x[self.model.x_index[j]] for j in r.chain.joint_names])))
         return out
 
     def ghosts(self, x: np.ndarray, samples: np.ndarray | None = None, rng: np.random.Generator | None = None,
@@ -135,6 +146,15 @@ class SceneGeometry:
             return [self.primitives(s) for s in np.asarray(samples)[:n]]
         Ls = self.model.sample_l(rng or np.random.default_rng(0), n)
         return [self.primitives(x, l[None, None, :]) for l in Ls]
+
+
+def _arm_frames(graph: KinematicGraph, arm: Arm) -> list[str] | None:
+    """The graph frames of an unknown-joint arm, base to tool (None when the graph does not hold them)."""
+    tool = graph.links.get(f"{arm.name}/tool")
+    frames = [f"{arm.name}/base"] + [f"{arm.name}/{j.name}" for j in arm.chain.all_joints]
+    if tool is None or not all(f in graph.frames for f in frames):
+        return None
+    return frames + [tool.child]
 
 
 def _chain(arm: Arm, q: np.ndarray) -> Primitive:

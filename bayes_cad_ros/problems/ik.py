@@ -33,6 +33,7 @@ CUBE_FACES = {"+z": {"tz": 0.05}, "-z": {"tz": -0.05, "rx": math.pi}, "+x": {"tx
               "-x": {"tx": -0.05, "ry": -math.pi / 2}, "+y": {"ty": 0.05, "rx": -math.pi / 2},
               "-y": {"ty": -0.05, "rx": math.pi / 2}}
 TASK_LAWS = {"tz": Gaussian(0.0, 0.0005), "rx": Gaussian(0.0, 0.01), "ry": Gaussian(0.0, 0.01)}
+INFEASIBLE_MISS = 5.0      # a task parameter this many of its law's scales off at the solution: not met
 
 
 @dataclass(frozen=True)
@@ -180,6 +181,62 @@ def nominal_task(model: Model, task_link: str, x: np.ndarray) -> dict[str, float
     return dict(zip(names, F.reshape(-1).tolist()))
 
 
+def law_miss(law: Any, value: float) -> float | None:
+    """How far ``value`` lies from where ``law`` puts its mass, in the law's own scale.
+
+    Gaussian: ``|v - mu| / sigma``; half-Gaussian: ``|v - lower| / sigma``; fixed:
+    ``|v - value| / scale``; uniform: the distance outside ``[low, high]`` in units of 1 %
+    of its width (inside: 0).  None for other laws.
+    """
+    kind = getattr(law, "kind", None)
+    if kind == "gaussian":
+        return abs(value - float(law.mu)) / float(law.sigma)
+    if kind == "half_gaussian":
+        return abs(value - float(law.lower)) / float(law.sigma)
+    if kind == "fixed":
+        return abs(value - float(law.value)) / float(law.scale)
+    if kind == "uniform":
+        lo, hi = float(law.low), float(law.high)
+        return max(lo - value, value - hi, 0.0) / (0.01 * (hi - lo))
+    return None
+
+
+def task_misses(model: Model, task_link: str, x: np.ndarray) -> dict[str, float]:
+    """Return how far each constrained task parameter is from its law at ``x`` (free variables nominal).
+
+    Parameters
+    ----------
+    model : Model
+        With the task link's frames.
+    task_link : str
+    x : ndarray, shape (dx,)
+
+    Returns
+    -------
+    dict
+        ``{parameter: miss}`` in the law's scale (see :func:`law_miss`).
+    """
+    rel = _task_link(model, task_link).relation
+    laws = dict(zip(["tz", "rx", "ry"] if isinstance(rel, FaceOnFace) else PARAMS, rel.laws()))
+    out = {}
+    for name, v in nominal_task(model, task_link, x).items():
+        miss = law_miss(laws.get(name), v)
+        if miss is not None:
+            out[name] = float(miss)
+    return out
+
+
+def infeasibility(misses: dict[str, float], nominal: dict[str, float], task: str) -> str | None:
+    """Return why the task is not met at the solution (the worst parameters), or None when it is."""
+    bad = sorted(((m, k) for k, m in misses.items() if not m <= INFEASIBLE_MISS), reverse=True)
+    if not bad:
+        return None
+    unit = {"tx": "m", "ty": "m", "tz": "m"}
+    worst = ", ".join(f"{k} = {nominal[k]:+.6g} {unit.get(k, 'rad')} ({m:.3g} scales of its law)" for m, k in bad[:3])
+    return (f"infeasible task: at the best solution found the task link {task!r} misses its laws ({worst}); "
+            "the goal is out of reach or the laws conflict")
+
+
 def arm_metrics(arms: Sequence[Arm], x: np.ndarray, names: Sequence[str], model: Model | None = None,
                 task_link: str | None = None) -> dict[str, dict[str, float]]:
     """How coiled each arm is at the solution.
@@ -248,13 +305,18 @@ def precision_report(graph: KinematicGraph, result: SolveResult, task: str, arms
     precision : dict
         ``{parameter: {"mean", "std"}}`` (see :func:`predicted_precision`).
     extra : dict
-        ``nominal_task``, ``arms`` (see :func:`arm_metrics`, plus ``tz_variance_share``)
-        and ``precision_draws``.
+        ``nominal_task``, ``task_miss`` (each parameter's distance from its law, in the
+        law's scale: :func:`task_misses`), ``infeasible`` (why the task is not met, or None:
+        :func:`infeasibility`), ``arms`` (see :func:`arm_metrics`, plus
+        ``tz_variance_share``) and ``precision_draws``.
     """
     lk = next(k for k in graph.compile().closing if k.name == task)
     model = Model(graph, extra_frames=[lk.parent, lk.child])
     prec = predicted_precision(model, task, result.x, np.random.default_rng(seed), n)
-    extra: dict[str, Any] = {"nominal_task": nominal_task(model, task, result.x),
+    nominal = nominal_task(model, task, result.x)
+    misses = task_misses(model, task, result.x)
+    extra: dict[str, Any] = {"nominal_task": nominal, "task_miss": misses,
+                             "infeasible": infeasibility(misses, nominal, task),
                              "arms": arm_metrics(arms, result.x, result.names, model, task), "precision_draws": n}
     if len(arms) > 1 and "tz" in prec:
         var = {}
