@@ -183,8 +183,8 @@ def _bounds_of(scene: Scene, graph: KinematicGraph) -> dict[str, list[tuple[floa
     joint_limits = {c.name for r in scene.robots.values() for c in r.joint_limits}
     for c in scene.all_constraints:
         e = Expr.of(c.expr)
-        coefs = e.coefs  # type: ignore[attr-defined]
-        if len(coefs) == 1 and e.const == 0.0 and list(coefs.values()) == [1.0]:  # type: ignore[attr-defined]
+        coefs = e.coefs
+        if len(coefs) == 1 and e.const == 0.0 and list(coefs.values()) == [1.0]:
             what = "joint limit" if c.name in joint_limits else f"constraint {c.name!r}"
             out.setdefault(next(iter(coefs)), []).append((c.low, c.high, what))
     for name, v in graph.variables.items():
