@@ -29,6 +29,14 @@ ensure_venv() {
     "$VENV/bin/python" -m pip install -q -r requirements.lock
     rm -f "$VENV"/.requirements-*; touch "$stamp"
   fi
+  # test-only dependencies (requirements-test.lock: real URDFs, an independent FK): `./dev.sh test` alone
+  if [ "$cmd" = test ]; then
+    local test_stamp="$VENV/.test-requirements-$(sha256sum requirements-test.lock | cut -c1-16)"
+    if [ ! -f "$test_stamp" ]; then
+      "$VENV/bin/python" -m pip install -q --no-deps -r requirements-test.lock
+      rm -f "$VENV"/.test-requirements-*; touch "$test_stamp"
+    fi
+  fi
   # tf2_msgs has no PyPI wheel: build its TFMessage from tools/tf2_msgs so /tf_static is tested
   local tf_stamp="$VENV/.tf2_msgs-$(cat tools/build_tf2_msgs.sh tools/tf2_msgs/CMakeLists.txt tools/tf2_msgs/package.xml tools/tf2_msgs/msg/*.msg requirements.lock | sha256sum | cut -c1-16)"
   if [ ! -f "$tf_stamp" ]; then

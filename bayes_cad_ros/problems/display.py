@@ -149,7 +149,7 @@ class SceneGeometry:
 
 
 def _arm_frames(graph: KinematicGraph, arm: Arm) -> list[str] | None:
-    """The graph frames of an unknown-joint arm, base to tool (None when the graph does not hold them)."""
+    """Return the graph frames of an unknown-joint arm, base to tool (None when the graph does not hold them)."""
     tool = graph.links.get(f"{arm.name}/tool")
     frames = [f"{arm.name}/base"] + [f"{arm.name}/{j.name}" for j in arm.chain.all_joints]
     if tool is None or not all(f in graph.frames for f in frames):

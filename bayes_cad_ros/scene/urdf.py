@@ -5,7 +5,7 @@ A URDF is read for what kinematics needs and nothing else (:func:`read_urdf`): t
 mimic.  Transmissions, Gazebo and ros2_control blocks, sensors, meshes, materials and any
 unknown element are ignored, as a robot_state_publisher ignores them, so a description
 that urdf_parser_py refuses for an irrelevant block (PR2's wrist ``<transmission>``)
-still imports.  The XML is parsed without DTDs, entities or network access; every number
+still imports.  The XML is parsed by expat, without DTDs or entities; every number
 must be finite; the joints must form a tree with one root; a xacro file is recognised and
 refused with the command that expands it.
 
@@ -106,20 +106,41 @@ def _floats(text: str | None, n: int, default: str, what: str) -> list[float]:
     return vals
 
 
-def _number(el: Any, attr: str, default: float, what: str) -> float:
+class _Element:
+    """An XML element: tag, attributes, children and the line it starts on (a tiny tree, from expat)."""
+
+    __slots__ = ("tag", "attrib", "children", "sourceline")
+
+    def __init__(self, tag: str, attrib: dict[str, str], line: int) -> None:
+        self.tag, self.attrib, self.children, self.sourceline = tag, attrib, list[_Element](), line
+
+    def __iter__(self) -> Any:
+        return iter(self.children)
+
+    def get(self, key: str, default: str | None = None) -> str | None:
+        return self.attrib.get(key, default)
+
+    def iter(self) -> Any:
+        stack = [self]
+        while stack:
+            el = stack.pop()
+            yield el
+            stack.extend(reversed(el.children))
+
+
+def _number(el: _Element, attr: str, default: float, what: str) -> float:
     return _floats(el.get(attr), 1, str(default), f"{what} {attr}")[0]
 
 
-def _local(el: Any) -> str:
-    tag = el.tag
-    return tag.rsplit("}", 1)[-1] if isinstance(tag, str) else ""
+def _local(el: _Element) -> str:
+    return el.tag.rsplit(":", 1)[-1]
 
 
-def _child(el: Any, tag: str) -> Any:
+def _child(el: _Element, tag: str) -> _Element | None:
     return next((c for c in el if _local(c) == tag), None)
 
 
-def _link_of(el: Any, tag: str, what: str) -> str:
+def _link_of(el: _Element, tag: str, what: str) -> str:
     c = _child(el, tag)
     name = c.get("link") if c is not None else None
     if not name:
@@ -127,7 +148,7 @@ def _link_of(el: Any, tag: str, what: str) -> str:
     return str(name)
 
 
-def _joint(el: Any) -> UrdfJoint:
+def _joint(el: _Element) -> UrdfJoint:
     """One ``<joint>`` element -> UrdfJoint (only its kinematic children are read)."""
     name = el.get("name")
     if not name:
@@ -158,30 +179,45 @@ def _joint(el: Any) -> UrdfJoint:
                      mimic, int(el.sourceline or 0))
 
 
-def _xml_root(xml: str | bytes) -> Any:
-    from lxml import etree  # type: ignore[import-untyped]
+def _xml_root(xml: str | bytes) -> _Element:
+    """Parse XML with expat into :class:`_Element` s; no DTD, no entities, nothing fetched."""
+    from xml.parsers import expat
     data = xml.encode("utf-8") if isinstance(xml, str) else bytes(xml)
     if len(data) > MAX_URDF_BYTES:
         raise UrdfError(f"URDF too large ({len(data)} bytes; the limit is {MAX_URDF_BYTES})")
-    parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False, huge_tree=False,
-                             remove_comments=True, remove_pis=True)
-    try:
-        root = etree.fromstring(data, parser)
-    except (etree.XMLSyntaxError, ValueError) as exc:
-        hint = f" ({XACRO_HINT})" if b"xacro" in data else ""
-        raise UrdfError(f"URDF does not parse: {exc}{hint}") from None
-    if root.getroottree().docinfo.internalDTD is not None:
+    p = expat.ParserCreate()
+    stack: list[_Element] = []
+    roots: list[_Element] = []
+
+    def start(tag: str, attrib: dict[str, str]) -> None:
+        el = _Element(tag, attrib, p.CurrentLineNumber)
+        (stack[-1].children if stack else roots).append(el)
+        stack.append(el)
+
+    def refuse(*_: Any) -> None:
         raise UrdfError("URDF with a <!DOCTYPE> declaration: DTDs and entities are not supported")
-    return root
+
+    p.StartElementHandler = start
+    p.EndElementHandler = lambda tag: stack.pop()
+    p.StartDoctypeDeclHandler = refuse
+    p.EntityDeclHandler = refuse
+    try:
+        p.Parse(data, True)
+    except expat.ExpatError as exc:
+        hint = f" ({XACRO_HINT})" if b"xacro" in data else ""
+        raise UrdfError(f"URDF does not parse: {expat.ErrorString(exc.code)} at line {exc.lineno}{hint}") from None
+    return roots[0]
 
 
-def _is_xacro(root: Any) -> bool:
+def _is_xacro(root: _Element) -> bool:
     """Unexpanded xacro: an element in the xacro namespace or a ``${...}`` (expanded files keep the xmlns)."""
+    prefixes = {"xacro"}
     for el in root.iter():
-        if isinstance(el.tag, str) and (el.tag.startswith("{") and el.tag[1:].split("}")[0] in XACRO_NAMESPACES
-                                        or el.tag.startswith("xacro:")):
+        prefixes |= {k[6:] for k, v in el.attrib.items() if k.startswith("xmlns:") and v in XACRO_NAMESPACES}
+    for el in root.iter():
+        if ":" in el.tag and el.tag.split(":", 1)[0] in prefixes:
             return True
-        if any("${" in str(v) for v in el.attrib.values()):
+        if any("${" in v for v in el.attrib.values()):
             return True
     return False
 
@@ -208,7 +244,7 @@ def read_urdf(xml: str | bytes) -> UrdfModel:
     if _is_xacro(root):
         raise UrdfError(XACRO_HINT)
     if _local(root) != "robot":
-        raise UrdfError(f"URDF does not parse: the root element is <{_local(root) or root.tag}>, not <robot>")
+        raise UrdfError(f"URDF does not parse: the root element is <{root.tag}>, not <robot>")
     links: list[str] = []
     joints: dict[str, UrdfJoint] = {}
     for el in root:
