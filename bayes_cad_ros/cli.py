@@ -62,9 +62,15 @@ def _seed(text: str) -> int:
 
 def _scene_and_contacts(args: argparse.Namespace) -> tuple[Any, list]:
     from .api import load_contacts
+    from .problems.contacts import ContactError, screen_contacts
     from .scene.loader import load_scene
     scene = load_scene(args.scene)
-    return scene, load_contacts(args.contacts) if args.contacts else []
+    contacts = load_contacts(args.contacts) if args.contacts else []
+    try:                 # validated here too, so that the message names the contact file
+        screen_contacts(contacts, scene.validator)
+    except ContactError as exc:
+        raise CliError(f"{args.contacts}: {exc}") from None
+    return scene, contacts
 
 
 def parameter_table(res: Any, kind: str) -> str:

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -123,3 +124,39 @@ def test_shipped_files_come_from_the_package_not_the_working_directory(monkeypat
         assert len(load_contacts_yaml(path)) == 10
     with pytest.raises(FileNotFoundError, match="not found"):
         find("no/such/file.yaml")
+
+
+def test_exit_status_is_documented_in_help():
+    for args in (("--help",), ("solve", "--help")):
+        out = run(*args)
+        assert out.returncode == 0
+        text = " ".join(out.stdout.split())
+        assert "exit status:" in text and "0 success" in text and "2 bad input" in text
+        assert "3 solved, but the answer is not good" in text
+
+
+def test_an_unreachable_goal_is_not_a_success_and_exits_3(repo_root, tmp_path):
+    """A pose goal 2.9 m beyond the arm's reach: the answer says so, and the exit status too."""
+    with open(os.path.join(repo_root, "config", "scenes", "pose_goal.yaml")) as f:
+        text = f.read()
+    far = tmp_path / "far_goal.yaml"
+    far.write_text(text.replace("tx: 0.55, ty: 0.25", "tx: 3.45, ty: 0.25").replace(
+        "../urdf/rx90.urdf", os.path.join(repo_root, "config", "urdf", "rx90.urdf")))
+    out = run("solve", str(far), "--quiet", "--json", str(tmp_path / "far.json"))
+    assert out.returncode == 3, out.stderr
+    assert "NOT SOLVED: infeasible task" in out.stdout and "the answer is not good" in out.stderr
+    doc = json.loads((tmp_path / "far.json").read_text())
+    assert doc["success"] is False and "out of reach" in doc["message"]
+    assert doc["extra"]["task_miss"]["tx"] > 1000 and doc["extra"]["infeasible"]
+
+
+def test_a_failed_calibration_exits_3(paths, tmp_path):
+    """Every contact relabelled as a touch of the top face: no box fits them (zero probability)."""
+    with open(paths["contacts"]) as f:
+        text = f.read()
+    bad = tmp_path / "top_only.yaml"
+    bad.write_text(re.sub(r'frame_id: "[^"]*"', 'frame_id: "top"', text))
+    out = run("solve", paths["scene"], "--contacts", str(bad), "--quiet", "--json", str(tmp_path / "r.json"))
+    assert out.returncode == 3, out.stderr
+    assert json.loads((tmp_path / "r.json").read_text())["success"] is False
+    assert "Traceback" not in out.stderr

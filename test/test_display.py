@@ -103,3 +103,41 @@ def test_render_rejects_a_foreign_result(tmp_path):
                        env={**os.environ, "PYTHONPATH": ROOT, "MPLBACKEND": "Agg"}, capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2 and "not a result of this scene" in r.stderr
+
+
+def test_render_draws_a_scene_without_faces(tmp_path):
+    """The pose goal has no entity: its arm and the arm's spread are drawn (it used to be refused or crash)."""
+    scene = load_scene(os.path.join(ROOT, "config", "scenes", "pose_goal.yaml"))
+    out = solve_scene(scene)
+    rj = tmp_path / "pg.json"
+    rj.write_text(json.dumps(out.as_dict()))
+    from bayes_cad_ros.api import scene_geometry
+    geo = scene_geometry(scene, out.graph)
+    prims = geo.primitives(out.x)
+    assert [p["kind"] for p in prims] == ["chain"]
+    tip = prims[0]["points"][-1]
+    goal = np.array([0.55, 0.25, 0.30])                               # pose_goal.yaml's goal
+    assert np.linalg.norm(tip - goal) < 0.005                          # the chain ends at the tool, on the goal
+    ghosts = geo.ghosts(out.x, rng=np.random.default_rng(0), n=10, kind="free")
+    spread = np.std([g[0]["points"][-1] for g in ghosts], axis=0)
+    assert 1e-4 < spread.max() < 0.05                                  # drawn at sampled joint zeros
+    r = subprocess.run([sys.executable, "-m", "bayes_cad_ros", "render",
+                        os.path.join(ROOT, "config", "scenes", "pose_goal.yaml"), "--result", str(rj),
+                        "-o", str(tmp_path / "pg.png")],
+                       env={**os.environ, "PYTHONPATH": ROOT, "MPLBACKEND": "Agg"}, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert png(tmp_path / "pg.png")[..., :3].std() > 0.02
+
+
+def test_render_of_a_scene_with_nothing_to_draw_is_one_message(tmp_path):
+    bare = tmp_path / "bare.yaml"
+    bare.write_text("unknowns: {x: {prior: {type: uniform, low: 0, high: 1}}}\n"
+                    "links: {a: {parent: world, child: a, pose: {tx: x}}}\n")
+    rj = tmp_path / "r.json"
+    rj.write_text(json.dumps({"parameters": [{"name": "x", "map": 0.5}]}))
+    r = subprocess.run([sys.executable, "-m", "bayes_cad_ros", "render", str(bare), "--result", str(rj),
+                        "-o", str(tmp_path / "x.png")],
+                       env={**os.environ, "PYTHONPATH": ROOT, "MPLBACKEND": "Agg"}, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and "nothing to draw" in r.stderr and "Traceback" not in r.stderr

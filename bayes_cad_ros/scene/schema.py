@@ -360,8 +360,8 @@ def check_solver_options(node: Node) -> dict[str, Any]:
     """
     node.mapping()
     out = _options(node, SolverOptions, SOLVER_RANGES, skip=("ga",))
-    if node.has("ga") and node.get("ga").value is not None:
-        ga = node.get("ga")
+    if node.has("ga"):
+        ga = node.get("ga").mapping()
         out["ga"] = _options(ga, GAOptions, GA_RANGES)
         g = {f.name: f.default for f in fields(GAOptions)} | out["ga"]
         if g["n_max"] < g["n0"]:

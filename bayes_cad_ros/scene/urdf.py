@@ -276,6 +276,19 @@ def _check_tree(links: list[str], joints: dict[str, UrdfJoint]) -> None:
         parent_of[j.child] = j.name
     if all(lk in parent_of for lk in links):
         raise UrdfError("URDF has no root link (every link is some joint's child: the joints form a cycle)")
+    children: dict[str, list[str]] = {}
+    for j in joints.values():
+        children.setdefault(j.parent, []).append(j.child)
+    reached = [lk for lk in links if lk not in parent_of]
+    seen = set(reached)
+    while reached:                        # every link must hang below a root
+        for c in children.get(reached.pop(), ()):
+            if c not in seen:
+                seen.add(c)
+                reached.append(c)
+    if len(seen) < len(links):
+        cyc = next(lk for lk in links if lk not in seen)
+        raise UrdfError(f"the joints form a cycle through link {cyc!r} (it hangs below no root link)")
 
 
 def parse_urdf(xml: str | bytes) -> Any:
