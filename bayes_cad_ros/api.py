@@ -27,6 +27,7 @@ from .problems.contacts import Contact, ContactFileError, Rejected, load_contact
 from .problems.display import SceneGeometry
 from .problems.estimates import frame_estimate, frame_poses_at
 from .problems.ik import Arm, precision_report
+from .safe_input import read_file
 from .scene.scene import GraphBuilder, Scene
 
 MIN_ESS_AT_MAP = 2.0          # below: the MAP's value rests on one Monte Carlo draw
@@ -245,11 +246,7 @@ def load_contacts(path: str) -> list[Contact]:
     """
     if os.path.isdir(path) or path.endswith(".mcap"):
         return read_contacts(path)
-    try:
-        with open(path, "rb") as f:
-            head = f.read(8)
-    except OSError as exc:
-        raise ContactFileError(f"{path}: cannot read ({exc.strerror})") from None
+    head = read_file(path, 0, ContactFileError, head=8)      # a regular file: never blocks on a FIFO
     return read_contacts(path) if head.startswith(b"\x89MCAP") else load_contacts_yaml(path)
 
 

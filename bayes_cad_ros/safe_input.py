@@ -45,7 +45,8 @@ def _mib(n: int) -> str:
     return f"{n / 2 ** 20:g} MiB"
 
 
-def read_file(path: str, max_bytes: int, error: ErrorType = InputError, label: str | None = None) -> bytes:
+def read_file(path: str, max_bytes: int, error: ErrorType = InputError, label: str | None = None,
+              head: int | None = None) -> bytes:
     """Return the bytes of a regular file of at most ``max_bytes``.
 
     The file is opened without blocking (a FIFO with no writer would block ``open``) and
@@ -60,6 +61,8 @@ def read_file(path: str, max_bytes: int, error: ErrorType = InputError, label: s
         Raised with the message (e.g. the caller's own ``SceneError``).
     label : str, optional
         How messages name the file (default ``path``).
+    head : int, optional
+        Return only the first ``head`` bytes (a file's magic), whatever its size.
 
     Returns
     -------
@@ -83,6 +86,8 @@ def read_file(path: str, max_bytes: int, error: ErrorType = InputError, label: s
                 raise error(f"{name}: not a regular file ({kind})")
         if not stat.S_ISREG(mode):
             raise error(f"{name}: not a regular file")
+        if head is not None:
+            return os.read(fd, head)
         size = os.fstat(fd).st_size
         if size > max_bytes:
             raise error(f"{name}: too large ({size} bytes; the limit is {_mib(max_bytes)})")
@@ -236,8 +241,9 @@ class _Builder:
         if isinstance(top.value, list):
             if len(self.stack) == 1 and self.limits.max_root_items is not None \
                     and len(top.value) >= self.limits.max_root_items:
-                raise self.fail(event, f"more than {self.limits.max_root_items} {self.limits.root_items} "
-                                       "(the limit of one file)")
+                line = event.start_mark.line + 1 if getattr(event, "start_mark", None) is not None else "?"
+                raise self.error(f"{self.name}: more than {self.limits.max_root_items} {self.limits.root_items} "
+                                 f"(at line {line}; the limit of one file)")
             top.value.append(value)
         elif not top.has_key:
             if isinstance(value, (list, dict)):

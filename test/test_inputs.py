@@ -173,7 +173,7 @@ def joint(name, kind, parent, child, xyz="0 0 0.1", rpy="0 0 0", axis="0 0 1", l
 @pytest.mark.parametrize("xml,message", [
     (robot(joint("j", "revolute", "a", "b", xyz="inf 0 0")), r"joint 'j' \(line 1\) origin xyz: expected 3 finite"),
     (robot(joint("j", "revolute", "a", "b", rpy="0 nan 0")), r"joint 'j' .*origin rpy: expected 3 finite"),
-    (robot(joint("j", "revolute", "a", "b", limit="-1 1e999")), r"joint 'j' .*limit upper: expected 1 finite"),
+    (robot(joint("j", "revolute", "a", "b", limit="-1 1e999")), r"joint 'j' .*limit upper: expected a finite"),
     (robot(joint("j", "revolute", "a", "b"), joint("k", "revolute", "b", "a"), links="ab"), "no root link"),
     (robot(joint("j", "revolute", "a", "b"), joint("k", "revolute", "b", "a")), "the joints form a cycle through"),
     (robot(joint("j", "revolute", "a", "b"), joint("k", "revolute", "c", "b")), "link 'b' is the child of two joints"),
@@ -201,8 +201,8 @@ def test_bad_urdfs_are_one_clear_message(xml, message):
 def test_urdf_ignores_what_kinematics_does_not_need_and_couples_mimic_joints():
     extras = ("<transmission name='t'><actuator/></transmission><gazebo reference='b'><junk/></gazebo>"
               "<ros2_control name='x'/><sensor/>")
-    xml = robot(joint("j", "revolute", "a", "b"), joint("m", "revolute", "b", "c", axis="1 0 0",
-                                                         extra="<mimic joint='j' multiplier='-2' offset='0.1'/>"),
+    mimic = joint("m", "revolute", "b", "c", axis="1 0 0", extra="<mimic joint='j' multiplier='-2' offset='0.1'/>")
+    xml = robot(joint("j", "revolute", "a", "b"), mimic,
                 joint("p", "prismatic", "c", "d", limit="0 0.5")).replace("</robot>", extras + "</robot>")
     model = read_urdf(xml)
     assert model.roots == ["a"] and model.joints["m"].mimic == ("j", -2.0, 0.1)

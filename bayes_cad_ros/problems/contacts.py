@@ -39,7 +39,8 @@ MAX_CONTACT_FILE_BYTES = 8 * 2 ** 20
 MAX_YAML_CONTACTS = 10_000        # a YAML file; the node records MCAP
 MAX_CONTACTS = 100_000            # contacts of one solve, from any source
 MAX_READING = 1e6                 # |joint reading| (rad or m): beyond it the arm's poses lose every digit
-CONTACT_YAML = YamlLimits(max_depth=16, max_nodes=500_000, max_root_items=MAX_YAML_CONTACTS, root_items="contacts")
+CONTACT_YAML = YamlLimits(max_depth=16, max_nodes=500_000, max_root_items=MAX_YAML_CONTACTS,
+                          root_items="contacts (larger sessions are MCAP files)")
 
 
 class ContactFileError(BayesCadError, ValueError):

@@ -102,7 +102,8 @@ def _floats(text: str | None, n: int, default: str, what: str) -> list[float]:
         vals = []
     if len(vals) != n or not all(math.isfinite(v) and abs(v) <= MAX_URDF_NUMBER for v in vals):
         shown = text if text is None or len(text) <= 60 else text[:60] + "..."
-        raise UrdfError(f"{what}: expected {n} finite numbers within +-{MAX_URDF_NUMBER:g}, got {shown!r}")
+        count = "a finite number" if n == 1 else f"{n} finite numbers"
+        raise UrdfError(f"{what}: expected {count} within +-{MAX_URDF_NUMBER:g}, got {shown!r}")
     return vals
 
 
