@@ -170,11 +170,14 @@ def cmd_play(args: argparse.Namespace) -> int:
 
 def cmd_render(args: argparse.Namespace) -> int:
     """Draw a solution (or two, side by side) with its uncertainty clouds."""
-    from .render import load_result, render
+    from .render import ResultFileError, load_result, render
     scene, contacts = _scene_and_contacts(args)
     graph = scene.graph(contacts)
     docs = [load_result(args.result)] + ([load_result(args.compare)] if args.compare else [])
-    render(scene, graph, docs, args.output, n_ghosts=args.ghosts, contacts=contacts)
+    try:
+        render(scene, graph, docs, args.output, n_ghosts=args.ghosts, contacts=contacts)
+    except ResultFileError as exc:      # a document of another scene: name the file(s)
+        raise CliError(f"{' and '.join(p for p in (args.result, args.compare) if p)}: {exc}") from None
     print(f"wrote {args.output}")
     return 0
 

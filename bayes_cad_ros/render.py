@@ -8,6 +8,7 @@ by side on the same axes, as the paper compares solutions (5.2.2).
 """
 
 import json
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -19,7 +20,10 @@ from .errors import BayesCadError
 from .problems.contacts import Contact
 from .problems.display import SceneGeometry, bounds
 from .scene.scene import Scene
+from .safe_input import read_text
 from .scene.schema import SceneError
+
+MAX_RESULT_BYTES = 256 * 2 ** 20
 
 
 class ResultFileError(BayesCadError, ValueError):
@@ -131,11 +135,39 @@ def render(scene: Scene, graph: KinematicGraph, docs: Sequence[dict[str, Any]], 
 
 def load_result(path: str) -> dict[str, Any]:
     """Return a result JSON document (ResultFileError if it is not one)."""
+    text = read_text(path, MAX_RESULT_BYTES, ResultFileError)       # a regular file: never blocks on a FIFO
     try:
-        with open(path, encoding="utf-8") as f:
-            doc = json.load(f)
+        doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ResultFileError(f"{path}: not JSON ({exc})") from None
+    except RecursionError:
+        raise ResultFileError(f"{path}: not a result (JSON nested too deeply)") from None
     if not isinstance(doc, dict) or "parameters" not in doc:
         raise ResultFileError(f"{path}: not a bayes-cad result (no 'parameters')")
+    _check_result(doc, path)
     return doc
+
+
+def _finite(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and abs(v) <= 1e6
+
+
+def _check_result(doc: dict[str, Any], path: str) -> None:
+    """Check the parts of a result document that are drawn (parameters, samples, title values)."""
+    params = doc["parameters"]
+    if not isinstance(params, list) or not all(isinstance(p, dict) and isinstance(p.get("name"), str)
+                                               and _finite(p.get("map")) for p in params):
+        raise ResultFileError(f"{path}: parameters: expected a list of {{name: string, map: finite number}}")
+    samples = doc.get("samples")
+    if samples is not None and not (isinstance(samples, list) and all(
+            isinstance(r, list) and len(r) == len(params) and all(_finite(v) for v in r) for r in samples)):
+        raise ResultFileError(f"{path}: samples: expected rows of {len(params)} finite numbers")
+    lp = doc.get("log_posterior")
+    if lp is not None and not (isinstance(lp, (int, float)) and not isinstance(lp, bool)):
+        raise ResultFileError(f"{path}: log_posterior: expected a number or null")
+    prec = doc.get("precision")
+    if prec is not None and not (isinstance(prec, dict) and all(
+            isinstance(v, dict) and _finite(v.get("std")) for v in prec.values())):
+        raise ResultFileError(f"{path}: precision: expected {{parameter: {{mean, std}}}}")
+    if not isinstance(doc.get("problem", ""), str):
+        raise ResultFileError(f"{path}: problem: expected a string")

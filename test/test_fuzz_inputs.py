@@ -5,7 +5,8 @@ non-finite, absurd or denormal, values of the wrong type, mappings and lists swa
 scalars, duplicate keys, alias bombs, tags, deep nesting, unbalanced brackets, bytes that are
 not UTF-8, files too large or with too many contacts, and special files (the zero device, a
 FIFO, a directory) in place of a scene, a URDF or a contact file; for the URDF, non-finite
-origins, no root, cycles, entity bombs and xacro.  Each is run through the command line
+origins, no root, cycles, entity bombs and xacro; for ``render``, result documents that are not
+results.  Each is run through the command line
 (``bayes-cad solve`` in this process, with a 20 s alarm so that a hang fails instead of
 blocking) and must exit with status 2 and exactly one line on stderr that names the file,
 within 10 s.  Every case is malformed by construction; a case that passes shows a gap.
@@ -13,6 +14,7 @@ within 10 s.  Every case is malformed by construction; a case that passes shows 
 
 import copy
 import io
+import json
 import os
 import signal
 import time
@@ -235,6 +237,31 @@ class Hang(BaseException):
     """Raised by the alarm: not an OSError or Exception, so no handler of the code under test swallows it."""
 
 
+def result_cases(tmp):
+    """``bayes-cad render`` with result documents that are not results."""
+    with open(SCENES["pose_goal"]) as f:
+        text = f.read().replace("../urdf/rx90.urdf", URDF)
+    scene = write(tmp, "render_scene.yaml", text)
+    good = {"problem": "p", "parameters": [{"name": f"j{i}", "map": 0.1} for i in range(1, 7)]}
+    docs = {"not json": "{parameters: [", "deep": "[" * 100_000 + "]" * 100_000, "a list": "[1, 2]",
+            "parameters not a list": '{"parameters": 5}', "parameter not a mapping": '{"parameters": [1, 2]}',
+            "map not a number": '{"parameters": [{"name": "j1", "map": "x"}]}',
+            "map infinite": '{"parameters": [{"name": "j1", "map": 1e999}]}',
+            "foreign": '{"parameters": [{"name": "q", "map": 0.0}]}',
+            "samples ragged": json.dumps(dict(good, samples=[[0.0] * 5])),
+            "log_posterior text": json.dumps(dict(good, log_posterior="high")),
+            "precision junk": json.dumps(dict(good, precision={"tz": {"std": "wide"}})), "not utf-8": b"\xff\xfe{}"}
+    out = []
+    for k, (kind, data) in enumerate(docs.items()):
+        f = write(tmp, f"result{k}.json", data)
+        out.append(Case(f"result: {kind}", ["render", scene, "--result", f, "-o", str(tmp / "r.png")], [f]))
+    fifo = tmp / "result_fifo.json"
+    os.mkfifo(fifo)
+    for kind, f in (("result fifo", str(fifo)), ("result device", "/dev/zero")):
+        out.append(Case(kind, ["render", scene, "--result", f, "-o", str(tmp / "r.png")], [f]))
+    return out
+
+
 def run_case(case):
     err, std = io.StringIO(), io.StringIO()
 
@@ -248,6 +275,8 @@ def run_case(case):
             code = cli.main(case.args)
     except Hang as exc:
         code, err = None, io.StringIO(str(exc))
+    except Exception as exc:            # a bug: the command line lets it through with its traceback
+        code, err = 1, io.StringIO(f"{err.getvalue()}\n{type(exc).__name__}: {exc}")
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, old)
@@ -258,7 +287,7 @@ def run_case(case):
 @pytest.mark.timeout(1800)
 def test_every_malformed_scene_and_contact_file_is_exit_2_and_one_message(tmp_path):
     rng = np.random.default_rng(15)
-    cases = scene_cases(tmp_path, rng) + urdf_cases(tmp_path) + contact_cases(tmp_path, rng)
+    cases = scene_cases(tmp_path, rng) + urdf_cases(tmp_path) + contact_cases(tmp_path, rng) + result_cases(tmp_path)
     assert len(cases) >= 200
     bad, times = [], []
     for case in cases:
