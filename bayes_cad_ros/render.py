@@ -152,22 +152,33 @@ def _finite(v: object) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and abs(v) <= 1e6
 
 
+def _parameters_ok(v: object, doc: dict[str, Any]) -> bool:
+    return isinstance(v, list) and all(isinstance(p, dict) and isinstance(p.get("name"), str) and _finite(p.get("map"))
+                                       for p in v)
+
+
+def _samples_ok(v: object, doc: dict[str, Any]) -> bool:
+    n = len(doc["parameters"])
+    return v is None or isinstance(v, list) and all(isinstance(r, list) and len(r) == n and all(map(_finite, r))
+                                                    for r in v)
+
+
+def _precision_ok(v: object, doc: dict[str, Any]) -> bool:
+    return v is None or isinstance(v, dict) and all(isinstance(p, dict) and _finite(p.get("std")) for p in v.values())
+
+
+# the fields a picture uses: (key, check, what it must be)
+RESULT_FIELDS: tuple[tuple[str, Any, str], ...] = (
+    ("parameters", _parameters_ok, "a list of {name: string, map: finite number}"),
+    ("samples", _samples_ok, "rows of one finite number per parameter"),
+    ("log_posterior", lambda v, d: v is None or isinstance(v, (int, float)) and not isinstance(v, bool),
+     "a number or null"),
+    ("precision", _precision_ok, "{parameter: {mean, std}}"),
+    ("problem", lambda v, d: v is None or isinstance(v, str), "a string"))
+
+
 def _check_result(doc: dict[str, Any], path: str) -> None:
     """Check the parts of a result document that are drawn (parameters, samples, title values)."""
-    params = doc["parameters"]
-    if not isinstance(params, list) or not all(isinstance(p, dict) and isinstance(p.get("name"), str)
-                                               and _finite(p.get("map")) for p in params):
-        raise ResultFileError(f"{path}: parameters: expected a list of {{name: string, map: finite number}}")
-    samples = doc.get("samples")
-    if samples is not None and not (isinstance(samples, list) and all(
-            isinstance(r, list) and len(r) == len(params) and all(_finite(v) for v in r) for r in samples)):
-        raise ResultFileError(f"{path}: samples: expected rows of {len(params)} finite numbers")
-    lp = doc.get("log_posterior")
-    if lp is not None and not (isinstance(lp, (int, float)) and not isinstance(lp, bool)):
-        raise ResultFileError(f"{path}: log_posterior: expected a number or null")
-    prec = doc.get("precision")
-    if prec is not None and not (isinstance(prec, dict) and all(
-            isinstance(v, dict) and _finite(v.get("std")) for v in prec.values())):
-        raise ResultFileError(f"{path}: precision: expected {{parameter: {{mean, std}}}}")
-    if not isinstance(doc.get("problem", ""), str):
-        raise ResultFileError(f"{path}: problem: expected a string")
+    for key, ok, what in RESULT_FIELDS:
+        if not ok(doc.get(key), doc):
+            raise ResultFileError(f"{path}: {key}: expected {what}")
