@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from .core.expressions import Expr
 from .core.genetic import Progress
 from .core.graph import KinematicGraph
 from .core.model import Model
 from .core.result import SolveResult
-from .core.expressions import Expr
 from .core.solver import SolverOptions, solve
 from .io.bag import read_contacts
 from .problems.contacts import Contact, ContactFileError, Rejected, load_contacts_yaml, screen_contacts
