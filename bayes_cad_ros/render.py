@@ -1,14 +1,16 @@
 """``bayes-cad render``: pictures of a solution with its uncertainty clouds (headless matplotlib).
 
 For a calibration: the box at the estimate, outlines of the box at posterior samples, and
-the contact points.  For IK: the arms at the solution and outlines of the held parts at
-poses drawn from the arms' joint-zero uncertainty.  ``--compare`` draws two solutions side
+the contact points.  For IK: the arms at the solution and outlines of the held parts (and
+thin copies of the arms) at poses drawn from the arms' joint-zero uncertainty; a scene
+with no entity, a pose goal, draws its arms alone.  ``--compare`` draws two solutions side
 by side on the same axes, as the paper compares solutions (5.2.2).  A self-calibration
 result also gets a panel of its predicted TCP error map (:func:`draw_tcp_map`): the grid
 over the working volume, each point coloured by the predicted tip error.
 """
 
 import json
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -20,7 +22,10 @@ from .errors import BayesCadError
 from .problems.contacts import Contact
 from .problems.display import SceneGeometry, bounds
 from .scene.scene import Scene
+from .safe_input import read_text
 from .scene.schema import SceneError
+
+MAX_RESULT_BYTES = 256 * 2 ** 20
 
 
 class ResultFileError(BayesCadError, ValueError):
@@ -47,9 +52,11 @@ def _draw(ax: Any, geo: SceneGeometry, x: np.ndarray, samples: np.ndarray, conta
     segs = []
     for g in ghosts:
         for p in g:
+            P = np.asarray(p.get("points", np.zeros((0, 3))))
             if p["kind"] == "polygon":
-                P = np.asarray(p["points"])
                 segs += [np.stack([P[i], P[(i + 1) % len(P)]]) for i in range(len(P))]
+            elif p["kind"] == "chain":
+                segs += [P[i:i + 2] for i in range(len(P) - 1)]
     if segs:
         ax.add_collection3d(Line3DCollection(segs, colors=[(0.95, 0.45, 0.1, 0.25)], linewidths=0.6))
     for p in solid:
@@ -101,7 +108,8 @@ def render(scene: Scene, graph: KinematicGraph, docs: Sequence[dict[str, Any]], 
     import matplotlib.pyplot as plt
     geo = scene_geometry(scene, graph)
     if geo.model is None:
-        raise SceneError(f"{scene.file}: the scene has no faces, spheres or cylinders to draw")
+        raise SceneError(f"{scene.file}: nothing to draw: the scene has no faces, spheres, cylinders or arms with "
+                         "unknown joints")
     kind = ghost_kind(scene)
     maps = [doc for doc in docs if doc.get("tcp_error_map")]
     fig = plt.figure(figsize=(size[0] * (len(docs) + len(maps)), size[1]), dpi=dpi)
@@ -172,11 +180,50 @@ def draw_tcp_map(fig: Any, ax: Any, tcp: dict[str, Any], title: str = "") -> int
 
 def load_result(path: str) -> dict[str, Any]:
     """Return a result JSON document (ResultFileError if it is not one)."""
+    text = read_text(path, MAX_RESULT_BYTES, ResultFileError)       # a regular file: never blocks on a FIFO
     try:
-        with open(path, encoding="utf-8") as f:
-            doc = json.load(f)
+        doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ResultFileError(f"{path}: not JSON ({exc})") from None
+    except RecursionError:
+        raise ResultFileError(f"{path}: not a result (JSON nested too deeply)") from None
     if not isinstance(doc, dict) or "parameters" not in doc:
         raise ResultFileError(f"{path}: not a bayes-cad result (no 'parameters')")
+    _check_result(doc, path)
     return doc
+
+
+def _finite(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and abs(v) <= 1e6
+
+
+def _parameters_ok(v: object, doc: dict[str, Any]) -> bool:
+    return isinstance(v, list) and all(isinstance(p, dict) and isinstance(p.get("name"), str) and _finite(p.get("map"))
+                                       for p in v)
+
+
+def _samples_ok(v: object, doc: dict[str, Any]) -> bool:
+    n = len(doc["parameters"])
+    return v is None or isinstance(v, list) and all(isinstance(r, list) and len(r) == n and all(map(_finite, r))
+                                                    for r in v)
+
+
+def _precision_ok(v: object, doc: dict[str, Any]) -> bool:
+    return v is None or isinstance(v, dict) and all(isinstance(p, dict) and _finite(p.get("std")) for p in v.values())
+
+
+# the fields a picture uses: (key, check, what it must be)
+RESULT_FIELDS: tuple[tuple[str, Any, str], ...] = (
+    ("parameters", _parameters_ok, "a list of {name: string, map: finite number}"),
+    ("samples", _samples_ok, "rows of one finite number per parameter"),
+    ("log_posterior", lambda v, d: v is None or isinstance(v, (int, float)) and not isinstance(v, bool),
+     "a number or null"),
+    ("precision", _precision_ok, "{parameter: {mean, std}}"),
+    ("problem", lambda v, d: v is None or isinstance(v, str), "a string"))
+
+
+def _check_result(doc: dict[str, Any], path: str) -> None:
+    """Check the parts of a result document that are drawn (parameters, samples, title values)."""
+    for key, ok, what in RESULT_FIELDS:
+        if not ok(doc.get(key), doc):
+            raise ResultFileError(f"{path}: {key}: expected {what}")

@@ -47,6 +47,17 @@ class SolveResult(OptimizeResult):
     ``message``, ``diagnostics``, ``seed``, ``problem``.
     """
 
+    # the keys callers read as attributes (for type checkers; the values live in the dict)
+    success: bool
+    message: str
+    x: Any
+    names: list
+    units: list
+    std: Any
+    ci95: Any
+    samples: Any
+    diagnostics: dict
+
     def parameter(self, name):
         """Summary dict of one parameter by name."""
         j = self.names.index(name)

@@ -23,9 +23,10 @@ from ..core import distributions as D
 from ..core.expressions import Expr
 from ..core.poses import PARAMS
 from ..core.robots import ChainJoint, SerialChain, fold_tool
+from ..safe_input import InputError, read_text
 from .schema import Node, ParseContext
 from .specs import ConstraintSpec, RobotSpec, UnknownSpec, UrdfSourceSpec
-from .urdf import UrdfError, chain_from_urdf, parse_urdf
+from .urdf import MAX_URDF_BYTES, UrdfError, chain_from_urdf, read_urdf
 
 ROBOT_KEYS = {"dh", "urdf", "offsets", "base", "tool", "joint_zero", "joint_zeros", "limits", "joints", "joint_prior",
               "tool_frame"}
@@ -95,19 +96,17 @@ def _urdf_xml(un: Node, base_dir: str) -> str:
         return un.get("xml").string()
     p = un.get("path").string()
     full = p if os.path.isabs(p) else os.path.join(base_dir, p)
-    try:
-        with open(full, encoding="utf-8") as f:
-            return f.read()
-    except OSError as exc:
-        raise un.get("path").error("a readable URDF file", got=f"{p!r} ({exc.strerror})") from None
+    try:        # a regular file, size capped: never a device or a FIFO (safe_input)
+        return read_text(full, MAX_URDF_BYTES, InputError, label=repr(p))
+    except InputError as exc:
+        raise un.get("path").error("a readable URDF file", got=str(exc)) from None
 
 
 def _urdf_ends(xml: str, base_link: str | None, tip_link: str | None) -> tuple[str, str]:
     """Return the chain's end links, defaults resolved as the importer resolves them (root; the one leaf)."""
-    robot = parse_urdf(xml)
-    parents = {j.parent for j in robot.joints}
-    leaves = [lk.name for lk in robot.links if lk.name not in parents]
-    return base_link or robot.get_root(), tip_link or (leaves[0] if len(leaves) == 1 else "")
+    model = read_urdf(xml)
+    roots, leaves = model.roots, model.leaves
+    return base_link or (roots[0] if len(roots) == 1 else ""), tip_link or (leaves[0] if len(leaves) == 1 else "")
 
 
 def _with_unknowns(chain: SerialChain, offsets: dict[str, Expr], tool: list[Expr], n: Node) -> SerialChain:
@@ -142,8 +141,7 @@ def _urdf_chain(name: str, n: Node, base_dir: str, zeros: dict[str, D.Distributi
     numeric_tool = [0.0] * 6 if symbolic else [e.evaluate({}) for e in tool]
     try:
         chain = chain_from_urdf(xml, name, base_link=links["base_link"], tip_link=links["tip_link"], zero_priors=zeros,
-                                limits={k: v for k, v in limits.items() if k != "default"}, base=base,
-                                tool=numeric_tool, default_zero=default_zero)
+                                limits=limits, base=base, tool=numeric_tool, default_zero=default_zero)
     except UrdfError as exc:
         raise un.error("a URDF with a serial chain", got=str(exc)) from None
     moving = set(chain.joint_names)
