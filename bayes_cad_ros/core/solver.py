@@ -329,7 +329,7 @@ class Solver:
 
     def _importance(self, sample: bool) -> PosteriorSample:
         """Adaptive importance sample in X (or a degenerate one at the refined point when not sampling)."""
-        from .posterior import PosteriorSample, sample_posterior
+        from .posterior import sample_posterior
         r = self._refined
         try:
             if not sample:
@@ -337,16 +337,27 @@ class Solver:
             return sample_posterior(self.objective, r.x, r.cov, self.space.lo, self.space.hi, self.rng,
                                     n=self.opt.posterior_draws, rounds=self.opt.posterior_rounds)
         except RuntimeError:
-            ps = PosteriorSample(r.x[None], np.zeros(1), 0)       # degenerate: curvature fallback
-            ps.history, ps.all_X, ps.all_logG = [0.0], r.x[None], np.array([r.log_value])
-            ps.ess = 0.0
-            return ps
+            return self._degenerate()
+
+    def _degenerate(self) -> PosteriorSample:
+        """No usable posterior draws: the refined point alone (intervals from the curvature, with a warning)."""
+        from .posterior import PosteriorSample
+        r = self._refined
+        ps = PosteriorSample(r.x[None], np.zeros(1), 0)
+        ps.history, ps.all_X, ps.all_logG = [0.0], r.x[None], np.array([r.log_value])
+        ps.ess = 0.0
+        return ps
 
     def _slice(self) -> PosteriorSample:
         from .posterior import slice_posterior
-        return slice_posterior(self.objective, self._refined.x, self.space.lo, self.space.hi, self.rng,
-                               chains=self.opt.slice_chains, n_iter=self.opt.slice_iterations,
-                               burn=self.opt.slice_burn)
+        try:
+            return slice_posterior(self.objective, self._refined.x, self.space.lo, self.space.hi, self.rng,
+                                   chains=self.opt.slice_chains, n_iter=self.opt.slice_iterations,
+                                   burn=self.opt.slice_burn)
+        except RuntimeError:
+            # no starting state with non-zero density (an infeasible problem: no X and L meet every
+            # law): the result then says its MAP has zero probability (success: false)
+            return self._degenerate()
 
     def _candidates(self, ps: PosteriorSample) -> tuple[list, list]:
         """MAP candidates (names, points or None)."""
