@@ -9,6 +9,8 @@ import threading
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# the caller's domain, read before any test sets os.environ (ros_context does): on a shared machine it wins
+CALLER_DOMAIN = os.environ.get("ROS_DOMAIN_ID") or None
 
 
 def isolated_env(domain):
@@ -37,23 +39,92 @@ def ros_context(env):
         rclpy.shutdown()
 
 
-def pick_domain():
-    """Return a domain id for this pytest process (concurrent runs must not share one)."""
-    return 1 + (os.getpid() * 7) % 100
+def pick_domain(offset=0, caller=None):
+    """Return the domain of this test run: ``ROS_DOMAIN_ID`` if the caller set one, else one of our own.
+
+    Parameters
+    ----------
+    offset : int
+        Our own pick for a second module of the same run (ignored when the caller set a domain:
+        the modules then run one after the other on the caller's domain).
+    caller : str, optional
+        The caller's ``ROS_DOMAIN_ID`` (default: as it was when this module was imported).
+    """
+    caller = CALLER_DOMAIN if caller is None else caller
+    if caller not in (None, ""):
+        return int(caller)
+    return 1 + (os.getpid() * 7 + offset) % 100
+
+
+def children(pid):
+    """Return the ids of a process's direct children."""
+    out = []
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for task in tasks:
+        try:
+            with open(f"/proc/{pid}/task/{task}/children") as f:
+                out += [int(p) for p in f.read().split()]
+        except OSError:
+            pass
+    return out
+
+
+def alive(pid):
+    """True while a process exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def rss_mb(pid):
+    """Return the resident memory of a process (MB; 0 when gone)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return 0.0
 
 
 class NodeProcess:
-    """The real bayes_cad_node as a subprocess; always stopped by stop()."""
+    """The real bayes_cad_node as a subprocess; always stopped by stop(), with its solver process.
 
-    def __init__(self, env, log_dir, params=None, name="node", node_name=None):
-        args = [sys.executable, "-m", "bayes_cad_ros.ros.node", "--ros-args"]
+    ``ROS_HOME`` defaults to ``log_dir`` (rcl logs and a default recording stay in the test's
+    directory); ``hide`` lists modules the node must run without (e.g. ``tf2_msgs``).
+    """
+
+    def __init__(self, env, log_dir, params=None, name="node", node_name=None, namespace=None, hide=(),
+                 env_extra=None, preexec_fn=None):
+        code = (f"import sys; sys.modules.update(dict.fromkeys({list(hide)!r})); "
+                "import runpy; runpy.run_module('bayes_cad_ros.ros.node', run_name='__main__')")
+        args = [sys.executable, "-c", code, "--ros-args"]
         if node_name:
             args += ["-r", f"__node:={node_name}"]
+        if namespace:
+            args += ["-r", f"__ns:={namespace}"]
         for k, v in (params or {}).items():
             args += ["-p", f"{k}:={v}" if v != "" else f"{k}:=''"]
+        env = dict(env)
+        env.setdefault("ROS_HOME", str(log_dir))
+        env.update(env_extra or {})
         self.out = open(os.path.join(log_dir, f"{name}.log"), "w")
-        self.proc = subprocess.Popen(args, env=env, stdout=self.out, stderr=subprocess.STDOUT, cwd=ROOT)
+        self.proc = subprocess.Popen(args, env=env, stdout=self.out, stderr=subprocess.STDOUT, cwd=ROOT,
+                                     preexec_fn=preexec_fn)
         self.log_path = self.out.name
+        self._children = set()
+
+    def worker_pids(self):
+        """Return the node's child processes now (the solver process)."""
+        kids = children(self.proc.pid)
+        self._children.update(kids)
+        return kids
 
     def log(self):
         """Return the node's output so far."""
@@ -63,22 +134,30 @@ class NodeProcess:
             return f.read()
 
     def stop(self, sig=signal.SIGINT, timeout=15.0):
-        """Signal, wait (bounded), kill if needed; returns the exit status."""
+        """Signal, wait (bounded), kill if needed, and kill a solver process left behind; returns the exit status."""
         if self.proc.poll() is None:
+            self.worker_pids()
             self.proc.send_signal(sig)
             try:
                 self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(5)
-        self.out.close()
+        for pid in self._children:
+            if alive(pid):
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except OSError:
+                    pass
+        if not self.out.closed:
+            self.out.close()
         return self.proc.returncode
 
 
 class Client:
     """A test-side rclpy node spinning in a background thread."""
 
-    def __init__(self, node_name="bayes_cad_node"):
+    def __init__(self, node_name="bayes_cad_node", namespace=""):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -88,9 +167,10 @@ class Client:
         self.node = rclpy.create_node(f"test_client_{os.getpid()}_{int(time.time() * 1000) % 100000}")
         self.qos_latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                                       reliability=ReliabilityPolicy.RELIABLE)
-        self.pub_contacts = self.node.create_publisher(JointState, "contacts", 1000)
-        self.pub_joints = self.node.create_publisher(JointState, "joint_states", 1000)
-        self.srv = {n: self.node.create_client(Trigger, f"/{node_name}/{n}")
+        ns = namespace.rstrip("/")
+        self.pub_contacts = self.node.create_publisher(JointState, f"{ns}/contacts" if ns else "contacts", 1000)
+        self.pub_joints = self.node.create_publisher(JointState, f"{ns}/joint_states" if ns else "joint_states", 1000)
+        self.srv = {n: self.node.create_client(Trigger, f"{ns}/{node_name}/{n}")
                     for n in ("solve", "clear_measurements", "status")}
         self.node_name = node_name
         self.executor = SingleThreadedExecutor()

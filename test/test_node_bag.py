@@ -14,7 +14,7 @@ from ros_helpers import ros_context, ROOT, Client, NodeProcess, contact_msg, iso
 
 pytestmark = pytest.mark.ros
 
-ENV = isolated_env(pick_domain() + 1 if pick_domain() < 100 else 1)
+ENV = isolated_env(pick_domain(offset=1))
 
 
 @pytest.fixture(scope="module")

@@ -46,6 +46,11 @@ class Rejection(StrEnum):
     DUPLICATE = "duplicate"                      # the same contact as one already accepted
     OUTSIDE_BUFFER = "outside_buffer"            # stamp older than the joint-state buffer
     NO_JOINT_STATE_BRACKET = "no_joint_state_bracket"   # no joint states around the stamp
+    # the node's ingestion (bayes_cad_ros.session, bayes_cad_ros.ros.ingest):
+    MALFORMED = "malformed"                      # bytes that are no valid CDR of the type, or invalid UTF-8
+    FUTURE_STAMP = "future_stamp"                # a joint state stamped too far ahead of the node's clock
+    TOO_MANY_JOINTS = "too_many_joints"          # more joint names in one message than the buffer keeps
+    OVERFLOW = "overflow"                        # the ingestion queue was full (the node could not keep up)
 
 
 @dataclass(frozen=True)

@@ -6,10 +6,18 @@ import math
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, Pose, PoseArray, PoseWithCovarianceStamped, Quaternion
+from geometry_msgs.msg import Point, Pose, PoseArray, PoseWithCovarianceStamped, Quaternion, TransformStamped
+from rclpy.serialization import deserialize_message
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
+
+try:                                    # every apt Jazzy install has it; the PyPI wheels do not
+    from tf2_msgs.msg import TFMessage
+except ImportError:                     # pragma: no cover - exercised by a test that hides the module
+    TFMessage = None
+
+MAX_INPUT_BYTES = 1 << 20               # a JointState of 256 joints is ~25 KB; anything near 1 MiB is an attack
 
 
 def stamp_to_sec(stamp):
@@ -24,6 +32,35 @@ def sec_to_stamp(t):
     if ns >= 1_000_000_000:
         sec, ns = sec + 1, ns - 1_000_000_000
     return Time(sec=sec, nanosec=ns)
+
+
+def parse_joint_state(data):
+    """Deserialise a raw ``sensor_msgs/JointState``, refusing what is not one.
+
+    Parameters
+    ----------
+    data : bytes
+        CDR as received by a raw subscription.
+
+    Returns
+    -------
+    msg : sensor_msgs/JointState or None
+    reason : str or None
+        Why the bytes were refused (not CDR of the type, truncated, a length past the end,
+        more than ``MAX_INPUT_BYTES``, invalid UTF-8 in a string, ``nanosec`` >= 1e9).
+    """
+    if len(data) > MAX_INPUT_BYTES:
+        return None, f"payload of {len(data)} bytes (more than {MAX_INPUT_BYTES} for one JointState)"
+    try:
+        msg = deserialize_message(data, JointState)
+    except Exception as exc:   # noqa: B902 - rclpy raises RMWError (and others) on bad bytes
+        return None, f"not a valid sensor_msgs/msg/JointState ({len(data)} bytes): {str(exc).splitlines()[0][:120]}"
+    # rosidl decodes invalid UTF-8 with replacement characters: a string holding one was not valid text
+    if "\ufffd" in msg.header.frame_id or any("\ufffd" in n for n in msg.name):
+        return None, "invalid UTF-8 in header.frame_id or a joint name"
+    if msg.header.stamp.nanosec >= 1_000_000_000:
+        return None, f"header.stamp.nanosec {msg.header.stamp.nanosec} is not below 1e9"
+    return msg, None
 
 
 def joint_state_arrays(msg):
@@ -89,6 +126,37 @@ def estimate_to_msg(est, frame_id, stamp):
     m.pose.pose = matrix_to_pose(np.asarray(est["matrix"]))
     m.pose.covariance = [float(v) for v in est["covariance"]]
     return m
+
+
+def estimates_to_tf(estimates, frame_id, stamp):
+    """Convert frame estimates to a ``tf2_msgs/TFMessage`` for ``/tf_static`` (None without tf2_msgs).
+
+    Parameters
+    ----------
+    estimates : list of dict
+        :func:`~bayes_cad_ros.problems.estimates.frame_estimate` outputs (``frame``, ``matrix``).
+    frame_id : str
+        The parent of every transform (the scene's root frame).
+    stamp : builtin_interfaces/Time
+
+    Returns
+    -------
+    tf2_msgs/TFMessage or None
+    """
+    if TFMessage is None:
+        return None
+    out = []
+    for est in estimates:
+        p = matrix_to_pose(np.asarray(est["matrix"]))
+        t = TransformStamped()
+        t.header.frame_id = frame_id
+        t.header.stamp = stamp
+        t.child_frame_id = est["frame"]
+        t.transform.translation.x, t.transform.translation.y, t.transform.translation.z = \
+            p.position.x, p.position.y, p.position.z
+        t.transform.rotation = p.orientation
+        out.append(t)
+    return TFMessage(transforms=out)
 
 
 def poses_to_pose_array(Ts, frame_id, stamp):

@@ -4,12 +4,20 @@ Inputs: ``joint_states`` and ``contacts`` (``sensor_msgs/JointState``; a contact
 ``header.frame_id`` is the touched face).  Services (``std_srvs/Trigger``, JSON in
 ``message``): ``~/solve``, ``~/clear_measurements``, ``~/status``.  Latched outputs
 (``transient_local``): ``~/estimate`` (and ``~/estimate/<frame>``), ``~/uncertainty_samples``,
-``~/ik_solution``, ``~/result``, ``~/markers``; ``~/progress`` and ``diagnostics``.  Everything is
-recorded to an MCAP session file.  All names are relative, so they remap and namespace.
+``~/ik_solution``, ``~/result``, ``~/markers``; ``~/progress``; ``/diagnostics`` and (with
+tf2_msgs) the estimated frames on ``/tf_static``.  Everything is recorded to an MCAP session
+file.  All other names are relative, so they remap and namespace.
+
+Robustness: input bytes are taken off the executor in batches and processed by one thread
+(:mod:`~bayes_cad_ros.ros.ingest`); every payload is deserialised under a guard (bad
+bytes are rejected ``malformed``, counted and recorded); the solver runs in a supervised
+process (:mod:`~bayes_cad_ros.session.worker`); a recording that fails stops with an error
+on ``/diagnostics`` while the node keeps serving.
 """
 
 import json
 import sys
+import threading
 import time
 
 import rclpy
@@ -17,31 +25,43 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseWithCovarianceStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from ..errors import BayesCadError
 from ..io.bag import BagError, read_contacts
-from ..io.recorder import Recorder
+from ..io.recorder import DEFAULT_RECORDING_PATH, Recorder, RecordingPathError, session_file
+from ..problems.contacts import Rejected, Rejection
 from ..resources import find
 from ..scene.loader import load_scene
 from ..scene.schema import SceneError
 from ..session.session import Session
 from ..session.worker import SolveWorker
 from . import conversions as cv
+from .ingest import IngestQueue
 
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE,
                      history=HistoryPolicy.KEEP_LAST)
-INPUT_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# contacts: every one must arrive (reliable); joint_states: best effort matches sensor-data publishers as well as
+# reliable ones, with a depth for 5 s at 1 kHz if the executor stalls (measured: README "Joint-state rate")
+CONTACT_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+JOINT_STATE_DEPTH = 5000
+RELIABILITY = {"best_effort": ReliabilityPolicy.BEST_EFFORT, "reliable": ReliabilityPolicy.RELIABLE}
 GHOST_MODES = ("all", "cycle")
 # session attribute (and its type) each runtime-changeable parameter sets; the descriptors check the values
 SESSION_PARAMETERS = {"seed": ("seed", int), "time_tolerance": ("time_tolerance", float),
-                      "pending_timeout": ("pending_timeout", float), "uncertainty_samples": ("uncertainty_samples", int)}
+                      "pending_timeout": ("pending_timeout", float), "uncertainty_samples": ("uncertainty_samples", int),
+                      "future_tolerance": ("future_tolerance", float)}
+
+
+class NodeConfigError(BayesCadError, RuntimeError):
+    """A start-up parameter or file the node cannot work with (exit status 2, one message)."""
 
 
 def _desc(text, read_only=False, int_range=None, float_range=None):
@@ -59,15 +79,24 @@ PARAMETERS = (
      _desc("scene YAML (a path; shipped scenes are found in the package share)", read_only=True)),
     ("seed", 0, _desc("random seed of every solve", int_range=(0, 2 ** 31 - 1))),
     ("joint_state_buffer", 2000, _desc("joint-state samples kept per joint", int_range=(2, 1_000_000))),
+    ("max_joints", 256, _desc("joint names kept in the joint-state buffer (the least recently updated is "
+                              "forgotten first)", int_range=(1, 100_000))),
+    ("future_tolerance", 5.0, _desc("joint states stamped more than this (s) ahead of the node's clock are "
+                                    "rejected (future_stamp)", float_range=(0.0, 1e9))),
+    ("joint_states_reliability", "best_effort",
+     _desc("QoS reliability of the joint_states subscription: best_effort (matches sensor-data and reliable "
+           "publishers) or reliable", read_only=True)),
     ("time_tolerance", 0.05, _desc("max distance (s) from a contact's stamp to the bracketing joint states",
                                    float_range=(1e-6, 60.0))),
     ("pending_timeout", 1.0, _desc("how long (s, wall) a contact without readings waits for its bracketing joint "
                                    "states", float_range=(0.0, 600.0))),
     ("uncertainty_samples", 50, _desc("poses published on ~/uncertainty_samples", int_range=(0, 1000))),
-    ("recording_path", "bayes_cad_sessions",
-     _desc("directory (or .mcap file) of the session recording; empty: no recording", read_only=True)),
+    ("recording_path", DEFAULT_RECORDING_PATH,
+     _desc("directory (one file per session) or .mcap file of the session recording ($ROS_HOME and ~ expanded; "
+           "an existing file is never overwritten); empty: no recording", read_only=True)),
     ("resume_from", "", _desc("MCAP bag whose accepted contacts are reloaded at start", read_only=True)),
-    ("solve_timeout", 600.0, _desc("max seconds a ~/solve call waits", float_range=(1.0, 1e6))),
+    ("solve_timeout", 600.0, _desc("max seconds a solve may take: then its process is killed and restarted",
+                                   float_range=(1.0, 1e6))),
     ("diagnostics_period", 1.0, _desc("seconds between diagnostics", float_range=(0.05, 3600.0))),
     ("ghost_count", 30, _desc("uncertainty ghosts drawn on ~/markers", int_range=(0, 500))),
     ("ghost_mode", "all", _desc("'all': every ghost at once on ~/markers; 'cycle': one ghost set at a time on "
@@ -87,23 +116,30 @@ class BayesCadNode(Node):
         try:
             self.scene = load_scene(find(path))
         except (SceneError, FileNotFoundError) as exc:
-            raise RuntimeError(f"parameter scene_file: {exc}") from None
+            raise NodeConfigError(f"parameter scene_file: {exc}") from None
         self._declare_solver_parameters(self.scene.solver)
         bad = self._refusal(self.get_parameters([name for name, _, _ in PARAMETERS] + self._solver_names))
         if bad:
-            raise RuntimeError(f"parameters: {bad}")
+            raise NodeConfigError(f"parameters: {bad}")
         self.add_on_set_parameters_callback(self._on_set_parameters)
         p = self._params()
-        # solves run in a separate process: ingestion at hundreds of Hz keeps the GIL here
+        # solves run in a separate, supervised process: ingestion at hundreds of Hz keeps the GIL here
         self.worker = SolveWorker(find(path))
         self.session = Session(self.scene, seed=p["seed"], buffer_len=p["joint_state_buffer"],
                                time_tolerance=p["time_tolerance"], pending_timeout=p["pending_timeout"],
-                               uncertainty_samples=p["uncertainty_samples"], worker=self.worker)
+                               uncertainty_samples=p["uncertainty_samples"], worker=self.worker,
+                               max_joints=p["max_joints"], future_tolerance=p["future_tolerance"],
+                               clock=lambda: self.get_clock().now().nanoseconds * 1e-9)
         self.session.solver_options = self._solver_options()
         self.add_post_set_parameters_callback(self._apply_parameters)
-        self.recorder = self._open_recorder(self.get_parameter("recording_path").value)
+        self._events = threading.RLock()          # a measurement event and its recording happen together
+        self.recorder = None
+        self.ingest = None
         try:
+            resumed = self._read_resume(self.get_parameter("resume_from").value)
+            self.recorder = self._open_recorder(self.get_parameter("recording_path").value)
             self._setup(path)
+            self._resume(self.get_parameter("resume_from").value, resumed)
         except BaseException:
             # interrupted or failed half-way (SIGINT during start-up, a bad resume bag):
             # still stop the solver process and finish the recording
@@ -114,11 +150,31 @@ class BayesCadNode(Node):
         ingest = MutuallyExclusiveCallbackGroup()
         services = ReentrantCallbackGroup()
         timers = MutuallyExclusiveCallbackGroup()
-        # raw subscriptions: the CDR bytes are recorded as received (exact CDR, no Python
-        # re-serialisation) and deserialised once for processing
-        self.create_subscription(JointState, "joint_states", self._on_joint_state, INPUT_QOS, callback_group=ingest,
-                                 raw=True)
-        self.create_subscription(JointState, "contacts", self._on_contact, INPUT_QOS, callback_group=ingest, raw=True)
+        self._topic_js = self._topic("joint_states")
+        self._topic_contacts = self._topic("contacts")
+        # raw subscriptions: the CDR bytes are recorded as received (exact CDR, no Python re-serialisation);
+        # the callbacks only take them (in batches) for the ingestion thread
+        self.ingest = IngestQueue(self._ingest, self._overflow)
+        js_qos = QoSProfile(depth=JOINT_STATE_DEPTH, history=HistoryPolicy.KEEP_LAST,
+                            reliability=RELIABILITY[self.get_parameter("joint_states_reliability").value])
+        for kind, qos in (("joint_states", js_qos), ("contacts", CONTACT_QOS)):
+            box = []
+            box.append(self.create_subscription(JointState, kind, self.ingest.callback(kind, box), qos,
+                                                callback_group=ingest, raw=True))
+        self._create_publishers()
+        self.create_service(Trigger, "~/solve", self._srv_solve, callback_group=services)
+        self.create_service(Trigger, "~/clear_measurements", self._srv_clear, callback_group=services)
+        self.create_service(Trigger, "~/status", self._srv_status, callback_group=services)
+        self._diag_timer = self.create_timer(self.get_parameter("diagnostics_period").value, self._on_timer,
+                                             callback_group=timers)
+        self._ghosts = None
+        self._ghost_i = 0
+        self._ghost_timer = self.create_timer(1.0 / float(self.get_parameter("ghost_rate").value),
+                                              self._on_ghost_timer, callback_group=timers)
+        self.get_logger().info(f"scene {self.scene.name!r} ({self.scene.problem.kind}) from {path}; "
+                               f"recording to {self.recorder.path if self.recorder else 'nothing'}")
+
+    def _create_publishers(self):
         self.pub_estimate = self.create_publisher(PoseWithCovarianceStamped, "~/estimate", LATCHED)
         self.pub_estimates = {f: self.create_publisher(PoseWithCovarianceStamped, f"~/estimate/{_topic_name(f)}", LATCHED)
                               for f in self.scene.problem.estimate}
@@ -128,20 +184,12 @@ class BayesCadNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, "~/markers", LATCHED)
         self.pub_accepted = self.create_publisher(JointState, "~/accepted_contacts", 100)
         self.pub_progress = self.create_publisher(DiagnosticArray, "~/progress", 10)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", 10)
-        self.create_service(Trigger, "~/solve", self._srv_solve, callback_group=services)
-        self.create_service(Trigger, "~/clear_measurements", self._srv_clear, callback_group=services)
-        self.create_service(Trigger, "~/status", self._srv_status, callback_group=services)
-        self.create_timer(self.get_parameter("diagnostics_period").value, self._on_timer, callback_group=timers)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.pub_ghosts = self.create_publisher(MarkerArray, "~/ghosts", 10)
-        self._ghosts = None
-        self._ghost_i = 0
-        self.create_timer(1.0 / float(self.get_parameter("ghost_rate").value), self._on_ghost_timer, callback_group=timers)
-        self._topic_js = self._topic("joint_states")
-        self._topic_contacts = self._topic("contacts")
-        self._resume(self.get_parameter("resume_from").value)
-        self.get_logger().info(f"scene {self.scene.name!r} ({self.scene.problem.kind}) from {path}; "
-                               f"recording to {self.recorder.path if self.recorder else 'nothing'}")
+        # tf2's static broadcaster QoS: a late listener gets the estimated frames
+        self.pub_tf = None if cv.TFMessage is None else self.create_publisher(cv.TFMessage, "/tf_static", LATCHED)
+        if self.pub_tf is None:
+            self.get_logger().info("tf2_msgs is not importable: estimated frames are not published on /tf_static")
 
     # ------------------------------------------------------------------ parameters
     def _declare_solver_parameters(self, opts):
@@ -170,13 +218,16 @@ class BayesCadNode(Node):
 
     def _params(self):
         return {n: self.get_parameter(n).value for n in ("seed", "joint_state_buffer", "time_tolerance",
-                                                         "pending_timeout", "uncertainty_samples")}
+                                                         "pending_timeout", "uncertainty_samples", "max_joints",
+                                                         "future_tolerance")}
 
     def _refusal(self, params):
         """Why a set of parameter values is refused, beyond what the descriptors check (None: accepted)."""
         for prm in params:
             if prm.name == "ghost_mode" and prm.value not in GHOST_MODES:
                 return f"ghost_mode must be one of {list(GHOST_MODES)}, got {prm.value!r}"
+            if prm.name == "joint_states_reliability" and prm.value not in RELIABILITY:
+                return f"joint_states_reliability must be one of {list(RELIABILITY)}, got {prm.value!r}"
         solver = {prm.name: prm.value for prm in params if prm.name.startswith("solver.")}
         if solver:
             try:
@@ -199,59 +250,99 @@ class BayesCadNode(Node):
                     setattr(s, attr, kind(prm.value))
                 elif prm.name == "joint_state_buffer":
                     s.buffer.resize(int(prm.value))
+                elif prm.name == "max_joints":
+                    s.buffer.set_max_joints(int(prm.value))
             if any(prm.name.startswith("solver.") for prm in params):
                 s.solver_options = self._solver_options()
+        for prm in params:
+            if prm.name == "diagnostics_period":
+                _set_period(self._diag_timer, float(prm.value))
+            elif prm.name == "ghost_rate":
+                _set_period(self._ghost_timer, 1.0 / float(prm.value))
 
     # ------------------------------------------------------------------ recording
     def _open_recorder(self, path):
         if not path:
             return None
-        file = path if path.endswith(".mcap") else Recorder.session_path(path)
-        rec = Recorder(file)
+        try:
+            file = session_file(path)
+            rec = Recorder(file, on_error=self._recording_failed)
+        except RecordingPathError as exc:
+            raise NodeConfigError(f"parameter recording_path: {exc}") from None
+        except OSError as exc:
+            raise NodeConfigError(f"parameter recording_path: {path}: cannot create the session file "
+                                  f"({exc.strerror})") from None
+        if rec.path != path and path.endswith(".mcap"):
+            self.get_logger().warning(f"recording_path {path} exists: this session records to {rec.path} "
+                                      f"(the earlier file is kept)")
         rec.session({"scene": self.scene.name, "scene_file": self.get_parameter("scene_file").value,
                      "node": self.get_fully_qualified_name(), "parameters": self._params(),
-                     "started": time.time()})
+                     "resume_from": self.get_parameter("resume_from").value, "started": time.time()})
         return rec
+
+    def _recording_failed(self, error):
+        self.get_logger().error(f"{error}; the node keeps serving without recording")
 
     def _record(self, topic, datatype, msg):
         if self.recorder is not None:
             self.recorder.write(topic, datatype, cv.msg_to_dict(msg))
 
-    def _resume(self, bag):
+    def _read_resume(self, bag):
+        """Read the contacts to resume before anything is recorded (the bag may be the recording's path)."""
+        if not bag:
+            return []
+        try:
+            return read_contacts(bag)
+        except BagError as exc:
+            raise NodeConfigError(f"parameter resume_from: {exc}") from None
+
+    def _resume(self, bag, contacts):
         if not bag:
             return
-        try:
-            contacts = read_contacts(bag)
-        except BagError as exc:
-            raise RuntimeError(f"parameter resume_from: {exc}") from None
         n = 0
-        for c in contacts:
-            out = self.session.on_contact(c.face, c.joint_names, list(c.positions), c.stamp)
-            if out.status == "accepted":
-                n += 1
-                self._accepted(out, log=False)
-            else:
-                self.get_logger().warning(f"resume_from {bag}: contact at {c.stamp:.6f} not reloaded: {out.reason}")
+        with self._events:
+            for c in contacts:
+                out = self.session.on_contact(c.face, c.joint_names, list(c.positions), c.stamp)
+                if out.status == "accepted":
+                    n += 1
+                    self._accepted(out, log=False)
+                else:
+                    self.get_logger().warning(f"resume_from {bag}: contact at {c.stamp:.6f} not reloaded: {out.reason}")
         self.get_logger().info(f"resumed {n} of {len(contacts)} contacts from {bag}")
 
     # ------------------------------------------------------------------ inputs
-    def _on_joint_state(self, data):
+    def _ingest(self, kind, data, t_ns):
+        """Process one raw message (the ingestion thread): parse, record, hand to the session."""
+        msg, why = cv.parse_joint_state(data)
+        if msg is None:
+            self._malformed(kind, why, data, t_ns)
+            return
         if self.recorder is not None:
-            self.recorder.write_raw(self._topic_js, "sensor_msgs/msg/JointState", data)
-        msg = deserialize_message(data, JointState)
+            self.recorder.write_raw(self._topic_js if kind == "joint_states" else self._topic_contacts,
+                                    "sensor_msgs/msg/JointState", data, t_ns)
         names, pos, stamp = cv.joint_state_arrays(msg)
-        bad = self.session.on_joint_state(names, pos, stamp)
-        if bad is not None:
-            self._rejected("joint_states", bad.reason, bad.category, stamp)
-        for out in self.session.poll():
-            self._handle(out)
+        with self._events:
+            if kind == "joint_states":
+                bad = self.session.on_joint_state(names, pos, stamp)
+                if bad is not None:
+                    self._rejected("joint_states", bad.reason, bad.category, stamp)
+                for out in self.session.poll():
+                    self._handle(out)
+            else:
+                self._handle(self.session.on_contact(msg.header.frame_id, names, pos, stamp))
 
-    def _on_contact(self, data):
+    def _malformed(self, kind, why, data, t_ns):
+        self.session.reject(kind, Rejected(Rejection.MALFORMED, why))
         if self.recorder is not None:
-            self.recorder.write_raw(self._topic_contacts, "sensor_msgs/msg/JointState", data)
-        msg = deserialize_message(data, JointState)
-        names, pos, stamp = cv.joint_state_arrays(msg)
-        self._handle(self.session.on_contact(msg.header.frame_id, names, pos, stamp))
+            self.recorder.rejected(self._topic(kind), why, Rejection.MALFORMED, None, t_ns, bytes=len(data),
+                                   head=bytes(data[:64]).hex())
+        self.get_logger().warning(f"{kind} message rejected: {why}", throttle_duration_sec=1.0)
+
+    def _overflow(self, kind, n):
+        for _ in range(n):
+            self.session.reject(kind, Rejected(Rejection.OVERFLOW, "ingestion queue full"))
+        self.get_logger().error(f"{n} {kind} messages dropped: the ingestion queue is full",
+                                throttle_duration_sec=1.0)
 
     def _handle(self, out):
         if out is None or out.status == "pending":
@@ -262,8 +353,10 @@ class BayesCadNode(Node):
             self._rejected("contacts", out.reason, out.category, out.contact.stamp if out.contact else None)
 
     def _accepted(self, out, log=True):
-        if self.recorder is not None:
-            self.recorder.accepted_contact(out.contact, out.index)      # durable before it is acknowledged
+        if self.recorder is not None and not self.recorder.accepted_contact(out.contact, out.index):
+            # durable before it is acknowledged, unless the recording has stopped (said on /diagnostics)
+            self.get_logger().error(f"contact {out.index} accepted but not recorded: "
+                                    f"{self.recorder.error or self.recorder.state()['last_encode_error']}")
         self.pub_accepted.publish(cv.contact_to_joint_state(out.contact))
         if log:
             src = " (joints from joint_states)" if out.contact.meta.get("from") == "joint_states" else ""
@@ -287,9 +380,10 @@ class BayesCadNode(Node):
         self.get_logger().info(msg)
         timeout = float(self.get_parameter("solve_timeout").value)
         if not self.session.wait(timeout):
-            self.session.cancel()
-            response.success, response.message = False, f"solve did not finish within solve_timeout={timeout:g} s"
-            return response
+            reason = f"solve_timeout={timeout:g} s exceeded"
+            if not self.session.abort(reason):
+                response.success, response.message = False, f"{reason}; the solve has not ended yet"
+                return response
         if self.session.last_error:
             response.success, response.message = False, f"solve failed: {self.session.last_error}"
             return response
@@ -298,13 +392,18 @@ class BayesCadNode(Node):
         return response
 
     def _srv_clear(self, request, response):
-        n = self.session.clear_measurements()
-        response.success, response.message = True, json.dumps({"cleared": n})
+        with self._events:
+            n = self.session.clear_measurements()
+            recorded = self.recorder.cleared(n) if self.recorder is not None else True
+        response.success, response.message = True, json.dumps({"cleared": n, "recorded": recorded})
         self.get_logger().info(f"cleared {n} measurements")
         return response
 
     def _srv_status(self, request, response):
-        response.success, response.message = True, cv.dumps(self.session.status())
+        doc = self.session.status()
+        doc["recording"] = self.recorder.state() if self.recorder is not None else None
+        doc["ingest"] = self.ingest.state() if self.ingest is not None else None
+        response.success, response.message = True, cv.dumps(doc)
         return response
 
     # ------------------------------------------------------------------ outputs
@@ -343,6 +442,10 @@ class BayesCadNode(Node):
 
     def _publish_estimates(self, out, stamp):
         root = self.scene.root
+        tf = cv.estimates_to_tf(out.estimates, root, stamp) if self.pub_tf is not None and out.estimates else None
+        if tf is not None:
+            self.pub_tf.publish(tf)
+            self._record("/tf_static", "tf2_msgs/msg/TFMessage", tf)
         for i, est in enumerate(out.estimates):
             m = cv.estimate_to_msg(est, root, stamp)
             if i == 0:
@@ -380,29 +483,47 @@ class BayesCadNode(Node):
             self.pub_ghosts.publish(ma)
 
     def _on_timer(self):
-        for out in self.session.poll():
-            self._handle(out)
+        with self._events:
+            for out in self.session.poll():
+                self._handle(out)
+        if self.recorder is not None:
+            self.recorder.flush()
+        self.pub_diag.publish(cv.diagnostic_array(self._diagnostics(), self.get_clock().now().to_msg()))
+
+    def _diagnostics(self):
         s = self.session.status()
         values = {"contacts_accepted": s["contacts_accepted"], "contacts_pending": s["contacts_pending"],
                   "contacts_rejected_total": s["contacts_rejected_total"], "joint_states": s["joint_states"],
-                  "solving": s["solving"], "solves": s["solves"]}
+                  "joint_names": s["joint_names"], "solving": s["solving"], "solves": s["solves"],
+                  "worker_restarts": s["worker"]["restarts"] if s["worker"] else 0}
         values.update({f"rejected.{k}": v for k, v in s["contacts_rejected"].items()})
         values.update({f"joint_states_rejected.{k}": v for k, v in s["joint_states_rejected"].items()})
         level = 1 if s["contacts_rejected_total"] else 0
-        st = cv.diagnostic_status(f"{self.get_name()}: measurements", level,
-                                  f"{s['contacts_accepted']} contacts accepted, {s['contacts_rejected_total']} rejected",
-                                  values)
-        self.pub_diag.publish(cv.diagnostic_array([st], self.get_clock().now().to_msg()))
+        out = [cv.diagnostic_status(f"{self.get_name()}: measurements", level,
+                                    f"{s['contacts_accepted']} contacts accepted, {s['contacts_rejected_total']} rejected",
+                                    values)]
         if self.recorder is not None:
-            self.recorder.flush()
+            r = self.recorder.state()
+            out.append(cv.diagnostic_status(f"{self.get_name()}: recording", 0 if r["ok"] else 2,
+                                            f"recording to {r['path']}" if r["ok"] else r["error"],
+                                            {k: v for k, v in r.items() if k != "error"}))
+        return out
 
     def shutdown(self):
-        """Stop a running solve, the solver process, and finish the recording."""
+        """Stop a running solve, the ingestion, the solver process, and finish the recording."""
         self.session.cancel()
         self.session.wait(5.0)
+        if self.ingest is not None:
+            self.ingest.stop()
         self.worker.close()
         if self.recorder is not None:
             self.recorder.finish()
+
+
+def _set_period(timer, seconds):
+    """Apply a new timer period now (the next call comes one new period from now)."""
+    timer.timer_period_ns = int(round(seconds * 1e9))
+    timer.reset()
 
 
 def _topic_name(frame):
@@ -415,7 +536,7 @@ def _finite(doc):
 
 
 def main(args=None):
-    """Entry point of ``bayes_cad_node`` (rclpy demos' shape)."""
+    """Entry point of ``bayes_cad_node`` (rclpy demos' shape); exit status 2 for a bad configuration."""
     sys.setswitchinterval(0.001)       # keep the executor threads responsive to ingestion
     rclpy.init(args=args)
     node = None
@@ -427,9 +548,15 @@ def main(args=None):
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RuntimeError as exc:
+    except (NodeConfigError, ParameterException) as exc:
         print(f"bayes_cad_node: error: {exc}", file=sys.stderr)
-        status = 1
+        status = 2
+    except RuntimeError as exc:
+        if rclpy.ok():
+            print(f"bayes_cad_node: error: {exc}", file=sys.stderr)
+            status = 1
+        # else: SIGINT/SIGTERM shut the context down during start-up (the services are discoverable before
+        # the executor exists); rclpy's next call then fails: that is a clean stop
     finally:
         if node is not None:
             node.shutdown()

@@ -8,8 +8,10 @@ checks are the scene's :class:`~bayes_cad_ros.problems.contacts.ContactValidator
 the command line applies to a contact file.
 """
 
+import math
 import threading
 import time
+import traceback
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -52,6 +54,12 @@ class Worker(Protocol):
     def cancel(self) -> None:
         """Ask the running solve to stop."""
 
+    def kill(self, reason: str) -> None:
+        """End the running solve at once (its ``solve`` call answers ``reason``) and make a new worker."""
+
+    def state(self) -> dict[str, Any]:
+        """Return what ``~/status`` shows of the worker (process id, restarts, last death)."""
+
 
 @dataclass
 class Outcome:
@@ -74,6 +82,14 @@ class Session:
         Seed of every solve (``solver_options`` carries the rest).
     buffer_len : int
         Joint-state samples kept per joint.
+    max_joints : int
+        Joint names kept in the buffer (the least recently updated is forgotten first).
+    future_tolerance : float
+        Seconds: a joint state stamped further than this ahead of ``clock()`` is refused
+        (``future_stamp``), so one bad stamp cannot stay in the buffer as its newest sample.
+    clock : callable, optional
+        Current time (s) on the stamps' clock (the node's ROS clock); default ``time.time``.
+        A clock reading 0 (simulated time not yet received) disables the check.
     time_tolerance : float
         Seconds: a contact without readings needs joint states within this of its stamp.
     pending_timeout : float
@@ -85,7 +101,9 @@ class Session:
     """
 
     def __init__(self, scene: Scene, seed: int = 0, buffer_len: int = 2000, time_tolerance: float = 0.05,
-                 pending_timeout: float = 1.0, uncertainty_samples: int = 50, worker: Worker | None = None) -> None:
+                 pending_timeout: float = 1.0, uncertainty_samples: int = 50, worker: Worker | None = None,
+                 max_joints: int = 256, future_tolerance: float = 5.0,
+                 clock: Callable[[], float] | None = None) -> None:
         self.scene = scene
         self.validator = scene.validator
         self.worker = worker
@@ -94,7 +112,9 @@ class Session:
         self.time_tolerance = float(time_tolerance)
         self.pending_timeout = float(pending_timeout)
         self.uncertainty_samples = int(uncertainty_samples)
-        self.buffer = JointBuffer(buffer_len)
+        self.buffer = JointBuffer(buffer_len, max_joints)
+        self.future_tolerance = float(future_tolerance)
+        self.clock = clock or time.time
         self.lock = threading.RLock()
         self.contacts: list[Contact] = []
         self.builder = scene.builder()
@@ -139,12 +159,32 @@ class Session:
             Why it was refused (counted by category), or None.
         """
         with self.lock:
-            bad = self.buffer.add(list(names), list(positions), float(stamp))
+            bad = self._future(float(stamp)) or self.buffer.add(names, positions, float(stamp))
             if bad is not None:
                 self.joint_states_rejected[bad.category] += 1
             else:
                 self.joint_states += 1
             return bad
+
+    def _future(self, stamp: float) -> Rejected | None:
+        now = self.clock()
+        if now > 0 and math.isfinite(stamp) and stamp > now + self.future_tolerance:
+            return Rejected(Rejection.FUTURE_STAMP, f"stamp {stamp:.6f} is {stamp - now:.6g} s ahead of the node's "
+                                                    f"clock (future_tolerance {self.future_tolerance:g} s)")
+        return None
+
+    def reject(self, topic: str, bad: Rejected) -> None:
+        """Count an input refused before it reached the session (e.g. ``malformed`` bytes).
+
+        Parameters
+        ----------
+        topic : str
+            ``joint_states`` or ``contacts``: which counts it joins.
+        bad : Rejected
+        """
+        with self.lock:
+            counts = self.joint_states_rejected if topic == "joint_states" else self.rejected
+            counts[bad.category] += 1
 
     def on_contact(self, face: object, names: Sequence[str], positions: Sequence[float], stamp: float,
                    now: float | None = None) -> Outcome:
@@ -297,6 +337,26 @@ class Session:
         if self.worker is not None:
             self.worker.cancel()
 
+    def abort(self, reason: str, wait: float = 10.0) -> bool:
+        """End the running solve now: the worker process is killed and replaced (a thread solve is cancelled).
+
+        Parameters
+        ----------
+        reason : str
+            What the ended solve answers (e.g. ``solve_timeout=600 s exceeded``).
+        wait : float
+            Seconds to wait for the solve to be answered.
+
+        Returns
+        -------
+        bool
+            True when no solve is running any more.
+        """
+        self._stop.set()
+        if self.worker is not None:
+            self.worker.kill(reason)
+        return self.wait(wait)
+
     def _run(self, contacts: list[Contact], on_progress: ProgressCallback | None, on_done: DoneCallback | None) -> None:
         def progress(p: Progress) -> None:
             self.progress = p
@@ -304,16 +364,18 @@ class Session:
                 on_progress(p)
 
         result, error = None, None
-        if self.worker is not None:
-            result, error = self.worker.solve(contacts, self.options(), progress)
-        else:
-            try:
+        try:
+            if self.worker is not None:
+                result, error = self.worker.solve(contacts, self.options(), progress)
+            else:
                 result = solve_scene(self.scene, contacts, self.options(), progress, self._stop.is_set)
-            except Cancelled:
-                error = "cancelled"
-            except Exception as exc:   # a failed solve must not take the node down
-                error = f"{type(exc).__name__}: {exc}"
-        self._finish(result, error, on_done)
+        except Cancelled:
+            error = "cancelled"
+        except Exception as exc:   # a failed solve (or a broken worker) must not take the node down
+            error = f"{type(exc).__name__}: {exc}"
+        finally:
+            # whatever happened, the session is not "solving" any more
+            self._finish(result, error, on_done)
 
     def _finish(self, result: SceneResult | None, error: str | None, on_done: DoneCallback | None) -> None:
         with self.lock:
@@ -323,7 +385,10 @@ class Session:
             self.last_error = error
         self._done.set()
         if on_done is not None:
-            on_done(result, error)
+            try:
+                on_done(result, error)
+            except Exception:   # noqa: B902 - publishing failed; the result stays in last_result
+                traceback.print_exc()
 
     # ------------------------------------------------------------------ reports
     def status(self) -> dict[str, Any]:
@@ -336,7 +401,8 @@ class Session:
                 "contacts_pending": len(self.pending),
                 "contacts_rejected": dict(self.rejected), "contacts_rejected_total": sum(self.rejected.values()),
                 "joint_states": self.joint_states, "joint_states_rejected": dict(self.joint_states_rejected),
+                "joint_names": self.buffer.n_joints, "joint_names_evicted": self.buffer.evicted,
                 "solving": self.solving, "solves": self.solves, "last_error": self.last_error,
                 "progress": p.as_dict() if p is not None else None, "complexity": self.graph.complexity(),
-                "seed": self.seed,
+                "seed": self.seed, "worker": self.worker.state() if self.worker is not None else None,
             }
