@@ -116,8 +116,8 @@ def cmd_recover(args: argparse.Namespace) -> int:
               "accepted contacts are flushed on acceptance, so none of those is lost")
     try:
         print(f"  accepted contacts in the recovered file: {len(read_contacts(out))}")
-    except BagError:
-        print("  no contact messages in the recovered file")
+    except BagError as exc:
+        print(f"  no usable contact messages in the recovered file: {exc}")
     return 0
 
 

@@ -135,3 +135,185 @@ def test_shipped_message_examples(repo_root, paper_contacts):
     assert c.joint_names == [] and c.stamp == 12.5
     stamps = [m["header"]["stamp"]["sec"] + 1e-9 * m["header"]["stamp"]["nanosec"] for m in d["joint_states"]]
     assert stamps[0] < c.stamp < stamps[1] and all(len(m["position"]) == 6 for m in d["joint_states"])
+
+
+# ---------------------------------------------------------------------- recordings never destroy data
+def _bytes(path):
+    with open(path, "rb") as f:
+        return f.read()
+
+
+def _stamped(c, stamp):
+    return type(c)(c.face, list(c.joint_names), np.array(c.positions), stamp)
+
+
+def test_a_new_recording_never_truncates_an_existing_file(tmp_path, paper_contacts):
+    from bayes_cad_ros.io.recorder import session_file
+    path = str(tmp_path / "cell.mcap")
+    first = Recorder(session_file(path))
+    for i, c in enumerate(paper_contacts[:3]):
+        first.accepted_contact(c, i)
+    first.finish()
+    before = _bytes(path)
+    again = session_file(path)                           # a restart with the same recording_path
+    assert again == str(tmp_path / "cell.1.mcap")
+    second = Recorder(path)                              # even given the existing name itself
+    assert second.path == again
+    second.accepted_contact(paper_contacts[5], 0)
+    second.finish()
+    assert _bytes(path) == before and len(read_contacts(path)) == 3
+    assert len(read_contacts(again)) == 1
+    with pytest.raises(FileExistsError):
+        BagWriter(path)
+    a, b = session_file(str(tmp_path / "dir")), session_file(str(tmp_path / "dir"))
+    assert a == b and os.path.dirname(a) == str(tmp_path / "dir")    # nothing created yet: the same free name
+    open(a, "wb").close()
+    assert session_file(str(tmp_path / "dir")) == a[:-5] + ".1.mcap"
+
+
+def test_bad_recording_paths_and_the_ros_home_default(tmp_path, monkeypatch):
+    from bayes_cad_ros.io.recorder import DEFAULT_RECORDING_PATH, RecordingPathError, session_file
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    (tmp_path / "looks.mcap").mkdir()
+    for path, message in ((str(afile / "sub" / "s.mcap"), "is a file, not a directory"),
+                          (str(afile / "sessions"), "is a file, not a directory"),
+                          (str(tmp_path / "looks.mcap"), "is a directory")):
+        with pytest.raises(RecordingPathError, match=message):
+            session_file(path)
+    monkeypatch.setenv("ROS_HOME", str(tmp_path / "roshome"))
+    f = session_file(DEFAULT_RECORDING_PATH)
+    assert os.path.dirname(f) == str(tmp_path / "roshome" / "bayes_cad") and os.path.isdir(os.path.dirname(f))
+    monkeypatch.delenv("ROS_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert session_file(DEFAULT_RECORDING_PATH).startswith(str(tmp_path / "home" / ".ros" / "bayes_cad") + os.sep)
+
+
+def test_recover_never_replaces_its_input(tmp_path, paper_contacts):
+    from bayes_cad_ros.cli import main
+    path = str(tmp_path / "live.mcap")
+    rec = Recorder(path)
+    for i, c in enumerate(paper_contacts[:4]):
+        rec.accepted_contact(c, i)
+    cut = _bytes(path)                                   # as a kill -9 leaves it (no summary)
+    rec.finish()
+    with open(path, "wb") as f:
+        f.write(cut)
+    os.symlink(path, str(tmp_path / "link.mcap"))
+    for out in (path, str(tmp_path / "link.mcap"), str(tmp_path / ".." / tmp_path.name / "live.mcap")):
+        with pytest.raises(BagError, match="is the input file"):
+            recover(path, out)
+        assert main(["recover", path, "-o", out]) == 2
+        assert _bytes(path) == cut
+    with pytest.raises(BagError, match="is a directory"):
+        recover(path, str(tmp_path))
+    assert main(["recover", path]) == 0
+    assert len(read_contacts(str(tmp_path / "live.recovered.mcap"))) == 4 and _bytes(path) == cut
+
+
+def test_the_largest_ros_time_is_recorded_and_read_back(tmp_path, paper_contacts):
+    path = str(tmp_path / "t.mcap")
+    rec = Recorder(path)
+    top = 2147483647 + 1e-9 * 999999999                  # float: 2147483648.0, one past int32 seconds
+    assert rec.accepted_contact(_stamped(paper_contacts[0], top), 0)
+    assert rec.accepted_contact(_stamped(paper_contacts[1], -5.25), 1)
+    rec.finish()
+    back = read_contacts(path)
+    assert [c.stamp for c in back] == [top, -5.25] and rec.state()["encode_errors"] == 0
+    stamp = read_messages(path)[-2][3]["header"]["stamp"]
+    assert (stamp["sec"], stamp["nanosec"]) == (2147483647, 999999999)
+
+
+def test_a_recorded_clear_drops_the_contacts_before_it(tmp_path, paper_contacts):
+    path = str(tmp_path / "c.mcap")
+    rec = Recorder(path)
+    for i, c in enumerate(paper_contacts[:3]):
+        rec.accepted_contact(_stamped(c, 100.0 + i), i)
+    assert rec.cleared(3)
+    for i, c in enumerate(paper_contacts[3:5]):
+        rec.accepted_contact(c, i)
+    rec.finish()
+    back = read_contacts(path)
+    assert [c.stamp for c in back] == [c.stamp for c in paper_contacts[3:5]]
+
+
+def _bag_with(path, payloads, schema="sensor_msgs/msg/JointState", encoding="ros2msg", message_encoding="cdr",
+              schema_data=None):
+    from mcap.writer import Writer
+    from bayes_cad_ros.io.msgdefs import schema_text
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2")
+        data = schema_text("sensor_msgs/msg/JointState").encode() if schema_data is None else schema_data
+        cid = w.register_channel("/contacts", message_encoding, w.register_schema(schema, encoding, data))
+        for i, p in enumerate(payloads):
+            w.add_message(cid, i, p, i)
+        w.finish()
+
+
+def test_corrupt_or_foreign_cdr_in_a_bag_is_one_clear_error(tmp_path, repo_root, capsys):
+    import struct
+    from bayes_cad_ros.cli import main
+    from bayes_cad_ros.io.msgdefs import encode
+    good = encode("sensor_msgs/msg/JointState", {"header": {"stamp": {"sec": 1, "nanosec": 2}, "frame_id": "+x"},
+                                                 "name": ["j1", "j2"], "position": [0.1, 0.2]})
+    cases = {"truncated": [good, good[:20]], "random": [bytes(range(60))], "empty": [b""],
+             "huge_length": [good[:16] + struct.pack("<I", 0xFFFFFFF0) + good[20:]],
+             "foreign": [encode("std_msgs/msg/String", {"data": "hello world"})],
+             "bad_utf8": [good.replace(b"j1", b"\xff\xfe")]}
+    paths = {}
+    for name, payloads in cases.items():
+        paths[name] = str(tmp_path / f"{name}.mcap")
+        _bag_with(paths[name], payloads)
+    paths["json"] = str(tmp_path / "json.mcap")
+    _bag_with(paths["json"], [b'{"a": 1}'], encoding="jsonschema", message_encoding="json", schema_data=b"{}")
+    paths["bad_schema"] = str(tmp_path / "bad_schema.mcap")
+    _bag_with(paths["bad_schema"], [good], schema_data=b"this is not ( a schema")
+    scene = os.path.join(repo_root, "config", "scenes", "paper_calibration.yaml")
+    for name, path in paths.items():
+        with pytest.raises(BagError) as err:
+            read_contacts(path)
+        assert "/contacts" in str(err.value) and path in str(err.value), (name, err.value)
+        if name == "truncated":
+            assert "message 1 is not a valid sensor_msgs/msg/JointState" in str(err.value)
+        capsys.readouterr()
+        for argv in (["solve", scene, "--contacts", path, "--quiet"], ["check", scene, "--contacts", path]):
+            assert main(argv) == 2, (name, argv)
+            err_text = capsys.readouterr().err
+            assert err_text.count("bayes-cad: error:") == 1 and "Traceback" not in err_text, (name, err_text)
+        assert main(["recover", path, "-o", str(tmp_path / f"{name}.out.mcap")]) == 0   # bytes copied, never decoded
+
+
+@pytest.fixture()
+def small_disk(tmp_path):
+    """A directory on a 192 KiB tmpfs (the tests run as root, as CI does); unmounted afterwards."""
+    import subprocess
+    d = tmp_path / "small"
+    d.mkdir()
+    out = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=192k", "tmpfs", str(d)], capture_output=True, text=True)
+    assert out.returncode == 0, f"a small tmpfs is needed to test a full disk (run as root): {out.stderr}"
+    try:
+        yield d
+    finally:
+        subprocess.run(["umount", "-l", str(d)], capture_output=True)
+
+
+def test_a_full_disk_stops_the_recording_and_keeps_what_was_flushed(small_disk, paper_contacts):
+    path = str(small_disk / "s.mcap")
+    errors = []
+    rec = Recorder(path, flush_period=0.0, chunk_size=4096, on_error=errors.append)
+    for i, c in enumerate(paper_contacts[:5]):
+        assert rec.accepted_contact(c, i)
+    raw = bytes(range(256)) * 4
+    n = 0
+    while rec.write_raw("/joint_states", "sensor_msgs/msg/JointState", raw) and n < 10000:
+        n += 1
+    assert 10 < n < 10000 and len(errors) == 1 and "No space left on device" in errors[0]
+    st = rec.state()
+    assert not st["ok"] and st["error"] == errors[0] and rec.closed
+    assert not rec.accepted_contact(paper_contacts[5], 5) and not rec.flush()   # no exception, nothing written
+    rec.finish()
+    assert rec.state()["lost"] == 2
+    info = recover(path, str(small_disk.parent / "rec.mcap"))
+    assert info["topics"]["/joint_states"] == n               # flush_period 0: every message written was flushed
+    assert len(read_contacts(info["output"])) == 5

@@ -112,3 +112,132 @@ def test_solve_runs_in_a_worker_and_refuses_when_it_cannot(session, paper_contac
     assert out.frame_samples["box"].shape == (len(out.result.samples), 4, 4)
     # the thread solve is the library's: the same result as solve_scene on the same contacts
     np.testing.assert_array_equal(out.x, solve_scene(session.scene, paper_contacts).x)
+
+
+# ---------------------------------------------------------------------- bounded buffer, future stamps
+def test_joint_buffer_keeps_the_newest_samples_sorted_as_a_plain_list_would():
+    import bisect
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        maxlen = int(rng.integers(2, 30))
+        b, ref = JointBuffer(maxlen), {}
+        t = 0.0
+        for _ in range(int(rng.integers(1, 200))):
+            t += rng.uniform(-0.02, 0.05)                 # out of order now and then
+            names = list(rng.choice(NAMES[:3], size=int(rng.integers(1, 4)), replace=False))
+            vals = rng.normal(size=len(names))
+            assert b.add(names, vals, t) is None
+            for n, v in zip(names, vals):
+                ts, qs = ref.setdefault(n, ([], []))
+                i = bisect.bisect_right(ts, t)
+                ts.insert(i, t)
+                qs.insert(i, v)
+                del ts[:-maxlen], qs[:-maxlen]
+        for n, (ts, qs) in ref.items():
+            for k in range(len(ts)):                      # every kept sample is found exactly
+                q, bad = b.at([n], ts[k], 1e-9)
+                assert bad is None and q[0] == qs[k]
+            older = ts[0] - 1e-6
+            assert b.at([n], older, 1.0)[1].category == Rejection.OUTSIDE_BUFFER
+
+
+def test_joint_buffer_bounds_the_joint_names_and_keeps_the_published_ones():
+    b = JointBuffer(50, max_joints=16)
+    for k in range(5000):                                 # a flood of new names between arm messages
+        assert b.add([f"flood_{3 * k + i}" for i in range(3)], [0.0, 0.0, 0.0], 0.001 * k) is None
+        if k % 2 == 0:
+            assert b.add(NAMES, np.full(6, 0.001 * k), 0.001 * k) is None
+    assert b.n_joints == 16 and b.evicted == 15000 + 6 - 16
+    q, bad = b.at(NAMES, 4.9975, 0.01)                    # the arm's joints were never forgotten
+    assert bad is None and np.allclose(q, 4.9975)
+    assert b.add([f"x{i}" for i in range(17)], np.zeros(17), 6.0).category == Rejection.TOO_MANY_JOINTS
+    assert b.capacity_bytes() == 16 * (50 + 16) * 16
+    b.set_max_joints(4)
+    assert b.n_joints == 4
+
+
+def test_a_joint_state_stamped_in_the_future_is_refused_and_does_not_poison_the_buffer(repo_root, paper_contacts):
+    s = Session(load_scene(os.path.join(repo_root, "config", "scenes", "paper_calibration.yaml")),
+                time_tolerance=0.05, pending_timeout=1.0, clock=lambda: 1000.0, future_tolerance=5.0)
+    c = paper_contacts[0]
+    assert s.on_joint_state(NAMES, list(c.positions), 99.99) is None
+    bad = s.on_joint_state(NAMES, list(c.positions), 2147483647.999999999)   # the largest ROS time
+    assert bad.category == Rejection.FUTURE_STAMP and "ahead of the node's clock" in bad.reason
+    out = s.on_contact(c.face, [], [], 100.0, now=0.0)
+    assert out.status == "pending"                                            # waits for the sample after it
+    assert s.on_joint_state(NAMES, list(c.positions), 100.01) is None
+    outs = s.poll(now=0.1)
+    assert [o.status for o in outs] == ["accepted"]
+    assert s.on_joint_state(NAMES, list(c.positions), 1004.0) is None        # ahead, but within the tolerance
+    st = s.status()
+    assert st["joint_states_rejected"] == {"future_stamp": 1} and st["joint_states"] == 3
+    s.reject("joint_states", type(bad)(Rejection.MALFORMED, "bad bytes"))
+    s.reject("contacts", type(bad)(Rejection.MALFORMED, "bad bytes"))
+    st = s.status()
+    assert st["joint_states_rejected"]["malformed"] == 1 and st["contacts_rejected"] == {"malformed": 1}
+    assert Session(s.scene, clock=lambda: 0.0).on_joint_state(NAMES, [0.0] * 6, 1e9) is None   # no clock yet
+
+
+# ---------------------------------------------------------------------- the supervised solver process
+@pytest.fixture()
+def slow_worker_session(repo_root, paper_contacts):
+    """A session solving in a real SolveWorker, with solves slowed (20 generations per temperature)."""
+    from bayes_cad_ros.session.worker import SolveWorker
+    path = os.path.join(repo_root, "config", "scenes", "paper_calibration.yaml")
+    worker = SolveWorker(path)
+    s = Session(load_scene(path), worker=worker)
+    for c in paper_contacts:
+        assert s.on_contact(c.face, c.joint_names, list(c.positions), c.stamp).status == "accepted"
+    yield s, worker
+    worker.close()
+
+
+def _slow(s):
+    from dataclasses import replace
+    fast = s.solver_options
+    s.solver_options = replace(fast, ga=replace(fast.ga, nc1=50))
+    return fast
+
+
+def _wait_progress(s, timeout=120.0):
+    import time
+    end = time.monotonic() + timeout
+    while s.progress is None and time.monotonic() < end:
+        time.sleep(0.02)
+    assert s.progress is not None and s.solving
+
+
+def test_a_killed_solver_process_is_reported_at_once_and_replaced(slow_worker_session, paper_contacts):
+    import signal
+    import time
+    s, worker = slow_worker_session
+    fast = _slow(s)
+    assert s.start_solve()[0]
+    _wait_progress(s)
+    pid = worker.pid
+    os.kill(pid, signal.SIGKILL)
+    t0 = time.monotonic()
+    assert s.wait(10.0)
+    assert time.monotonic() - t0 < 2.0                                   # detected at once, not at a timeout
+    assert "solver process died (killed by SIGKILL)" in s.last_error and not s.solving
+    assert worker.pid != pid and worker.state()["restarts"] == 1
+    s.solver_options = fast
+    assert s.start_solve()[0] and s.wait(120.0)
+    assert s.last_error is None
+    np.testing.assert_array_equal(s.last_result.x, solve_scene(s.scene, paper_contacts).x)
+
+
+def test_abort_kills_a_solve_that_runs_too_long_and_an_idle_death_is_replaced(slow_worker_session):
+    import signal
+    s, worker = slow_worker_session
+    fast = _slow(s)
+    assert s.start_solve()[0]
+    _wait_progress(s)
+    assert s.abort("solve_timeout=1 s exceeded")
+    assert s.last_error == "solve_timeout=1 s exceeded: the solver process was killed and restarted"
+    assert worker.state()["restarts"] == 1 and worker.state()["last_death"] == "killed by SIGKILL"
+    os.kill(worker.pid, signal.SIGKILL)                                  # dies while idle
+    worker._proc.join(10)
+    s.solver_options = fast
+    assert s.start_solve()[0] and s.wait(120.0)
+    assert s.last_error is None and worker.state()["restarts"] == 2

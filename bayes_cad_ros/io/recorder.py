@@ -136,7 +136,8 @@ class Recorder:
         self._good = 0                     # bytes of the file that hold complete chunks
         self.counts: dict[str, int] = {}
         self.error: str | None = None      # why the recording stopped (None: recording)
-        self.lost = 0                      # messages not recorded since then
+        self.lost = 0                      # messages refused since then (the one that failed included; the
+        #                                    rest of its unflushed chunk, at most flush_period of it, is lost too)
         self.encode_errors = 0             # messages that could not be encoded (skipped, recording goes on)
         self._last_encode_error: str | None = None
         self._on_error = on_error
@@ -167,6 +168,7 @@ class Recorder:
                 write(topic, datatype, payload, t_ns)
             except OSError as exc:
                 self._fail(exc)
+                self.lost += 1
                 return False
             except Exception as exc:   # noqa: B902 - encoding failed before any byte was written (struct.error,
                 # ValueError, KeyError of an unknown type ...): skip this message, keep recording
@@ -177,7 +179,9 @@ class Recorder:
             now = time.monotonic()
             if durable or now - self._last_flush > self.flush_period:
                 self._last_flush = now
-                return self._flush_locked(fsync=durable)
+                if not self._flush_locked(fsync=durable):
+                    self.lost += 1
+                    return False
             return True
 
     def accepted_contact(self, contact: Contact, index: int, t_ns: int | None = None) -> bool:

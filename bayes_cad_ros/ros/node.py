@@ -16,6 +16,7 @@ on ``/diagnostics`` while the node keeps serving.
 """
 
 import json
+import os
 import sys
 import threading
 import time
@@ -36,7 +37,7 @@ from visualization_msgs.msg import MarkerArray
 
 from ..errors import BayesCadError
 from ..io.bag import BagError, read_contacts
-from ..io.recorder import DEFAULT_RECORDING_PATH, Recorder, RecordingPathError, session_file
+from ..io.recorder import DEFAULT_RECORDING_PATH, Recorder, RecordingPathError, expand_path, session_file
 from ..problems.contacts import Rejected, Rejection
 from ..resources import find
 from ..scene.loader import load_scene
@@ -123,6 +124,9 @@ class BayesCadNode(Node):
             raise NodeConfigError(f"parameters: {bad}")
         self.add_on_set_parameters_callback(self._on_set_parameters)
         p = self._params()
+        # the resumed contacts are read, and the recording's file name chosen, before anything is written
+        resumed = self._read_resume(self.get_parameter("resume_from").value)
+        record_to = self._recording_file(self.get_parameter("recording_path").value)
         # solves run in a separate, supervised process: ingestion at hundreds of Hz keeps the GIL here
         self.worker = SolveWorker(find(path))
         self.session = Session(self.scene, seed=p["seed"], buffer_len=p["joint_state_buffer"],
@@ -136,8 +140,7 @@ class BayesCadNode(Node):
         self.recorder = None
         self.ingest = None
         try:
-            resumed = self._read_resume(self.get_parameter("resume_from").value)
-            self.recorder = self._open_recorder(self.get_parameter("recording_path").value)
+            self.recorder = self._open_recorder(record_to)
             self._setup(path)
             self._resume(self.get_parameter("resume_from").value, resumed)
         except BaseException:
@@ -261,20 +264,27 @@ class BayesCadNode(Node):
                 _set_period(self._ghost_timer, 1.0 / float(prm.value))
 
     # ------------------------------------------------------------------ recording
-    def _open_recorder(self, path):
+    def _recording_file(self, path):
+        """The new session file of ``recording_path`` (None: no recording); NodeConfigError if it cannot be."""
         if not path:
             return None
         try:
             file = session_file(path)
-            rec = Recorder(file, on_error=self._recording_failed)
         except RecordingPathError as exc:
             raise NodeConfigError(f"parameter recording_path: {exc}") from None
-        except OSError as exc:
-            raise NodeConfigError(f"parameter recording_path: {path}: cannot create the session file "
-                                  f"({exc.strerror})") from None
-        if rec.path != path and path.endswith(".mcap"):
-            self.get_logger().warning(f"recording_path {path} exists: this session records to {rec.path} "
+        if path.endswith(".mcap") and os.path.abspath(file) != os.path.abspath(expand_path(path)):
+            self.get_logger().warning(f"recording_path {path} exists: this session records to {file} "
                                       f"(the earlier file is kept)")
+        return file
+
+    def _open_recorder(self, file):
+        if file is None:
+            return None
+        try:
+            rec = Recorder(file, on_error=self._recording_failed)
+        except OSError as exc:
+            raise NodeConfigError(f"parameter recording_path: {file}: cannot create the session file "
+                                  f"({exc.strerror})") from None
         rec.session({"scene": self.scene.name, "scene_file": self.get_parameter("scene_file").value,
                      "node": self.get_fully_qualified_name(), "parameters": self._params(),
                      "resume_from": self.get_parameter("resume_from").value, "started": time.time()})

@@ -166,6 +166,10 @@ class SolveWorker:
             reason given to :meth:`kill`, or the exception's text.
         """
         with self._lock:
+            if not self._proc.is_alive():       # died while idle: replace it before this solve
+                self.last_death = death(self._proc.exitcode)
+                self._spawn()
+                self.restarts += 1
             try:
                 self.wait_ready()
                 self._conn.send((list(contacts), options))
