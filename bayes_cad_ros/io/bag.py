@@ -107,11 +107,11 @@ class BagWriter:
         """
         self.closed = True
         try:
-            os.ftruncate(self._f.fileno(), keep)
+            self._f.close()                    # may flush part of the failed buffer again (it closes anyway) ...
         except OSError:
             pass
         try:
-            os.close(self._f.fileno())         # not f.close(): it would flush the failed buffer again
+            os.truncate(self.path, keep)       # ... so cut what follows the last complete chunk afterwards
         except OSError:
             pass
 
