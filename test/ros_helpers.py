@@ -222,6 +222,20 @@ class Client:
         """Bounded wait until a publisher has matched subscribers (discovery)."""
         return self.wait_for(lambda: publisher.get_subscription_count() >= n, timeout)
 
+    def set_parameters(self, timeout=10.0, **values):
+        """Set the node's parameters (``solver__ga__nc1`` for ``solver.ga.nc1``); returns the SetParametersResults."""
+        from rclpy.parameter import Parameter
+        from rcl_interfaces.srv import SetParameters
+        if not hasattr(self, "_set_params"):
+            self._set_params = self.node.create_client(SetParameters, self.srv["solve"].srv_name[:-len("solve")]
+                                                       + "set_parameters")
+            assert self._set_params.wait_for_service(timeout_sec=timeout)
+        req = SetParameters.Request(parameters=[Parameter(k.replace("__", "."), value=v).to_parameter_msg()
+                                                for k, v in values.items()])
+        fut = self._set_params.call_async(req)
+        assert self.wait_for(fut.done, timeout)
+        return fut.result().results
+
     def close(self):
         """Stop spinning and destroy the node."""
         self._stop.set()

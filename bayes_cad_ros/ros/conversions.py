@@ -12,6 +12,8 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from ..io.bag import stamp_parts
+
 try:                                    # every apt Jazzy install has it; the PyPI wheels do not
     from tf2_msgs.msg import TFMessage
 except ImportError:                     # pragma: no cover - exercised by a test that hides the module
@@ -26,11 +28,8 @@ def stamp_to_sec(stamp):
 
 
 def sec_to_stamp(t):
-    """Convert float seconds to builtin_interfaces/Time."""
-    sec = int(math.floor(t))
-    ns = int(round((t - sec) * 1e9))
-    if ns >= 1_000_000_000:
-        sec, ns = sec + 1, ns - 1_000_000_000
+    """Convert float seconds to builtin_interfaces/Time (clamped to its int32 seconds, as recorded)."""
+    sec, ns = stamp_parts(t)
     return Time(sec=sec, nanosec=ns)
 
 
