@@ -73,7 +73,7 @@ def children(pid):
 
 
 def alive(pid):
-    """True while a process exists and is not a zombie."""
+    """Say whether a process exists and is not a zombie."""
     try:
         with open(f"/proc/{pid}/stat") as f:
             return f.read().rsplit(")", 1)[1].split()[0] != "Z"

@@ -170,6 +170,47 @@ def test_markers_are_latched_and_everything_is_recorded(node):
         assert seen.get(topic, 0) > 0, (topic, seen)
 
 
+def test_estimated_frames_are_on_tf_static(node, cli_result):
+    from tf2_msgs.msg import TFMessage
+    proc, client, _ = node
+    tf = client.subscribe(TFMessage, "/tf_static")                   # latched, as tf2's static broadcaster
+    assert client.wait_for(lambda: len(tf) > 0, 20), proc.log()[-2000:]       # from an earlier solve
+    n = len(tf)
+    est = json.loads(client.call("solve").message)["frames"][0]
+    assert client.wait_for(lambda: len(tf) > n, 20)
+    (t,) = tf[-1].transforms
+    assert (t.header.frame_id, t.child_frame_id) == ("world", "box")
+    assert (t.transform.translation.x, t.transform.translation.y) == pytest.approx(tuple(est["position"][:2]), abs=1e-12)
+    q = t.transform.rotation
+    assert (q.x, q.y, q.z, q.w) == pytest.approx(tuple(est["orientation_xyzw"]), abs=1e-12)
+
+
+def _rate(box, seconds):
+    n0 = len(box)
+    time.sleep(seconds)
+    return (len(box) - n0) / seconds
+
+
+def test_diagnostics_period_and_ghost_rate_apply_at_runtime(node):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from visualization_msgs.msg import MarkerArray
+    proc, client, _ = node
+    diag = client.subscribe(DiagnosticArray, "/diagnostics", latched=False)
+    ghosts = client.subscribe(MarkerArray, "/bayes_cad_node/ghosts", latched=False)
+    assert client.wait_for(lambda: len(diag) > 0, 10)
+    assert _rate(diag, 2.0) <= 1.5                                      # the start-up period: 1 s
+    assert all(r.successful for r in client.set_parameters(diagnostics_period=0.1))
+    assert _rate(diag, 2.0) >= 4.0                                      # nominal 10 Hz; a loaded host lags
+    assert all(r.successful for r in client.set_parameters(ghost_mode="cycle", ghost_rate=2.0))
+    assert client.call("solve").success                                 # markers, then one ghost set at a time
+    assert client.wait_for(lambda: len(ghosts) > 0, 10)
+    slow = _rate(ghosts, 3.0)
+    assert all(r.successful for r in client.set_parameters(ghost_rate=25.0))
+    fast = _rate(ghosts, 3.0)
+    assert slow <= 3.0 and fast >= 8.0, (slow, fast)                    # nominal 2 Hz, then 25 Hz (10 Hz before)
+    assert all(r.successful for r in client.set_parameters(diagnostics_period=1.0, ghost_mode="all"))
+
+
 def test_invalid_parameters_are_refused_with_a_reason(node):
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters

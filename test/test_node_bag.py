@@ -107,8 +107,13 @@ def test_kill_9_then_recover_then_resume_and_replay(ros, tmp_path, paper_contact
 
 
 def test_play_a_bag_into_a_live_node(ros, tmp_path, cli_map):
-    proc, client = start(tmp_path, "play_node", recording_path="")
+    # the node without tf2_msgs (a venv without the built message): everything but /tf_static works
+    proc = NodeProcess(ENV, str(tmp_path), {"recording_path": ""}, name="play_node", node_name="play_node",
+                       hide=("tf2_msgs",))
+    client = Client(node_name="play_node")
     try:
+        assert client.wait_for_services(20) and client.wait_for_subscribers(client.pub_contacts, timeout=20), proc.log()
+        assert "tf2_msgs is not importable" in proc.log()
         bag = os.path.join(ROOT, "msg_examples", "paper_contacts.mcap")
         out = subprocess.run([sys.executable, "-m", "bayes_cad_ros", "play", bag, "--remap",
                               "/contacts:=/contacts"], env=ENV, cwd=ROOT, capture_output=True, text=True, timeout=60)

@@ -265,7 +265,7 @@ class BayesCadNode(Node):
 
     # ------------------------------------------------------------------ recording
     def _recording_file(self, path):
-        """The new session file of ``recording_path`` (None: no recording); NodeConfigError if it cannot be."""
+        """Return the new session file of ``recording_path`` (None: no recording); NodeConfigError if it cannot be."""
         if not path:
             return None
         try:

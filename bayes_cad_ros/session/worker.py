@@ -132,7 +132,7 @@ class SolveWorker:
         eof = False
         while True:
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
-            watch = [self._proc.sentinel] if eof else [self._conn, self._proc.sentinel]
+            watch: list[Any] = [self._proc.sentinel] if eof else [self._conn, self._proc.sentinel]
             ready = wait(watch, timeout=left)
             if self._conn in ready:
                 try:
@@ -223,7 +223,7 @@ class SolveWorker:
             self._conn.send(None)
         except (BrokenPipeError, OSError):
             pass
-        self._proc.join(5)
+        self._proc.join(2)                      # idle: it exits at once; loading or solving: no need to wait
         if self._proc.is_alive():
             self._proc.kill()
             self._proc.join(5)
