@@ -509,12 +509,12 @@ class BayesCadNode(Node):
         values.update({f"rejected.{k}": v for k, v in s["contacts_rejected"].items()})
         values.update({f"joint_states_rejected.{k}": v for k, v in s["joint_states_rejected"].items()})
         level = 1 if s["contacts_rejected_total"] else 0
-        out = [cv.diagnostic_status(f"{self.get_name()}: measurements", level,
+        out = [cv.diagnostic_status(f"{self.get_fully_qualified_name()}: measurements", level,
                                     f"{s['contacts_accepted']} contacts accepted, {s['contacts_rejected_total']} rejected",
                                     values)]
         if self.recorder is not None:
             r = self.recorder.state()
-            out.append(cv.diagnostic_status(f"{self.get_name()}: recording", 0 if r["ok"] else 2,
+            out.append(cv.diagnostic_status(f"{self.get_fully_qualified_name()}: recording", 0 if r["ok"] else 2,
                                             f"recording to {r['path']}" if r["ok"] else r["error"],
                                             {k: v for k, v in r.items() if k != "error"}))
         return out
