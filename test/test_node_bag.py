@@ -127,12 +127,18 @@ def test_play_a_bag_into_a_live_node(ros, tmp_path, cli_map):
         assert proc.stop() == 0
 
 
-@pytest.mark.parametrize("content", [b"", b"garbage bytes", None])
+@pytest.mark.parametrize("content", [b"", b"garbage bytes", None, "corrupt CDR"])
 def test_bad_resume_bag_is_a_clear_error(ros, tmp_path, content):
     bad = tmp_path / "bad.mcap"
     if content is None:
         with open(os.path.join(ROOT, "msg_examples", "paper_contacts.mcap"), "rb") as f:
             bad.write_bytes(f.read()[:150])                       # truncated
+    elif content == "corrupt CDR":                                 # a valid MCAP, a JointState cut short inside
+        from bayes_cad_ros.io.bag import BagWriter, JOINT_STATE
+        from bayes_cad_ros.io.msgdefs import encode
+        w = BagWriter(str(bad))
+        w.write_raw("/contacts", JOINT_STATE, encode(JOINT_STATE, {"header": {"frame_id": "+x"}})[:9], 1)
+        w.finish()
     else:
         bad.write_bytes(content)
     proc = NodeProcess(ENV, str(tmp_path), {"resume_from": str(bad), "recording_path": ""}, name="bad",
@@ -143,4 +149,5 @@ def test_bad_resume_bag_is_a_clear_error(ros, tmp_path, content):
         pass
     code = proc.stop()
     log = proc.log()
-    assert code != 0 and "resume_from" in log and "Traceback" not in log, log
+    assert code == 2 and log.count("bayes_cad_node: error: parameter resume_from:") == 1, log
+    assert "Traceback" not in log

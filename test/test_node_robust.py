@@ -35,6 +35,24 @@ def test_the_callers_ros_domain_wins():
     assert isolated_env(42)["ROS_DOMAIN_ID"] == "42"
 
 
+def test_the_ingestion_queue_keeps_order_survives_a_bad_message_and_counts_what_does_not_fit():
+    from bayes_cad_ros.ros.ingest import IngestQueue
+    seen, dropped, gate = [], [], threading.Event()
+
+    def process(kind, data, t_ns):
+        gate.wait(10)
+        if data[0] == 1:
+            raise ValueError("a message the handler chokes on")
+        seen.append((kind, data[0], t_ns))
+    q = IngestQueue(process, lambda kind, n: dropped.append((kind, n)), max_bytes=100)
+    q.put([("joint_states", bytes([i]) * 30, i) for i in range(6)])    # 3 fit in 100 bytes, 3 do not
+    assert dropped == [("joint_states", 3)] and q.state()["taken"] == {"joint_states": 3}
+    q.put([("contacts", bytes([9]) * 10, 9)])
+    gate.set()
+    q.stop()
+    assert seen == [("joint_states", 0, 0), ("joint_states", 2, 2), ("contacts", 9, 9)] and q.pending() == 0
+
+
 @pytest.fixture(scope="module")
 def ros():
     with ros_context(ENV) as rclpy:

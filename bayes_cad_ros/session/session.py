@@ -324,7 +324,10 @@ class Session:
         return True, f"solving with {len(contacts)} contacts"
 
     def wait(self, timeout: float | None = None) -> bool:
-        """Block until the running solve ends; True if it did."""
+        """Block until the running solve ends; True if it did (at once when none runs)."""
+        with self.lock:
+            if not self.solving:
+                return True
         return self._done.wait(timeout)
 
     def options(self) -> SolverOptions:
