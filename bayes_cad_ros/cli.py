@@ -183,7 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("play", help="publish a bag's contacts and joint states into a running ROS graph")
     pl.add_argument("bag")
-    pl.add_argument("--realtime", action="store_true", help="keep the recorded timing (default: as fast as possible)")
+    pl.add_argument("--realtime", action="store_true", help="keep the recorded timing (default: up to 1000 messages/s)")
     pl.add_argument("--rate", type=float, default=1.0, help="time scale with --realtime")
     pl.add_argument("--topics", nargs="*", help="topics to play (default: *contacts and *joint_states inputs)")
     pl.add_argument("--remap", nargs="*", default=[], help="FROM:=TO topic remappings")

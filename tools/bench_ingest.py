@@ -4,6 +4,7 @@
     .venv/bin/python tools/bench_ingest.py --rate 1000 --seconds 30 --solve
     .venv/bin/python tools/bench_ingest.py --rate 1000 --seconds 12 --distinct-names 100000
     .venv/bin/python tools/bench_ingest.py --rate 1000 --seconds 600 --solve   # a soak run
+    .venv/bin/python tools/bench_ingest.py --play 20000     # `bayes-cad play` of a bag of 20000 joint states
 
 Starts ``bayes_cad_node`` (own ROS domain, localhost discovery, no recording unless
 ``--record``), publishes ``sensor_msgs/JointState`` on ``joint_states`` at ``--rate`` Hz
@@ -77,16 +78,40 @@ def run(args):
     for kv in args.param:
         k, _, v = kv.partition("=")
         params[k] = v
+    args.env = env
     with ros_context(env):
         proc = NodeProcess(env, tmp, params, name="bench")
         client = Client()
         try:
             if not client.wait_for_services(30) or not client.wait_for_subscribers(client.pub_joints, timeout=30):
                 raise SystemExit(f"node did not come up:\n{proc.log()[-3000:]}")
-            return measure(args, proc, client, tmp)
+            return play(args, proc, client, tmp) if args.play else measure(args, proc, client, tmp)
         finally:
             client.close()
             proc.stop()
+
+
+def play(args, proc, client, tmp):
+    """Write a bag of ``args.play`` joint states (1 kHz stamps), ``bayes-cad play`` it, count what the node took."""
+    import subprocess
+    from bayes_cad_ros.io.bag import JOINT_STATE, BagWriter
+    from bayes_cad_ros.io.msgdefs import encode
+    bag = os.path.join(tmp, "play.mcap")
+    w = BagWriter(bag, chunk_size=1 << 20)
+    for k in range(args.play):
+        stamp = {"sec": 100 + k // 1000, "nanosec": (k % 1000) * 1_000_000}
+        msg = {"header": {"stamp": stamp}, "name": [f"j{i}" for i in range(1, 7)], "position": [0.1] * 6}
+        w.write_raw("/joint_states", JOINT_STATE, encode(JOINT_STATE, msg), k)
+    w.finish()
+    before = status(client)["joint_states"]
+    t0 = time.time()
+    out = subprocess.run([sys.executable, "-m", "bayes_cad_ros", "play", bag], env=args.env, capture_output=True,
+                         text=True, timeout=600)
+    seconds = time.time() - t0
+    client.wait_for(lambda: status(client)["joint_states"] - before >= args.play, 10, period=0.5)
+    n = status(client)["joint_states"] - before
+    return {"play": args.play, "counted": n, "dropped": args.play - n, "play_seconds": round(seconds, 1),
+            "play_exit": out.returncode, "params": args.param}
 
 
 def status(client):
@@ -150,6 +175,7 @@ def main(argv=None):
     p.add_argument("--distinct-names", type=int, default=0, help="flood with this many distinct joint names")
     p.add_argument("--param", action="append", default=[], help="node parameter name=value (repeatable)")
     p.add_argument("--domain", type=int, default=None)
+    p.add_argument("--play", type=int, default=0, help="play a bag of this many joint states instead of publishing")
     print(json.dumps(run(p.parse_args(argv))), flush=True)
 
 

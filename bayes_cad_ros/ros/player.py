@@ -1,7 +1,10 @@
 """``bayes-cad play``: publish recorded contacts and joint states into a live ROS graph.
 
 The recorded CDR bytes are published as they are (rclpy publishes serialized messages),
-in log-time order, as fast as possible or at the recorded timing (``--realtime``).
+in log-time order, at the recorded timing (``--realtime``) or else as fast as the node is
+specified to take them: at most ``MAX_RATE`` messages a second (measured: 20000 joint states
+published back to back reached a node 70 % complete, best effort or reliable, because the
+writer's history and the sockets overflow; at 1 kHz all arrive).
 Outputs and the node's own ``accepted_contacts`` are not replayed by default, so a live
 node is fed exactly its inputs.
 """
@@ -9,6 +12,8 @@ node is fed exactly its inputs.
 import time
 
 from ..io.bag import ACCEPTED_TOPIC, JOINT_STATE, BagError, iter_raw, topics
+
+MAX_RATE = 1000.0        # messages per second when not --realtime
 
 
 def input_topics(path):
@@ -43,12 +48,11 @@ def play(path, realtime=False, rate=1.0, topics=None, wait=10.0, remap=(), log=p
         if missing:
             log(f"warning: no subscriber on {missing} after {wait:g} s; publishing anyway")
         t0_bag, t0 = records[0][2].log_time, time.time()
-        for schema, channel, message in records:
-            if realtime:
-                due = t0 + (message.log_time - t0_bag) * 1e-9 / max(rate, 1e-9)
-                delay = due - time.time()
-                if delay > 0:
-                    time.sleep(delay)
+        for i, (schema, channel, message) in enumerate(records):
+            due = t0 + ((message.log_time - t0_bag) * 1e-9 / max(rate, 1e-9) if realtime else i / MAX_RATE)
+            delay = due - time.time()
+            if delay > 0:
+                time.sleep(delay)
             pubs[channel.topic].publish(bytes(message.data))
         # let reliable writers deliver before shutting down
         for _ in range(20):
