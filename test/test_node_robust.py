@@ -187,7 +187,7 @@ def test_fuzzed_payloads_never_stop_the_node_and_every_one_is_counted(cell, pape
             recorded.append(message)
         elif channel.topic == "/bayes_cad/rejected" and b"malformed" in message.data:
             rejected += 1
-    assert len(recorded) == st["contacts_accepted_total"] and rejected >= len(bad_c) + len(bad_j) - 20
+    assert len(recorded) == st["contacts_accepted_total"] and rejected == len(bad_c) + len(bad_j)   # flushed by the last ack
     assert client.wait_for(lambda: any(kv.key == "rejected.malformed" and int(kv.value) >= len(bad_c)
                                        for a in diag for s in a.status for kv in s.values), 10)
     assert "Traceback" not in proc.log() and client.call("status").success
