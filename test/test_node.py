@@ -200,13 +200,13 @@ def test_diagnostics_period_and_ghost_rate_apply_at_runtime(node):
     assert client.wait_for(lambda: len(diag) > 0, 10)
     assert _rate(diag, 2.0) <= 1.5                                      # the start-up period: 1 s
     assert all(r.successful for r in client.set_parameters(diagnostics_period=0.1))
-    assert _rate(diag, 2.0) >= 4.0                                      # nominal 10 Hz; a loaded host lags
+    assert _rate(diag, 1.5) >= 4.0                                      # nominal 10 Hz; a loaded host lags
     assert all(r.successful for r in client.set_parameters(ghost_mode="cycle", ghost_rate=2.0))
     assert client.call("solve").success                                 # markers, then one ghost set at a time
     assert client.wait_for(lambda: len(ghosts) > 0, 10)
-    slow = _rate(ghosts, 3.0)
+    slow = _rate(ghosts, 2.0)
     assert all(r.successful for r in client.set_parameters(ghost_rate=25.0))
-    fast = _rate(ghosts, 3.0)
+    fast = _rate(ghosts, 2.0)
     assert slow <= 3.0 and fast >= 8.0, (slow, fast)                    # nominal 2 Hz, then 25 Hz (10 Hz before)
     assert all(r.successful for r in client.set_parameters(diagnostics_period=1.0, ghost_mode="all"))
 

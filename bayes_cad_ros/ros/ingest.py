@@ -57,13 +57,16 @@ class IngestQueue:
             now = time.time_ns()
             batch = [(kind, data, now)]
             sub = box[0] if box else None
-            if sub is not None:
-                with sub.handle:
-                    while len(batch) < MAX_BATCH:
-                        taken = sub.handle.take_message(sub.msg_type, True)
-                        if taken is None:
-                            break
-                        batch.append((kind, taken[0], now))
+            try:
+                if sub is not None:
+                    with sub.handle:
+                        while len(batch) < MAX_BATCH:
+                            taken = sub.handle.take_message(sub.msg_type, True)
+                            if taken is None:
+                                break
+                            batch.append((kind, taken[0], now))
+            except Exception:   # noqa: B902 - e.g. the handle gone at shutdown: keep what was taken
+                pass
             self.put(batch)
         return on_message
 

@@ -367,7 +367,11 @@ class BayesCadNode(Node):
             # durable before it is acknowledged, unless the recording has stopped (said on /diagnostics)
             self.get_logger().error(f"contact {out.index} accepted but not recorded: "
                                     f"{self.recorder.error or self.recorder.state()['last_encode_error']}")
-        self.pub_accepted.publish(cv.contact_to_joint_state(out.contact))
+        try:
+            self.pub_accepted.publish(cv.contact_to_joint_state(out.contact))
+        except Exception:   # noqa: B902 - the context shut down while the queue drains: recorded is what counts
+            if rclpy.ok():
+                raise
         if log:
             src = " (joints from joint_states)" if out.contact.meta.get("from") == "joint_states" else ""
             self.get_logger().info(f"contact {out.index} accepted on face {out.contact.face!r} at "
