@@ -177,8 +177,8 @@ def cmd_recover(args: argparse.Namespace) -> int:
               "accepted contacts are flushed on acceptance, so none of those is lost")
     try:
         print(f"  accepted contacts in the recovered file: {len(read_contacts(out))}")
-    except BagError:
-        print("  no contact messages in the recovered file")
+    except BagError as exc:
+        print(f"  no usable contact messages in the recovered file: {exc}")
     return 0
 
 
@@ -287,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("play", help="publish a bag's contacts and joint states into a running ROS graph")
     pl.add_argument("bag")
-    pl.add_argument("--realtime", action="store_true", help="keep the recorded timing (default: as fast as possible)")
+    pl.add_argument("--realtime", action="store_true", help="keep the recorded timing (default: up to 1000 messages/s)")
     pl.add_argument("--rate", type=float, default=1.0, help="time scale with --realtime")
     pl.add_argument("--topics", nargs="*", help="topics to play (default: *contacts and *joint_states inputs)")
     pl.add_argument("--remap", nargs="*", default=[], help="FROM:=TO topic remappings")
