@@ -18,6 +18,7 @@ point-on-face link that closes one cycle.
 """
 
 import math
+from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -26,7 +27,7 @@ from ..core.distributions import HalfGaussian, Uniform
 from ..core.geometry import Face, Vertex
 from ..core.graph import KinematicGraph, Link
 from ..core.poses import mat, vect
-from ..core.robots import rx90
+from ..core.robots import SerialChain, rx90
 from .contacts import Contact
 
 TRUTH = {"x": 0.900, "y": -0.900, "alpha": 0.7854, "sx": 0.300, "sy": 0.300, "sz": 0.300}
@@ -56,19 +57,19 @@ _FACE_AXES = {
 }
 
 
-def calibration_arm():
+def calibration_arm() -> SerialChain:
     """Return the RX90 of the example with its probe."""
     return rx90("arm", base=ARM_BASE, tool=(0, 0, PROBE_LENGTH, 0, 0, 0), zero_sigma=ZERO_SIGMA)
 
 
-def face_rotation(face):
+def face_rotation(face: str) -> np.ndarray:
     """Rotation (rx, ry, rz) of a face frame in the box frame."""
     T = np.eye(4)
     T[:3, :3] = np.stack(_FACE_AXES[face], axis=1)
     return vect(T)[3:]
 
 
-def face_placement(face, sx, sy, sz):
+def face_placement(face: str, sx: Any, sy: Any, sz: Any) -> tuple[tuple[Any, Any, Any], tuple[Any, Any]]:
     """Face frame origin (box frame) and polygon half sizes, for numbers or Exprs."""
     return {
         "+x": ((sx * 0.5, 0.0, sz * 0.5), (sy * 0.5, sz * 0.5)),
@@ -79,7 +80,8 @@ def face_placement(face, sx, sy, sz):
     }[face]
 
 
-def face_to_world(X, face):
+def face_to_world(X: Mapping[str, float] | Sequence[float] | np.ndarray,
+                  face: str) -> tuple[np.ndarray, tuple[float, float]]:
     """Numeric pose (4, 4) of a face frame for box parameters X (dict or 6-array)."""
     p = dict(zip(NAMES, X)) if not isinstance(X, dict) else X
     origin, half = face_placement(face, p["sx"], p["sy"], p["sz"])
@@ -87,7 +89,7 @@ def face_to_world(X, face):
     return box @ mat(np.concatenate([origin, face_rotation(face)])), half
 
 
-def add_box(graph, prior_box=None):
+def add_box(graph: KinematicGraph, prior_box: Optional[Mapping[str, tuple[float, float]]] = None) -> dict[str, Face]:
     """Declare the box unknowns, its frame and its five faces; returns {face: Face}."""
     prior_box = dict(PRIOR_BOX, **(prior_box or {}))
     e = {n: graph.add_unknown(n, Uniform(*prior_box[n]), unit=UNITS[n]) for n in NAMES}
@@ -103,7 +105,8 @@ def add_box(graph, prior_box=None):
     return faces
 
 
-def add_contact(graph, faces, arm, zero_vars, contact, index, sigma_c=SIGMA_C):
+def add_contact(graph: KinematicGraph, faces: Mapping[str, Face], arm: SerialChain, zero_vars: Any,
+                contact: Contact, index: int, sigma_c: float = SIGMA_C) -> None:
     """One contact: the arm chain at its readings and a point-on-face closing link."""
     if contact.face not in faces:
         raise KeyError(f"contact {index}: unknown face {contact.face!r}; expected one of {sorted(faces)}")
@@ -114,7 +117,8 @@ def add_contact(graph, faces, arm, zero_vars, contact, index, sigma_c=SIGMA_C):
     graph.attach(faces[contact.face], tip, Link(f"c{index}/contact", laws={"tz": HalfGaussian(sigma_c)}))
 
 
-def build_graph(contacts, prior_box=None, sigma_c=SIGMA_C, arm=None):
+def build_graph(contacts: Sequence[Contact], prior_box: Optional[Mapping[str, tuple[float, float]]] = None,
+                sigma_c: float = SIGMA_C, arm: Optional[SerialChain] = None) -> KinematicGraph:
     """Return the calibration graph for a list of :class:`Contact`."""
     arm = arm or calibration_arm()
     g = KinematicGraph("world")
@@ -127,7 +131,7 @@ def build_graph(contacts, prior_box=None, sigma_c=SIGMA_C, arm=None):
 
 
 # ---------------------------------------------------------------------- synthetic contacts
-def probe_axis(face, normal):
+def probe_axis(face: str, normal: np.ndarray) -> np.ndarray:
     """Direction of the probe (flange z) at contact: into the face, 45 deg downwards on sides."""
     if face == "top":
         return np.array([0.0, 0.0, -1.0])
@@ -135,7 +139,9 @@ def probe_axis(face, normal):
     return a / np.linalg.norm(a)
 
 
-def solve_probe_ik(arm, target, axis, delta=None, q0=None, restarts=8, rng=None):
+def solve_probe_ik(arm: SerialChain, target: np.ndarray, axis: np.ndarray, delta: Optional[np.ndarray] = None,
+                   q0: Optional[np.ndarray] = None, restarts: int = 8,
+                   rng: Optional[np.random.Generator] = None) -> np.ndarray:
     """Joint readings that put the probe tip at ``target`` with its axis along ``axis``.
 
     Least squares on tip position and axis direction (roll left free, regularised towards
@@ -146,26 +152,30 @@ def solve_probe_ik(arm, target, axis, delta=None, q0=None, restarts=8, rng=None)
     yaw = math.atan2(target[1] - base[1], target[0] - base[0])
     starts = [np.array([yaw, 0.3, 0.6, 0.0, 0.8, 0.0]) if q0 is None else np.asarray(q0, dtype=float)]
     starts += [np.array([yaw, 0, 0, 0, 0, 0]) + rng.normal(0, 0.6, 6) for _ in range(restarts)]
-    best = None
+    best: Optional[tuple[float, np.ndarray, float]] = None
     for s in starts:
-        def res(q):
+        def res(q: np.ndarray, s: np.ndarray = s) -> np.ndarray:
             T = arm.fk(q, delta)
             return np.concatenate([T[:3, 3] - target, 0.05 * (T[:3, 2] - axis), 1e-6 * (q - s)])
         sol = least_squares(res, s, xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000)
         T = arm.fk(sol.x, delta)
-        err = np.linalg.norm(T[:3, 3] - target)
+        err = float(np.linalg.norm(T[:3, 3] - target))
         limits_ok = all(j.limits[0] <= v <= j.limits[1] for j, v in zip(arm.joints, sol.x))
         score = err + (0 if limits_ok else 1.0)
         if best is None or score < best[0]:
             best = (score, sol.x, err)
         if err < 1e-10 and limits_ok:
             break
-    if best[2] > 1e-9:
-        raise RuntimeError(f"probe IK did not converge (tip error {best[2]:.2e} m)")
+    if best is None or best[2] > 1e-9:
+        raise RuntimeError(f"probe IK did not converge (tip error {best[2] if best else math.inf:.2e} m)")
     return best[1]
 
 
-def synthesize_contacts(X, faces, distances, points, arm=None, delta=None, rng=None, stamp0=0.0):
+def synthesize_contacts(X: Mapping[str, float] | Sequence[float], faces: Sequence[str],
+                        distances: Sequence[float] | np.ndarray,
+                        points: Sequence[tuple[float, float]], arm: Optional[SerialChain] = None,
+                        delta: Optional[np.ndarray] = None, rng: Optional[np.random.Generator] = None,
+                        stamp0: float = 0.0) -> list[Contact]:
     """Contacts realising tip distances ``distances`` (m) outside ``faces`` at face points.
 
     ``delta``: the arm's true joint-zero errors (the readings are what a controller with
@@ -182,12 +192,14 @@ def synthesize_contacts(X, faces, distances, points, arm=None, delta=None, rng=N
     return out
 
 
-def paper_contacts():
+def paper_contacts() -> list[Contact]:
     """Return the paper's ten contacts (nominal arm, Table 3 distances), generated by IK."""
     return synthesize_contacts(TRUTH, PAPER_FACES, [d * 1e-3 for d in PAPER_DISTANCES_MM], PAPER_POINTS)
 
 
-def random_session(rng, n_contacts=10, arm=None, truth=None, delta=None, margin=0.03):
+def random_session(rng: np.random.Generator, n_contacts: int = 10, arm: Optional[SerialChain] = None,
+                   truth: Optional[Mapping[str, float]] = None, delta: Optional[np.ndarray] = None,
+                   margin: float = 0.03) -> tuple[list[Contact], np.ndarray]:
     """Return a simulated session: joint zeros drawn once from their prior, random faces/points/distances.
 
     Returns ``(contacts, delta)``; faces cycle through the five faces; distances are
@@ -207,7 +219,8 @@ def random_session(rng, n_contacts=10, arm=None, truth=None, delta=None, margin=
 
 
 # ---------------------------------------------------------------------- baseline
-def least_squares_fit(contacts, arm=None, x0=None):
+def least_squares_fit(contacts: Sequence[Contact], arm: Optional[SerialChain] = None,
+                      x0: Optional[Sequence[float] | np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
     """Plain least-squares fit: nominal arm, point-to-face-plane distances (scipy).
 
     Returns ``(x, std)``: the estimate and the usual ``s^2 (J^T J)^-1`` standard errors.
@@ -217,7 +230,7 @@ def least_squares_fit(contacts, arm=None, x0=None):
     faces = [c.face for c in contacts]
     x0 = np.array([np.mean(PRIOR_BOX[n]) for n in NAMES]) if x0 is None else np.asarray(x0, dtype=float)
 
-    def res(x):
+    def res(x: np.ndarray) -> np.ndarray:
         out = []
         for p, f in zip(tips, faces):
             F2W, _ = face_to_world(x, f)
@@ -235,7 +248,7 @@ def least_squares_fit(contacts, arm=None, x0=None):
     return sol.x, std
 
 
-def write_paper_contacts(path):
+def write_paper_contacts(path: str) -> None:
     """Generate and write ``msg_examples/paper_contacts.yaml``."""
     from .contacts import save_contacts_yaml
     comment = ("The paper's ten contacts (Mekhnacha et al. 2001, section 7, Table 3), generated by\n"
