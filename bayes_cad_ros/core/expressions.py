@@ -7,29 +7,39 @@ every contact's first joint (``rz = q_k + offset + delta_1``); an IK joint is
 ``rz = q (X) + offset + delta (L)``.
 """
 
+from __future__ import annotations
+
 import numbers
+from typing import Any, Iterable, Mapping, Union, cast
 
 import numpy as np
+
+#: what ``Expr.of`` accepts: a number, a variable name or an expression
+ExprLike = Union["Expr", str, float]
+#: an expression's value: a scalar, or an array when the variables are arrays
+Value = Union[float, np.ndarray]
 
 
 class Expr:
     """``const + sum(coefs[name] * name)``; immutable."""
 
     __slots__ = ("const", "coefs")
+    const: float
+    coefs: dict[str, float]
 
-    def __init__(self, const=0.0, coefs=None):
+    def __init__(self, const: float = 0.0, coefs: Mapping[str, float] | None = None) -> None:
         object.__setattr__(self, "const", float(const))
         object.__setattr__(self, "coefs", dict(coefs or {}))
 
-    def __setattr__(self, key, value):
+    def __setattr__(self, key: str, value: Any) -> None:
         raise AttributeError("Expr is immutable")
 
-    def __reduce__(self):
+    def __reduce__(self) -> tuple[type[Expr], tuple[float, dict[str, float]]]:
         # pickling (process pools, Dask workers) rebuilds through __init__: slot assignment is refused
         return (Expr, (self.const, self.coefs))
 
     @staticmethod
-    def of(value):
+    def of(value: ExprLike) -> Expr:
         """Coerce a number, a variable name or an Expr to an Expr."""
         if isinstance(value, Expr):
             return value
@@ -40,15 +50,15 @@ class Expr:
         raise TypeError(f"expected a number, a variable name or an Expr, got {type(value).__name__}")
 
     @property
-    def is_const(self):
+    def is_const(self) -> bool:
         """True when no variable appears."""
         return not self.coefs
 
-    def variables(self):
+    def variables(self) -> set[str]:
         """Names of the variables that appear."""
         return set(self.coefs)
 
-    def __add__(self, other):
+    def __add__(self, other: ExprLike) -> Expr:
         other = Expr.of(other)
         coefs = dict(self.coefs)
         for k, v in other.coefs.items():
@@ -57,42 +67,42 @@ class Expr:
 
     __radd__ = __add__
 
-    def __neg__(self):
+    def __neg__(self) -> Expr:
         return Expr(-self.const, {k: -v for k, v in self.coefs.items()})
 
-    def __sub__(self, other):
+    def __sub__(self, other: ExprLike) -> Expr:
         return self + (-Expr.of(other))
 
-    def __rsub__(self, other):
+    def __rsub__(self, other: ExprLike) -> Expr:
         return Expr.of(other) - self
 
-    def __mul__(self, k):
+    def __mul__(self, k: float) -> Expr:
         if not isinstance(k, numbers.Real):
             return NotImplemented
         return Expr(self.const * k, {n: v * k for n, v in self.coefs.items()})
 
     __rmul__ = __mul__
 
-    def __truediv__(self, k):
+    def __truediv__(self, k: float) -> Expr:
         return self * (1.0 / k)
 
-    def __eq__(self, other):
+    def __eq__(self, other: object) -> bool:
         try:
-            other = Expr.of(other)
+            other = Expr.of(cast(ExprLike, other))      # anything else raises TypeError
         except TypeError:
             return NotImplemented
         return self.const == other.const and self.coefs == other.coefs
 
-    def __hash__(self):
+    def __hash__(self) -> int:
         return hash((self.const, tuple(sorted(self.coefs.items()))))
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         terms = [f"{v:+g}*{k}" for k, v in self.coefs.items()]
         return "Expr(" + " ".join([f"{self.const:g}"] + terms) + ")"
 
-    def evaluate(self, values):
+    def evaluate(self, values: Mapping[str, Value]) -> Value:
         """Value for a dict of variable values (scalars or arrays)."""
-        out = self.const
+        out: Value = self.const
         for k, v in self.coefs.items():
             out = out + v * values[k]
         return out
@@ -105,7 +115,7 @@ class AffineMap:
     expression axis last.  Shapes: const (m,), ax (m, dx), al (m, dl).
     """
 
-    def __init__(self, exprs, x_index, l_index):
+    def __init__(self, exprs: Iterable[Expr], x_index: Mapping[str, int], l_index: Mapping[str, int]) -> None:
         exprs = list(exprs)
         self.const = np.array([e.const for e in exprs], dtype=float)
         self.ax = np.zeros((len(exprs), len(x_index)))
@@ -121,11 +131,11 @@ class AffineMap:
         self.uses_x = bool(np.any(self.ax))
         self.uses_l = bool(np.any(self.al))
 
-    def __call__(self, X=None, L=None):
+    def __call__(self, X: np.ndarray | None = None, L: np.ndarray | None = None) -> np.ndarray:
         """Evaluate; X and L may be None when the map does not use them."""
         out = self.const
         if self.uses_x:
-            out = out + X @ self.ax.T
+            out = out + cast(np.ndarray, X) @ self.ax.T
         if self.uses_l:
-            out = out + L @ self.al.T
+            out = out + cast(np.ndarray, L) @ self.al.T
         return np.asarray(out, dtype=float)

@@ -14,9 +14,14 @@ Frame conventions:
 * ``Cylinder``: origin at the centre of the axis, ``+z`` along the axis, ``length`` total.
 """
 
-import numpy as np
+from __future__ import annotations
 
-from .expressions import Expr
+from typing import Iterable, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .expressions import Expr, ExprLike
 from .poses import vect
 
 
@@ -25,21 +30,21 @@ class Entity:
 
     kind = "entity"
 
-    def __init__(self, name):
+    def __init__(self, name: str) -> None:
         if not isinstance(name, str) or not name:
             raise ValueError("an entity needs a non-empty name")
         self.name = name
 
     @property
-    def frame(self):
+    def frame(self) -> str:
         """Name of the entity's frame."""
         return self.name
 
-    def variables(self):
+    def variables(self) -> set[str]:
         """Variables its dimensions depend on."""
         return set()
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r})"
 
 
@@ -54,7 +59,7 @@ class Edge(Entity):
 
     kind = "edge"
 
-    def __init__(self, name, a, b):
+    def __init__(self, name: str, a: ArrayLike, b: ArrayLike) -> None:
         super().__init__(name)
         self.a = np.asarray(a, dtype=float)
         self.b = np.asarray(b, dtype=float)
@@ -67,9 +72,9 @@ class Face(Entity):
 
     kind = "face"
 
-    def __init__(self, name, vertices):
+    def __init__(self, name: str, vertices: Iterable[Sequence[ExprLike]]) -> None:
         super().__init__(name)
-        self.half_sizes = None
+        self.half_sizes: tuple[Expr, Expr] | None = None
         verts = [(Expr.of(x), Expr.of(y)) for x, y in vertices]
         if len(verts) < 3:
             raise ValueError(f"face {name!r}: a polygon needs at least 3 vertices, got {len(verts)}")
@@ -77,7 +82,7 @@ class Face(Entity):
         if not any(e.coefs for v in verts for e in v):
             self._check_convex_ccw()
 
-    def _check_convex_ccw(self):
+    def _check_convex_ccw(self) -> None:
         p = np.array([[v[0].const, v[1].const] for v in self.vertices])
         e = np.roll(p, -1, axis=0) - p
         cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
@@ -86,7 +91,7 @@ class Face(Entity):
                              "counter-clockwise seen from the outward normal (+z)")
 
     @classmethod
-    def rectangle(cls, name, half_x, half_y):
+    def rectangle(cls, name: str, half_x: ExprLike, half_y: ExprLike) -> Face:
         """Rectangle centred on the frame origin with half sizes (Expr or float)."""
         hx, hy = Expr.of(half_x), Expr.of(half_y)
         face = cls(name, [(-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy)])
@@ -94,7 +99,7 @@ class Face(Entity):
         return face
 
     @classmethod
-    def from_points(cls, name, points):
+    def from_points(cls, name: str, points: ArrayLike) -> tuple[Face, np.ndarray]:
         """Face from 3-D vertices in a part frame (the paper's ``New_Face``).
 
         Returns ``(face, placement)``: the face, and the pose 6-vector of its frame in
@@ -123,11 +128,11 @@ class Face(Entity):
             raise ValueError(f"face {name!r}: points are not coplanar")
         return cls(name, [tuple(p) for p in local[:, :2]]), vect(T)
 
-    def variables(self):
+    def variables(self) -> set[str]:
         """Variables the vertices depend on."""
-        return set().union(*(e.variables() for v in self.vertices for e in v))
+        return set[str]().union(*(e.variables() for v in self.vertices for e in v))
 
-    def scale(self):
+    def scale(self) -> float:
         """Return a nominal size (m) used to relax the in-polygon inequalities."""
         p = np.array([[v[0].const, v[1].const] for v in self.vertices])
         ext = p.max(axis=0) - p.min(axis=0)
@@ -147,11 +152,11 @@ class Sphere(Entity):
 
     kind = "sphere"
 
-    def __init__(self, name, radius):
+    def __init__(self, name: str, radius: ExprLike) -> None:
         super().__init__(name)
         self.radius = Expr.of(radius)
 
-    def variables(self):
+    def variables(self) -> set[str]:
         """Variables the radius depends on."""
         return self.radius.variables()
 
@@ -161,12 +166,12 @@ class Cylinder(Entity):
 
     kind = "cylinder"
 
-    def __init__(self, name, radius, length):
+    def __init__(self, name: str, radius: ExprLike, length: ExprLike) -> None:
         super().__init__(name)
         self.radius = Expr.of(radius)
         self.length = Expr.of(length)
 
-    def variables(self):
+    def variables(self) -> set[str]:
         """Variables the dimensions depend on."""
         return self.radius.variables() | self.length.variables()
 
@@ -174,11 +179,11 @@ class Cylinder(Entity):
 class Part:
     """A named set of entities sharing one frame (paper's ``New_Part``)."""
 
-    def __init__(self, name, entities=()):
+    def __init__(self, name: str, entities: Iterable[Entity] = ()) -> None:
         self.name = name
         self.entities = list(entities)
 
     @property
-    def frame(self):
+    def frame(self) -> str:
         """Name of the part's frame."""
         return self.name

@@ -18,10 +18,13 @@ number ``s_max / s_min``, and the observability index O1 of Menq and Borm
 is given beside the predicted one.
 """
 
-from typing import Optional, Sequence, Tuple
+from typing import TYPE_CHECKING, Any, Optional, Sequence, Tuple
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from .model import Model
 
 
 def _parameter_rows(names: Sequence[str], D: np.ndarray, post: Optional[np.ndarray]) -> list:
@@ -94,7 +97,7 @@ def analyse(J: ArrayLike, prior_std: ArrayLike, names: Sequence[str], noise_cov:
             "scaling": "prior-scaled unknowns, measurements whitened by their noise (laws and free variables)"}
 
 
-def _whiten(J, noise_cov):
+def _whiten(J: np.ndarray, noise_cov: Optional[ArrayLike]) -> np.ndarray:
     if noise_cov is None:
         return J
     S = np.asarray(noise_cov, dtype=float)
@@ -104,7 +107,8 @@ def _whiten(J, noise_cov):
     return np.linalg.solve(L, J)
 
 
-def _direction(k, v, s, names, post, min_weight):
+def _direction(k: int, v: np.ndarray, s: float, names: Sequence[str], post: Optional[np.ndarray],
+               min_weight: float) -> dict[str, Any]:
     """One right singular direction: involved parameters, predicted and measured std ratios."""
     w = v * v
     order = np.argsort(-w)
@@ -122,7 +126,7 @@ def _direction(k, v, s, names, post, min_weight):
     return d
 
 
-def measurement_jacobian(model, x: ArrayLike, rel_step: float = 1e-3) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+def measurement_jacobian(model: "Model", x: ArrayLike, rel_step: float = 1e-3) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Linearise the closing laws of a compiled model at the unknowns ``x``, free variables at their means.
 
     Parameters
@@ -163,7 +167,7 @@ def measurement_jacobian(model, x: ArrayLike, rel_step: float = 1e-3) -> Tuple[n
     return J, JL, sd
 
 
-def identifiability(model, x: ArrayLike, posterior_cov: Optional[ArrayLike] = None, weak_below: float = 1.0,
+def identifiability(model: "Model", x: ArrayLike, posterior_cov: Optional[ArrayLike] = None, weak_below: float = 1.0,
                     min_weight: float = 0.05) -> dict:
     """Return the identifiability report of a compiled model at the MAP ``x`` (see :func:`analyse`).
 

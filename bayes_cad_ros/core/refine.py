@@ -15,11 +15,19 @@ All evaluations of one refinement use one sample set (common random numbers).
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import TYPE_CHECKING, Any, Callable, Optional
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .arcs import monomials
+
+if TYPE_CHECKING:
+    from .repair import NominalRepair
+
+#: ``objective(X (n, d), T) -> estimate`` with ``log_value`` and ``log_se`` arrays (n,)
+Objective = Callable[[np.ndarray, float], Any]
+Fix = Callable[[np.ndarray], np.ndarray]
 
 
 def quadratic_mode(X: np.ndarray, logG: np.ndarray, center: np.ndarray, cov: np.ndarray, lows: np.ndarray,
@@ -49,7 +57,8 @@ def quadratic_mode(X: np.ndarray, logG: np.ndarray, center: np.ndarray, cov: np.
 class RefineResult:
     """Refined point, its value, and the curvature-based covariance estimate."""
 
-    def __init__(self, x, log_value, log_se, cov, iterations, evaluations, history):
+    def __init__(self, x: np.ndarray, log_value: float, log_se: float, cov: np.ndarray, iterations: int,
+                 evaluations: int, history: list[float]) -> None:
         self.x = x
         self.log_value = log_value
         self.log_se = log_se
@@ -59,7 +68,7 @@ class RefineResult:
         self.history = history
 
 
-def _fit_quadratic(U, y):
+def _fit_quadratic(U: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares quadratic in standardised coordinates: returns (g, H) at 0."""
     d = U.shape[1]
     Phi = monomials(U, 2)
@@ -77,8 +86,9 @@ def _fit_quadratic(U, y):
     return g, H
 
 
-def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=12, trust=3.0, tol=0.05,
-           window=30.0, repair=None):
+def refine(objective: Objective, x0: ArrayLike, scale: ArrayLike, lows: np.ndarray, highs: np.ndarray,
+           rng: np.random.Generator, n_points: Optional[int] = None, iterations: int = 12, trust: float = 3.0,
+           tol: float = 0.05, window: float = 30.0, repair: Optional[NominalRepair] = None) -> RefineResult:
     """Quadratic-model trust-region ascent of ``log G`` from ``x0``.
 
     ``scale``: initial per-parameter design standard deviations; ``lows/highs``: the
@@ -95,7 +105,7 @@ def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=12,
     the quadratic then has 36 terms instead of 91 and models the objective along it.
     Returns a RefineResult.
     """
-    fix = repair if repair is not None else (lambda X: X)
+    fix: Fix = repair if repair is not None else (lambda X: X)
     x = np.asarray(x0, dtype=float).copy()
     d = len(x)
     basis = repair.tangent(x) if repair is not None else np.eye(d)
@@ -124,15 +134,17 @@ def refine(objective, x0, scale, lows, highs, rng, n_points=None, iterations=12,
 class _RefineState:
     """Mutable state of :func:`refine` (current point, design covariance, trust radius, counters)."""
 
-    def __init__(self, x, fx, sx, basis, C, trust, cov):
+    def __init__(self, x: np.ndarray, fx: float, sx: float, basis: np.ndarray, C: np.ndarray, trust: float,
+                 cov: np.ndarray) -> None:
         self.x, self.fx, self.sx, self.basis, self.C, self.trust, self.cov = x, fx, sx, basis, C, trust, cov
-        self.history = []
+        self.history: list[float] = []
         self.evals = 1
         self.small = 0
         self.stale = 0
 
 
-def _model_step(st, g, H):
+def _model_step(st: _RefineState, g: np.ndarray, H: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, bool]:
     """Trust-region step on the fitted quadratic: (step in tangent coords, predicted gain, model cov, flat)."""
     w, V = np.linalg.eigh(H)
     gv = V.T @ g
@@ -149,7 +161,9 @@ def _model_step(st, g, H):
     return V @ step_v, step_v, predicted, cov_u, not np.all(curved)
 
 
-def _refine_iteration(st, objective, fix, repair, rng, lows, highs, n_points, n_quad, tol, window):
+def _refine_iteration(st: _RefineState, objective: Objective, fix: Fix, repair: Optional[NominalRepair],
+                      rng: np.random.Generator, lows: np.ndarray, highs: np.ndarray, n_points: int, n_quad: int,
+                      tol: float, window: float) -> bool:
     """One design, fit and step of :func:`refine`; returns True when it should stop."""
     Lc = np.linalg.cholesky(st.C)
     Z = rng.standard_normal((n_points, st.basis.shape[1]))

@@ -11,13 +11,20 @@ objective ranks solutions by their precision under the free variables' uncertain
 The repaired values are written back into the genome.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from .model import Model
 
 
 class NominalRepair:
     """Batched Levenberg-Marquardt projection onto the nominal task manifold."""
 
-    def __init__(self, model, iterations=8, fd_step=1e-6, tol=1e-8):
+    def __init__(self, model: Model, iterations: int = 8, fd_step: float = 1e-6, tol: float = 1e-8) -> None:
         self.model = model
         self.iterations = int(iterations)
         self.h = float(fd_step)

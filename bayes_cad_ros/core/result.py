@@ -1,7 +1,7 @@
 """The solver's result: MAP with its uncertainty, like scipy's ``OptimizeResult``."""
 
 import math
-from typing import Any
+from typing import Any, Mapping, Optional
 
 
 class OptimizeResult(dict):
@@ -20,17 +20,17 @@ class OptimizeResult(dict):
     __setattr__ = dict.__setitem__
     __delattr__ = dict.__delitem__
 
-    def __dir__(self):
+    def __dir__(self) -> list[str]:
         return list(self.keys())
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         if not self:
             return f"{type(self).__name__}()"
         width = max(map(len, self.keys())) + 1
         return "\n".join(f"{k.rjust(width)}: {v!r}" for k, v in sorted(self.items()))
 
 
-def _num(v):
+def _num(v: Any) -> Optional[float]:
     """JSON-safe float (None for NaN/inf)."""
     v = float(v)
     return v if math.isfinite(v) else None
@@ -58,13 +58,13 @@ class SolveResult(OptimizeResult):
     samples: Any
     diagnostics: dict
 
-    def parameter(self, name):
+    def parameter(self, name: str) -> dict[str, Any]:
         """Summary dict of one parameter by name."""
         j = self.names.index(name)
         return {"name": name, "unit": self.units[j], "map": float(self.x[j]), "mean": float(self.mean[j]),
                 "std": float(self.std[j]), "ci95": [float(self.ci95[j, 0]), float(self.ci95[j, 1])]}
 
-    def as_dict(self, samples=100):
+    def as_dict(self, samples: int = 100) -> dict[str, Any]:
         """Return the documented JSON document (see README, "Result JSON")."""
         out = {
             "problem": self.get("problem", ""),
@@ -88,7 +88,7 @@ class SolveResult(OptimizeResult):
                 out[key] = self[key]
         return out
 
-    def table(self):
+    def table(self) -> str:
         """Return a plain-text table of the parameters."""
         lines = [f"{'parameter':<14}{'unit':<6}{'MAP':>14}{'std':>12}{'95% interval':>30}"]
         for n in self.names:
@@ -99,7 +99,8 @@ class SolveResult(OptimizeResult):
         return "\n".join(lines)
 
 
-def complexity_table(ours, paper, seconds=None, paper_label="paper"):
+def complexity_table(ours: Mapping[str, Any], paper: Mapping[str, Any], seconds: Optional[float] = None,
+                     paper_label: str = "paper") -> str:
     """Our complexity report beside the paper's table."""
     rows = [("integration space dimension", "integration_dim"), ("optimization space dimension", "optimization_dim"),
             ("number of cycles", "cycles"), ("number of frames", "frames"),

@@ -177,7 +177,9 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
     return SliceChains(out, out_lp, evals, stuck, effective_sample_size(out))
 
 
-def _slice_step(x, ll, log_density, ref, mean, chol, rng, A, c, max_shrink):
+def _slice_step(x: np.ndarray, ll: np.ndarray, log_density: LogDensity, ref: LogDensity, mean: np.ndarray,
+                chol: np.ndarray, rng: np.random.Generator, A: Optional[np.ndarray], c: Optional[np.ndarray],
+                max_shrink: int) -> tuple[int, int]:
     """One elliptical slice update of every chain, in place on x (C, d) and ll (C,).
 
     Returns (evaluations, chains left where they were after ``max_shrink`` shrinkages).
