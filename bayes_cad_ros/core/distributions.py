@@ -20,13 +20,20 @@ interval width, ``sigma``, or a constraint scale).  The paper writes the interva
 """
 
 import math
+from typing import Any, Callable, Iterable, Mapping, Optional, Union, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+#: a law's parameter, or a value of x: a float, or an array for a stack of laws (B,) / values (B, ...)
+FloatOrArray = Union[float, np.ndarray]
+#: ``size`` of ``rng`` draws
+Size = Optional[Union[int, tuple[int, ...]]]
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
-def _bc(p, x):
+def _bc(p: ArrayLike, x: ArrayLike) -> np.ndarray:
     """Reshape a batched parameter (B,) so it broadcasts against x of shape (B, ...)."""
     p = np.asarray(p, dtype=float)
     if p.ndim == 0:
@@ -34,7 +41,7 @@ def _bc(p, x):
     return p.reshape(p.shape + (1,) * (np.ndim(x) - p.ndim))
 
 
-def _edge_tail(d, width, T):
+def _edge_tail(d: FloatOrArray, width: FloatOrArray, T: float) -> FloatOrArray:
     """Log of the relaxed tail beyond a hard edge at distance ``d >= 0``."""
     if T <= 0.0:
         return np.where(d > 0.0, -np.inf, 0.0)
@@ -47,71 +54,72 @@ class Distribution:
     kind = "distribution"
     fields: tuple = ()
 
-    def __init__(self, **params):
+    def __init__(self, **params: Any) -> None:
         for k in self.fields:
             setattr(self, k, np.asarray(params[k], dtype=float) if np.ndim(params[k]) else float(params[k]))
 
-    def params(self):
+    def params(self) -> dict[str, FloatOrArray]:
         """Return the parameters as a dict of floats or arrays."""
         return {k: getattr(self, k) for k in self.fields}
 
-    def to_spec(self):
+    def to_spec(self) -> dict[str, Any]:
         """Return a plain dict (JSON/YAML) describing this law."""
-        spec = {"type": self.kind}
+        spec: dict[str, Any] = {"type": self.kind}
         for k in self.fields:
             v = getattr(self, k)
             spec[k] = v.tolist() if isinstance(v, np.ndarray) else float(v)
         return spec
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         args = ", ".join(f"{k}={getattr(self, k)!r}" for k in self.fields)
         return f"{type(self).__name__}({args})"
 
-    def __eq__(self, other):
+    def __eq__(self, other: object) -> bool:
         return type(self) is type(other) and all(
             np.array_equal(getattr(self, k), getattr(other, k)) for k in self.fields)
 
-    def __hash__(self):
+    def __hash__(self) -> int:
         return hash((type(self).__name__,) + tuple(np.asarray(getattr(self, k)).tobytes() for k in self.fields))
 
     @classmethod
-    def stack(cls, laws):
+    def stack(cls, laws: Iterable["Distribution"]) -> "Distribution":
         """Stack laws of this class into one batched law (parameters of shape (B,))."""
         return cls(**{k: np.array([float(getattr(law, k)) for law in laws]) for k in cls.fields})
 
-    def log_kernel(self, x, T=0.0):
+    def log_kernel(self, x: FloatOrArray, T: float = 0.0) -> FloatOrArray:
         """Log of the relaxed kernel at temperature T (T=0: the exact law)."""
         raise NotImplementedError
 
-    def log_pdf(self, x):
+    def log_pdf(self, x: FloatOrArray) -> FloatOrArray:
         """Normalised log density (the T = 0 kernel)."""
         return self.log_kernel(x, 0.0)
 
-    def gaussian_approx(self, T=0.0):
+    def gaussian_approx(self, T: float = 0.0) -> Optional[tuple[FloatOrArray, FloatOrArray]]:
         """(mean, std) of the Gaussian used by the Laplace proposal, or None if flat."""
         mean, var = self.moments(T)
         return mean, np.sqrt(var)
 
-    def moments(self, T=0.0):
+    def moments(self, T: float = 0.0) -> tuple[FloatOrArray, FloatOrArray]:
         """Mean and variance of the (relaxed) law."""
         raise NotImplementedError
 
-    def tilted_moments(self, m, v, T=0.0):
+    def tilted_moments(self, m: FloatOrArray, v: FloatOrArray, T: float = 0.0) -> tuple[FloatOrArray, FloatOrArray]:
         """Mean and variance of ``N(x; m, v) * kernel(x)`` (for expectation propagation).
 
         The default treats the kernel as its Gaussian approximation, which is exact for
         Gaussian kernels.
         """
-        mu, sd = self.gaussian_approx(T)
+        # laws without a Gaussian factor (None) override this method
+        mu, sd = cast(tuple[FloatOrArray, FloatOrArray], self.gaussian_approx(T))
         mu = _bc(mu, m)
         prec = 1.0 / v + 1.0 / _bc(sd, m) ** 2
         return (m / v + mu / _bc(sd, m) ** 2) / prec, 1.0 / prec
 
-    def support(self):
+    def support(self) -> tuple[float, float]:
         """(low, high) of the support; infinite for unbounded laws."""
         return -np.inf, np.inf
 
-    def search_range(self, k=6.0):
+    def search_range(self, k: float = 6.0) -> tuple[float, float]:
         """Return a finite interval holding practically all the mass (for the GA's search box)."""
         lo, hi = self.support()
         mean, var = self.moments()
@@ -124,23 +132,25 @@ class Gaussian(Distribution):
 
     kind = "gaussian"
     fields = ("mu", "sigma")
+    mu: FloatOrArray
+    sigma: FloatOrArray
 
-    def __init__(self, mu=0.0, sigma=1.0):
+    def __init__(self, mu: ArrayLike = 0.0, sigma: ArrayLike = 1.0) -> None:
         super().__init__(mu=mu, sigma=sigma)
         if np.any(np.asarray(self.sigma) <= 0):
             raise ValueError(f"gaussian sigma must be > 0, got {self.sigma}")
 
-    def sample(self, rng, size=None):
+    def sample(self, rng: np.random.Generator, size: Size = None) -> FloatOrArray:
         """Draw from the law."""
         return rng.normal(self.mu, self.sigma, size)
 
-    def log_kernel(self, x, T=0.0):
+    def log_kernel(self, x: FloatOrArray, T: float = 0.0) -> FloatOrArray:
         """Relaxed Gaussian kernel (normalised at every T, as in the paper)."""
         s = _bc(self.sigma, x) * (1.0 + T)
         z = (x - _bc(self.mu, x)) / s
         return -0.5 * z * z - np.log(s) - _LOG_SQRT_2PI
 
-    def moments(self, T=0.0):
+    def moments(self, T: float = 0.0) -> tuple[FloatOrArray, FloatOrArray]:
         """Mean and variance."""
         return self.mu, (self.sigma * (1.0 + T)) ** 2
 
@@ -150,32 +160,34 @@ class Uniform(Distribution):
 
     kind = "uniform"
     fields = ("low", "high")
+    low: FloatOrArray
+    high: FloatOrArray
 
-    def __init__(self, low=0.0, high=1.0):
+    def __init__(self, low: ArrayLike = 0.0, high: ArrayLike = 1.0) -> None:
         super().__init__(low=low, high=high)
         if np.any(np.asarray(self.high) <= np.asarray(self.low)):
             raise ValueError(f"uniform needs low < high, got [{self.low}, {self.high}]")
 
-    def sample(self, rng, size=None):
+    def sample(self, rng: np.random.Generator, size: Size = None) -> FloatOrArray:
         """Draw from the law."""
         return rng.uniform(self.low, self.high, size)
 
-    def log_kernel(self, x, T=0.0):
+    def log_kernel(self, x: FloatOrArray, T: float = 0.0) -> FloatOrArray:
         """Flat inside, relaxed Gaussian tails outside."""
         lo, hi = _bc(self.low, x), _bc(self.high, x)
         w = hi - lo
         d = np.maximum(lo - x, 0.0) + np.maximum(x - hi, 0.0)
         return _edge_tail(d, w, T) - np.log(w)
 
-    def moments(self, T=0.0):
+    def moments(self, T: float = 0.0) -> tuple[FloatOrArray, FloatOrArray]:
         """Mean and variance (of the unrelaxed law)."""
         return 0.5 * (self.low + self.high), (self.high - self.low) ** 2 / 12.0
 
-    def gaussian_approx(self, T=0.0):
+    def gaussian_approx(self, T: float = 0.0) -> Optional[tuple[FloatOrArray, FloatOrArray]]:
         """Return None: a flat law gives no information to a Laplace proposal."""
         return None
 
-    def support(self):
+    def support(self) -> tuple[float, float]:
         """Return the interval."""
         return float(self.low), float(self.high)
 
@@ -189,17 +201,19 @@ class HalfGaussian(Distribution):
 
     kind = "half_gaussian"
     fields = ("sigma", "lower")
+    sigma: FloatOrArray
+    lower: FloatOrArray
 
-    def __init__(self, sigma=1.0, lower=0.0):
+    def __init__(self, sigma: ArrayLike = 1.0, lower: ArrayLike = 0.0) -> None:
         super().__init__(sigma=sigma, lower=lower)
         if np.any(np.asarray(self.sigma) <= 0):
             raise ValueError(f"half_gaussian sigma must be > 0, got {self.sigma}")
 
-    def sample(self, rng, size=None):
+    def sample(self, rng: np.random.Generator, size: Size = None) -> FloatOrArray:
         """Draw from the law."""
         return self.lower + np.abs(rng.normal(0.0, self.sigma, size))
 
-    def log_kernel(self, x, T=0.0):
+    def log_kernel(self, x: FloatOrArray, T: float = 0.0) -> FloatOrArray:
         """Relaxed one-sided kernel, continuous at the edge."""
         s = _bc(self.sigma, x)
         d = x - _bc(self.lower, x)
@@ -211,7 +225,7 @@ class HalfGaussian(Distribution):
         pos = -0.5 * (np.maximum(d, 0.0) / s_pos) ** 2
         return norm + pos + _edge_tail(np.maximum(-d, 0.0), s, T)
 
-    def moments(self, T=0.0):
+    def moments(self, T: float = 0.0) -> tuple[FloatOrArray, FloatOrArray]:
         """Moments of the two-piece normal (sigma T below, sigma (1 + T) above the edge)."""
         s1 = self.sigma * T
         s2 = self.sigma * (1.0 + T)
@@ -221,7 +235,7 @@ class HalfGaussian(Distribution):
         var = (1.0 - 2.0 / math.pi) * (s2 - s1) ** 2 + s1 * s2
         return mean, var
 
-    def gaussian_approx(self, T=0.0):
+    def gaussian_approx(self, T: float = 0.0) -> Optional[tuple[FloatOrArray, FloatOrArray]]:
         """Return the law's Gaussian factor ``N(lower, sigma (1 + T))``, which dominates the kernel.
 
         The half-Gaussian is that Gaussian times the indicator of ``x >= lower`` (at T = 0;
@@ -231,7 +245,7 @@ class HalfGaussian(Distribution):
         """
         return self.lower, self.sigma * (1.0 + T)
 
-    def tilted_moments(self, m, v, T=0.0):
+    def tilted_moments(self, m: FloatOrArray, v: FloatOrArray, T: float = 0.0) -> tuple[FloatOrArray, FloatOrArray]:
         """Moments of ``N(x; m, v)`` times the (two-piece) relaxed kernel, in closed form."""
         from scipy.special import erfcx, log_ndtr      # lazy: scipy.special costs ~0.15 s to import
         lower = _bc(self.lower, m)
@@ -264,7 +278,7 @@ class HalfGaussian(Distribution):
         m2 = (w0 * (V[0] + E[0] ** 2) + w1 * (V[1] + E[1] ** 2)) / (w0 + w1)
         return lower + mean, np.maximum(m2 - mean * mean, 1e-300)
 
-    def support(self):
+    def support(self) -> tuple[float, float]:
         """[lower, inf)."""
         return float(self.lower), np.inf
 
@@ -274,27 +288,29 @@ class Fixed(Distribution):
 
     kind = "fixed"
     fields = ("value", "scale")
+    value: FloatOrArray
+    scale: FloatOrArray
 
-    def __init__(self, value=0.0, scale=1e-3):
+    def __init__(self, value: ArrayLike = 0.0, scale: ArrayLike = 1e-3) -> None:
         super().__init__(value=value, scale=scale)
 
-    def sample(self, rng, size=None):
+    def sample(self, rng: np.random.Generator, size: Size = None) -> FloatOrArray:
         """Return the value, repeated."""
         return np.full(size if size is not None else (), self.value, dtype=float)
 
-    def log_kernel(self, x, T=0.0):
+    def log_kernel(self, x: FloatOrArray, T: float = 0.0) -> FloatOrArray:
         """0 at the value, relaxed Gaussian elsewhere."""
         return _edge_tail(np.abs(x - _bc(self.value, x)), _bc(self.scale, x), T)
 
-    def moments(self, T=0.0):
+    def moments(self, T: float = 0.0) -> tuple[FloatOrArray, FloatOrArray]:
         """Mean and variance of the relaxed kernel (0 variance at T = 0)."""
         return self.value, (self.scale * T) ** 2
 
-    def gaussian_approx(self, T=0.0):
+    def gaussian_approx(self, T: float = 0.0) -> Optional[tuple[FloatOrArray, FloatOrArray]]:
         """Return the relaxed equality as a Gaussian (None at T = 0: it informs the proposal only once relaxed)."""
         return (self.value, self.scale * T) if T > 0 else None
 
-    def support(self):
+    def support(self) -> tuple[float, float]:
         """Return the point."""
         return float(self.value), float(self.value)
 
@@ -304,19 +320,20 @@ class Inequality(Distribution):
 
     kind = "inequality"
     fields = ("scale",)
+    scale: FloatOrArray
 
-    def __init__(self, scale=1.0):
+    def __init__(self, scale: ArrayLike = 1.0) -> None:
         super().__init__(scale=scale)
 
-    def log_kernel(self, x, T=0.0):
+    def log_kernel(self, x: FloatOrArray, T: float = 0.0) -> FloatOrArray:
         """0 where c <= 0, relaxed tail beyond."""
         return _edge_tail(np.maximum(x, 0.0), _bc(self.scale, x), T)
 
-    def gaussian_approx(self, T=0.0):
+    def gaussian_approx(self, T: float = 0.0) -> Optional[tuple[FloatOrArray, FloatOrArray]]:
         """Inequalities are handled by the importance weights, not by the proposal."""
         return None
 
-    def moments(self, T=0.0):
+    def moments(self, T: float = 0.0) -> tuple[FloatOrArray, FloatOrArray]:
         """Not a proper law."""
         raise TypeError("an inequality constraint has no moments")
 
@@ -331,7 +348,8 @@ class Custom(Distribution):
     kind = "custom"
     fields = ()
 
-    def __init__(self, log_density, x0=0.0, step=1.0, mean=None, std=None, burn=200):
+    def __init__(self, log_density: Callable[[FloatOrArray], ArrayLike], x0: float = 0.0, step: float = 1.0,
+                 mean: Optional[float] = None, std: Optional[float] = None, burn: int = 200) -> None:
         self.log_density = log_density
         self.x0 = float(x0)
         self.step = float(step)
@@ -339,37 +357,38 @@ class Custom(Distribution):
         self._mean = mean
         self._std = std
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return f"Custom(x0={self.x0}, step={self.step})"
 
-    def __eq__(self, other):
+    def __eq__(self, other: object) -> bool:
         return self is other
 
     __hash__ = object.__hash__
 
-    def to_spec(self):
+    def to_spec(self) -> dict[str, Any]:
         """Refuse: custom laws hold code and cannot be written to a file."""
         raise TypeError("a custom law cannot be serialised")
 
-    def sample(self, rng, size=None):
+    def sample(self, rng: np.random.Generator, size: Size = None) -> FloatOrArray:
         """Metropolis samples from the density (many short chains in parallel)."""
         n = int(np.prod(size)) if size is not None else 1
         out = metropolis(self.log_density, self.x0, n, rng, step=self.step, burn=self.burn)
         return out.reshape(size) if size is not None else out[0]
 
-    def log_kernel(self, x, T=0.0):
+    def log_kernel(self, x: FloatOrArray, T: float = 0.0) -> FloatOrArray:
         """Tempered log density."""
         return np.asarray(self.log_density(x), dtype=float) / (1.0 + T)
 
-    def moments(self, T=0.0):
+    def moments(self, T: float = 0.0) -> tuple[FloatOrArray, FloatOrArray]:
         """Mean and variance, as given or estimated once from a chain."""
         if self._mean is None:
-            s = self.sample(np.random.default_rng(0), 4000)
+            s = np.asarray(self.sample(np.random.default_rng(0), 4000))
             self._mean, self._std = float(s.mean()), float(s.std())
-        return self._mean, self._std ** 2 * (1.0 + T)
+        return self._mean, cast(float, self._std) ** 2 * (1.0 + T)     # both set together
 
 
-def metropolis(log_density, x0, n, rng, step=1.0, burn=200, chains=64, thin=2):
+def metropolis(log_density: Callable[[np.ndarray], ArrayLike], x0: float, n: int, rng: np.random.Generator,
+               step: float = 1.0, burn: int = 200, chains: int = 64, thin: int = 2) -> np.ndarray:
     """Random-walk Metropolis samples of a 1-D log density, ``chains`` chains in parallel.
 
     Returns ``n`` samples.  Chains start at ``x0`` plus a small jitter and are burnt in
@@ -400,7 +419,7 @@ def metropolis(log_density, x0, n, rng, step=1.0, burn=200, chains=64, thin=2):
 KINDS = {cls.kind: cls for cls in (Gaussian, Uniform, HalfGaussian, Fixed, Inequality)}
 
 
-def from_spec(spec):
+def from_spec(spec: Mapping[str, Any]) -> Distribution:
     """Build a law from a dict such as ``{"type": "gaussian", "mu": 0, "sigma": 0.01}``."""
     spec = dict(spec)
     kind = spec.pop("type")
