@@ -198,7 +198,7 @@ def _bounds_of(scene: Scene, graph: KinematicGraph) -> dict[str, list[tuple[floa
             what = "joint limit" if c.name in joint_limits else f"constraint {c.name!r}"
             out.setdefault(next(iter(coefs)), []).append((c.low, c.high, what))
     for name, v in graph.variables.items():
-        if v.kind == "X":
+        if v.kind == "X" and v.bounds is not None:       # an unknown (X) always has its box
             out.setdefault(name, []).append((v.bounds[0], v.bounds[1], "search box"))
     return out
 
@@ -228,6 +228,7 @@ def prior_spread(graph: KinematicGraph, res: SolveResult) -> list[str]:
     out = []
     for j, name in enumerate(res.names):
         v = graph.variables[name]
+        assert v.bounds is not None                      # res.names are unknowns (X): they have a box
         lo, hi = v.bounds
         prior_sd = min(math.sqrt(max(float(v.prior.moments()[1]), 0.0)), (hi - lo) / math.sqrt(12.0))
         if prior_sd > 0 and float(res.std[j]) >= PRIOR_SPREAD * prior_sd:

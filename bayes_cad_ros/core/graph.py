@@ -23,15 +23,15 @@ from __future__ import annotations
 
 from collections import deque
 
-from typing import Any, Optional
+from typing import Any, Iterable, Mapping, Optional, Sequence, cast
 
 import numpy as np
 
 from .distributions import Distribution, Fixed
-from .expressions import Expr
+from .expressions import Expr, ExprLike
 from .geometry import Entity
 from .poses import PARAMS, UNITS
-from .relations import PoseLaws, relation_for
+from .relations import PoseLaws, Relation, relation_for
 
 
 class GraphError(ValueError):
@@ -41,7 +41,9 @@ class GraphError(ValueError):
 class Variable:
     """A named problem variable: unknown (X) or shared free (L)."""
 
-    def __init__(self, name, kind, prior, unit="m", bounds=None, resolution=None, local=False):
+    def __init__(self, name: str, kind: str, prior: Distribution, unit: str = "m",
+                 bounds: Optional[tuple[float, float]] = None, resolution: Optional[float] = None,
+                 local: bool = False) -> None:
         if kind not in ("X", "L"):
             raise GraphError(f"variable {name!r}: kind must be 'X' or 'L', got {kind!r}")
         if not isinstance(prior, Distribution):
@@ -51,6 +53,8 @@ class Variable:
         self.prior = prior
         self.unit = unit
         self.local = local
+        self.bounds: Optional[tuple[float, float]]
+        self.resolution: Optional[float]
         if kind == "X":
             lo, hi = bounds if bounds is not None else prior.search_range()
             lo, hi = float(lo), float(hi)
@@ -62,7 +66,7 @@ class Variable:
             self.bounds = None
             self.resolution = None
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return f"Variable({self.name!r}, {self.kind}, {self.prior!r}, unit={self.unit!r})"
 
 
@@ -75,7 +79,8 @@ class Link:
     face-on-face; ``distance`` for spheres and cylinders).  Unnamed parameters are 0.
     """
 
-    def __init__(self, name, pose=None, laws=None):
+    def __init__(self, name: str, pose: Optional[Mapping[str, ExprLike]] = None,
+                 laws: Optional[Mapping[str, Distribution]] = None) -> None:
         if not isinstance(name, str) or not name:
             raise GraphError("a link needs a non-empty name")
         self.name = name
@@ -95,13 +100,13 @@ class Link:
         except TypeError as exc:
             raise GraphError(f"link {name!r}: {exc}") from None
         self.laws = laws
-        self.unknowns = {}     # X variables created by from_status: name -> (prior, unit)
-        self.parent = None
-        self.child = None
-        self.relation = None
+        self.unknowns: dict[str, tuple[Distribution, str]] = {}   # X variables created by from_status: name -> (prior, unit)
+        self.parent: Optional[str] = None
+        self.child: Optional[str] = None
+        self.relation: Optional[Relation] = None
 
     @classmethod
-    def from_status(cls, name, status, values):
+    def from_status(cls, name: str, status: Iterable[str], values: Iterable[Any]) -> Link:
         """Return the paper's ``New_Link(status_vector, distribution)``.
 
         ``status`` is six letters X/L/F (a string or list); ``values`` six entries: the
@@ -115,7 +120,9 @@ class Link:
         values = list(values)
         if len(values) != 6:
             raise GraphError(f"link {name!r}: expected 6 values/distributions, got {len(values)}")
-        pose, laws, unknowns = {}, {}, {}
+        pose: dict[str, ExprLike] = {}
+        laws: dict[str, Distribution] = {}
+        unknowns: dict[str, tuple[Distribution, str]] = {}
         for p, s, v, unit in zip(PARAMS, status, values, UNITS):
             if s == "F":
                 if isinstance(v, Fixed):
@@ -139,28 +146,28 @@ class Link:
         link.unknowns = unknowns
         return link
 
-    def variables(self):
+    def variables(self) -> set[str]:
         """Names of variables the pose expressions use."""
-        return set().union(*(e.variables() for e in self.pose.values())) if self.pose else set()
+        return set[str]().union(*(e.variables() for e in self.pose.values())) if self.pose else set()
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return f"Link({self.name!r}: {self.parent} -> {self.child})"
 
 
 class Structure:
     """What ``compile`` finds: tree, cycles, variables, in evaluation order."""
 
-    def __init__(self):
-        self.order = []          # frames in tree order (root first)
-        self.tree_link = {}      # frame -> (link, direction) reaching it from its tree parent
-        self.tree_parent = {}    # frame -> parent frame in the tree
-        self.depth = {}
-        self.closing = []        # links closing one cycle each
-        self.cycles = []         # list of link-name lists, one per closing link
-        self.tree_relations = []  # relation links inside the tree
-        self.params = {}         # link name -> 6 Exprs (tree links)
-        self.x_vars = []
-        self.l_vars = []
+    def __init__(self) -> None:
+        self.order: list[str] = []          # frames in tree order (root first)
+        self.tree_link: dict[str, tuple[Link, int]] = {}   # frame -> (link, direction) reaching it from its tree parent
+        self.tree_parent: dict[str, str] = {}    # frame -> parent frame in the tree
+        self.depth: dict[str, int] = {}
+        self.closing: list[Link] = []        # links closing one cycle each
+        self.cycles: list[list[str]] = []    # list of link-name lists, one per closing link
+        self.tree_relations: list[Link] = []  # relation links inside the tree
+        self.params: dict[str, list[Expr]] = {}   # link name -> 6 Exprs (tree links)
+        self.x_vars: list[Variable] = []
+        self.l_vars: list[Variable] = []
 
 
 class KinematicGraph:
@@ -194,7 +201,7 @@ class KinematicGraph:
         self.constraints.append((name, expr, float(low), float(high)))
         self._structure = None
 
-    def _new_var(self, var):
+    def _new_var(self, var: Variable) -> None:
         if var.name in self.variables:
             raise GraphError(f"variable {var.name!r} is declared twice")
         self.variables[var.name] = var
@@ -239,7 +246,7 @@ class KinematicGraph:
         return link
 
     # ----------------------------------------------------------------- structure
-    def closable(self, link):
+    def closable(self, link: Link) -> bool:
         """Tell whether this link can be the computed pose O_i of a cycle."""
         if link.relation is not None:
             return not link.pose and not link.laws
@@ -277,12 +284,12 @@ class KinematicGraph:
         self._structure = s
         return s
 
-    def _spanning_tree(self, names):
+    def _spanning_tree(self, names: Sequence[str]) -> tuple[list[Link], list[Link]]:
         """Kruskal over the links: (tree links, closing links)."""
         index = {n: i for i, n in enumerate(names)}
         parent = list(range(len(names)))
 
-        def find(i):
+        def find(i: int) -> int:
             while parent[i] != i:
                 parent[i] = parent[parent[i]]
                 i = parent[i]
@@ -291,8 +298,10 @@ class KinematicGraph:
         # non-closable links first, so that the links left out of the tree (the closing
         # ones) are closable whenever any choice makes them so
         links = sorted(self.links.values(), key=lambda lk: self.closable(lk))
-        tree, closing = [], []
+        tree: list[Link] = []
+        closing: list[Link] = []
         for lk in links:
+            assert lk.parent is not None and lk.child is not None     # attached links only
             a, b = find(index[lk.parent]), find(index[lk.child])
             if a == b:
                 closing.append(lk)
@@ -301,10 +310,11 @@ class KinematicGraph:
                 tree.append(lk)
         return tree, closing
 
-    def _breadth_first(self, s, names, tree):
+    def _breadth_first(self, s: Structure, names: Sequence[str], tree: Sequence[Link]) -> None:
         """Depths, tree parents and links of every frame from the root; GraphError if one is unreached."""
-        adj = {n: [] for n in names}
+        adj: dict[str, list[tuple[str, Link, int]]] = {n: [] for n in names}
         for lk in tree:
+            assert lk.parent is not None and lk.child is not None
             adj[lk.parent].append((lk.child, lk, +1))
             adj[lk.child].append((lk.parent, lk, -1))
         s.depth[self.root] = 0
@@ -323,14 +333,15 @@ class KinematicGraph:
             raise GraphError(f"frame {unreached[0]!r} is not connected to the root frame {self.root!r}"
                              + (f" (and {len(unreached) - 1} more)" if len(unreached) > 1 else ""))
 
-    def _cycle(self, s, lk):
+    def _cycle(self, s: Structure, lk: Link) -> list[str]:
         """Names of the links of the fundamental cycle that ``lk`` closes."""
-        def path(f):
+        def path(f: str) -> list[str]:
             out = []
             while f != self.root:
                 out.append(f)
                 f = s.tree_parent[f]
             return out + [self.root]
+        assert lk.parent is not None and lk.child is not None
         pu, pv = path(lk.parent), path(lk.child)
         common = set(pu) & set(pv)
         links = [lk.name]
@@ -341,7 +352,7 @@ class KinematicGraph:
                 links.append(s.tree_link[f][0].name)
         return links
 
-    def _tree_params(self, lk, s):
+    def _tree_params(self, lk: Link, s: Structure) -> list[Expr]:
         """Return the six expressions of a tree link; local laws become local L variables."""
         defaults = lk.relation.default_params() if lk.relation is not None else None
         exprs = []
@@ -365,7 +376,7 @@ class KinematicGraph:
             exprs.append(Expr.of(name))
         return exprs
 
-    def _check_variables(self):
+    def _check_variables(self) -> None:
         for lk in self.links.values():
             for p, e in lk.pose.items():
                 for v in e.variables():
@@ -386,7 +397,8 @@ class KinematicGraph:
     def complexity(self) -> dict:
         """Return the paper's Table 1/2 figures for this graph."""
         s = self.compile()
-        ineq = sum(lk.relation.inequality_count() for lk in list(s.closing) + list(s.tree_relations))
+        # every closing and tree-relation link has a relation once compiled
+        ineq = sum(cast(Relation, lk.relation).inequality_count() for lk in list(s.closing) + list(s.tree_relations))
         return {
             "integration_dim": len(s.l_vars),
             "optimization_dim": len(s.x_vars),
@@ -397,8 +409,9 @@ class KinematicGraph:
         }
 
 
-def _relation_law_names(link):
+def _relation_law_names(link: Link) -> list[str]:
     """Names of the relation's laws, in the relation's order."""
     kind = link.relation.kind if link.relation is not None else None
-    return {"point_on_face": ["tz"], "face_on_face": ["tz", "rx", "ry"],
-            "point_on_sphere": ["distance"], "point_on_cylinder": ["distance"]}.get(kind, [])
+    names: dict[Optional[str], list[str]] = {"point_on_face": ["tz"], "face_on_face": ["tz", "rx", "ry"],
+                                             "point_on_sphere": ["distance"], "point_on_cylinder": ["distance"]}
+    return names.get(kind, [])

@@ -156,7 +156,7 @@ def _arm_frames(graph: KinematicGraph, arm: Arm) -> list[str] | None:
     """Return the graph frames of an unknown-joint arm, base to tool (None when the graph does not hold them)."""
     tool = graph.links.get(f"{arm.name}/tool")
     frames = [f"{arm.name}/base"] + [f"{arm.name}/{j.name}" for j in arm.chain.all_joints]
-    if tool is None or not all(f in graph.frames for f in frames):
+    if tool is None or tool.child is None or not all(f in graph.frames for f in frames):
         return None
     return frames + [tool.child]
 

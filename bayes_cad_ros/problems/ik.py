@@ -311,6 +311,7 @@ def precision_report(graph: KinematicGraph, result: SolveResult, task: str, arms
         ``tz_variance_share``) and ``precision_draws``.
     """
     lk = next(k for k in graph.compile().closing if k.name == task)
+    assert lk.parent is not None and lk.child is not None             # an attached link
     model = Model(graph, extra_frames=[lk.parent, lk.child])
     prec = predicted_precision(model, task, result.x, np.random.default_rng(seed), n)
     nominal = nominal_task(model, task, result.x)

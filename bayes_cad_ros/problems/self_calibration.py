@@ -75,7 +75,8 @@ def calibration_arm(name: str = "arm", zero_names: Sequence[Optional[str]] = ZER
     """
     rows = []
     for i, (d, a, alpha, off) in enumerate(RX90_DH):
-        offset = Expr.of(off) + (Expr.of(zero_names[i]) if zero_names[i] is not None else 0.0)
+        zero = zero_names[i]
+        offset = Expr.of(off) + (Expr.of(zero) if zero is not None else 0.0)
         rows.append(dict(name=f"j{i + 1}", d=d4 if i == 3 else d, a=a2 if i == 1 else a, alpha=alpha, offset=offset,
                          limits=(-LIMIT, LIMIT)))
     return SerialChain.from_dh(name, rows, tool=tool)

@@ -11,6 +11,7 @@ rather than an infinity that reaches the solver.
 
 import math
 import re
+from typing import cast
 
 from ..core.expressions import Expr
 
@@ -26,8 +27,7 @@ class ExprSyntaxError(ValueError):
 
 def constant(e: Expr) -> float:
     """Return the constant term of an expression."""
-    # the engine's Expr sets ``const`` through __slots__ without an annotation mypy can see
-    return float(e.const)  # type: ignore[attr-defined]
+    return float(e.const)
 
 
 # ("num", 1.5), ("name", "sx"), ("op", "+"); (None, None) past the end
@@ -36,7 +36,7 @@ Token = tuple[str | None, float | str | None]
 
 def _finite(e: Expr, what: str) -> Expr:
     """Return ``e`` when its constant and coefficients are finite numbers."""
-    values = [constant(e), *e.coefs.values()]  # type: ignore[attr-defined]
+    values = [constant(e), *e.coefs.values()]
     if not all(math.isfinite(v) for v in values):
         raise ExprSyntaxError(f"{what} is not a finite number (it overflows)")
     return e
@@ -125,10 +125,10 @@ class _Parser:
             return e
         if kind == "num":
             self.take()
-            return Expr(v)
+            return Expr(cast(float, v))             # a "num" token holds a float
         if kind == "name":
             self.take()
-            return Expr(CONSTANTS[str(v)]) if v in CONSTANTS else Expr.of(v)
+            return Expr(CONSTANTS[str(v)]) if v in CONSTANTS else Expr.of(cast(str, v))
         raise ExprSyntaxError("expected a number, a name or '('" + (f", got {v!r}" if v else " at the end"))
 
 

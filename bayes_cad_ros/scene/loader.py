@@ -105,7 +105,7 @@ def build_scene(root: Node, base_dir: str) -> Scene:
 def _interval(expr: Expr, box: dict[str, tuple[float, float]]) -> tuple[float, float] | None:
     """Range of an affine expression over the unknowns' boxes (None if it uses another variable)."""
     lo = hi = constant(expr)
-    for name, c in expr.coefs.items():  # type: ignore[attr-defined]
+    for name, c in expr.coefs.items():
         if name not in box:
             return None
         a, b = c * box[name][0], c * box[name][1]
@@ -132,6 +132,7 @@ def check_search(scene: Scene) -> None:
     for name, v in graph.variables.items():
         if v.kind != "X":
             continue
+        assert v.bounds is not None and v.resolution is not None      # set for every unknown (X)
         lo, hi = v.bounds
         box[name] = (lo, hi)
         if math.log2((hi - lo) / v.resolution + 1.0) > MAX_SEARCH_BITS:

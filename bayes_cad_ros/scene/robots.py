@@ -17,7 +17,7 @@ import math
 import os
 from collections.abc import Collection
 from dataclasses import replace
-from typing import Any
+from typing import Any, cast
 
 from ..core import distributions as D
 from ..core.expressions import Expr
@@ -138,7 +138,7 @@ def _urdf_chain(name: str, n: Node, base_dir: str, zeros: dict[str, D.Distributi
     links = {k: un.get(k).string() if un.has(k) else None for k in ("base_link", "tip_link")}
     offsets = _offsets(n, variables)
     symbolic = bool(offsets) or any(not e.is_const for e in tool)
-    numeric_tool = [0.0] * 6 if symbolic else [e.evaluate({}) for e in tool]
+    numeric_tool = [0.0] * 6 if symbolic else [cast(float, e.evaluate({})) for e in tool]     # constant expressions
     try:
         chain = chain_from_urdf(xml, name, base_link=links["base_link"], tip_link=links["tip_link"], zero_priors=zeros,
                                 limits=limits, base=base, tool=numeric_tool, default_zero=default_zero)

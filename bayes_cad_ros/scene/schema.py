@@ -238,7 +238,7 @@ class Node:
             e = parse_expr(v)
         except ExprSyntaxError as exc:
             raise self.error(f"an affine expression ({exc})", got=_short(v)) from None
-        terms = [constant(e), *e.coefs.values()]  # type: ignore[attr-defined]
+        terms = [constant(e), *e.coefs.values()]
         if any(abs(t) > MAX_MAGNITUDE for t in terms):
             raise self.error(f"an expression whose numbers are within +-{MAX_MAGNITUDE:g}", got=_short(v))
         if variables is not None:
