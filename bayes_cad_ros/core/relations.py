@@ -17,15 +17,29 @@ Arrays: the closing pose (child frame in parent frame) arrives as its translatio
 expressions evaluated); laws are stacked with parameters of shape (B,).
 """
 
-import numpy as np
+from __future__ import annotations
 
-from .distributions import Inequality, Uniform
+from typing import TYPE_CHECKING, Any, Mapping, Optional, Sequence, cast
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .distributions import Distribution, FloatOrArray, Inequality, Uniform
+from .expressions import Expr
 from .poses import PARAMS, euler_from_matrix, wrap_angle
+
+if TYPE_CHECKING:
+    from .geometry import Cylinder, Entity, Face, Sphere
+
+#: ``(features, laws)`` of :meth:`Relation.batch_gauss`: features (B, ...) and their laws
+GaussFeatures = tuple[list[np.ndarray], list[Distribution]]
+#: ``(features, targets, scales)`` of :meth:`Relation.batch_repair`, each a list of (B, ...) arrays
+RepairTerms = tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]
 
 FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
 
 
-def polygon_inequalities(x, y, verts):
+def polygon_inequalities(x: np.ndarray, y: np.ndarray, verts: np.ndarray) -> np.ndarray:
     """Signed distances outside each edge of convex CCW polygons: (..., V); <= 0 inside.
 
     ``x, y`` (...,) points; ``verts`` (..., V, 2) broadcastable against them.
@@ -34,7 +48,7 @@ def polygon_inequalities(x, y, verts):
     return nx * x[..., None] + ny * y[..., None] - off
 
 
-def _edge_lines(verts):
+def _edge_lines(verts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Outward unit normals and offsets of the polygon edges: c = n . p - off."""
     e = np.roll(verts, -1, axis=-2) - verts
     length = np.sqrt(np.sum(e * e, axis=-1))
@@ -43,7 +57,7 @@ def _edge_lines(verts):
     return nx, ny, nx * verts[..., 0] + ny * verts[..., 1]
 
 
-def _polygon_log(x, y, verts, scale, T):
+def _polygon_log(x: np.ndarray, y: np.ndarray, verts: np.ndarray, scale: ArrayLike, T: float) -> np.ndarray:
     """Sum over edges of relaxed in-polygon kernels, (...); ``scale`` per batch (B,)."""
     nx, ny, off = _edge_lines(verts)
     if T <= 0.0:
@@ -51,7 +65,7 @@ def _polygon_log(x, y, verts, scale, T):
         for i in range(verts.shape[-2]):
             inside &= nx[..., i] * x + ny[..., i] * y <= off[..., i]
         return np.where(inside, 0.0, -np.inf)
-    acc = 0.0
+    acc: FloatOrArray = 0.0
     for i in range(verts.shape[-2]):
         c = np.maximum(nx[..., i] * x + ny[..., i] * y - off[..., i], 0.0)
         acc = acc + c * c
@@ -59,7 +73,7 @@ def _polygon_log(x, y, verts, scale, T):
     return -0.5 * acc / (w * w)
 
 
-def _rectangle_log(x, y, half, scale, T):
+def _rectangle_log(x: np.ndarray, y: np.ndarray, half: np.ndarray, scale: ArrayLike, T: float) -> np.ndarray:
     """Relaxed in-rectangle kernel for centred rectangles, ``half`` (..., 2) half sizes.
 
     Same value as :func:`_polygon_log` on the four edges (opposite edges cannot both be
@@ -75,16 +89,16 @@ def _rectangle_log(x, y, half, scale, T):
     return -0.5 * (dx * dx + dy * dy) / (w * w)
 
 
-def _in_face_log(face, t, geom, scale, T):
+def _in_face_log(face: Face, t: np.ndarray, geom: np.ndarray, scale: ArrayLike, T: float) -> np.ndarray:
     """Relaxed kernel of ``(tx, ty)`` inside a face (rectangle fast path or convex polygon)."""
     if face.half_sizes is not None:
         return _rectangle_log(t[..., 0], t[..., 1], geom, scale, T)
     return _polygon_log(t[..., 0], t[..., 1], geom.reshape(geom.shape[:-1] + (-1, 2)), scale, T)
 
 
-def _ineq_log(c, scale, T):
+def _ineq_log(c: np.ndarray, scale: ArrayLike, T: float) -> np.ndarray:
     """Sum over the last axis of relaxed ``c <= 0`` kernels with per-batch scale (B,)."""
-    return Inequality(scale).log_kernel(c, T).sum(axis=-1)
+    return cast(np.ndarray, Inequality(scale).log_kernel(c, T)).sum(axis=-1)
 
 
 class Relation:
@@ -94,54 +108,59 @@ class Relation:
     post = np.eye(4)
     rotation_features = False
 
-    def exprs(self):
+    def exprs(self) -> list[Expr]:
         """Dimension expressions (vertex coordinates, radii), evaluated into ``geom``."""
         return []
 
-    def laws(self):
+    def laws(self) -> list[Distribution]:
         """Return the relation's laws, in a fixed order."""
         return []
 
-    def inequality_count(self):
+    def inequality_count(self) -> int:
         """Return the number of scalar inequality constraints."""
         return 0
 
-    def inequality_scale(self):
+    def inequality_scale(self) -> float:
         """Length scale of the inequalities' relaxation."""
         return 1.0
 
-    def signature(self):
+    def signature(self) -> tuple[Any, ...]:
         """Relations with equal signatures are evaluated in one batch."""
         return (self.kind, len(self.exprs())) + tuple(type(law) for law in self.laws())
 
-    def variables(self):
+    def variables(self) -> set[str]:
         """Variables the dimensions depend on."""
-        return set().union(*(e.variables() for e in self.exprs())) if self.exprs() else set()
+        return set[str]().union(*(e.variables() for e in self.exprs())) if self.exprs() else set()
 
-    def default_params(self):
+    def default_params(self) -> Optional[dict[str, Distribution]]:
         """Return the sampling laws of the link parameters when the link is not a closing link."""
         return {}
 
     # Batched evaluation: called on one representative of a batch with the batch's stacked
     # laws (parameters (B,)), inequality scales (B,) and geometry (B, ..., m).
-    def batch_log_terms(self, t, R, geom, laws, scale, T, tree=False):
+    def batch_log_terms(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                        scale: np.ndarray, T: float, tree: bool = False) -> FloatOrArray:
         """Log of laws x inequality kernels, (B, ...); ``tree``: inequalities only."""
         raise NotImplementedError
 
-    def batch_gauss(self, t, R, geom, laws, T):
+    def batch_gauss(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                    T: float) -> GaussFeatures:
         """(features, laws): features (B, ...) whose stacked laws inform the proposal."""
         raise NotImplementedError
 
-    def batch_repair(self, t, R, geom, laws):
+    def batch_repair(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray,
+                     laws: Sequence[Distribution]) -> RepairTerms:
         """(features, targets, scales) pulled to their targets by the nominal repair.
 
         Default: the features whose laws inform the proposal, to the laws' means, in
         units of their standard deviations.
         """
         feats, chosen = self.batch_gauss(t, R, geom, laws, 0.0)
-        targets, scales = [], []
+        targets: list[np.ndarray] = []
+        scales: list[np.ndarray] = []
         for f, law in zip(feats, chosen):
-            mean, sd = law.gaussian_approx(0.0)
+            # the chosen laws are those with a Gaussian approximation (see _gauss_select)
+            mean, sd = cast(tuple[FloatOrArray, FloatOrArray], law.gaussian_approx(0.0))
             targets.append(np.asarray(mean, dtype=float))
             scales.append(np.asarray(sd, dtype=float))
         return feats, targets, scales
@@ -152,64 +171,68 @@ class PoseLaws(Relation):
 
     kind = "pose"
 
-    def __init__(self, laws):
+    def __init__(self, laws: Mapping[str, Distribution]) -> None:
         missing = [p for p in PARAMS if p not in laws]
         if missing:
             raise ValueError(f"a closing link needs a law on every parameter; missing {missing}")
         self._laws = [laws[p] for p in PARAMS]
         self.rotation_features = any(not _is_free_angle(law) for law in self._laws[3:])
 
-    def laws(self):
+    def laws(self) -> list[Distribution]:
         """Laws for tx, ty, tz, rx, ry, rz."""
         return self._laws
 
-    def signature(self):
+    def signature(self) -> tuple[Any, ...]:
         """Batch by law kinds and by whether rotations are needed."""
         return super().signature() + (self.rotation_features,)
 
     @staticmethod
-    def features(t, R):
+    def features(t: np.ndarray, R: Optional[np.ndarray]) -> list[np.ndarray]:
         """Return the six pose parameters (rotations only if R is given), list of arrays."""
         feats = [t[..., 0], t[..., 1], t[..., 2]]
         if R is not None:
             feats.extend(euler_from_matrix(R))
         return feats
 
-    def batch_log_terms(self, t, R, geom, laws, scale, T, tree=False):
+    def batch_log_terms(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                        scale: np.ndarray, T: float, tree: bool = False) -> FloatOrArray:
         """Sum of the six parameter laws."""
         if tree:
             return np.zeros(t.shape[:-1])
         feats = self.features(t, R)
-        out = 0.0
+        out: FloatOrArray = 0.0
         for i, (f, law) in enumerate(zip(feats, laws)):
             if i >= 3:
                 f = _wrap_for(law, f)
             out = out + law.log_kernel(f, T)
         return out
 
-    def batch_gauss(self, t, R, geom, laws, T):
+    def batch_gauss(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                    T: float) -> GaussFeatures:
         """Features with Gaussian-like laws and their (mean, std)."""
         feats = self.features(t, R)
         return _gauss_select(feats, laws, T, angular=(False, False, False, True, True, True))
 
 
-def _is_free_angle(law):
+def _is_free_angle(law: Distribution) -> bool:
     return isinstance(law, Uniform) and float(np.min(law.low)) <= -np.pi + 1e-9 and float(np.max(law.high)) >= np.pi - 1e-9
 
 
-def _wrap_for(law, f):
+def _wrap_for(law: Distribution, f: np.ndarray) -> np.ndarray:
     center = law.moments()[0] if not isinstance(law, Uniform) else 0.5 * (law.low + law.high)
     center = np.asarray(center, dtype=float)
     c = center.reshape(center.shape + (1,) * (f.ndim - center.ndim)) if center.ndim else center
     return c + wrap_angle(f - c)
 
 
-def _gauss_select(feats, laws, T, angular=None):
+def _gauss_select(feats: Sequence[np.ndarray], laws: Sequence[Distribution], T: float,
+                  angular: Optional[Sequence[bool]] = None) -> GaussFeatures:
     """Pick the features whose laws inform a Gaussian proposal at temperature T.
 
     Returns ``(features, laws)``; flat laws and inequalities are left to the weights.
     """
-    out, chosen = [], []
+    out: list[np.ndarray] = []
+    chosen: list[Distribution] = []
     for i, (f, law) in enumerate(zip(feats, laws)):
         if law.gaussian_approx(T) is None:
             continue
@@ -225,33 +248,33 @@ class PointOnFace(Relation):
 
     kind = "point_on_face"
 
-    def __init__(self, face, law):
+    def __init__(self, face: Face, law: Distribution) -> None:
         self.face = face
         self.law = law
 
-    def exprs(self):
+    def exprs(self) -> list[Expr]:
         """Half sizes of a centred rectangle, else vertex coordinates x0, y0, x1, y1, ..."""
         if self.face.half_sizes is not None:
             return list(self.face.half_sizes)
         return [e for v in self.face.vertices for e in v]
 
-    def signature(self):
+    def signature(self) -> tuple[Any, ...]:
         """Rectangles and general polygons are evaluated in separate batches."""
         return super().signature() + (self.face.half_sizes is not None,)
 
-    def laws(self):
+    def laws(self) -> list[Distribution]:
         """Return the distance law along the normal."""
         return [self.law]
 
-    def inequality_count(self):
+    def inequality_count(self) -> int:
         """One per polygon edge."""
         return len(self.face.vertices)
 
-    def inequality_scale(self):
+    def inequality_scale(self) -> float:
         """Return the face size."""
         return self.face.scale()
 
-    def default_params(self):
+    def default_params(self) -> Optional[dict[str, Distribution]]:
         """Return the sampling laws when the point-on-face link is not closing (constant faces only)."""
         if self.face.variables():
             return None
@@ -260,14 +283,16 @@ class PointOnFace(Relation):
         return {"tx": Uniform(p[:, 0].min(), p[:, 0].max()), "ty": Uniform(p[:, 1].min(), p[:, 1].max()),
                 "tz": self.law, "rx": free, "ry": free, "rz": free}
 
-    def batch_log_terms(self, t, R, geom, laws, scale, T, tree=False):
+    def batch_log_terms(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                        scale: np.ndarray, T: float, tree: bool = False) -> FloatOrArray:
         """Distance law times relaxed in-polygon kernel."""
         ineq = _in_face_log(self.face, t, geom, scale, T)
         if tree:
             return ineq
         return laws[0].log_kernel(t[..., 2], T) + ineq
 
-    def batch_gauss(self, t, R, geom, laws, T):
+    def batch_gauss(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                    T: float) -> GaussFeatures:
         """Return tz and its law's Gaussian approximation."""
         return _gauss_select([t[..., 2]], laws, T)
 
@@ -283,55 +308,59 @@ class FaceOnFace(Relation):
     post = FLIP
     rotation_features = True
 
-    def __init__(self, face_a, face_b, tz_law, rx_law, ry_law):
+    def __init__(self, face_a: Face, face_b: Face, tz_law: Distribution, rx_law: Distribution,
+                 ry_law: Distribution) -> None:
         self.face_a = face_a
         self.face_b = face_b
         self._laws = [tz_law, rx_law, ry_law]
 
-    def exprs(self):
+    def exprs(self) -> list[Expr]:
         """Half sizes of face A if a centred rectangle, else its vertex coordinates."""
         if self.face_a.half_sizes is not None:
             return list(self.face_a.half_sizes)
         return [e for v in self.face_a.vertices for e in v]
 
-    def signature(self):
+    def signature(self) -> tuple[Any, ...]:
         """Rectangles and general polygons are evaluated in separate batches."""
         return super().signature() + (self.face_a.half_sizes is not None,)
 
-    def laws(self):
+    def laws(self) -> list[Distribution]:
         """Laws on tz, rx, ry."""
         return self._laws
 
-    def inequality_count(self):
+    def inequality_count(self) -> int:
         """One per edge of face A."""
         return len(self.face_a.vertices)
 
-    def inequality_scale(self):
+    def inequality_scale(self) -> float:
         """Face A's size."""
         return self.face_a.scale()
 
     @staticmethod
-    def mating(R):
+    def mating(R: np.ndarray) -> np.ndarray:
         """Rotation of B's mating frame (B turned by pi about x) in A's frame."""
         M = R.copy()
         M[..., :, 1:3] *= -1.0
         return M
 
-    def batch_log_terms(self, t, R, geom, laws, scale, T, tree=False):
+    def batch_log_terms(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                        scale: np.ndarray, T: float, tree: bool = False) -> FloatOrArray:
         """Laws on tz, rx, ry and the overlap inequalities."""
         ineq = _in_face_log(self.face_a, t, geom, scale, T)
         if tree:
             return ineq
-        rx, ry, _ = euler_from_matrix(self.mating(R))
+        rx, ry, _ = euler_from_matrix(self.mating(cast(np.ndarray, R)))      # rotation_features: R is given
         return (laws[0].log_kernel(t[..., 2], T) + laws[1].log_kernel(_wrap_for(laws[1], rx), T)
                 + laws[2].log_kernel(_wrap_for(laws[2], ry), T) + ineq)
 
-    def batch_gauss(self, t, R, geom, laws, T):
+    def batch_gauss(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                    T: float) -> GaussFeatures:
         """tz, rx, ry."""
-        rx, ry, _ = euler_from_matrix(self.mating(R))
+        rx, ry, _ = euler_from_matrix(self.mating(cast(np.ndarray, R)))      # rotation_features: R is given
         return _gauss_select([t[..., 2], rx, ry], laws, T, angular=(False, True, True))
 
-    def batch_repair(self, t, R, geom, laws):
+    def batch_repair(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray,
+                     laws: Sequence[Distribution]) -> RepairTerms:
         """tz, rx, ry to their means, and B's centroid softly towards A's centre (overlap)."""
         feats, targets, scales = super().batch_repair(t, R, geom, laws)
         size = np.max(np.abs(geom), axis=-1) + 1e-12          # (B, ...) half size of face A
@@ -347,28 +376,30 @@ class PointOnSphere(Relation):
 
     kind = "point_on_sphere"
 
-    def __init__(self, sphere, law):
+    def __init__(self, sphere: Sphere, law: Distribution) -> None:
         self.sphere = sphere
         self.law = law
 
-    def exprs(self):
+    def exprs(self) -> list[Expr]:
         """Return the radius."""
         return [self.sphere.radius]
 
-    def laws(self):
+    def laws(self) -> list[Distribution]:
         """Return the distance law."""
         return [self.law]
 
     @staticmethod
-    def distance(t, geom):
+    def distance(t: np.ndarray, geom: np.ndarray) -> np.ndarray:
         """Signed distance of the point to the sphere surface."""
         return np.sqrt(np.sum(t * t, axis=-1)) - geom[..., 0]
 
-    def batch_log_terms(self, t, R, geom, laws, scale, T, tree=False):
+    def batch_log_terms(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                        scale: np.ndarray, T: float, tree: bool = False) -> FloatOrArray:
         """Law on the distance to the surface."""
         return laws[0].log_kernel(self.distance(t, geom), T)
 
-    def batch_gauss(self, t, R, geom, laws, T):
+    def batch_gauss(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                    T: float) -> GaussFeatures:
         """Return the distance feature."""
         return _gauss_select([self.distance(t, geom)], laws, T)
 
@@ -378,44 +409,46 @@ class PointOnCylinder(Relation):
 
     kind = "point_on_cylinder"
 
-    def __init__(self, cylinder, law):
+    def __init__(self, cylinder: Cylinder, law: Distribution) -> None:
         self.cylinder = cylinder
         self.law = law
 
-    def exprs(self):
+    def exprs(self) -> list[Expr]:
         """Radius and length."""
         return [self.cylinder.radius, self.cylinder.length]
 
-    def laws(self):
+    def laws(self) -> list[Distribution]:
         """Return the radial distance law."""
         return [self.law]
 
-    def inequality_count(self):
+    def inequality_count(self) -> int:
         """Both ends of the cylinder."""
         return 2
 
-    def inequality_scale(self):
+    def inequality_scale(self) -> float:
         """Return the length."""
         return max(self.cylinder.length.const, 1e-3) if self.cylinder.length.is_const else 1.0
 
     @staticmethod
-    def distance(t, geom):
+    def distance(t: np.ndarray, geom: np.ndarray) -> np.ndarray:
         """Signed radial distance of the point to the side."""
         return np.hypot(t[..., 0], t[..., 1]) - geom[..., 0]
 
-    def batch_log_terms(self, t, R, geom, laws, scale, T, tree=False):
+    def batch_log_terms(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                        scale: np.ndarray, T: float, tree: bool = False) -> FloatOrArray:
         """Radial law and the two end inequalities."""
         tz = t[..., 2]
         half = 0.5 * geom[..., 1]
         ineq = _ineq_log(np.stack([tz - half, -tz - half], axis=-1), scale[:, None], T)
         return laws[0].log_kernel(self.distance(t, geom), T) + ineq
 
-    def batch_gauss(self, t, R, geom, laws, T):
+    def batch_gauss(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                    T: float) -> GaussFeatures:
         """Return the radial distance feature."""
         return _gauss_select([self.distance(t, geom)], laws, T)
 
 
-def relation_for(parent, child, laws):
+def relation_for(parent: Entity, child: Entity, laws: Mapping[str, Distribution]) -> Relation:
     """Return the relation implied by attaching entity ``child`` to entity ``parent``.
 
     ``laws`` maps law names to distributions: ``tz`` (point-on-face, face-on-face),
@@ -423,7 +456,7 @@ def relation_for(parent, child, laws):
     """
     from .geometry import Cylinder, Face, Sphere, Vertex
 
-    def need(*names):
+    def need(*names: str) -> list[Distribution]:
         missing = [n for n in names if n not in laws]
         if missing:
             raise ValueError(f"relation {parent.kind}-{child.kind} needs laws {list(names)}; missing {missing}")
