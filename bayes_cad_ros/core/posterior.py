@@ -12,12 +12,22 @@ pseudo-marginal argument); their noise only lowers the ESS, which is reported.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any, Optional, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+if TYPE_CHECKING:
+    from .distributions import Distribution
+    from .model import Model
+    from .objective import Objective
+    from .sampling import LogDensity, ShearMove, SliceChains
 
-def _t_logpdf(Z, df, logdet):
+#: ``(start, stop, law)``: the features ``start:stop`` of a model's ``gauss_features`` and their (stacked) law
+LawBlocks = Sequence[tuple[int, int, "Distribution"]]
+
+
+def _t_logpdf(Z: np.ndarray, df: float, logdet: float) -> np.ndarray:
     """Log density of a standard multivariate t at standardised points Z (n, d)."""
     d = Z.shape[1]
     q = np.sum(Z * Z, axis=1)
@@ -36,7 +46,8 @@ def positive_definite(cov: np.ndarray, rel_floor: float = 1e-10) -> np.ndarray:
     return (V * w) @ V.T
 
 
-def laplace_cov_on_task(model, x, tangent_cov, tangent_basis, h=1e-6):
+def laplace_cov_on_task(model: Model, x: ArrayLike, tangent_cov: np.ndarray, tangent_basis: Optional[np.ndarray],
+                        h: float = 1e-6) -> Optional[np.ndarray]:
     """Laplace covariance of the unknowns of a redundant (IK) task at ``x``.
 
     Across the task manifold the curvature is ``J_X^T S^-1 J_X``, with ``J_X`` the
@@ -97,11 +108,15 @@ class PosteriorSample:
         Every evaluated draw and its log objective (for the quadratic mode).
     """
 
-    history: list
+    history: list[float]
     all_X: np.ndarray
     all_logG: np.ndarray
+    # set by slice_posterior only
+    slice: SliceChains
+    reference: tuple[np.ndarray, np.ndarray]
+    ridge_acceptance: list[float]
 
-    def __init__(self, X, logw, rounds):
+    def __init__(self, X: np.ndarray, logw: np.ndarray, rounds: int) -> None:
         self.X = X
         self.history = []
         self.all_X = X
@@ -118,15 +133,16 @@ class PosteriorSample:
         self.ci95 = np.array([weighted_quantile(X[:, j], self.w, [0.025, 0.975]) for j in range(X.shape[1])])
         self.rounds = rounds
 
-    def resample(self, rng, n):
+    def resample(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """Return n equally weighted draws (systematic resampling)."""
         u = (rng.random() + np.arange(n)) / n
         idx = np.searchsorted(np.cumsum(self.w), u)
         return self.X[np.minimum(idx, len(self.w) - 1)]
 
 
-def sample_posterior(objective, x_map, cov, lows, highs, rng, n=600, rounds=2, df=5.0, inflate=1.5,
-                     max_rounds=5, target_ess=0.25):
+def sample_posterior(objective: Objective, x_map: np.ndarray, cov: np.ndarray, lows: np.ndarray, highs: np.ndarray,
+                     rng: np.random.Generator, n: int = 600, rounds: int = 2, df: float = 5.0, inflate: float = 1.5,
+                     max_rounds: int = 5, target_ess: float = 0.25) -> PosteriorSample:
     """Adaptive importance sample of the posterior of X; returns a :class:`PosteriorSample`.
 
     At least ``rounds`` rounds; more (up to ``max_rounds``) while the ESS of the last
@@ -136,9 +152,10 @@ def sample_posterior(objective, x_map, cov, lows, highs, rng, n=600, rounds=2, d
     d = len(x_map)
     mean = np.asarray(x_map, dtype=float)
     cov = np.asarray(cov, dtype=float) * inflate ** 2
-    history = []
+    history: list[float] = []
     X = logw = None
-    all_X, all_logG = [], []
+    all_X: list[np.ndarray] = []
+    all_logG: list[np.ndarray] = []
     ps_last, shrink = None, 0
     for r in range(max(rounds, max_rounds) + 4):
         cov = positive_definite(cov)
@@ -177,7 +194,7 @@ def sample_posterior(objective, x_map, cov, lows, highs, rng, n=600, rounds=2, d
 
 
 # ---------------------------------------------------------------------- joint slice sampling
-def _joint_linearisation(objective, x, mu_l, h_x=1e-6):
+def _joint_linearisation(objective: Objective, x: np.ndarray, mu_l: np.ndarray, h_x: float = 1e-6) -> tuple[Any, Any, Any]:
     """Features of the closing laws and their Jacobian in (X, L) at ``(x, mu_l)``: (f0 (F,), J (F, d), laws)."""
     model = objective.model
     dx, dl = model.dx, model.dl
@@ -194,7 +211,8 @@ def _joint_linearisation(objective, x, mu_l, h_x=1e-6):
     return fx[0], J, laws
 
 
-def joint_reference(objective, x, lows, highs, iters=40, relinearise=3):
+def joint_reference(objective: Objective, x: ArrayLike, lows: ArrayLike, highs: ArrayLike, iters: int = 40,
+                    relinearise: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """Gaussian reference ``N(m, S)`` of the joint posterior of (X, L) near ``x``.
 
     Expectation propagation on the closing laws linearised in (X, L) at ``x`` and the
@@ -246,7 +264,8 @@ def joint_reference(objective, x, lows, highs, iters=40, relinearise=3):
     return _inside(objective, theta0, S, laws), S
 
 
-def _inside(objective, theta, S, laws, iters=8, sweeps=200):
+def _inside(objective: Objective, theta: np.ndarray, S: np.ndarray, laws: LawBlocks, iters: int = 8,
+            sweeps: int = 200) -> np.ndarray:
     """Move ``theta`` into the feasible side of every truncated closing law (S-metric projections).
 
     EP with many nearly redundant facets can leave its mean slightly outside a few of
@@ -278,13 +297,14 @@ def _inside(objective, theta, S, laws, iters=8, sweeps=200):
     return theta
 
 
-def _law_lower(law):
+def _law_lower(law: Distribution) -> np.ndarray:
     """Hard lower edge of a law (half-Gaussian contacts), -inf for laws without one."""
     from .distributions import HalfGaussian
     return np.asarray(law.lower, dtype=float) if isinstance(law, HalfGaussian) else np.asarray(-np.inf)
 
 
-def slice_posterior(objective, x, lows, highs, rng, chains=64, n_iter=60, burn=30, inflate=1.2):
+def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs: ArrayLike, rng: np.random.Generator,
+                    chains: int = 64, n_iter: int = 60, burn: int = 30, inflate: float = 1.2) -> PosteriorSample:
     """Joint posterior samples of (X, L) by elliptical slice sampling; returns a :class:`PosteriorSample`.
 
     The target is the exact joint density ``p(X) p(L) prod_i p(O_i | X, L)`` at T = 0 (the
@@ -313,7 +333,7 @@ def slice_posterior(objective, x, lows, highs, rng, chains=64, n_iter=60, burn=3
     dx = model.dx
     lows, highs = np.asarray(lows, dtype=float), np.asarray(highs, dtype=float)
 
-    def log_density(th):
+    def log_density(th: np.ndarray) -> np.ndarray:
         X, L = th[:, :dx], th[:, None, dx:]
         inside = np.all((X >= lows) & (X <= highs), axis=1)
         out = np.full(len(th), -np.inf)
@@ -344,7 +364,8 @@ def slice_posterior(objective, x, lows, highs, rng, chains=64, n_iter=60, burn=3
     return ps
 
 
-def ridge_moves(objective, log_density, m, S, lows, highs, prior_share=0.25, grid=7, span=3.0):
+def ridge_moves(objective: Objective, log_density: LogDensity, m: np.ndarray, S: np.ndarray, lows: ArrayLike,
+                highs: ArrayLike, prior_share: float = 0.25, grid: int = 7, span: float = 3.0) -> list[ShearMove]:
     """Shear moves along the free variables' prior-dominated directions (curved ridges).
 
     A direction of L that the data leave to its prior (EP posterior variance above
@@ -376,14 +397,15 @@ def ridge_moves(objective, log_density, m, S, lows, highs, prior_share=0.25, gri
         coef = np.polyfit(ts, Xg - Xg[grid // 2], 2)        # (3, dx)
         direction = np.concatenate([np.zeros(dx), v_l])
 
-        def curve(t, coef=coef):
+        def curve(t: np.ndarray, coef: np.ndarray = coef) -> np.ndarray:
             X = coef[0] * t[:, None] ** 2 + coef[1] * t[:, None] + coef[2]
             return np.concatenate([X, np.zeros((len(t), model.dl))], axis=1)
         moves.append(ShearMove(log_density, m, direction, curve, sd))
     return moves
 
 
-def _conditional_x(objective, m, S, v_l, ts, lows, highs, relinearise=2):
+def _conditional_x(objective: Objective, m: np.ndarray, S: np.ndarray, v_l: np.ndarray, ts: np.ndarray, lows: ArrayLike,
+                   highs: ArrayLike, relinearise: int = 2) -> Optional[np.ndarray]:
     """EP means of X given L = m_L + t v_l for each t of ``ts``: (G, dx), or None."""
     from .objective import expectation_propagation
     model = objective.model
@@ -411,7 +433,8 @@ def _conditional_x(objective, m, S, v_l, ts, lows, highs, relinearise=2):
     return Xc
 
 
-def _feasible_starts(log_density, m, chol, x, objective, rng, chains, moves=(), tries=4):
+def _feasible_starts(log_density: LogDensity, m: np.ndarray, chol: np.ndarray, x: np.ndarray, objective: Objective,
+                     rng: np.random.Generator, chains: int, moves: Sequence[ShearMove] = (), tries: int = 4) -> np.ndarray:
     """Return starting states with finite density, spread along the ridges.
 
     Reference draws moved onto the ridge curves (:func:`ridge_moves`), then plain
