@@ -33,6 +33,75 @@ def test_mypy_on_the_typed_packages():
     assert out.returncode == 0, out.stdout + out.stderr
 
 
+# Modules whose public functions may still lack annotations: exactly those setup.cfg exempts from mypy's
+# disallow_untyped_defs (the test below checks that the two lists agree, so an entry leaves both at once).
+UNANNOTATED_ALLOWED = {
+    # the engine modules another branch is changing (annotated after the engine round-2 merge)
+    "bayes_cad_ros.core.arcs", "bayes_cad_ros.core.genetic", "bayes_cad_ros.core.kernels",
+    "bayes_cad_ros.core.model", "bayes_cad_ros.core.objective", "bayes_cad_ros.core.robots",
+    "bayes_cad_ros.core.solver",
+    # merged before the typing rule; annotated in the suggest integration (issue 14)
+    "bayes_cad_ros.problems.candidates", "bayes_cad_ros.problems.suggest",
+    # merged before the typing rule; annotated in the design integration (issue 12)
+    "bayes_cad_ros.problems.design", "bayes_cad_ros.problems.placement",
+}
+
+
+def _public_defs(tree):
+    """Yield (name, node) of the module's public functions and of the public methods of its public classes.
+
+    Dunder methods (``__init__``, ``__call__``, ...) count as public; nested functions do not.
+    """
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            yield node.name, node
+        elif isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
+            for item in node.body:
+                if isinstance(item, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    yield f"{node.name}.{item.name}", item
+
+
+def _missing_annotations(fn):
+    """Parameters (but a method's ``self``/``cls``) without an annotation, and "return" when it has none."""
+    a = fn.args
+    params = a.posonlyargs + a.args + a.kwonlyargs + [p for p in (a.vararg, a.kwarg) if p is not None]
+    missing = [p.arg for i, p in enumerate(params) if p.annotation is None and not (i == 0 and p.arg in ("self", "cls"))]
+    return missing + (["return"] if fn.returns is None else [])
+
+
+def _mypy_exempt_modules():
+    """Modules of setup.cfg's [mypy-...] sections that turn disallow_untyped_defs off."""
+    import configparser
+    cfg = configparser.ConfigParser()
+    cfg.read(os.path.join(ROOT, "setup.cfg"))
+    out = set()
+    for section in cfg.sections():
+        if section.startswith("mypy-") and cfg[section].get("disallow_untyped_defs", "").strip() == "False":
+            out |= {m.strip() for m in section[len("mypy-"):].split(",")}
+    return out
+
+
+def test_public_core_and_problems_api_is_annotated():
+    exempt = {m for m in _mypy_exempt_modules() if m.startswith(("bayes_cad_ros.core.", "bayes_cad_ros.problems."))}
+    assert exempt == UNANNOTATED_ALLOWED, (sorted(exempt ^ UNANNOTATED_ALLOWED), "keep setup.cfg and the list in step")
+    bad = []
+    for sub in ("core", "problems"):
+        for path in sorted((PACKAGE / sub).rglob("*.py")):
+            if _module(path) in UNANNOTATED_ALLOWED:
+                continue
+            for name, fn in _public_defs(ast.parse(path.read_text())):
+                last = name.rsplit(".", 1)[-1]
+                if last.startswith("_") and not (last.startswith("__") and last.endswith("__")):
+                    continue
+                missing = _missing_annotations(fn)
+                if missing:
+                    bad.append(f"{path.relative_to(ROOT)}:{fn.lineno} {name} ({', '.join(missing)})")
+    assert not bad, bad
+    # the check can fail: a plain function and an annotated one
+    fns = ast.parse("def f(x, *a, k=1): pass\ndef g(x: int) -> int: return x\n").body
+    assert _missing_annotations(fns[0]) == ["x", "k", "a", "return"] and _missing_annotations(fns[1]) == []
+
+
 def test_functions_are_short_and_not_too_complex():
     long = []
     for path in SOURCES:
