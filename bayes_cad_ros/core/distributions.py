@@ -83,24 +83,76 @@ class Distribution:
 
     @classmethod
     def stack(cls, laws: Iterable["Distribution"]) -> "Distribution":
-        """Stack laws of this class into one batched law (parameters of shape (B,))."""
+        """Stack laws of this class into one batched law.
+
+        Parameters
+        ----------
+        laws : iterable of B scalar laws of this class
+
+        Returns
+        -------
+        Distribution
+            One law whose parameters are (B,) arrays.
+        """
         return cls(**{k: np.array([float(getattr(law, k)) for law in laws]) for k in cls.fields})
 
     def log_kernel(self, x: FloatOrArray, T: float = 0.0) -> FloatOrArray:
-        """Log of the relaxed kernel at temperature T (T=0: the exact law)."""
+        """Log of the relaxed kernel at temperature T (T=0: the exact law).
+
+        Parameters
+        ----------
+        x : float or (B, ...) array
+            Values; a batched law's (B,) parameters broadcast along the leading axis.
+        T : float
+            Temperature (>= 0).
+
+        Returns
+        -------
+        float or (B, ...) array
+            ``log G^T(x)`` (``-inf`` outside a hard support at T = 0).
+        """
         raise NotImplementedError
 
     def log_pdf(self, x: FloatOrArray) -> FloatOrArray:
-        """Normalised log density (the T = 0 kernel)."""
+        """Normalised log density (the T = 0 kernel).
+
+        Parameters
+        ----------
+        x : float or (B, ...) array
+
+        Returns
+        -------
+        float or (B, ...) array
+        """
         return self.log_kernel(x, 0.0)
 
     def gaussian_approx(self, T: float = 0.0) -> Optional[tuple[FloatOrArray, FloatOrArray]]:
-        """(mean, std) of the Gaussian used by the Laplace proposal, or None if flat."""
+        """Return the Gaussian used by the Laplace proposal, or None if flat.
+
+        Parameters
+        ----------
+        T : float
+            Temperature.
+
+        Returns
+        -------
+        (mean, std) : floats or (B,) arrays, or None
+        """
         mean, var = self.moments(T)
         return mean, np.sqrt(var)
 
     def moments(self, T: float = 0.0) -> tuple[FloatOrArray, FloatOrArray]:
-        """Mean and variance of the (relaxed) law."""
+        """Mean and variance of the (relaxed) law.
+
+        Parameters
+        ----------
+        T : float
+            Temperature.
+
+        Returns
+        -------
+        (mean, variance) : floats or (B,) arrays
+        """
         raise NotImplementedError
 
     def tilted_moments(self, m: FloatOrArray, v: FloatOrArray, T: float = 0.0) -> tuple[FloatOrArray, FloatOrArray]:
@@ -108,6 +160,17 @@ class Distribution:
 
         The default treats the kernel as its Gaussian approximation, which is exact for
         Gaussian kernels.
+
+        Parameters
+        ----------
+        m, v : float or (B, ...) arrays
+            Mean and variance of the cavity Gaussian.
+        T : float
+            Temperature.
+
+        Returns
+        -------
+        (mean, variance) : floats or (B, ...) arrays
         """
         # laws without a Gaussian factor (None) override this method
         mu, sd = cast(tuple[FloatOrArray, FloatOrArray], self.gaussian_approx(T))
@@ -120,7 +183,17 @@ class Distribution:
         return -np.inf, np.inf
 
     def search_range(self, k: float = 6.0) -> tuple[float, float]:
-        """Return a finite interval holding practically all the mass (for the GA's search box)."""
+        """Return a finite interval holding practically all the mass (for the GA's search box).
+
+        Parameters
+        ----------
+        k : float
+            Half width in standard deviations, clipped to the support.
+
+        Returns
+        -------
+        (low, high) : floats
+        """
         lo, hi = self.support()
         mean, var = self.moments()
         sd = float(np.sqrt(var))
@@ -391,8 +464,25 @@ def metropolis(log_density: Callable[[np.ndarray], ArrayLike], x0: float, n: int
                step: float = 1.0, burn: int = 200, chains: int = 64, thin: int = 2) -> np.ndarray:
     """Random-walk Metropolis samples of a 1-D log density, ``chains`` chains in parallel.
 
-    Returns ``n`` samples.  Chains start at ``x0`` plus a small jitter and are burnt in
-    for ``burn`` steps; every ``thin``-th state is kept.
+    Chains start at ``x0`` plus a small jitter and are burnt in for ``burn`` steps; every
+    ``thin``-th state is kept.
+
+    Parameters
+    ----------
+    log_density : callable
+        Vectorised ``log p``: (chains,) array -> (chains,) array.
+    x0 : float
+        Start (the density must be finite there).
+    n : int
+        Number of samples.
+    rng : numpy.random.Generator
+    step : float
+        Random-walk standard deviation.
+    burn, chains, thin : int
+
+    Returns
+    -------
+    (n,) array
     """
     chains = int(max(1, min(chains, n)))
     per_chain = -(-n // chains)
@@ -420,7 +510,17 @@ KINDS = {cls.kind: cls for cls in (Gaussian, Uniform, HalfGaussian, Fixed, Inequ
 
 
 def from_spec(spec: Mapping[str, Any]) -> Distribution:
-    """Build a law from a dict such as ``{"type": "gaussian", "mu": 0, "sigma": 0.01}``."""
+    """Build a law from a dict such as ``{"type": "gaussian", "mu": 0, "sigma": 0.01}``.
+
+    Parameters
+    ----------
+    spec : mapping
+        ``type`` (a key of :data:`KINDS`) and the law's fields.
+
+    Returns
+    -------
+    Distribution
+    """
     spec = dict(spec)
     kind = spec.pop("type")
     if kind not in KINDS:

@@ -101,7 +101,17 @@ class Expr:
         return "Expr(" + " ".join([f"{self.const:g}"] + terms) + ")"
 
     def evaluate(self, values: Mapping[str, Value]) -> Value:
-        """Value for a dict of variable values (scalars or arrays)."""
+        """Value for a dict of variable values.
+
+        Parameters
+        ----------
+        values : mapping
+            Every variable's value: floats, or arrays of one broadcastable shape (...).
+
+        Returns
+        -------
+        float or (...) array
+        """
         out: Value = self.const
         for k, v in self.coefs.items():
             out = out + v * values[k]
@@ -132,7 +142,20 @@ class AffineMap:
         self.uses_l = bool(np.any(self.al))
 
     def __call__(self, X: np.ndarray | None = None, L: np.ndarray | None = None) -> np.ndarray:
-        """Evaluate; X and L may be None when the map does not use them."""
+        """Evaluate the stack of expressions.
+
+        Parameters
+        ----------
+        X : (..., dx) array, optional
+            Unknowns; may be None when the map does not use them.
+        L : (..., dl) array, optional
+            Free variables; may be None when the map does not use them.
+
+        Returns
+        -------
+        (..., m) array
+            One value per expression (``(m,)`` when neither is used).
+        """
         out = self.const
         if self.uses_x:
             out = out + cast(np.ndarray, X) @ self.ax.T

@@ -92,7 +92,19 @@ class Face(Entity):
 
     @classmethod
     def rectangle(cls, name: str, half_x: ExprLike, half_y: ExprLike) -> Face:
-        """Rectangle centred on the frame origin with half sizes (Expr or float)."""
+        """Rectangle centred on the frame origin.
+
+        Parameters
+        ----------
+        name : str
+        half_x, half_y : float, variable name or Expr
+            Half sizes along the frame's x and y.
+
+        Returns
+        -------
+        Face
+            With ``half_sizes`` set (the relations' cheaper rectangle test).
+        """
         hx, hy = Expr.of(half_x), Expr.of(half_y)
         face = cls(name, [(-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy)])
         face.half_sizes = (hx, hy)    # lets relations use the cheaper |x| <= hx, |y| <= hy test
@@ -102,9 +114,19 @@ class Face(Entity):
     def from_points(cls, name: str, points: ArrayLike) -> tuple[Face, np.ndarray]:
         """Face from 3-D vertices in a part frame (the paper's ``New_Face``).
 
-        Returns ``(face, placement)``: the face, and the pose 6-vector of its frame in
-        the part frame (origin at the centroid, ``x`` along the first edge, ``z`` the
-        normal by the right-hand rule of the vertex order).
+        Parameters
+        ----------
+        name : str
+        points : array_like (V, 3)
+            At least 3 coplanar, non-collinear vertices, in order.
+
+        Returns
+        -------
+        face : Face
+            Its vertices (V, 2) in its own frame.
+        placement : (6,) array
+            The pose 6-vector of its frame in the part frame (origin at the centroid, ``x``
+            along the first edge, ``z`` the normal by the right-hand rule of the vertex order).
         """
         P = np.asarray(points, dtype=float)
         if P.ndim != 2 or P.shape[1] != 3 or len(P) < 3:

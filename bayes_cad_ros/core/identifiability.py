@@ -173,6 +173,21 @@ def identifiability(model: "Model", x: ArrayLike, posterior_cov: Optional[ArrayL
 
     The measurement noise is ``J_L Sigma_L J_L^T + diag(sd^2)``: the free variables (e.g.
     datum centres known to a tolerance) count as noise shared by the contacts on them.
+
+    Parameters
+    ----------
+    model : :class:`~.model.Model`
+    x : array_like (dx,)
+        The MAP.
+    posterior_cov : array_like (dx, dx), optional
+        Posterior covariance (from the solver's samples), for the measured std ratios.
+    weak_below, min_weight : float
+        As in :func:`analyse`.
+
+    Returns
+    -------
+    dict
+        The report of :func:`analyse`.
     """
     J, JL, sd = measurement_jacobian(model, x)
     var0 = model.l_moments()[1] if model.dl else np.zeros(0)

@@ -36,7 +36,19 @@ def _t_logpdf(Z: np.ndarray, df: float, logdet: float) -> np.ndarray:
 
 
 def positive_definite(cov: np.ndarray, rel_floor: float = 1e-10) -> np.ndarray:
-    """Symmetric positive definite version of ``cov`` (eigenvalues floored)."""
+    """Symmetric positive definite version of ``cov`` (eigenvalues floored).
+
+    Parameters
+    ----------
+    cov : (d, d) array
+        A covariance estimate (non-finite entries: replaced by its finite positive diagonal, else 1).
+    rel_floor : float
+        Eigenvalues are floored at ``rel_floor`` times the largest magnitude.
+
+    Returns
+    -------
+    (d, d) array
+    """
     cov = 0.5 * (cov + cov.T)
     if not np.all(np.isfinite(cov)):
         cov = np.diag(np.where(np.isfinite(np.diag(cov)) & (np.diag(cov) > 0), np.diag(cov), 1.0))
@@ -56,6 +68,23 @@ def laplace_cov_on_task(model: Model, x: ArrayLike, tangent_cov: np.ndarray, tan
     joint zeros); along it, the refinement's curvature ``tangent_cov^-1``.  Directions
     with neither (a joint spinning the part about the face normal) get no curvature and
     are bounded by the caller (the search box).
+
+    Parameters
+    ----------
+    model : :class:`~.model.Model`
+    x : array_like (d,)
+        The unknowns (on the task manifold).
+    tangent_cov : (d, d) array
+        The refinement's covariance, used along ``tangent_basis``.
+    tangent_basis : (d, k) array or None
+        Orthonormal tangent directions of the manifold.
+    h : float
+        Forward-difference step in the unknowns.
+
+    Returns
+    -------
+    (d, d) array or None
+        None when the model has no closing laws.
     """
     x = np.asarray(x, dtype=float)
     d, dl = len(x), model.dl
@@ -84,7 +113,21 @@ def laplace_cov_on_task(model: Model, x: ArrayLike, tangent_cov: np.ndarray, tan
 
 
 def weighted_quantile(x: np.ndarray, w: np.ndarray, q: ArrayLike) -> np.ndarray:
-    """Quantiles ``q`` of samples x (n,) with normalised weights w (n,)."""
+    """Weighted quantiles (midpoint interpolation of the weighted CDF).
+
+    Parameters
+    ----------
+    x : (n,) array
+        Samples.
+    w : (n,) array
+        Their normalised weights.
+    q : array_like (k,)
+        Probabilities in [0, 1].
+
+    Returns
+    -------
+    (k,) array
+    """
     order = np.argsort(x)
     cw = np.cumsum(w[order])
     cw = (cw - 0.5 * w[order]) / cw[-1]
@@ -134,7 +177,17 @@ class PosteriorSample:
         self.rounds = rounds
 
     def resample(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """Return n equally weighted draws (systematic resampling)."""
+        """Return n equally weighted draws (systematic resampling).
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+        n : int
+
+        Returns
+        -------
+        (n, dx) array
+        """
         u = (rng.random() + np.arange(n)) / n
         idx = np.searchsorted(np.cumsum(self.w), u)
         return self.X[np.minimum(idx, len(self.w) - 1)]
@@ -148,6 +201,34 @@ def sample_posterior(objective: Objective, x_map: np.ndarray, cov: np.ndarray, l
     At least ``rounds`` rounds; more (up to ``max_rounds``) while the ESS of the last
     round is below ``target_ess * n`` (the first proposal, from the refinement's
     curvature, can be poor when the posterior is far from Gaussian).
+
+    Parameters
+    ----------
+    objective : Objective
+        ``objective(X (n, dx), T).log_value`` (n,), holding its sample set.
+    x_map : (dx,) array
+        Centre of the first proposal.
+    cov : (dx, dx) array
+        Its covariance (inflated by ``inflate``).
+    lows, highs : (dx,) arrays
+        The search box (draws outside it have weight 0).
+    rng : numpy.random.Generator
+    n : int
+        Draws per round.
+    rounds, max_rounds : int
+    df : float
+        Degrees of freedom of the Student-t proposal.
+    inflate, target_ess : float
+
+    Returns
+    -------
+    PosteriorSample
+        The last round's weighted draws, ``history`` the ESS of every round.
+
+    Raises
+    ------
+    RuntimeError
+        When every draw has zero probability.
     """
     d = len(x_map)
     mean = np.asarray(x_map, dtype=float)

@@ -36,8 +36,25 @@ def quadratic_mode(X: np.ndarray, logG: np.ndarray, center: np.ndarray, cov: np.
 
     Pooling many evaluations removes the noise that picks the maximum of single noisy
     evaluations (the winner's curse), which matters along flat directions of the
-    posterior.  Coordinates are standardised by ``center`` and ``cov``.  Returns None
-    when the fit is not concave.
+    posterior.  Coordinates are standardised by ``center`` and ``cov``.
+
+    Parameters
+    ----------
+    X : (n, d) array
+        Evaluated points.
+    logG : (n,) array
+        Their log objective (non-finite ones are left out).
+    center : (d,) array
+    cov : (d, d) array
+        Standardisation of the coordinates.
+    lows, highs : (d,) arrays
+        The search box (the mode is clipped into it).
+
+    Returns
+    -------
+    (d,) array or None
+        None when there are too few points, the fit is not concave, or its mode is outside
+        the sampled region (more than 3 standardised units from ``center``).
     """
     ok = np.isfinite(logG)
     d = X.shape[1]
@@ -103,7 +120,29 @@ def refine(objective: Objective, x0: ArrayLike, scale: ArrayLike, lows: np.ndarr
     nominal task manifold (``repair.tangent(x)``, 7 of the 12 joint directions for two
     arms and a face-on-face task) and every point is projected back onto the manifold:
     the quadratic then has 36 terms instead of 91 and models the objective along it.
-    Returns a RefineResult.
+
+    Parameters
+    ----------
+    objective : callable
+        ``objective(X (n, d), T)`` with ``log_value``, ``log_se`` (n,) arrays.
+    x0 : array_like (d,)
+        Start.
+    scale : array_like (d,)
+        Initial design standard deviations.
+    lows, highs : (d,) arrays
+        The search box.
+    rng : numpy.random.Generator
+    n_points : int, optional
+        Design points per iteration (default: 2 or 3 per quadratic term, at least 40).
+    iterations : int
+    trust, tol, window : float
+    repair : NominalRepair, optional
+
+    Returns
+    -------
+    RefineResult
+        ``x`` (d,), ``log_value``, ``log_se``, ``cov`` (d, d), ``iterations``,
+        ``evaluations``, ``history`` (best value after each iteration).
     """
     fix: Fix = repair if repair is not None else (lambda X: X)
     x = np.asarray(x0, dtype=float).copy()

@@ -40,9 +40,19 @@ FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
 
 
 def polygon_inequalities(x: np.ndarray, y: np.ndarray, verts: np.ndarray) -> np.ndarray:
-    """Signed distances outside each edge of convex CCW polygons: (..., V); <= 0 inside.
+    """Signed distances outside each edge of convex CCW polygons; <= 0 inside.
 
-    ``x, y`` (...,) points; ``verts`` (..., V, 2) broadcastable against them.
+    Parameters
+    ----------
+    x, y : (...,) arrays
+        Points.
+    verts : (..., V, 2) array
+        Polygon vertices, counter-clockwise, broadcastable against the points.
+
+    Returns
+    -------
+    (..., V) array
+        Distance of each point outside each edge's line (negative inside).
     """
     nx, ny, off = _edge_lines(verts)
     return nx * x[..., None] + ny * y[..., None] - off
@@ -140,20 +150,63 @@ class Relation:
     # laws (parameters (B,)), inequality scales (B,) and geometry (B, ..., m).
     def batch_log_terms(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
                         scale: np.ndarray, T: float, tree: bool = False) -> FloatOrArray:
-        """Log of laws x inequality kernels, (B, ...); ``tree``: inequalities only."""
+        """Log of laws x inequality kernels.
+
+        Parameters
+        ----------
+        t : (B, ..., 3) array
+            Translation of the closing pose (child frame in parent frame).
+        R : (B, ..., 3, 3) array or None
+            Its rotation, given when ``rotation_features``.
+        geom : (B, ..., m) array
+            The dimension expressions (:meth:`exprs`) evaluated.
+        laws : list of Distribution
+            The batch's stacked laws (parameters (B,)), in :meth:`laws` order.
+        scale : (B,) array
+            Inequality relaxation scales.
+        T : float
+            Temperature.
+        tree : bool
+            Inequalities only (a relation inside the spanning tree, its laws sampled).
+
+        Returns
+        -------
+        (B, ...) array
+        """
         raise NotImplementedError
 
     def batch_gauss(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
                     T: float) -> GaussFeatures:
-        """(features, laws): features (B, ...) whose stacked laws inform the proposal."""
+        """Return the features whose stacked laws inform the proposal.
+
+        Parameters
+        ----------
+        t, R, geom, laws, T
+            As in :meth:`batch_log_terms`.
+
+        Returns
+        -------
+        features : list of (B, ...) arrays
+        laws : list of Distribution
+            Their laws (those with a Gaussian approximation at ``T``).
+        """
         raise NotImplementedError
 
     def batch_repair(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray,
                      laws: Sequence[Distribution]) -> RepairTerms:
-        """(features, targets, scales) pulled to their targets by the nominal repair.
+        """Return the features pulled to their targets by the nominal repair.
 
         Default: the features whose laws inform the proposal, to the laws' means, in
         units of their standard deviations.
+
+        Parameters
+        ----------
+        t, R, geom, laws
+            As in :meth:`batch_log_terms`.
+
+        Returns
+        -------
+        features, targets, scales : lists of (B, ...) arrays (targets and scales broadcastable)
         """
         feats, chosen = self.batch_gauss(t, R, geom, laws, 0.0)
         targets: list[np.ndarray] = []
@@ -188,7 +241,18 @@ class PoseLaws(Relation):
 
     @staticmethod
     def features(t: np.ndarray, R: Optional[np.ndarray]) -> list[np.ndarray]:
-        """Return the six pose parameters (rotations only if R is given), list of arrays."""
+        """Return the six pose parameters (rotations only if R is given).
+
+        Parameters
+        ----------
+        t : (..., 3) array
+        R : (..., 3, 3) array or None
+
+        Returns
+        -------
+        list of six (or three) (...,) arrays
+            ``tx, ty, tz`` and, with ``R``, ``rx, ry, rz``.
+        """
         feats = [t[..., 0], t[..., 1], t[..., 2]]
         if R is not None:
             feats.extend(euler_from_matrix(R))
@@ -338,7 +402,17 @@ class FaceOnFace(Relation):
 
     @staticmethod
     def mating(R: np.ndarray) -> np.ndarray:
-        """Rotation of B's mating frame (B turned by pi about x) in A's frame."""
+        """Rotation of B's mating frame (B turned by pi about x) in A's frame.
+
+        Parameters
+        ----------
+        R : (..., 3, 3) array
+            B's rotation in A.
+
+        Returns
+        -------
+        (..., 3, 3) array
+        """
         M = R.copy()
         M[..., :, 1:3] *= -1.0
         return M
@@ -390,7 +464,19 @@ class PointOnSphere(Relation):
 
     @staticmethod
     def distance(t: np.ndarray, geom: np.ndarray) -> np.ndarray:
-        """Signed distance of the point to the sphere surface."""
+        """Signed distance of the point to the sphere surface.
+
+        Parameters
+        ----------
+        t : (B, ..., 3) array
+            The point in the sphere's frame.
+        geom : (B, ..., 1) array
+            The radius.
+
+        Returns
+        -------
+        (B, ...) array
+        """
         return np.sqrt(np.sum(t * t, axis=-1)) - geom[..., 0]
 
     def batch_log_terms(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
@@ -431,7 +517,19 @@ class PointOnCylinder(Relation):
 
     @staticmethod
     def distance(t: np.ndarray, geom: np.ndarray) -> np.ndarray:
-        """Signed radial distance of the point to the side."""
+        """Signed radial distance of the point to the side.
+
+        Parameters
+        ----------
+        t : (B, ..., 3) array
+            The point in the cylinder's frame.
+        geom : (B, ..., 2) array
+            Radius and length.
+
+        Returns
+        -------
+        (B, ...) array
+        """
         return np.hypot(t[..., 0], t[..., 1]) - geom[..., 0]
 
     def batch_log_terms(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
@@ -451,8 +549,21 @@ class PointOnCylinder(Relation):
 def relation_for(parent: Entity, child: Entity, laws: Mapping[str, Distribution]) -> Relation:
     """Return the relation implied by attaching entity ``child`` to entity ``parent``.
 
-    ``laws`` maps law names to distributions: ``tz`` (point-on-face, face-on-face),
-    ``rx``, ``ry`` (face-on-face), ``distance`` (point-on-sphere, point-on-cylinder).
+    Parameters
+    ----------
+    parent, child : Entity
+    laws : mapping
+        Law names to distributions: ``tz`` (point-on-face, face-on-face), ``rx``, ``ry``
+        (face-on-face), ``distance`` (point-on-sphere, point-on-cylinder).
+
+    Returns
+    -------
+    Relation
+
+    Raises
+    ------
+    ValueError
+        A pair of entity kinds without a relation, or a missing law.
     """
     from .geometry import Cylinder, Face, Sphere, Vertex
 

@@ -35,11 +35,31 @@ class NominalRepair:
         self.calls = 0
 
     def residuals(self, X: np.ndarray) -> np.ndarray:
-        """(P, F) standardised residuals at nominal free values."""
+        """Standardised closing residuals at nominal free values.
+
+        Parameters
+        ----------
+        X : (P, d) array
+            Unknowns of P individuals.
+
+        Returns
+        -------
+        (P, F) array
+        """
         return self.model.repair_residuals(X, self.L0)[:, 0, :]
 
     def tangent(self, x: np.ndarray) -> np.ndarray:
-        """Orthonormal basis (d, d - F) of the directions that keep the residuals (null space)."""
+        """Orthonormal basis of the directions that keep the residuals (null space).
+
+        Parameters
+        ----------
+        x : (d,) array
+
+        Returns
+        -------
+        (d, d - rank) array
+            ``d - F`` columns when the F residuals are independent.
+        """
         d = len(x)
         X = np.asarray(x, dtype=float)[None] + np.concatenate([np.zeros((1, d)), self.h * np.eye(d)])
         r = self.residuals(X)
@@ -49,6 +69,18 @@ class NominalRepair:
         return Vt[rank:].T
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
+        """Project a population onto the nominal task manifold.
+
+        Parameters
+        ----------
+        X : (P, d) array
+            Unknowns of P individuals (not modified).
+
+        Returns
+        -------
+        (P, d) array
+            The repaired unknowns, within the search box.
+        """
         X = np.array(X, dtype=float, copy=True)
         P, d = X.shape
         lam = np.full(P, 1e-3)

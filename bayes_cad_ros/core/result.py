@@ -101,7 +101,21 @@ class SolveResult(OptimizeResult):
 
 def complexity_table(ours: Mapping[str, Any], paper: Mapping[str, Any], seconds: Optional[float] = None,
                      paper_label: str = "paper") -> str:
-    """Our complexity report beside the paper's table."""
+    """Our complexity report beside the paper's table.
+
+    Parameters
+    ----------
+    ours, paper : mappings
+        ``integration_dim``, ``optimization_dim``, ``cycles``, ``frames``,
+        ``inequality_constraints`` (and ``seconds`` in ``paper`` when ``seconds`` is given).
+    seconds : float, optional
+        Our computation time.
+    paper_label : str
+
+    Returns
+    -------
+    str
+    """
     rows = [("integration space dimension", "integration_dim"), ("optimization space dimension", "optimization_dim"),
             ("number of cycles", "cycles"), ("number of frames", "frames"),
             ("inequality constraints", "inequality_constraints")]
