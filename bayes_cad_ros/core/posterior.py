@@ -198,37 +198,17 @@ def sample_posterior(objective: Objective, x_map: np.ndarray, cov: np.ndarray, l
                      max_rounds: int = 5, target_ess: float = 0.25) -> PosteriorSample:
     """Adaptive importance sample of the posterior of X; returns a :class:`PosteriorSample`.
 
-    At least ``rounds`` rounds; more (up to ``max_rounds``) while the ESS of the last
-    round is below ``target_ess * n`` (the first proposal, from the refinement's
-    curvature, can be poor when the posterior is far from Gaussian).
+    At least ``rounds`` rounds; more (up to ``max_rounds``) while the ESS of the last round is below
+    ``target_ess * n`` (the first proposal, from the refinement's curvature, can be poor when the
+    posterior is far from Gaussian).  RuntimeError when every draw has zero probability.
 
     Parameters
     ----------
-    objective : Objective
-        ``objective(X (n, dx), T).log_value`` (n,), holding its sample set.
-    x_map : (dx,) array
-        Centre of the first proposal.
-    cov : (dx, dx) array
-        Its covariance (inflated by ``inflate``).
+    objective : Objective, ``objective(X (n, dx), T).log_value`` (n,), holding its sample set
+    x_map, cov : (dx,), (dx, dx) arrays
+        Centre and covariance (times ``inflate ** 2``) of the first Student-t (``df``) proposal.
     lows, highs : (dx,) arrays
-        The search box (draws outside it have weight 0).
-    rng : numpy.random.Generator
-    n : int
-        Draws per round.
-    rounds, max_rounds : int
-    df : float
-        Degrees of freedom of the Student-t proposal.
-    inflate, target_ess : float
-
-    Returns
-    -------
-    PosteriorSample
-        The last round's weighted draws, ``history`` the ESS of every round.
-
-    Raises
-    ------
-    RuntimeError
-        When every draw has zero probability.
+        The search box (draws outside it have weight 0); each round draws (n, dx).
     """
     d = len(x_map)
     mean = np.asarray(x_map, dtype=float)

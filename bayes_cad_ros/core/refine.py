@@ -125,18 +125,13 @@ def refine(objective: Objective, x0: ArrayLike, scale: ArrayLike, lows: np.ndarr
     ----------
     objective : callable
         ``objective(X (n, d), T)`` with ``log_value``, ``log_se`` (n,) arrays.
-    x0 : array_like (d,)
-        Start.
-    scale : array_like (d,)
-        Initial design standard deviations.
+    x0, scale : array_like (d,)
+        Start, and initial design standard deviations.
     lows, highs : (d,) arrays
         The search box.
     rng : numpy.random.Generator
     n_points : int, optional
         Design points per iteration (default: 2 or 3 per quadratic term, at least 40).
-    iterations : int
-    trust, tol, window : float
-    repair : NominalRepair, optional
 
     Returns
     -------
