@@ -184,17 +184,54 @@ class KinematicGraph:
     # ----------------------------------------------------------------- variables
     def add_unknown(self, name: str, prior: Distribution, unit: str = "m", bounds: Optional[tuple] = None,
                     resolution: Optional[float] = None) -> Expr:
-        """Declare an unknown (X) variable with its prior; returns it as an Expr."""
+        """Declare an unknown (X) variable with its prior.
+
+        Parameters
+        ----------
+        name : str
+        prior : Distribution
+        unit : str
+            ``"m"`` or ``"rad"`` (the default resolution depends on it).
+        bounds : (low, high), optional
+            The GA's search box (default: the prior's :meth:`~.Distribution.search_range`).
+        resolution : float, optional
+            The GA's step (default 1e-6 m, 1e-4 rad).
+
+        Returns
+        -------
+        Expr
+            The variable, for use in link parameters and entity dimensions.
+        """
         self._new_var(Variable(name, "X", prior, unit=unit, bounds=bounds, resolution=resolution))
         return Expr.of(name)
 
     def add_free(self, name: str, prior: Distribution, unit: str = "rad") -> Expr:
-        """Declare a shared free (L) variable with its law; returns it as an Expr."""
+        """Declare a shared free (L) variable with its law.
+
+        Parameters
+        ----------
+        name : str
+        prior : Distribution
+        unit : str
+
+        Returns
+        -------
+        Expr
+        """
         self._new_var(Variable(name, "L", prior, unit=unit))
         return Expr.of(name)
 
-    def add_constraint(self, name: str, expr: Any, low: float, high: float) -> None:
-        """Return an inequality ``low <= expr <= high`` on unknowns (e.g. a joint limit)."""
+    def add_constraint(self, name: str, expr: ExprLike, low: float, high: float) -> None:
+        """Add an inequality ``low <= expr <= high`` on unknowns (e.g. a joint limit).
+
+        Parameters
+        ----------
+        name : str
+        expr : float, variable name or Expr
+            An affine expression of unknowns (X) only.
+        low, high : float
+            With ``low < high``.
+        """
         expr = Expr.of(expr)
         if not low < high:
             raise GraphError(f"constraint {name!r}: needs low < high, got [{low}, {high}]")
@@ -219,7 +256,20 @@ class KinematicGraph:
         return name
 
     def attach(self, parent: Any, child: Any, link: "Link") -> "Link":
-        """``Attach(parent, child, link)``: frames or entities; entities add their relation."""
+        """``Attach(parent, child, link)``: frames or entities; entities add their relation.
+
+        Parameters
+        ----------
+        parent, child : str or Entity
+            Frame names, or entities (whose frames are their names).
+        link : Link
+            Holds the child's pose in the parent frame; for two entities, the relation's laws.
+
+        Returns
+        -------
+        Link
+            ``link``, with ``parent``, ``child`` (and ``relation``) set.
+        """
         if not isinstance(link, Link):
             raise GraphError(f"attach: expected a Link, got {type(link).__name__}")
         if link.name in self.links:
