@@ -11,13 +11,20 @@ objective ranks solutions by their precision under the free variables' uncertain
 The repaired values are written back into the genome.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from .model import Model
 
 
 class NominalRepair:
     """Batched Levenberg-Marquardt projection onto the nominal task manifold."""
 
-    def __init__(self, model, iterations=8, fd_step=1e-6, tol=1e-8):
+    def __init__(self, model: Model, iterations: int = 8, fd_step: float = 1e-6, tol: float = 1e-8) -> None:
         self.model = model
         self.iterations = int(iterations)
         self.h = float(fd_step)
@@ -28,11 +35,31 @@ class NominalRepair:
         self.calls = 0
 
     def residuals(self, X: np.ndarray) -> np.ndarray:
-        """(P, F) standardised residuals at nominal free values."""
+        """Standardised closing residuals at nominal free values.
+
+        Parameters
+        ----------
+        X : (P, d) array
+            Unknowns of P individuals.
+
+        Returns
+        -------
+        (P, F) array
+        """
         return self.model.repair_residuals(X, self.L0)[:, 0, :]
 
     def tangent(self, x: np.ndarray) -> np.ndarray:
-        """Orthonormal basis (d, d - F) of the directions that keep the residuals (null space)."""
+        """Orthonormal basis of the directions that keep the residuals (null space).
+
+        Parameters
+        ----------
+        x : (d,) array
+
+        Returns
+        -------
+        (d, d - rank) array
+            ``d - F`` columns when the F residuals are independent.
+        """
         d = len(x)
         X = np.asarray(x, dtype=float)[None] + np.concatenate([np.zeros((1, d)), self.h * np.eye(d)])
         r = self.residuals(X)
@@ -42,6 +69,18 @@ class NominalRepair:
         return Vt[rank:].T
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
+        """Project a population onto the nominal task manifold.
+
+        Parameters
+        ----------
+        X : (P, d) array
+            Unknowns of P individuals (not modified).
+
+        Returns
+        -------
+        (P, d) array
+            The repaired unknowns, within the search box.
+        """
         X = np.array(X, dtype=float, copy=True)
         P, d = X.shape
         lam = np.full(P, 1e-3)
