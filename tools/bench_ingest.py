@@ -25,19 +25,7 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "test"))
 
-from ros_helpers import Client, NodeProcess, isolated_env, joint_msg, pick_domain, ros_context  # noqa: E402
-
-
-def rss_mb(pid):
-    """Resident memory of a process (MB), 0 when it is gone."""
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return 0.0
+from ros_helpers import Client, NodeProcess, isolated_env, joint_msg, pick_domain, ros_context, rss_mb  # noqa: E402
 
 
 def children(pid):
