@@ -29,10 +29,12 @@ from .problems.contacts import Contact, ContactFileError, Rejected, load_contact
 from .problems.display import SceneGeometry
 from .problems.estimates import frame_estimate, frame_poses_at
 from .problems.ik import Arm, precision_report
+from .problems.candidates import CandidateOptions
 from .problems.self_calibration import VOLUME, add_reports, report_document
+from .problems.suggest import SuggestResult, TcpErrorTarget, TouchProblem, TouchSetup, suggest
 from .safe_input import read_file
 from .scene.scene import GraphBuilder, Scene
-from .scene.specs import RobotSpec
+from .scene.specs import RobotSpec, SuggestSpec
 from .scene.urdf_export import ExportError, export_calibration
 
 MIN_ESS_AT_MAP = 2.0          # below: the MAP's value rests on one Monte Carlo draw
@@ -398,3 +400,138 @@ def scene_geometry(scene: Scene, graph: KinematicGraph) -> SceneGeometry:
 def ghost_kind(scene: Scene) -> str:
     """How a scene's uncertainty is drawn: ``'free'`` (IK: the arms' errors) or ``'posterior'`` (the unknowns)."""
     return "free" if scene.problem.kind == "ik" else "posterior"
+
+
+# ---------------------------------------------------------------------- where to touch next (issue 14)
+class SuggestError(BayesCadError, ValueError):
+    """A scene or request ``suggest`` cannot work with (no measurements, a robot it cannot model)."""
+
+
+_HELD_OUT: dict[tuple[str, str], np.ndarray] = {}      # scene -> held-out readings of its tcp_error target
+
+
+def _touch_chain(scene: Scene, x: np.ndarray, names: list[str]) -> tuple[Any, Any]:
+    """Return the measuring robot's nominal chain at the MAP and, for a symbolic chain, the chain itself."""
+    assert scene.measurements is not None
+    robot = scene.robots[scene.measurements.robot]
+    chain = robot.chain
+    if not chain.symbolic:
+        return chain, None
+    other = sorted(chain.variables() - set(names))
+    if other:
+        raise SuggestError(f"{scene.file}: suggest: robot {robot.name!r} depends on free variables {other}: only "
+                           "kinematics in numbers or in unknowns (a self-calibration) can be planned for")
+    return chain.bind({n: float(v) for n, v in zip(names, x)}), chain
+
+
+def touch_problem(scene: Scene, contacts: Iterable[Contact], x: np.ndarray, names: list[str],
+                  spec: SuggestSpec | None = None) -> TouchProblem:
+    """Return the scene's graph on ``contacts`` and how it is touched (:class:`~bayes_cad_ros.problems.suggest.TouchSetup`).
+
+    Parameters
+    ----------
+    scene : Scene
+        A scene with ``measurements`` (touch-probe contacts).
+    contacts : iterable of Contact
+    x : ndarray, shape (dx,)
+        The current MAP (the nominal arm of a self-calibration is its model there).
+    names : list of str
+        The unknowns' names, in ``x``'s order.
+    spec : SuggestSpec, optional
+        Default: the scene's ``suggest:`` block (or its defaults).
+    """
+    m = scene.measurements
+    if m is None:
+        raise SuggestError(f"{scene.file}: suggest: the scene declares no measurements (nothing is touched)")
+    spec = spec or scene.suggest or SuggestSpec()
+    builder = scene.builder()
+    for c in screen_contacts(contacts, scene.validator)[0]:
+        builder.add_contact(c)
+    arm, symbolic = _touch_chain(scene, np.asarray(x, dtype=float), names)
+    laws = {"face" if law == "tz" else kind: v for law, v in m.laws.items()
+            for kind in (("face",) if law == "tz" else ("sphere", "cylinder"))}
+    opt = CandidateOptions(spacing=spec.spacing, max_tilt=spec.max_tilt, stand_off=spec.stand_off,
+                           floor_z=spec.floor_z, max_stand_off=max(0.10, 5 * spec.stand_off))
+    setup = TouchSetup(arm=arm, zero_vars=list(builder.zero_vars.get(m.robot, [])), law=next(iter(m.laws.values())),
+                       options=opt, artefacts=list(m.artefacts), ik_starts=[list(q) for q in spec.ik_starts] or None,
+                       kind_laws=laws, tip_chain=symbolic, x_names=list(names) if symbolic is not None else None)
+    return TouchProblem(builder.graph, setup)
+
+
+def _held_out_readings(scene: Scene, names: list[str]) -> np.ndarray:
+    """Joint readings (k, 6) of the nominal model over the ``tcp_error_map`` grid, tool down (cached per scene)."""
+    key = (scene.file, scene.name)
+    if key not in _HELD_OUT:
+        from .problems.self_calibration import reach_with_tool_down
+        p = scene.problem
+        assert p.robot is not None
+        tcp = p.tcp_error_map
+        volume, shape = (tcp.volume, tcp.shape) if tcp else (VOLUME, (4, 4, 3))
+        axes = [np.linspace(lo, hi, k) for (lo, hi), k in zip(volume, shape)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        values = {u.name: float(u.prior.moments()[0]) for u in scene.all_unknowns}
+        found = [reach_with_tool_down(scene.robots[p.robot].chain, values, g) for g in grid]
+        _HELD_OUT[key] = np.array([q for q, tilt in found if tilt is not None])
+    return _HELD_OUT[key]
+
+
+def suggest_target(scene: Scene, names: list[str], spec: SuggestSpec | None = None) -> Any:
+    """Return what ``suggest`` shrinks: unknown names, or a TCP-error target (self-calibration, ``tcp_error``)."""
+    spec = spec or scene.suggest or SuggestSpec()
+    if spec.target == "all":
+        return None
+    if spec.target != "tcp_error":
+        return list(spec.target)
+    if scene.problem.kind != "self_calibration" or scene.problem.robot is None:
+        raise SuggestError(f"{scene.file}: suggest.target: 'tcp_error' is for self-calibration scenes")
+    chain, q = scene.robots[scene.problem.robot].chain, _held_out_readings(scene, names)
+    return TcpErrorTarget(lambda x: chain.fk(q, values=dict(zip(names, x)))[..., :3, 3], label="tcp_rms")
+
+
+def suggest_scene(scene: Scene, contacts: Iterable[Contact] = (), options: SolverOptions | None = None,
+                  n: int | None = None, seed: int | None = None, posterior: "SceneResult | SolveResult | None" = None,
+                  spec: SuggestSpec | None = None, progress: Callable[[Progress], None] | None = None,
+                  should_stop: Callable[[], bool] | None = None) -> SuggestResult:
+    """Solve the current posterior, then rank candidate touches and apply the stop rule.
+
+    Parameters
+    ----------
+    scene : Scene
+        A scene with touch-probe ``measurements``; its ``suggest:`` block (or ``spec``) says
+        what to shrink, the stop rule's targets and how candidates are laid out.
+    contacts : iterable of Contact
+        The contacts so far.
+    options : SolverOptions, optional
+        The solve's options (default: the scene's).
+    n : int, optional
+        Suggestions returned (default ``suggest.n``).
+    seed : int, optional
+        Seed of the landing draws (default ``suggest.seed``).
+    posterior : SceneResult or SolveResult, optional
+        A solve of these contacts already at hand (the node's last one; a bench's cheaper
+        update): not solved again.
+    spec : SuggestSpec, optional
+        Instead of the scene's ``suggest:`` block.
+    progress, should_stop : callable, optional
+        As for :func:`solve_scene`.
+
+    Returns
+    -------
+    SuggestResult
+        ``as_dict()`` is the JSON document (README, "Where to touch next"); ``success:
+        false`` with the reason when the posterior cannot be trusted or no touch is reachable.
+    """
+    spec = spec or scene.suggest or SuggestSpec()
+    contacts = list(contacts)
+    solved = posterior if posterior is not None else solve_scene(scene, contacts, options, progress, should_stop)
+    res = solved.result if isinstance(solved, SceneResult) else solved
+    names = list(res.names)
+    problem = touch_problem(scene, contacts, res.x, names, spec)
+    out = suggest(problem, res, n=spec.n if n is None else int(n), target=suggest_target(scene, names, spec),
+                  target_std=spec.target_std, criterion=spec.criterion,
+                  rng=np.random.default_rng(spec.seed if seed is None else seed))
+    out.solve = solved if isinstance(solved, SceneResult) else None
+    out.problem, out.contacts = scene.name, len(contacts)
+    if not res.success and out.success:
+        out.success, out.message = False, f"the solve says it cannot be trusted: {res.message}"
+    return out

@@ -60,11 +60,25 @@ class TouchSetup:
     options: cd.CandidateOptions = field(default_factory=cd.CandidateOptions)
     artefacts: Optional[list] = None           # touchable entity names (None: every face, sphere, cylinder)
     ik_starts: Optional[list] = None           # IK start configurations (joint 1 turned towards the target)
+    kind_laws: Optional[dict] = None           # artefact kind -> law, where kinds take different laws
+    tip_chain: Optional[object] = None         # the arm's chain when its kinematics are expressions of unknowns
+    x_names: Optional[list] = None             # ... and the unknowns' names (self-calibration)
 
     @property
-    def noise_var(self):
+    def noise_var(self) -> float:
         """Variance of one contact's distance."""
         return float(self.law.moments()[1])
+
+    def noise_vars(self, kinds: list) -> np.ndarray:
+        """Variance of one contact's distance on artefacts of each kind: (C,)."""
+        laws = self.kind_laws or {}
+        return np.array([float(laws[k].moments()[1]) if k in laws else self.noise_var for k in kinds])
+
+    def tips(self, q: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """Tool tips (..., P, 3) of the symbolic chain at readings q (..., n) and unknowns X (P, dx)."""
+        assert self.tip_chain is not None and self.x_names is not None
+        values = {n: X[:, j] for j, n in enumerate(self.x_names)}
+        return self.tip_chain.fk(np.asarray(q)[..., None, :], values=values)[..., :3, 3]
 
 
 @dataclass
@@ -245,10 +259,14 @@ def candidate_jacobians(problem, model, state, cand):
         # motions no touch can see (the box turning with joint 1) stay exactly invisible
         p, _, Jp, _, _, _ = cd.tip_jacobian(problem.setup.arm, cand.q_contact[rows], delta)
 
-        def f(Xs, art=art, p=p):
+        q_rows = cand.q_contact[rows]
+
+        def f(Xs, art=art, p=p, q_rows=q_rows):
             T = cd.frame_poses(model, [art.name], Xs)[0, :, 0]                 # (P, 4, 4)
             dims = _entity_dims(art.kind, art.entity, Xs, model.x_index)
-            return distance_feature(art.kind, T[None], p[:, None], dims[None])  # (k, P)
+            # a self-calibration's tip moves with the unknowns (zeros, lengths, tool)
+            tip = p[:, None] if problem.setup.tip_chain is None else problem.setup.tips(q_rows, Xs)
+            return distance_feature(art.kind, T[None], tip, dims[None])          # (k, P)
         _, G[rows, :state.dx] = _central(f, x)
         T0 = cd.frame_poses(model, [art.name], x[None])[0, 0, 0]
         dims0 = _entity_dims(art.kind, art.entity, x[None], model.x_index)[0]
@@ -275,9 +293,15 @@ def landing(model, state, cand, samples, rng, problem, n_samples=64):
         S = state.mean[None, :state.dx]
     S = S[rng.choice(len(S), size=min(n_samples, len(S)), replace=False)]
     cols = zero_columns(problem.setup, model)
-    D = np.concatenate([S, _conditional_draws(state, S, list(range(state.dx, state.d)), rng)], axis=1)[:, cols]
-    Jp = cd.tip_jacobian(problem.setup.arm, cand.q_contact, state.mean[cols])[2]
-    p = cand.point[:, None] + np.einsum("cin,sn->csi", Jp, D - state.mean[cols])   # (C, S, 3)
+    p = np.repeat(cand.point[:, None], len(S), axis=1)                          # (C, S, 3)
+    if cols:
+        free = list(range(state.dx, state.d))
+        D = np.concatenate([S] + ([_conditional_draws(state, S, free, rng)] if free else []), axis=1)[:, cols]
+        Jp = cd.tip_jacobian(problem.setup.arm, cand.q_contact, state.mean[cols])[2]
+        p = p + np.einsum("cin,sn->csi", Jp, D - state.mean[cols])
+    if problem.setup.tip_chain is not None:     # the tip moves with the drawn unknowns
+        x0 = state.mean[None, :state.dx]
+        p = p + problem.setup.tips(cand.q_contact, S) - problem.setup.tips(cand.q_contact, x0)
     a = cand.axis[:, None]
     arts = cand.artefacts
     T = cd.frame_poses(model, [x.name for x in arts], S)[:, :, 0]               # (A, S, 4, 4)
@@ -707,10 +731,14 @@ class SuggestResult:
     warnings: list = field(default_factory=list)
     candidates: object = None         # the scored Candidates (not in the JSON)
     model_std: dict = field(default_factory=dict)   # the linearised model's current stds
+    solve: object = None              # the solve suggested from (api.SceneResult; not in the JSON)
+    problem: str = ""                 # the scene's name
+    contacts: int = 0                 # contacts so far
 
     def as_dict(self):
         """Return the JSON document."""
-        return {"success": bool(self.success), "message": self.message, "frame": self.frame,
+        return {"success": bool(self.success), "message": self.message, "problem": self.problem,
+                "contacts": int(self.contacts), "frame": self.frame,
                 "target": list(self.target), "criterion": self.criterion,
                 "current_std": {k: float(v) for k, v in self.current_std.items()},
                 "model_std": {k: float(v) for k, v in self.model_std.items()},
@@ -773,7 +801,7 @@ def suggest(problem, posterior, candidates=None, n=1, target=None, target_std=No
         return failed(f"no candidate lands on its artefact with probability >= {min_p_on} from a stand-off "
                       f"within {setup.options.max_stand_off * 1e3:.0f} mm", frame)
     G = candidate_jacobians(problem, model, state, cand)
-    r = np.full(len(cand), setup.noise_var)
+    r = setup.noise_vars([cand.artefacts[i].kind for i in cand.artefact])
     tgt = resolve_target(target, state, criterion)
     rule = stop_rule(tgt, state, G, r, target_std, floor_touches, max_touches)
     picks = _ranked(tgt, state, G, r, n, rule)
