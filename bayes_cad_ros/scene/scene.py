@@ -16,7 +16,7 @@ from ..core.solver import SolverOptions
 from ..problems.contacts import Contact, ContactValidator, screen_contacts
 from ..problems.self_calibration import add_contact, touch_law_name
 from .specs import (ConstraintSpec, FreeSpec, HeaderSpec, LinkSpec, MeasurementSpec, ProblemSpec, RobotSpec,
-                    UnknownSpec)
+                    SuggestSpec, UnknownSpec)
 
 
 @dataclass(frozen=True)
@@ -27,7 +27,7 @@ class Scene:
     ----------
     file : str
         Where it was read from (error messages).
-    header, unknowns, free, robots, entities, links, constraints, measurements, problem, solver
+    header, unknowns, free, robots, entities, links, constraints, measurements, problem, solver, suggest
         The sections' specs (see :mod:`bayes_cad_ros.scene.specs`); ``entities`` maps a name
         to its engine entity (:mod:`bayes_cad_ros.core.geometry`), ``solver`` is the
         scene's :class:`~bayes_cad_ros.core.solver.SolverOptions`.
@@ -44,6 +44,7 @@ class Scene:
     measurements: MeasurementSpec | None = None
     problem: ProblemSpec = field(default_factory=ProblemSpec)
     solver: SolverOptions = field(default_factory=SolverOptions)
+    suggest: SuggestSpec | None = None              # where to touch next (issue 14)
 
     # ------------------------------------------------------------------ derived views
     @property

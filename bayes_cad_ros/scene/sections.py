@@ -33,8 +33,8 @@ from ..core.solver import SolverOptions
 from .robots import parse_robots
 from .schema import Node, ParseContext, SceneError, check_solver_options
 from ..problems.self_calibration import TOUCH_LAWS
-from .specs import (ConstraintSpec, FreeSpec, HeaderSpec, LinkSpec, MeasurementSpec, ProblemSpec, TcpMapSpec,
-                    UnknownSpec)
+from .specs import (ConstraintSpec, FreeSpec, HeaderSpec, LinkSpec, MeasurementSpec, ProblemSpec, SuggestSpec,
+                    TcpMapSpec, UnknownSpec)
 
 RELATION_LAWS = {"tz", "rx", "ry", "distance"}
 PARAM_UNITS = ("m", "m", "m", "rad", "rad", "rad")
@@ -414,6 +414,94 @@ def parse_solver(node: Node, ctx: ParseContext) -> SolverOptions:
         raise SceneError(str(exc) if str(exc).startswith(ctx.file) else f"{ctx.file}: solver: {exc}") from None
 
 
+# ---------------------------------------------------------------------- suggest (where to touch next)
+SUGGEST_KEYS = {"target", "target_std", "n", "max_tilt_deg", "stand_off", "spacing", "seed", "floor_z", "ik_starts",
+                "criterion"}
+SUGGEST_CRITERIA = {"excess", "std", "information"}
+TCP_ERROR = "tcp_error"
+
+
+def _suggest_target(node: Node, ctx: ParseContext) -> str | tuple[str, ...]:
+    """Return ``suggest.target``: 'all', 'tcp_error' (self-calibration) or a list of unknown names."""
+    unknowns = [u.name for u in ctx.specs.get("unknowns", ())]
+    for lk in ctx.specs.get("links", ()):
+        unknowns += [u.name for u in lk.unknowns]
+    tn = node.get("target", "all")
+    if isinstance(tn.value, str):
+        name = tn.string()
+        if name == TCP_ERROR and ctx.specs["problem"].kind != "self_calibration":
+            raise tn.error("'all' or a list of unknowns ('tcp_error' is for problem.kind: self_calibration)",
+                           got="'tcp_error'")
+        if name in ("all", TCP_ERROR):
+            return name
+        items = [tn]
+    else:
+        items = tn.list(min_length=1)
+    names = []
+    for it in items:
+        if it.string() not in unknowns:
+            raise it.error(f"'all', 'tcp_error' or unknown names (one of {unknowns})", got=f"{it.value!r}")
+        names.append(it.value)
+    return tuple(names)
+
+
+def _suggest_target_std(node: Node, target: str | tuple[str, ...],
+                        unknowns: list[str]) -> float | dict[str, float] | None:
+    """Return ``suggest.target_std``: one number, or a mapping from target names to numbers."""
+    if not node.has("target_std"):
+        return None
+    sn = node.get("target_std")
+    if not isinstance(sn.value, dict):
+        return sn.number(positive=True)
+    if target == TCP_ERROR:
+        raise sn.error("one number (m, the RMS tip error target of target: tcp_error)")
+    names = unknowns if target == "all" else list(target)
+    out = {}
+    for k, vn in sn.items():
+        if k not in names:
+            raise vn.error(f"a target std per target unknown (one of {names})", got=f"key {k!r}")
+        out[k] = vn.number(positive=True)
+    return out
+
+
+def _ik_starts(node: Node, ctx: ParseContext) -> tuple[tuple[float, ...], ...]:
+    """Return ``suggest.ik_starts``: joint vectors of the measuring robot's length."""
+    if not node.has("ik_starts"):
+        return ()
+    m = ctx.specs["measurements"]
+    n = ctx.specs["robots"][m.robot].chain.n
+    return tuple(tuple(v.number() for v in qn.list(length=n)) for qn in node.get("ik_starts").list(min_length=1))
+
+
+def parse_suggest(node: Node, ctx: ParseContext) -> SuggestSpec | None:
+    """Parse ``suggest: {target, target_std, n, max_tilt_deg, stand_off, spacing, seed, floor_z, ik_starts, criterion}``.
+
+    Returns
+    -------
+    SuggestSpec or None
+        None when the section is missing; a scene without ``measurements`` cannot have one.
+    """
+    if node.value == {}:
+        return None
+    node.mapping(allowed=SUGGEST_KEYS)
+    if ctx.specs.get("measurements") is None:
+        raise node.error("no 'suggest' section in a scene without 'measurements' (nothing is touched)",
+                         got="a suggest section")
+    target = _suggest_target(node, ctx)
+    unknowns = [u.name for u in ctx.specs.get("unknowns", ())] + [u.name for lk in ctx.specs.get("links", ())
+                                                                 for u in lk.unknowns]
+    tilt = node.get("max_tilt_deg", 45.0).number(nonnegative=True)
+    if not tilt < 90.0:
+        raise node.get("max_tilt_deg").error("an angle in degrees in [0, 90)")
+    floor_z = node.get("floor_z").number() if node.has("floor_z") else None
+    return SuggestSpec(target=target, target_std=_suggest_target_std(node, target, unknowns),
+                       n=node.get("n", 5).integer(minimum=1, maximum=1000), max_tilt=float(np.radians(tilt)),
+                       stand_off=node.get("stand_off", 0.020).number(positive=True),
+                       spacing=node.get("spacing", 0.06).number(positive=True),
+                       seed=node.get("seed", 0).integer(minimum=0), floor_z=floor_z, ik_starts=_ik_starts(node, ctx),
+                       criterion=node.get("criterion", "excess").string(choices=SUGGEST_CRITERIA), path=node.path)
+
+
 # ---------------------------------------------------------------------- the table
 @dataclass(frozen=True)
 class Section:
@@ -437,4 +525,5 @@ SECTIONS: tuple[Section, ...] = (
     Section("measurements", "measurements", parse_measurements),
     Section("problem", "problem", parse_problem),
     Section("solver", "solver", parse_solver),
+    Section("suggest", "suggest", parse_suggest),
 )

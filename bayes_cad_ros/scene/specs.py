@@ -154,3 +154,26 @@ class ProblemSpec:
     robot: str | None = None                        # self-calibration: the robot calibrated
     tcp_error_map: TcpMapSpec | None = None         # self-calibration: the predicted tip error map
     export_tool_link: str = "tool"                  # self-calibration: the probe tip's link in the exported URDF
+
+
+@dataclass(frozen=True)
+class SuggestSpec:
+    """The ``suggest:`` block: where to touch next (issue 14) and when to stop.
+
+    ``target`` is ``"all"`` (every unknown), a tuple of unknown names, or ``"tcp_error"``
+    (self-calibration scenes: the predicted RMS tip error over the ``tcp_error_map`` grid);
+    ``target_std`` the stop rule's target: one number for every target quantity, or per
+    unknown name (metres or radians; ``tcp_error``: metres RMS).
+    """
+
+    target: str | tuple[str, ...] = "all"
+    target_std: float | dict[str, float] | None = None
+    n: int = 5                                      # suggestions returned (a greedy sequence)
+    max_tilt: float = 0.7853981633974483            # rad: tool axis up to this from the inward normal
+    stand_off: float = 0.020                        # m before the contact along the tool axis
+    spacing: float = 0.06                           # m between candidate points
+    seed: int = 0
+    floor_z: float | None = None                    # a table's height in the root frame (None: no table)
+    ik_starts: tuple[tuple[float, ...], ...] = ()   # IK start configurations (joint 1 is turned to each target)
+    criterion: str = "excess"                       # 'excess', 'std' or 'information' (problems.suggest.score)
+    path: str = "suggest"

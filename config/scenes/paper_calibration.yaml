@@ -59,3 +59,16 @@ problem:
 
 solver:
   seed: 0
+
+suggest:                       # bayes-cad suggest / ~/suggest_contacts: where to touch next, and when to stop
+  target: all                  # all unknowns, or a list such as [sx, sy, sz]
+  target_std: {x: 0.002, y: 0.002, alpha: 0.005, sx: 0.002, sy: 0.002, sz: 0.002}   # stop rule (m, rad)
+  n: 5                         # suggestions returned (a greedy sequence)
+  max_tilt_deg: 45             # tool axis up to this from the face's inward normal
+  stand_off: 0.020             # m before the contact along the tool axis
+  floor_z: 0.0                 # the table: the arm and probe stay above it
+  ik_starts:                   # elbow-up, wrist-down RX90 configurations (joint 1 turned towards each target)
+    - [0.0, 0.3, 0.6, 0.0, 0.8, 0.0]
+    - [0.0, -0.3, 1.2, 0.0, 0.5, 0.0]
+    - [0.0, 0.6, 0.2, 0.0, 1.3, 0.0]
+  seed: 0

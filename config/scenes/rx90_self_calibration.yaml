@@ -94,3 +94,16 @@ solver:                        # = problems.self_calibration.default_options(); 
   n_posterior: 16
   posterior_draws: 1000
   n_final: 256
+
+suggest:                       # bayes-cad suggest / ~/suggest_contacts: where to touch next, and when to stop
+  target: tcp_error            # the predicted RMS tip error over problem.tcp_error_map's grid
+  target_std: 0.0002           # stop rule: 0.2 mm RMS
+  n: 5
+  max_tilt_deg: 40             # stylus up to this from the sphere's inward normal
+  stand_off: 0.020
+  floor_z: 0.0
+  ik_starts:
+    - [0.0, 0.3, 0.6, 0.0, 0.8, 0.0]
+    - [0.0, -0.3, 1.2, 0.0, 0.5, 0.0]
+    - [0.0, 0.6, 0.2, 0.0, 1.3, 0.0]
+  seed: 0
