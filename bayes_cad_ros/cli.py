@@ -2,7 +2,7 @@
 
 Subcommands: ``solve`` (a scene, with contacts from YAML or MCAP), ``check`` (validate a
 scene), ``recover``/``play`` (MCAP session files), ``render`` (pictures), ``export-urdf``
-(the calibrated URDF of a self-calibration), ``demo`` (the paper's calibration on the
+(the calibrated URDF of a self-calibration), ``suggest`` (where to touch next), ``demo`` (the paper's calibration on the
 shipped data), ``bench`` (benchmark tables).  The work is done
 by :mod:`bayes_cad_ros.api`; this module translates arguments and prints.
 
@@ -16,6 +16,7 @@ exception is a bug and keeps its traceback (exit 1), with a line asking to repor
 
 import argparse
 import json
+import math
 import sys
 from dataclasses import replace
 from typing import Any, Callable, TextIO
@@ -251,6 +252,90 @@ def _add_bench_parser(sub: argparse._SubParsersAction) -> None:
     b.set_defaults(func=cmd_bench)
 
 
+# ---------------------------------------------------------------------- suggest (where to touch next)
+def stop_rule_state(doc: dict[str, Any]) -> str:
+    """Say where the stop rule stands: ``reached``, ``not reached`` or ``cannot be reached: ...`` (floor, cause)."""
+    entries = [e for e in doc["stop"]["quantities"] if e.get("target_std") is not None]
+    blocked = [e for e in entries if e.get("reachable") is False]
+    if blocked:
+        return "cannot be reached: " + "; ".join(f"{e['name']} floor ~{_show(e['floor'], e['unit'])} "
+                                                 f"{'mm' if e['unit'] == 'm' else 'mrad' if e['unit'] == 'rad' else ''}"
+                                                 f" ({e['floor_cause']})" for e in blocked)
+    if entries and all(e["reached"] for e in entries):
+        return "reached"
+    return "not reached" if entries else "no target_std set (suggest.target_std): floors only"
+
+
+def _show(v: float, unit: str) -> str:
+    return f"{v * 1e3:.3g}" if unit in ("m", "rad") else f"{v:.3g}"
+
+
+def suggestion_text(doc: dict[str, Any]) -> str:
+    """Return the ranked table and the stop rule printed by ``suggest``."""
+    q = doc["stop"]["quantities"]
+    units = {e["name"]: e["unit"] for e in q}
+    names = list(doc["target"])
+    c = doc["candidates"]
+    lines = [f"{doc['problem']}: {doc['contacts']} contacts; {c.get('on_artefact', 0)} candidate touches scored "
+             f"({c.get('generated', 0)} laid out, {c.get('clear', 0)} reachable and clear); {doc['seconds']:.2f} s",
+             "expected std after each touch (mm, mrad), given the touches ranked above it:",
+             f"{'rank':>4} {'artefact':<10} {'point (m)':<26} {'tilt':>5} {'p_on':>5} "
+             + "".join(f"{n:>9}" for n in names) + f"{'gain':>7}"]
+    for s in doc["suggestions"]:
+        pt = "(" + ", ".join(f"{v:+.3f}" for v in s["point"]) + ")"
+        lines.append(f"{s['rank']:>4} {s['artefact']:<10} {pt:<26} {math.degrees(s['tilt_rad']):>4.0f}d "
+                     f"{s['p_on_artefact']:>5.2f} " + "".join(f"{_show(s['expected_std'][n], units[n]):>9}" for n in names)
+                     + f"{s['information_gain_nats']:>7.2f}")
+    lines.append(f"{'now':>4} {'':<10} {'':<26} {'':>5} {'':>5} "
+                 + "".join(f"{_show(doc['current_std'][n], units[n]):>9}" for n in names))
+    lines.append("floors:   " + ", ".join(f"{e['name']} ~{_show(e['floor'], e['unit'])}" for e in q))
+    lines.append(f"stop rule: {stop_rule_state(doc)}")
+    lines += [f"  {e['message']}" for e in q]
+    lines += [f"warning: {w}" for w in doc.get("warnings", [])]
+    return "\n".join(lines)
+
+
+def cmd_suggest(args: argparse.Namespace) -> int:
+    """Rank where to touch next on a calibration scene's contacts, and say whether to stop."""
+    from .api import suggest_scene
+    scene, contacts = _scene_and_contacts(args)
+    if scene.measurements is None:
+        raise CliError(f"{args.scene}: the scene declares no measurements: there is nothing to touch")
+    opts = scene.solver if args.seed is None else replace(scene.solver, seed=args.seed)
+    out = suggest_scene(scene, contacts, opts, n=args.n, seed=args.seed,
+                        progress=None if args.quiet else _progress_printer(sys.stderr))
+    doc = out.as_dict()
+    if out.success:
+        print(suggestion_text(doc))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(doc, f, indent=1)
+        print(f"wrote {args.json}")
+    if not out.success:
+        print(f"bayes-cad: no suggestion: {out.message}", file=sys.stderr)
+        return EXIT_NOT_GOOD
+    return EXIT_OK
+
+
+def _add_suggest_parser(sub: Any) -> None:
+    sg = sub.add_parser("suggest", help="where to touch next: ranked candidate touches and the stop rule",
+                        epilog=EXIT_STATUS, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sg.add_argument("scene", help="scene YAML file (its suggest: block sets target, target_std, n, tilt, stand-off)")
+    sg.add_argument("--contacts", required=True, help="the contacts so far: a YAML list or an MCAP bag")
+    sg.add_argument("-n", type=_positive, help="suggestions to return (default: suggest.n)")
+    sg.add_argument("--seed", type=_seed, help="seed of the solve and of the landing draws (default: the scene's)")
+    sg.add_argument("--json", help="write the ranked JSON here")
+    sg.add_argument("--quiet", action="store_true", help="no progress lines")
+    sg.set_defaults(func=cmd_suggest)
+
+
+def _positive(text: str) -> int:
+    v = _seed(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
 def _export_urdf_parser(sub: Any) -> None:
     ex = sub.add_parser("export-urdf", help="write the calibrated URDF (and calibration.yaml) of a self-calibration")
     ex.add_argument("scene", help="the self-calibration scene YAML")
@@ -304,6 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
     rn.set_defaults(func=cmd_render)
 
     _export_urdf_parser(sub)
+    _add_suggest_parser(sub)
 
     d = sub.add_parser("demo", help="the paper's calibration example on the shipped contacts")
     d.add_argument("--contacts", help="YAML contact file (default: msg_examples/paper_contacts.yaml)")
