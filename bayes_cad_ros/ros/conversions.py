@@ -10,7 +10,8 @@ from geometry_msgs.msg import Point, Pose, PoseArray, PoseWithCovarianceStamped,
 from rclpy.serialization import deserialize_message
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import ColorRGBA, String
+from visualization_msgs.msg import Marker, MarkerArray
 
 from ..io.bag import stamp_parts
 
@@ -165,6 +166,50 @@ def poses_to_pose_array(Ts, frame_id, stamp):
     m.header.stamp = stamp
     m.poses = [matrix_to_pose(T) for T in Ts]
     return m
+
+
+def _pose_msg(d):
+    """Convert ``{"position": [x, y, z], "orientation": [x, y, z, w]}`` (a suggestion's pose) to a Pose."""
+    p, q = d["position"], d["orientation"]
+    return Pose(position=Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
+
+
+def suggestions_to_pose_array(doc, frame_id, stamp):
+    """Convert a suggestion document's approach (stand-off) tool poses, best first, to ``geometry_msgs/PoseArray``."""
+    m = PoseArray()
+    m.header.frame_id = frame_id
+    m.header.stamp = stamp
+    m.poses = [_pose_msg(s["standoff_pose"]) for s in doc.get("suggestions", [])]
+    return m
+
+
+def suggestion_markers(doc, frame_id, stamp, length=0.05):
+    """Arrows along each suggested approach, ending at the touch point, and rank labels (``visualization_msgs/MarkerArray``).
+
+    The first marker deletes the previous set; the best suggestion is green, the others fade to yellow.
+    """
+    clear = Marker(action=Marker.DELETEALL)
+    clear.header.frame_id, clear.header.stamp, clear.ns = frame_id, stamp, "suggested_contacts"
+    out = [clear]
+    sugg = doc.get("suggestions", [])
+    for k, s in enumerate(sugg):
+        tip, axis = np.asarray(s["point"], dtype=float), np.asarray(s["approach_axis"], dtype=float)
+        start = tip - (float(s.get("stand_off", 0.02)) + length) * axis
+        colour = ColorRGBA(r=float(k / max(len(sugg) - 1, 1)), g=1.0, b=0.0, a=0.9)
+        for mid, mtype in ((2 * k, Marker.ARROW), (2 * k + 1, Marker.TEXT_VIEW_FACING)):
+            m = Marker(ns="suggested_contacts", id=mid, type=mtype, action=Marker.ADD, color=colour)
+            m.header.frame_id, m.header.stamp = frame_id, stamp
+            m.pose.orientation.w = 1.0
+            if mtype == Marker.ARROW:
+                m.points = [Point(x=float(v[0]), y=float(v[1]), z=float(v[2])) for v in (start, tip)]
+                m.scale.x, m.scale.y, m.scale.z = 0.004, 0.008, 0.012     # shaft, head diameter, head length
+            else:
+                m.pose.position = Point(x=float(start[0]), y=float(start[1]), z=float(start[2]) + 0.01)
+                m.scale.z = 0.02
+                m.text = f"{s['rank']}: {s['artefact']}"
+            out.append(m)
+    return MarkerArray(markers=out)
 
 
 def ik_solution_msg(names, values, stamp):

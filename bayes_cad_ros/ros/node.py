@@ -2,9 +2,11 @@
 
 Inputs: ``joint_states`` and ``contacts`` (``sensor_msgs/JointState``; a contact's
 ``header.frame_id`` is the touched face).  Services (``std_srvs/Trigger``, JSON in
-``message``): ``~/solve``, ``~/clear_measurements``, ``~/status``.  Latched outputs
+``message``): ``~/solve``, ``~/suggest_contacts`` (where to touch next: ranked JSON),
+``~/clear_measurements``, ``~/status``.  Latched outputs
 (``transient_local``): ``~/estimate`` (and ``~/estimate/<frame>``), ``~/uncertainty_samples``,
-``~/ik_solution``, ``~/result``, ``~/markers``; ``~/progress``; ``/diagnostics`` and (with
+``~/ik_solution``, ``~/result``, ``~/markers``, ``~/suggested_contacts`` (approach poses) and
+``~/suggested_contacts/markers`` (arrows at the suggested touches); ``~/progress``; ``/diagnostics`` and (with
 tf2_msgs) the estimated frames on ``/tf_static``.  Everything is recorded to an MCAP session
 file.  All other names are relative, so they remap and namespace.
 
@@ -171,6 +173,7 @@ class BayesCadNode(Node):
         self.create_service(Trigger, "~/solve", self._srv_solve, callback_group=services)
         self.create_service(Trigger, "~/clear_measurements", self._srv_clear, callback_group=services)
         self.create_service(Trigger, "~/status", self._srv_status, callback_group=services)
+        self.create_service(Trigger, "~/suggest_contacts", self._srv_suggest, callback_group=services)
         self._diag_timer = self.create_timer(self.get_parameter("diagnostics_period").value, self._on_timer,
                                              callback_group=timers)
         self._ghosts = None
@@ -192,6 +195,8 @@ class BayesCadNode(Node):
         self.pub_progress = self.create_publisher(DiagnosticArray, "~/progress", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.pub_ghosts = self.create_publisher(MarkerArray, "~/ghosts", 10)
+        self.pub_suggested = self.create_publisher(PoseArray, "~/suggested_contacts", LATCHED)
+        self.pub_suggested_markers = self.create_publisher(MarkerArray, "~/suggested_contacts/markers", LATCHED)
         # tf2's static broadcaster QoS: a late listener gets the estimated frames
         self.pub_tf = None if cv.TFMessage is None else self.create_publisher(cv.TFMessage, "/tf_static", LATCHED)
         if self.pub_tf is None:
@@ -407,6 +412,37 @@ class BayesCadNode(Node):
         response.success = True
         response.message = cv.dumps(self.session.last_result.as_dict())
         return response
+
+    def _srv_suggest(self, request, response):
+        """Where to touch next: runs on the solver process like ~/solve (this callback group is reentrant)."""
+        done = {}
+        ok, msg = self.session.start_suggest(on_done=lambda doc, error: done.update(doc=doc, error=error))
+        if not ok:
+            response.success, response.message = False, msg
+            return response
+        self.get_logger().info(msg)
+        timeout = float(self.get_parameter("solve_timeout").value)
+        if not self.session.wait(timeout):
+            reason = f"solve_timeout={timeout:g} s exceeded"
+            if not self.session.abort(reason):
+                response.success, response.message = False, f"{reason}; the suggestion has not ended yet"
+                return response
+        doc, error = done.get("doc"), done.get("error", self.session.last_error)
+        if doc is None:
+            response.success, response.message = False, f"suggest failed: {error}"
+            return response
+        self._publish_suggestions(doc)
+        response.success, response.message = bool(doc.get("success")), cv.dumps(doc)
+        return response
+
+    def _publish_suggestions(self, doc):
+        stamp = self.get_clock().now().to_msg()
+        pa = cv.suggestions_to_pose_array(doc, self.scene.root, stamp)
+        ma = cv.suggestion_markers(doc, self.scene.root, stamp)
+        self.pub_suggested.publish(pa)
+        self.pub_suggested_markers.publish(ma)
+        self._record(self._topic("~/suggested_contacts"), "geometry_msgs/msg/PoseArray", pa)
+        self.get_logger().info(f"suggested {len(pa.poses)} touches: {doc.get('stop', {}).get('message', '')}")
 
     def _srv_clear(self, request, response):
         with self._events:

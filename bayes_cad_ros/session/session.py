@@ -19,7 +19,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ..api import SceneResult, solve_scene
+from ..api import SceneResult, solve_scene, suggest_scene
 from ..core.genetic import Progress
 from ..core.graph import KinematicGraph
 from ..core.solver import Cancelled, SolverOptions
@@ -29,6 +29,31 @@ from .joint_buffer import JointBuffer
 
 ProgressCallback = Callable[[Progress], None]
 DoneCallback = Callable[[SceneResult | None, str | None], None]
+SuggestCallback = Callable[[dict[str, Any] | None, str | None], None]
+
+
+def same_contacts(a: Sequence[Contact], b: Sequence[Contact]) -> bool:
+    """Tell whether two contact lists hold the same contacts (artefact, stamp, readings) in the same order."""
+    return len(a) == len(b) and all(x.face == y.face and x.stamp == y.stamp and np.array_equal(x.positions, y.positions)
+                                    for x, y in zip(a, b))
+
+
+def stop_status(doc: dict[str, Any] | None, contacts: int) -> dict[str, Any] | None:
+    """Return the stop-rule state ``~/status`` shows: per target quantity std, target, reached, floor and cause.
+
+    ``current`` is False once contacts were added or cleared after the suggestion.
+    """
+    if doc is None:
+        return None
+    if not doc.get("success"):
+        return {"success": False, "message": doc.get("message"), "contacts": doc.get("contacts"),
+                "current": doc.get("contacts") == contacts}
+    keys = ("name", "unit", "std", "target_std", "reached", "reachable", "floor", "floor_cause", "touches_to_target",
+            "message")
+    return {"success": True, "stop": doc["stop"]["stop"], "message": doc["stop"]["message"],
+            "quantities": [{k: e.get(k) for k in keys} for e in doc["stop"]["quantities"]],
+            "suggestions": len(doc.get("suggestions", [])), "contacts": doc.get("contacts"),
+            "current": doc.get("contacts") == contacts}
 
 
 class Worker(Protocol):
@@ -50,6 +75,11 @@ class Worker(Protocol):
         result : SceneResult or None
         error : str or None
         """
+
+    def suggest(self, contacts: Sequence[Contact], options: SolverOptions, posterior: SceneResult | None = None,
+                n: int | None = None, on_progress: ProgressCallback | None = None
+                ) -> tuple[tuple[dict[str, Any], SceneResult | None] | None, str | None]:
+        """Run :func:`~bayes_cad_ros.api.suggest_scene`: (JSON document, the solve it made or None), error."""
 
     def cancel(self) -> None:
         """Ask the running solve to stop."""
@@ -128,6 +158,7 @@ class Session:
         self.progress: Progress | None = None
         self.last_result: SceneResult | None = None
         self.last_error: str | None = None
+        self.last_suggestion: dict[str, Any] | None = None     # the last ~/suggest_contacts document
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._done = threading.Event()
@@ -323,6 +354,43 @@ class Session:
         self._thread.start()
         return True, f"solving with {len(contacts)} contacts"
 
+    def start_suggest(self, n: int | None = None, on_done: SuggestCallback | None = None) -> tuple[bool, str]:
+        """Start a suggestion (where to touch next) on a snapshot of the accepted contacts, in the worker.
+
+        The last solve is reused when it was made on exactly these contacts; otherwise
+        the suggestion solves first (and that solve becomes ``last_result``).
+
+        Parameters
+        ----------
+        n : int, optional
+            Suggestions returned (default: the scene's ``suggest.n``).
+        on_done : callable, optional
+            Called with ``(document or None, error or None)`` when it ends.
+
+        Returns
+        -------
+        ok : bool
+        message : str
+        """
+        with self.lock:
+            ok, msg = self.can_solve()
+            if not ok:
+                return False, msg
+            if self.scene.measurements is None:
+                return False, "this scene takes no contacts: there is nothing to touch"
+            self.solving = True
+            self.progress = None
+            self._stop.clear()
+            self._done.clear()
+            contacts = list(self.contacts)
+            last = self.last_result
+            posterior = last if last is not None and same_contacts(last.contacts, contacts) else None
+        self._thread = threading.Thread(target=self._run_suggest, args=(contacts, posterior, n, on_done), daemon=True,
+                                        name="bayes_cad_suggest")
+        self._thread.start()
+        return True, (f"suggesting from {len(contacts)} contacts "
+                      f"({'the last solve' if posterior is not None else 'a new solve'})")
+
     def wait(self, timeout: float | None = None) -> bool:
         """Block until the running solve ends; True if it did (at once when none runs)."""
         with self.lock:
@@ -380,10 +448,42 @@ class Session:
             # whatever happened, the session is not "solving" any more
             self._finish(result, error, on_done)
 
-    def _finish(self, result: SceneResult | None, error: str | None, on_done: DoneCallback | None) -> None:
+    def _run_suggest(self, contacts: list[Contact], posterior: SceneResult | None, n: int | None,
+                     on_done: SuggestCallback | None) -> None:
+        def progress(p: Progress) -> None:
+            self.progress = p
+
+        out, error = None, None
+        try:
+            if self.worker is not None:
+                out, error = self.worker.suggest(contacts, self.options(), posterior, n, progress)
+            else:
+                res = suggest_scene(self.scene, contacts, self.options(), n=n, posterior=posterior, progress=progress,
+                                    should_stop=self._stop.is_set)
+                out = (res.as_dict(), res.solve if posterior is None else None)
+        except Cancelled:
+            error = "cancelled"
+        except Exception as exc:   # a failed suggestion must not take the node down
+            error = f"{type(exc).__name__}: {exc}"
+        finally:
+            with self.lock:
+                if out is not None:
+                    self.last_suggestion = out[0]
+                    if out[1] is not None:
+                        self.solves += 1
+                        self.last_result = out[1]
+            if on_done is not None:     # before the session is idle again: a waiter then sees the document
+                try:
+                    on_done(out[0] if out is not None else None, error)
+                except Exception:   # noqa: B902 - publishing failed; the document stays in last_suggestion
+                    traceback.print_exc()
+            self._finish(None, error, None, count=False)
+
+    def _finish(self, result: SceneResult | None, error: str | None, on_done: DoneCallback | None,
+                count: bool = True) -> None:
         with self.lock:
             self.solving = False
-            self.solves += 1
+            self.solves += int(count)
             self.last_result = result if result is not None else self.last_result
             self.last_error = error
         self._done.set()
@@ -408,4 +508,5 @@ class Session:
                 "solving": self.solving, "solves": self.solves, "last_error": self.last_error,
                 "progress": p.as_dict() if p is not None else None, "complexity": self.graph.complexity(),
                 "seed": self.seed, "worker": self.worker.state() if self.worker is not None else None,
+                "suggest": stop_status(self.last_suggestion, len(self.contacts)),
             }

@@ -4,8 +4,9 @@ The node streams joint states at hundreds of Hz while a solve runs for seconds o
 and Python; in one process the two fight for the interpreter lock and messages back up.
 The worker is a ``spawn``-ed process (no inherited ROS threads or sockets) that loads the
 scene once and runs :func:`bayes_cad_ros.api.solve_scene` on the jobs sent through a pipe:
-``(contacts, SolverOptions)`` in; progress records and then ``("done", SceneResult)``
-(without its graph) or ``("error", text)`` out.
+``(contacts, SolverOptions)`` in (or ``("suggest", contacts, SolverOptions, posterior, n)``: where
+to touch next); progress records and then ``("done", SceneResult)`` (without its graph; a
+suggestion: its JSON document and the solve it made) or ``("error", text)`` out.
 
 Supervision: the waiting side watches the pipe *and* the process's sentinel, so a worker
 that dies (SIGKILL, the OOM killer, a crash in native code) is noticed at once; the solve
@@ -24,11 +25,12 @@ from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
-from ..api import SceneResult, solve_scene
+from ..api import SceneResult, solve_scene, suggest_scene
 from ..core.genetic import Progress
 from ..core.solver import Cancelled, SolverOptions
 from ..problems.contacts import Contact
 from ..scene.loader import load_scene
+from ..scene.scene import Scene
 
 
 def _serve(scene_file: str, conn: Connection, cancel: Any, parent: int) -> None:
@@ -45,17 +47,26 @@ def _serve(scene_file: str, conn: Connection, cancel: Any, parent: int) -> None:
             return
         if job is None:
             return
-        contacts, options = job
         cancel.clear()
         try:
-            out = solve_scene(scene, contacts, options, lambda p: conn.send(("progress", p.as_dict())), stop)
-            conn.send(("done", out.detached()))
+            conn.send(("done", _run_job(scene, job, lambda p: conn.send(("progress", p.as_dict())), stop)))
         except Cancelled:
             conn.send(("error", "cancelled"))
         except (BrokenPipeError, EOFError):
             return
         except Exception as exc:   # report, keep serving
             conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"))
+
+
+def _run_job(scene: Scene, job: tuple, progress: Callable[[Progress], None], stop: Callable[[], bool]) -> Any:
+    """Run a solve ``(contacts, options)`` or a suggestion ``("suggest", contacts, options, posterior, n)``."""
+    if job[0] == "suggest":
+        _, contacts, options, posterior, n = job
+        out = suggest_scene(scene, contacts, options, n=n, posterior=posterior, progress=progress, should_stop=stop)
+        solved = out.solve.detached() if posterior is None and out.solve is not None else None
+        return out.as_dict(), solved
+    contacts, options = job
+    return solve_scene(scene, contacts, options, progress, stop).detached()
 
 
 def death(exitcode: int | None) -> str:
@@ -165,6 +176,22 @@ class SolveWorker:
             ``cancelled``, ``solver process died (killed by SIGKILL); restarted``, the
             reason given to :meth:`kill`, or the exception's text.
         """
+        return self._job((list(contacts), options), on_progress)
+
+    def suggest(self, contacts: Sequence[Contact], options: SolverOptions, posterior: SceneResult | None = None,
+                n: int | None = None, on_progress: Callable[[Progress], None] | None = None
+                ) -> tuple[tuple[dict[str, Any], SceneResult | None] | None, str | None]:
+        """Run :func:`~bayes_cad_ros.api.suggest_scene` in the worker process (supervised as :meth:`solve` is).
+
+        Returns
+        -------
+        result : (dict, SceneResult or None) or None
+            The suggestion's JSON document, and the solve it made (None when ``posterior`` was given).
+        error : str or None
+        """
+        return self._job(("suggest", list(contacts), options, posterior, n), on_progress)
+
+    def _job(self, job: tuple, on_progress: Callable[[Progress], None] | None) -> tuple[Any, str | None]:
         with self._lock:
             if not self._proc.is_alive():       # died while idle: replace it before this solve
                 self.last_death = death(self._proc.exitcode)
@@ -172,7 +199,7 @@ class SolveWorker:
                 self.restarts += 1
             try:
                 self.wait_ready()
-                self._conn.send((list(contacts), options))
+                self._conn.send(job)
             except (RuntimeError, BrokenPipeError, OSError) as exc:
                 return None, self._replace(str(exc))
             while True:
