@@ -235,11 +235,29 @@ def print_selfcal(n_arms, seed=0):
         print(f"   failed (exit status {out.returncode})")
 
 
+def print_suggest(n_arms, floor_arms):
+    """Where to touch next (issue 14): ``benchmarks/suggest.py`` (box) and ``suggest_selfcal.py``, child processes."""
+    status = 0
+    for title, module, extra in (
+            ("Box calibration, closed loop: suggested vs the paper's plan vs random (5 -> 10 touches); floors against "
+             "100-touch sessions; time per suggestion", "suggest", ["--floor-arms", str(floor_arms)]),
+            ("Self-calibration: touches to 0.2 mm RMS held-out tip error, suggested vs random", "suggest_selfcal", [])):
+        print(f"\n{title}", flush=True)
+        out = subprocess.run([sys.executable, "-m", f"bayes_cad_ros.benchmarks.{module}", "--arms", str(n_arms), *extra],
+                             env=os.environ.copy())
+        if out.returncode != 0:
+            print(f"   failed (exit status {out.returncode})")
+            status = 1
+    return status
+
+
 def main(args):
     """``bayes-cad bench``."""
     if args.child:
         print(json.dumps(scaling_child(int(args.child))))
         return 0
+    if getattr(args, "suggest", False):
+        return print_suggest(args.suggest_arms, args.suggest_floor_arms)
     from .resources import find
     contacts = load_contacts_yaml(find("msg_examples/paper_contacts.yaml"))
     print(f"bayes_cad_ros benchmark  (machine: {os.cpu_count()} cores, python {sys.version.split()[0]}; "

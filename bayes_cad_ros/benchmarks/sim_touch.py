@@ -143,3 +143,51 @@ def touch(true_arm, box, q_standoff, rng, sigma=SIGMA_C, max_travel=0.06, contro
         s = s_new
         q, g = at(s, lo[1])
     return Touch(False, reason=f"no contact within {max_travel * 1e3:.0f} mm of travel")
+
+
+# ---------------------------------------------------------------------- datum spheres (self-calibration)
+class TipArm:
+    """An arm of :mod:`.sim_selfcal` (its own DH and tool) as a controller: ``fk(q)`` is the probe-tip pose."""
+
+    def __init__(self, truth):
+        self.truth = truth
+
+    def fk(self, q):
+        """Probe-tip pose (4, 4): the flange's orientation at the tip point."""
+        from . import sim_selfcal
+        T = sim_selfcal.flange(q, self.truth).copy()
+        T[:3, 3] = T[:3, :3] @ self.truth.tool + T[:3, 3]
+        return T
+
+
+def touch_sphere(true_arm, centre, radius, q_standoff, rng, controller, sigma=5e-5, max_travel=0.06):
+    """Advance from the stand-off along the controller's tool axis until the true tip is at the sphere's surface.
+
+    The controller (the model the robot believes, e.g. the nominal arm) moves its tip in a
+    straight line; the true arm (:class:`TipArm`) carries the true tip, which touches when
+    its distance to the true ``centre`` is ``radius + N(0, sigma)``.  The distance to a
+    centre along a line is convex in the travel, so Newton steps from outside approach the
+    first contact without stepping through it.  Returns a :class:`Touch` (``face`` empty).
+    """
+    trigger = radius + rng.normal(0.0, sigma)
+    start = controller.fk(q_standoff)
+    axis = start[:3, 2]
+
+    def at(s, q0):
+        target = start.copy()
+        target[:3, 3] = start[:3, 3] + s * axis
+        q = follow(controller, q0, target)
+        return q, float(np.linalg.norm(true_arm.fk(q)[:3, 3] - centre)) - trigger
+
+    s, (q, g) = 0.0, at(0.0, q_standoff)
+    if g <= 0:
+        return Touch(False, reason="the probe is already in the sphere at the stand-off")
+    for _ in range(60):
+        if abs(g) < 1e-12:
+            return Touch(True, "", q, g + trigger - radius, s)
+        slope = (at(s + 1e-5, q)[1] - g) / 1e-5
+        if slope > -1e-3 or s - g / slope > max_travel:
+            break
+        s = s - g / slope
+        q, g = at(s, q)
+    return Touch(False, reason=f"no contact within {max_travel * 1e3:.0f} mm of travel")

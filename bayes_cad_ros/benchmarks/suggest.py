@@ -21,14 +21,19 @@ import os
 import statistics
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 
+from ..api import suggest_scene
 from ..core.solver import SolverOptions, solve
 from ..problems import calibration as cal
 from ..problems import candidates as cd
 from ..problems import suggest as sg
 from ..problems.contacts import Contact
+from ..resources import find
+from ..scene.loader import load_scene
+from ..scene.specs import SuggestSpec
 from . import sim_touch as sim
 
 NAMES = list(cal.NAMES)
@@ -82,13 +87,33 @@ def solve_contacts(contacts, seed):
 
 
 # ---------------------------------------------------------------------- one arm
+def paper_scene():
+    """Return the paper's scene (config/scenes/paper_calibration.yaml; its suggest: block lays out the candidates)."""
+    global _SCENE
+    if _SCENE is None:
+        _SCENE = load_scene(find("config/scenes/paper_calibration.yaml"))
+    return _SCENE
+
+
+_SCENE = None
+
+
+def scene_suggest(contacts, res, rng, n, target=None):
+    """One suggestion through the library's entry point (:func:`~bayes_cad_ros.api.suggest_scene`), from ``res``.
+
+    No ``target_std``: the ranking is not changed by the scene's stop-rule targets.
+    """
+    scene = paper_scene()
+    spec = replace(scene.suggest or SuggestSpec(), n=n, target=tuple(target) if target else "all", target_std=None)
+    return suggest_scene(scene, contacts, posterior=res, spec=spec, seed=int(rng.integers(2 ** 31)))
+
+
 def suggested_session(contacts, res, true_arm, box, rng, seed, n_total, target, log):
     """Run the closed loop from ``contacts`` up to ``n_total`` touches; returns contacts, result, records."""
     contacts = list(contacts)
     rec = {"seconds": [], "candidates": [], "predicted": [], "faces": [], "failed_touches": 0, "first": None}
     while len(contacts) < n_total:
-        prob = sg.calibration_problem(contacts)
-        out = sg.suggest(prob, res, n=3, target=target, rng=rng)
+        out = scene_suggest(contacts, res, rng, 3, target)
         if not out.success:
             raise RuntimeError(f"suggest failed: {out.message}")
         rec["seconds"].append(out.seconds)
@@ -165,8 +190,7 @@ def run_arm(i, args, log):
 
 def floor_check(contacts, res, true_arm, box, rng, seed, log, n_total=100):
     """Check the stop rule's floors at 10 touches against a 100-touch session (90 greedy suggestions)."""
-    prob = sg.calibration_problem(contacts)
-    out = sg.suggest(prob, res, n=n_total - len(contacts), rng=rng)
+    out = scene_suggest(contacts, res, rng, n_total - len(contacts))
     floors = {e["name"]: e["floor"] for e in out.stop.entries}
     messages = [e["message"] for e in out.stop.entries]
     more, missed = list(contacts), 0
