@@ -45,7 +45,7 @@ JOINTS = ["j1", "j2", "j3", "j4", "j5", "j6"]
 
 
 def scene():
-    """Return the self-calibration scene (config/scenes/rx90_self_calibration.yaml)."""
+    """Load the shipped self-calibration scene, config/scenes/rx90_self_calibration.yaml."""
     return load_scene(find("config/scenes/rx90_self_calibration.yaml"))
 
 

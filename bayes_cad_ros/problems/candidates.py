@@ -14,13 +14,15 @@ Arrays: ``C`` candidates, ``n`` moving joints; points and axes in the graph's ro
 """
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 
+from ..core.graph import KinematicGraph
 from ..core.model import Model
-from ..core.robots import FIXED, REVOLUTE
+from ..core.robots import FIXED, REVOLUTE, SerialChain
 from ..core.poses import mat
 
 KINDS = ("face", "sphere", "cylinder")
@@ -41,7 +43,7 @@ class CandidateOptions:
     max_branch_jump: float = 0.5     # rad: stand-off and contact configurations on one IK branch
     max_stand_off: float = 0.10      # the stand-off moves back (up to this) where the artefact may be closer
 
-    def validate(self):
+    def validate(self) -> "CandidateOptions":
         """Raise ValueError naming the first bad option."""
         for name in ("spacing", "stand_off"):
             if not getattr(self, name) > 0:
@@ -62,7 +64,7 @@ class Artefact:
 
     name: str
     kind: str
-    entity: object
+    entity: Any                      # Face, Sphere or Cylinder (core.geometry)
     part: str                        # the frame the entity hangs from (faces of one part form a solid)
 
 
@@ -77,32 +79,32 @@ class Candidates:
     axis: np.ndarray                 # (C, 3) tool axis (approach direction, unit)
     tilt: np.ndarray                 # (C,) angle between the axis and the inward normal
     local: np.ndarray                # (C, 3) contact point in the artefact frame
-    q_contact: Optional[np.ndarray] = None     # (C, n) nominal joint configuration at contact
-    q_standoff: Optional[np.ndarray] = None    # (C, n) ... at the stand-off pose
-    T_contact: Optional[np.ndarray] = None     # (C, 4, 4) nominal tool pose at contact (root frame)
-    T_standoff: Optional[np.ndarray] = None    # (C, 4, 4)
-    stand_off: Optional[np.ndarray] = None     # (C,) distance of the stand-off from the contact along the axis
-    max_travel: Optional[np.ndarray] = None    # (C,) travel from the stand-off that reaches the artefact (posterior draws)
+    q_contact: Any = None     # (C, n) nominal joint configuration at contact
+    q_standoff: Any = None    # (C, n) ... at the stand-off pose
+    T_contact: Any = None     # (C, 4, 4) nominal tool pose at contact (root frame)
+    T_standoff: Any = None    # (C, 4, 4)
+    stand_off: Any = None     # (C,) distance of the stand-off from the contact along the axis
+    max_travel: Any = None    # (C,) travel from the stand-off that reaches the artefact (posterior draws)
     joint_names: list = field(default_factory=list)
     counts: dict = field(default_factory=dict)
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self.artefact)
 
-    def subset(self, keep):
+    def subset(self, keep: np.ndarray) -> "Candidates":
         """Return the candidates where ``keep`` (bool mask or indices) holds."""
         out = {}
         for k, v in self.__dict__.items():
             out[k] = v[keep] if isinstance(v, np.ndarray) else v
         return Candidates(**out)
 
-    def names(self):
+    def names(self) -> list[str]:
         """Artefact name of each candidate."""
         return [self.artefacts[i].name for i in self.artefact]
 
 
 # ---------------------------------------------------------------------- graph access
-def touchable_artefacts(graph, names=None):
+def touchable_artefacts(graph: KinematicGraph, names: Optional[Sequence[str]] = None) -> list[Artefact]:
     """Faces, spheres and cylinders of the graph (or those named), with their parent frames."""
     s = graph.compile()
     found = {f: e for f, e in graph.frames.items() if e is not None and getattr(e, "kind", None) in KINDS}
@@ -115,7 +117,7 @@ def touchable_artefacts(graph, names=None):
     return [Artefact(n, e.kind, e, s.tree_parent.get(n, graph.root)) for n, e in found.items()]
 
 
-def eval_expr(expr, X, x_index):
+def eval_expr(expr: Any, X: np.ndarray, x_index: Mapping[str, int]) -> np.ndarray:
     """Value of an affine expression at unknowns ``X`` (P, dx) -> (P,)."""
     out = np.full(X.shape[0], expr.const)
     for v, c in expr.coefs.items():
@@ -125,7 +127,7 @@ def eval_expr(expr, X, x_index):
     return out
 
 
-def artefact_geometry(art, X, x_index):
+def artefact_geometry(art: Artefact, X: np.ndarray, x_index: Mapping[str, int]) -> np.ndarray:
     """Dimensions at X (P, dx): face vertices (P, V, 2); sphere (P, 1) radius; cylinder (P, 2) radius, length."""
     e = art.entity
     if art.kind == "face":
@@ -136,12 +138,12 @@ def artefact_geometry(art, X, x_index):
     return np.stack([eval_expr(e.radius, X, x_index), eval_expr(e.length, X, x_index)], axis=-1)
 
 
-def frame_model(graph, frames):
+def frame_model(graph: KinematicGraph, frames: Sequence[str]) -> Model:
     """Return a :class:`Model` that can evaluate the poses of ``frames``."""
     return Model(graph, extra_frames=list(frames))
 
 
-def frame_poses(model, names, X, L=None):
+def frame_poses(model: Model, names: Sequence[str], X: np.ndarray, L: Optional[np.ndarray] = None) -> np.ndarray:
     """Root-frame poses of named frames: X (P, dx), L (N, dl) -> (len(names), P, N, 4, 4)."""
     X = np.atleast_2d(np.asarray(X, dtype=float))
     if L is None:
@@ -152,7 +154,7 @@ def frame_poses(model, names, X, L=None):
 
 
 # ---------------------------------------------------------------------- surface points
-def polygon_inward_distance(pts, verts):
+def polygon_inward_distance(pts: np.ndarray, verts: np.ndarray) -> np.ndarray:
     """Distance of 2-D points inside convex CCW polygons to the nearest edge (< 0 outside).
 
     ``pts`` (..., 2) and ``verts`` (V, 2) or (..., V, 2), broadcast: returns (...).
@@ -164,7 +166,7 @@ def polygon_inward_distance(pts, verts):
     return np.min(off - (pts[..., 0, None] * nx + pts[..., 1, None] * ny), axis=-1)
 
 
-def face_points(verts, spacing, margin):
+def face_points(verts: np.ndarray, spacing: float, margin: float) -> np.ndarray:
     """Grid points (k, 2) on a convex polygon, at least ``margin`` inside its edges."""
     lo, hi = verts.min(axis=0) + margin, verts.max(axis=0) - margin
     if np.any(hi < lo):
@@ -178,7 +180,7 @@ def face_points(verts, spacing, margin):
     return P[polygon_inward_distance(P, verts) >= margin - 1e-12]
 
 
-def _sphere_points(r, spacing):
+def _sphere_points(r: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     """Fibonacci points on a sphere: local points (k, 3) and normals (k, 3)."""
     k = max(8, int(round(4 * math.pi * r * r / (spacing * spacing))))
     i = np.arange(k) + 0.5
@@ -188,7 +190,7 @@ def _sphere_points(r, spacing):
     return r * u, u
 
 
-def _cylinder_points(r, length, spacing, margin):
+def _cylinder_points(r: float, length: float, spacing: float, margin: float) -> tuple[np.ndarray, np.ndarray]:
     """Points on a cylinder's side, ``margin`` from its ends: local points and normals."""
     n_around = max(6, int(round(2 * math.pi * r / spacing)))
     half = 0.5 * length - margin
@@ -202,7 +204,8 @@ def _cylinder_points(r, length, spacing, margin):
     return np.concatenate([r * u[:, :2], Z.reshape(-1, 1)], axis=1), u
 
 
-def surface_points(art, T, dims, opt):
+def surface_points(art: Artefact, T: np.ndarray, dims: np.ndarray, opt: CandidateOptions
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Local points (k, 3), local outward normals (k, 3) on one artefact; T (4, 4), dims at the estimate."""
     if art.kind == "face":
         p2 = face_points(dims, opt.spacing, opt.margin)
@@ -213,7 +216,7 @@ def surface_points(art, T, dims, opt):
     return _cylinder_points(float(dims[0]), float(dims[1]), opt.spacing, opt.margin)
 
 
-def _tangents(n):
+def _tangents(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit tangents (k, 3) each, orthogonal to unit normals n (k, 3)."""
     ref = np.where(np.abs(n[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
     t1 = np.cross(ref, n)
@@ -221,14 +224,15 @@ def _tangents(n):
     return t1, np.cross(n, t1)
 
 
-def approach_axes(normal, t1, t2, opt):
+def approach_axes(normal: np.ndarray, t1: np.ndarray, t2: np.ndarray, opt: CandidateOptions
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """Tool axes (k, D, 3) tilted from the inward normal, and their tilts (D,)."""
-    tilts, azim = [0.0], [0.0]
+    tilt_list, azim_list = [0.0], [0.0]
     for i in range(1, opt.n_tilt + 1):
         for j in range(opt.n_azimuth):
-            tilts.append(opt.max_tilt * i / opt.n_tilt)
-            azim.append(2 * math.pi * j / max(opt.n_azimuth, 1))
-    tilts, azim = np.array(tilts), np.array(azim)
+            tilt_list.append(opt.max_tilt * i / opt.n_tilt)
+            azim_list.append(2 * math.pi * j / max(opt.n_azimuth, 1))
+    tilts, azim = np.array(tilt_list), np.array(azim_list)
     if opt.max_tilt == 0 or opt.n_azimuth == 0:
         tilts, azim = tilts[:1], azim[:1]
     side = np.cos(azim)[None, :, None] * t1[:, None] + np.sin(azim)[None, :, None] * t2[:, None]
@@ -236,12 +240,13 @@ def approach_axes(normal, t1, t2, opt):
     return ax, tilts
 
 
-def layout(graph, artefacts, x, opt, model=None):
+def layout(graph: KinematicGraph, artefacts: Sequence[Artefact], x: np.ndarray, opt: CandidateOptions,
+           model: Optional[Model] = None) -> "Candidates":
     """Candidate points and approach axes on every artefact at the estimate ``x`` (no IK yet)."""
     model = model or frame_model(graph, [a.name for a in artefacts])
     x = np.asarray(x, dtype=float)[None]
     poses = frame_poses(model, [a.name for a in artefacts], x)[:, 0, 0]
-    rows = {k: [] for k in ("artefact", "point", "normal", "axis", "tilt", "local")}
+    rows: dict[str, list[np.ndarray]] = {k: [] for k in ("artefact", "point", "normal", "axis", "tilt", "local")}
     for i, (art, T) in enumerate(zip(artefacts, poses)):
         local, n_local = surface_points(art, T, artefact_geometry(art, x, model.x_index)[0], opt)
         if not len(local):
@@ -260,12 +265,12 @@ def layout(graph, artefacts, x, opt, model=None):
         rows["tilt"].append(np.tile(tilts, len(p)))
     if not rows["artefact"]:
         raise ValueError("no candidate points: every artefact is smaller than twice the margin")
-    cat = {k: np.concatenate(v) for k, v in rows.items()}
+    cat: dict[str, Any] = {k: np.concatenate(v) for k, v in rows.items()}
     return Candidates(artefacts=list(artefacts), **cat)
 
 
 # ---------------------------------------------------------------------- arm kinematics
-def chain_frames(arm, q, delta=None):
+def chain_frames(arm: SerialChain, q: np.ndarray, delta: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
     """Frames after each moving joint (..., n, 4, 4) and the tool pose (..., 4, 4); batched FK.
 
     The same product as :meth:`SerialChain.fk` (a revolute joint is its origin pose then
@@ -298,7 +303,7 @@ def chain_frames(arm, q, delta=None):
     return np.stack(frames, axis=-3), T @ mat(arm.tool)
 
 
-def tip_jacobian(arm, q, delta=None):
+def tip_jacobian(arm: SerialChain, q: np.ndarray, delta: Optional[np.ndarray] = None) -> tuple[np.ndarray, ...]:
     """Tool tip, tool z axis and their Jacobians in the joint values.
 
     Returns ``p`` (..., 3), ``a`` (..., 3), ``Jp`` (..., 3, n), ``Ja`` (..., 3, n); the
@@ -313,21 +318,23 @@ def tip_jacobian(arm, q, delta=None):
     return p, a, np.swapaxes(Jp, -1, -2), np.swapaxes(Ja, -1, -2), F, T
 
 
-def wrap_joints(arm, q):
+def wrap_joints(arm: SerialChain, q: np.ndarray) -> np.ndarray:
     """Revolute joint values wrapped to (-pi, pi]."""
     rev = np.array([j.kind == REVOLUTE for j in arm.joints])
     w = np.where(rev, np.mod(q + np.pi, 2 * np.pi) - np.pi, q)
     return np.where(rev & (w == -np.pi), np.pi, w)
 
 
-def within_limits(arm, q):
+def within_limits(arm: SerialChain, q: np.ndarray) -> np.ndarray:
     """Tell which rows of q (C, n) are within every joint's limits: (C,) bool."""
     lo = np.array([j.limits[0] for j in arm.joints])
     hi = np.array([j.limits[1] for j in arm.joints])
     return np.all((q >= lo) & (q <= hi), axis=-1)
 
 
-def probe_ik(arm, targets, axes, q0, iterations=60, tol=1e-9, axis_weight=0.1, reg=1e-6, x_axes=None, max_step=0.2):
+def probe_ik(arm: SerialChain, targets: np.ndarray, axes: np.ndarray, q0: np.ndarray, iterations: int = 60,
+             tol: float = 1e-9, axis_weight: float = 0.1, reg: float = 1e-6, x_axes: Optional[np.ndarray] = None,
+             max_step: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
     """Batched damped least squares: tip at ``targets`` (C, 3), tool z along ``axes`` (C, 3).
 
     The roll about the tool axis is left free (the damping keeps each step short, so it
@@ -341,7 +348,7 @@ def probe_ik(arm, targets, axes, q0, iterations=60, tol=1e-9, axis_weight=0.1, r
 
     goal = np.concatenate([targets, axes] + ([] if x_axes is None else [x_axes]), axis=-1)
 
-    def cost(qq, gl):
+    def cost(qq: np.ndarray, gl: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         p, a, Jp, Ja, F, T = tip_jacobian(arm, qq)
         parts, jac = [p, axis_weight * a], [Jp, axis_weight * Ja]
         if x_axes is not None:               # the x axis turns like the z axis: z_i x x
@@ -376,7 +383,7 @@ def probe_ik(arm, targets, axes, q0, iterations=60, tol=1e-9, axis_weight=0.1, r
     return q, (p_err < tol) & (a_err < 1e-7)
 
 
-def ik_starts(arm, targets, starts=None):
+def ik_starts(arm: SerialChain, targets: np.ndarray, starts: Any = None) -> np.ndarray:
     """Start configurations (S, C, n): given joint vectors, joint 1 turned towards each target."""
     if starts is None:
         starts = [np.zeros(arm.n)]
@@ -390,7 +397,8 @@ def ik_starts(arm, targets, starts=None):
     return out
 
 
-def solve_candidates(arm, cand, opt, starts=None):
+def solve_candidates(arm: SerialChain, cand: "Candidates", opt: CandidateOptions,
+                     starts: Optional[Sequence[Sequence[float]]] = None) -> "Candidates":
     """Nominal IK for the contact and stand-off poses of every candidate; returns the reachable ones."""
     S = ik_starts(arm, cand.point, starts)
     C = len(cand)
@@ -426,7 +434,8 @@ def solve_candidates(arm, cand, opt, starts=None):
     return cand
 
 
-def standoff_ik(arm, cand, dist, opt):
+def standoff_ik(arm: SerialChain, cand: "Candidates", dist: np.ndarray, opt: CandidateOptions
+                ) -> tuple[np.ndarray, np.ndarray]:
     """Stand-off configurations ``dist`` (C,) back along the tool axis from each contact: (q (C, n), ok (C,)).
 
     The stand-off keeps the contact's full orientation (the approach is a straight
@@ -439,7 +448,8 @@ def standoff_ik(arm, cand, dist, opt):
     return q_s, conv & within_limits(arm, q_s) & (jump <= opt.max_branch_jump)
 
 
-def extend_standoff(arm, cand, dist, opt, poses, dims):
+def extend_standoff(arm: SerialChain, cand: "Candidates", dist: np.ndarray, opt: CandidateOptions, poses: np.ndarray,
+                    dims: Sequence[np.ndarray]) -> tuple["Candidates", np.ndarray]:
     """Move stand-offs back to ``dist`` (C,) where that is farther; returns (updated copy, still valid (C,))."""
     cand = cand.subset(np.arange(len(cand)))
     rows = np.flatnonzero(dist > cand.stand_off + 1e-12)
@@ -456,7 +466,7 @@ def extend_standoff(arm, cand, dist, opt, poses, dims):
 
 
 # ---------------------------------------------------------------------- clearance
-def _check_points(arm, q, probe_back):
+def _check_points(arm: SerialChain, q: np.ndarray, probe_back: np.ndarray) -> np.ndarray:
     """Points on the arm (link segments and the probe) to keep clear of the artefacts: (C, k, 3)."""
     F, T = chain_frames(arm, q)
     origins = F[..., :3, 3]                                   # (C, n, 3)
@@ -469,14 +479,15 @@ def _check_points(arm, q, probe_back):
     return np.concatenate(pts, axis=1)
 
 
-def inside_artefacts(points, artefacts, poses, dims, clearance):
+def inside_artefacts(points: np.ndarray, artefacts: Sequence[Artefact], poses: np.ndarray, dims: Sequence[np.ndarray],
+                     clearance: float) -> np.ndarray:
     """Tell which points (C, k, 3) come within ``clearance`` of an artefact's solid: (C, k) bool.
 
     Faces of one part with at least four faces bound a convex solid (inside: behind every
     face plane); other faces are thin plates; spheres and cylinders are solid.
     """
     hit = np.zeros(points.shape[:-1], dtype=bool)
-    parts = {}
+    parts: dict[str, list[int]] = {}
     for i, a in enumerate(artefacts):
         if a.kind == "face":
             parts.setdefault(a.part, []).append(i)
@@ -498,7 +509,8 @@ def inside_artefacts(points, artefacts, poses, dims, clearance):
     return hit
 
 
-def clear_of_obstacles(arm, cand, poses, dims, opt):
+def clear_of_obstacles(arm: SerialChain, cand: "Candidates", poses: np.ndarray, dims: Sequence[np.ndarray],
+                       opt: CandidateOptions) -> np.ndarray:
     """Tell which candidates keep the arm clear of every artefact (and above the table) at both poses."""
     ok = np.ones(len(cand), dtype=bool)
     for q in (cand.q_contact, cand.q_standoff):
@@ -509,7 +521,9 @@ def clear_of_obstacles(arm, cand, poses, dims, opt):
     return ok
 
 
-def generate(graph, arm, x, options=None, artefacts=None, starts=None, model=None):
+def generate(graph: KinematicGraph, arm: SerialChain, x: np.ndarray, options: Optional[CandidateOptions] = None,
+             artefacts: Optional[Sequence[str]] = None, starts: Optional[Sequence[Sequence[float]]] = None,
+             model: Optional[Model] = None) -> "Candidates":
     """Reachable, collision-free candidate touches at the estimate ``x`` of the unknowns.
 
     ``artefacts``: names of the touchable entities (default: every face, sphere and

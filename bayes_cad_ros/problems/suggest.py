@@ -35,12 +35,14 @@ Entry point: :func:`suggest` (graph + how it is touched, the current SolveResult
 """
 
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..core.model import Model
 from . import candidates as cd
 
 POINT_KINDS = {"point_on_face": "face", "point_on_sphere": "sphere", "point_on_cylinder": "cylinder"}
@@ -54,14 +56,14 @@ EXCESS_EPS = 0.2        # 'excess': variance within (0.2 floor)^2 of the floor c
 class TouchSetup:
     """How a scene is touched: the arm, the graph's variables of its joint zeros, the contact law."""
 
-    arm: object                      # SerialChain (nominal geometry; joint limits)
+    arm: Any                         # SerialChain (nominal geometry; joint limits)
     zero_vars: list                  # variables of the arm's joint zeros, in joint order: free (L) or unknown (X)
-    law: object                      # law of a new contact's distance (its variance is used)
+    law: Any                         # law of a new contact's distance (its variance is used)
     options: cd.CandidateOptions = field(default_factory=cd.CandidateOptions)
     artefacts: Optional[list] = None           # touchable entity names (None: every face, sphere, cylinder)
     ik_starts: Optional[list] = None           # IK start configurations (joint 1 turned towards the target)
     kind_laws: Optional[dict] = None           # artefact kind -> law, where kinds take different laws
-    tip_chain: Optional[object] = None         # the arm's chain when its kinematics are expressions of unknowns
+    tip_chain: Optional[Any] = None            # the arm's chain when its kinematics are expressions of unknowns
     x_names: Optional[list] = None             # ... and the unknowns' names (self-calibration)
 
     @property
@@ -75,7 +77,7 @@ class TouchSetup:
         return np.array([float(laws[k].moments()[1]) if k in laws else self.noise_var for k in kinds])
 
     def tips(self, q: np.ndarray, X: np.ndarray) -> np.ndarray:
-        """Tool tips (..., P, 3) of the symbolic chain at readings q (..., n) and unknowns X (P, dx)."""
+        """Return the symbolic chain's tool tips, shape (..., P, 3), at readings q (..., n) and unknowns X (P, dx)."""
         assert self.tip_chain is not None and self.x_names is not None
         values = {n: X[:, j] for j, n in enumerate(self.x_names)}
         return self.tip_chain.fk(np.asarray(q)[..., None, :], values=values)[..., :3, 3]
@@ -85,11 +87,12 @@ class TouchSetup:
 class TouchProblem:
     """A built graph (the contacts so far) and how it is touched."""
 
-    graph: object
+    graph: Any                       # KinematicGraph
     setup: TouchSetup
 
 
-def calibration_problem(contacts, prior_box=None, options=None):
+def calibration_problem(contacts: Sequence[Any], prior_box: Any = None,
+                        options: Optional[cd.CandidateOptions] = None) -> "TouchProblem":
     """Return the paper's box calibration (problems/calibration.py) as a TouchProblem."""
     from ..core.distributions import HalfGaussian
     from . import calibration as cal
@@ -119,23 +122,23 @@ class LinearState:
     reported_std: Optional[np.ndarray] = None  # (dx,) the solver's posterior std (anchors the expected stds)
 
     @property
-    def d(self):
+    def d(self) -> int:
         """Dimension of the state."""
         return len(self.names)
 
 
-def _contact_links(graph):
+def _contact_links(graph: Any) -> list[tuple[Any, str, Any, Any]]:
     """Relation links between a touchable artefact (parent) and a point (child): the contacts so far."""
-    out = []
+    out: list[tuple[Any, str, Any, Any]] = []
     for lk in graph.links.values():
         rel = lk.relation
-        kind = POINT_KINDS.get(getattr(rel, "kind", None))
+        kind = POINT_KINDS.get(str(getattr(rel, "kind", "")))
         if kind is not None:
             out.append((lk, kind, graph.frames[lk.parent], rel.laws()[0]))
     return out
 
 
-def distance_feature(kind, T, p, dims):
+def distance_feature(kind: str, T: np.ndarray, p: np.ndarray, dims: np.ndarray) -> np.ndarray:
     """Signed distance of root-frame points ``p`` (..., 3) to artefacts with poses T (..., 4, 4)."""
     d = p - T[..., :3, 3]
     loc = np.einsum("...ji,...j->...i", T[..., :3, :3], d)
@@ -146,14 +149,14 @@ def distance_feature(kind, T, p, dims):
     return np.hypot(loc[..., 0], loc[..., 1]) - dims[..., 0]
 
 
-def _entity_dims(kind, entity, X, x_index):
+def _entity_dims(kind: str, entity: Any, X: np.ndarray, x_index: Mapping[str, int]) -> np.ndarray:
     """Radius (and length) of an entity at X (P, dx): (P, m); faces (P, 0)."""
     if kind == "face":
         return np.zeros((X.shape[0], 0))
     return cd.artefact_geometry(cd.Artefact(entity.name, kind, entity, ""), X, x_index)
 
 
-def _existing_features(model, links, X, L):
+def _existing_features(model: Model, links: list, X: np.ndarray, L: np.ndarray) -> np.ndarray:
     """Distance features of the existing contacts: X (P, dx), L (N, dl) -> (K, P, N)."""
     T = cd.frame_poses(model, [lk.parent for lk, *_ in links] + [lk.child for lk, *_ in links], X, L)
     K = len(links)
@@ -164,7 +167,7 @@ def _existing_features(model, links, X, L):
     return np.stack(out)
 
 
-def _central(f, x0, h=FD_STEP):
+def _central(f: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, h: float = FD_STEP) -> tuple[np.ndarray, np.ndarray]:
     """Central-difference Jacobian of a batched f: rows (2d+1, d) -> (K, 2d+1); returns f0 (K,), J (K, d)."""
     d = len(x0)
     E = np.concatenate([np.zeros((1, d)), h * np.eye(d), -h * np.eye(d)])
@@ -172,7 +175,7 @@ def _central(f, x0, h=FD_STEP):
     return v[:, 0], (v[:, 1:d + 1] - v[:, d + 1:]) / (2 * h)
 
 
-def contact_jacobians(model, links, x, l0):
+def contact_jacobians(model: Model, links: list, x: np.ndarray, l0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Features, Jacobians in X (K, dx) and L (K, dl) of the existing contacts at (x, l0)."""
     f0, Jx = _central(lambda Xs: _existing_features(model, links, Xs, l0[None])[:, :, 0], x)
     if model.dl:
@@ -182,7 +185,7 @@ def contact_jacobians(model, links, x, l0):
     return f0, Jx, Jl
 
 
-def linear_state(problem, posterior, model, gn_steps=2):
+def linear_state(problem: "TouchProblem", posterior: Any, model: Model, gn_steps: int = 2) -> "LinearState":
     """Build the Gaussian state: Laplace over (X, L) from the graph's contacts, at the solver's MAP.
 
     The free variables are set to their conditional mode given the MAP (Gauss-Newton on
@@ -217,7 +220,7 @@ def linear_state(problem, posterior, model, gn_steps=2):
                        reported_std=np.asarray(posterior.std, dtype=float))
 
 
-def zero_columns(setup, model):
+def zero_columns(setup: TouchSetup, model: Model) -> list[int]:
     """State indices of the arm's joint zeros (unknowns first in the state, then free variables)."""
     cols = []
     for v in setup.zero_vars:
@@ -231,7 +234,7 @@ def zero_columns(setup, model):
     return cols
 
 
-def _free_groups(setup, model):
+def _free_groups(setup: TouchSetup, model: Model) -> dict[str, list[int]]:
     """Label -> state indices of the free variables (the arm's joint zeros; the rest)."""
     zero = [model.dx + model.l_index[v] for v in setup.zero_vars if v in model.l_index]
     rest = [model.dx + i for i, n in enumerate(model.l_names) if model.dx + i not in zero]
@@ -244,7 +247,7 @@ def _free_groups(setup, model):
 
 
 # ---------------------------------------------------------------------- candidate Jacobians
-def candidate_jacobians(problem, model, state, cand):
+def candidate_jacobians(problem: "TouchProblem", model: Model, state: "LinearState", cand: cd.Candidates) -> np.ndarray:
     """Jacobian G (C, d) of each candidate's distance in the state, at the state's mean."""
     arts = cand.artefacts
     x = state.mean[:state.dx]
@@ -261,7 +264,7 @@ def candidate_jacobians(problem, model, state, cand):
 
         q_rows = cand.q_contact[rows]
 
-        def f(Xs, art=art, p=p, q_rows=q_rows):
+        def f(Xs: np.ndarray, art: cd.Artefact = art, p: np.ndarray = p, q_rows: np.ndarray = q_rows) -> np.ndarray:
             T = cd.frame_poses(model, [art.name], Xs)[0, :, 0]                 # (P, 4, 4)
             dims = _entity_dims(art.kind, art.entity, Xs, model.x_index)
             # a self-calibration's tip moves with the unknowns (zeros, lengths, tool)
@@ -278,7 +281,8 @@ def candidate_jacobians(problem, model, state, cand):
     return G
 
 
-def landing(model, state, cand, samples, rng, problem, n_samples=64):
+def landing(model: Model, state: "LinearState", cand: cd.Candidates, samples: Any, rng: np.random.Generator,
+            problem: "TouchProblem", n_samples: int = 64) -> tuple[np.ndarray, np.ndarray]:
     """Where the touches land over posterior draws: P(on the artefact) (C,) and the signed travel (C, S).
 
     X comes from the posterior samples, the joint zeros from their Gaussian given X; the
@@ -312,7 +316,7 @@ def landing(model, state, cand, samples, rng, problem, n_samples=64):
     rows = np.arange(len(cand))
     t = t_all[cand.artefact, rows]
     ok = np.isfinite(t)
-    parts = {}
+    parts: dict[str, list[int]] = {}
     for i, art in enumerate(arts):
         if art.kind == "face":
             parts.setdefault(art.part, []).append(i)
@@ -330,7 +334,7 @@ def landing(model, state, cand, samples, rng, problem, n_samples=64):
     return ok.mean(axis=1), np.where(ok, t, np.nan)
 
 
-def _path_hit(kind, T, dims, p, a):
+def _path_hit(kind: str, T: np.ndarray, dims: np.ndarray, p: np.ndarray, a: np.ndarray) -> np.ndarray:
     """Travel t (C, S) beyond p along a at which the path meets an artefact drawn per sample (NaN: misses).
 
     ``T`` (S, 4, 4), ``dims`` (S, m), ``p`` (C, S, 3), ``a`` (C, 1, 3).
@@ -356,7 +360,7 @@ def _path_hit(kind, T, dims, p, a):
         return np.where(np.abs(z) <= 0.5 * dims[None, :, 1], t, np.nan)
 
 
-def _conditional_draws(state, Xs, cols, rng):
+def _conditional_draws(state: "LinearState", Xs: np.ndarray, cols: list[int], rng: np.random.Generator) -> np.ndarray:
     """Draws of the state entries ``cols`` given X = Xs (S, dx), from the Gaussian state."""
     dx = state.dx
     C = state.cov
@@ -374,7 +378,8 @@ class Target:
     report their RMS std (a predicted TCP error over held-out poses).
     """
 
-    def __init__(self, W, groups, criterion="excess", reported=None):
+    def __init__(self, W: Any, groups: Sequence[tuple[str, str, Any]], criterion: str = "excess",
+                 reported: Any = None) -> None:
         self.reported = None if reported is None else np.asarray(reported, dtype=float)
         if criterion not in CRITERIA:
             raise ValueError(f"target criterion: expected one of {CRITERIA}, got {criterion!r}")
@@ -383,16 +388,16 @@ class Target:
         self.criterion = criterion
 
     @property
-    def labels(self):
+    def labels(self) -> list[str]:
         """Quantity labels."""
         return [g[0] for g in self.groups]
 
-    def quantities(self, row_var):
+    def quantities(self, row_var: np.ndarray) -> np.ndarray:
         """Return the reported values (..., Q) from row variances (..., m): std, or RMS std of a group."""
         return np.stack([np.sqrt(np.maximum(np.mean(row_var[..., rows], axis=-1), 0.0))
                          for _, _, rows in self.groups], axis=-1)
 
-    def row_var(self, cov):
+    def row_var(self, cov: np.ndarray) -> np.ndarray:
         """Variances of the target rows under ``cov`` (m,)."""
         return np.einsum("ij,jk,ik->i", self.W, cov, self.W)
 
@@ -404,12 +409,13 @@ class TcpErrorTarget:
     frame; the target is their RMS std (metres), linearised at the state's mean.
     """
 
-    def __init__(self, predict, label="tcp_rms", criterion="excess"):
+    def __init__(self, predict: Callable[[np.ndarray], np.ndarray], label: str = "tcp_rms",
+                 criterion: str = "excess") -> None:
         self.predict = predict
         self.label = label
         self.criterion = criterion
 
-    def resolve(self, state):
+    def resolve(self, state: "LinearState") -> Target:
         """Return the linear :class:`Target` at the state's mean."""
         x = state.mean[:state.dx]
         P0 = np.asarray(self.predict(x), dtype=float).reshape(-1)
@@ -422,7 +428,7 @@ class TcpErrorTarget:
         return Target(W, [(self.label, "m", np.arange(len(P0)))], self.criterion)
 
 
-def resolve_target(target, state, criterion="excess"):
+def resolve_target(target: Any, state: "LinearState", criterion: str = "excess") -> Target:
     """``None``/'all' (every unknown), a list of unknown names, a Target, or an object with ``resolve(state)``."""
     if isinstance(target, Target):
         return target
@@ -446,13 +452,14 @@ def resolve_target(target, state, criterion="excess"):
 
 
 # ---------------------------------------------------------------------- scoring
-def rank_one(cov, G, r):
+def rank_one(cov: np.ndarray, G: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Return the rank-one update terms per candidate: ``SG = G cov`` (C, d), ``den = r + g cov g`` (C,)."""
     SG = G @ cov
     return SG, r + np.sum(G * SG, axis=1)
 
 
-def score(target, cov, G, r, active=None, floor=None):
+def score(target: Target, cov: np.ndarray, G: np.ndarray, r: np.ndarray, active: Optional[np.ndarray] = None,
+          floor: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
     """Score each candidate (C,) and its expected quantity values after the touch (C, Q).
 
     ``excess`` (default): sum over the active quantities of ``1/2 log(e / e')``, ``e`` the
@@ -476,7 +483,7 @@ def score(target, cov, G, r, active=None, floor=None):
     return information_gain(target.W[rows], cov, SG, den), after
 
 
-def information_gain(W, cov, SG, den):
+def information_gain(W: np.ndarray, cov: np.ndarray, SG: np.ndarray, den: np.ndarray) -> np.ndarray:
     """Return the expected entropy reduction (nats) of ``W z`` for each candidate: (C,)."""
     if len(W) == 0:
         return np.zeros(len(den))
@@ -487,7 +494,7 @@ def information_gain(W, cov, SG, den):
     return -0.5 * np.log(np.maximum(1.0 - q, 1e-300))
 
 
-def update(cov, g, r):
+def update(cov: np.ndarray, g: np.ndarray, r: float) -> np.ndarray:
     """Posterior covariance after one touch with Jacobian g (d,) and noise variance r."""
     s = cov @ g
     c = cov - np.outer(s, s) / (r + g @ s)
@@ -495,7 +502,7 @@ def update(cov, g, r):
 
 
 # ---------------------------------------------------------------------- floors and the stop rule
-def floor_cov(cov, G, r, n_touches):
+def floor_cov(cov: np.ndarray, G: np.ndarray, r: np.ndarray, n_touches: float) -> np.ndarray:
     """Covariance after ``n_touches`` touches spread evenly over the candidates (d, d)."""
     if len(G) == 0:
         return cov
@@ -507,7 +514,7 @@ def floor_cov(cov, G, r, n_touches):
     return 0.5 * (out + out.T)
 
 
-def _condition(cov, known):
+def _condition(cov: np.ndarray, known: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
     """Covariance of the other entries given ``known`` entries exactly; returns (cov_rest, rest)."""
     rest = np.array([i for i in range(len(cov)) if i not in set(known)], dtype=int)
     k = np.asarray(known, dtype=int)
@@ -516,7 +523,8 @@ def _condition(cov, known):
     return c, rest
 
 
-def floors(target, state, G, r, n_touches=10000):
+def floors(target: Target, state: "LinearState", G: np.ndarray, r: np.ndarray, n_touches: float = 10000
+           ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Floor of each target quantity (Q,), and per free-variable group the share of its variance (Q,)."""
     fl = target.quantities(target.row_var(floor_cov(state.cov, G, r, n_touches)))
     shares = {}
@@ -535,14 +543,14 @@ def floors(target, state, G, r, n_touches=10000):
     return fl, shares, singles
 
 
-def format_value(v, unit):
+def format_value(v: float, unit: str) -> str:
     """Format a std for a message: metres as mm, radians as mrad."""
     scale, show = {"m": (1e3, "mm"), "rad": (1e3, "mrad")}.get(unit, (1.0, unit))
     v = v * scale
     return f"{v:.0f} {show}" if v >= 100 else f"{v:.2g} {show}"
 
 
-def floor_cause(q, shares, singles):
+def floor_cause(q: int, shares: dict[str, np.ndarray], singles: dict[str, np.ndarray]) -> tuple[str, str, float]:
     """Cause and advice for quantity ``q``'s floor from the free-variable shares."""
     if shares:
         label, share = max(((k, float(v[q])) for k, v in shares.items()), key=lambda kv: kv[1])
@@ -563,7 +571,7 @@ class StopRule:
     entries: list
     stop: bool
     message: str
-    display: object = None           # the Display that maps model values to reported ones
+    display: Any = None              # the Display that maps model values to reported ones
 
 
 class Display:
@@ -574,7 +582,7 @@ class Display:
     never below the floor.  The floor is the model's, but not above the current value.
     """
 
-    def __init__(self, target, lin_now, lin_floor):
+    def __init__(self, target: Target, lin_now: np.ndarray, lin_floor: np.ndarray) -> None:
         self.lin_now = lin_now
         rep = target.reported
         self.now = lin_now.copy() if rep is None else np.asarray(rep, dtype=float)
@@ -582,12 +590,14 @@ class Display:
         self.lin_floor = lin_floor
         self.floor = np.minimum(lin_floor, self.now)
 
-    def expected(self, lin_values):
+    def expected(self, lin_values: np.ndarray) -> np.ndarray:
         """Return the reported expected values (..., Q) from the model's (..., Q)."""
         return np.maximum(self.anchor * lin_values, self.floor)
 
 
-def stop_rule(target, state, G, r, target_std=None, n_floor=10000, max_touches=100, at_floor=1.1):
+def stop_rule(target: Target, state: "LinearState", G: np.ndarray, r: np.ndarray, target_std: Any = None,
+              n_floor: float = 10000,
+              max_touches: int = 100, at_floor: float = 1.1) -> "StopRule":
     """Apply the stop rule: which targets are reached, reachable (in how many touches), or held by a floor."""
     lin_fl, shares, singles = floors(target, state, G, r, n_floor)
     disp = Display(target, target.quantities(target.row_var(state.cov)), lin_fl)
@@ -603,11 +613,12 @@ def stop_rule(target, state, G, r, target_std=None, n_floor=10000, max_touches=1
                                max_touches, at_floor))
         entries.append(e)
     stop = all(e["reached"] or e["reachable"] is False for e in entries)
-    msg = ("stop: " if stop else "continue: ") + "; ".join(e["message"] for e in entries)
+    msg = ("stop: " if stop else "continue: ") + "; ".join(str(e["message"]) for e in entries)
     return StopRule(entries, stop, msg, disp)
 
 
-def _entry_status(label, unit, now, t, floor, need, cause, advice, max_touches, at_floor):
+def _entry_status(label: str, unit: str, now: float, t: float, floor: float, need: Optional[int], cause: str,
+                  advice: str, max_touches: int, at_floor: float) -> dict[str, Any]:
     """Return reached / reachable / message of one quantity."""
     f = format_value
     if np.isnan(t):
@@ -627,7 +638,7 @@ def _entry_status(label, unit, now, t, floor, need, cause, advice, max_touches, 
             "message": f"{label}: std {f(now, unit)}, target {f(t, unit)}: {more} (floor ~{f(floor, unit)})"}
 
 
-def _target_stds(target, target_std):
+def _target_stds(target: Target, target_std: Any) -> np.ndarray:
     """Target std per quantity (Q,), NaN where none: a number, or a dict by quantity label."""
     Q = len(target.groups)
     if target_std is None:
@@ -645,9 +656,10 @@ def _target_stds(target, target_std):
     return np.array([vals.get(lbl, np.nan) for lbl in target.labels])
 
 
-def _touches_to_target(target, cov, G, r, tstd, max_touches, disp):
+def _touches_to_target(target: Target, cov: np.ndarray, G: np.ndarray, r: np.ndarray, tstd: np.ndarray, max_touches: int,
+                       disp: "Display") -> list[Optional[int]]:
     """Greedy forward plan on the Gaussian: touches until each target is met (None: not within max)."""
-    need = [None] * len(target.groups)
+    need: list[Optional[int]] = [None] * len(target.groups)
     if np.all(np.isnan(tstd)) or len(G) == 0:
         return need
     for k in range(max_touches + 1):
@@ -666,7 +678,7 @@ def _touches_to_target(target, cov, G, r, tstd, max_touches, disp):
 
 
 # ---------------------------------------------------------------------- result
-def _pose_dict(T):
+def _pose_dict(T: np.ndarray) -> dict[str, list[float]]:
     """Position and quaternion (x, y, z, w) of a (4, 4) pose."""
     q = Rotation.from_matrix(T[:3, :3]).as_quat()
     return {"position": [float(v) for v in T[:3, 3]], "orientation": [float(v) for v in q]}
@@ -698,7 +710,7 @@ class Suggestion:
     stand_off: float = 0.02           # m back from the contact along the tool axis
     max_travel: float = 0.06          # m from the stand-off within which the contact is expected
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, Any]:
         """Return plain data (JSON)."""
         return {"rank": self.rank, "candidate": self.index, "artefact": self.artefact, "kind": self.kind,
                 "point": [float(v) for v in self.point], "normal": [float(v) for v in self.normal],
@@ -729,13 +741,13 @@ class SuggestResult:
     counts: dict
     seconds: float
     warnings: list = field(default_factory=list)
-    candidates: object = None         # the scored Candidates (not in the JSON)
+    candidates: Any = None         # the scored Candidates (not in the JSON)
     model_std: dict = field(default_factory=dict)   # the linearised model's current stds
-    solve: object = None              # the solve suggested from (api.SceneResult; not in the JSON)
+    solve: Any = None              # the solve suggested from (api.SceneResult; not in the JSON)
     problem: str = ""                 # the scene's name
     contacts: int = 0                 # contacts so far
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, Any]:
         """Return the JSON document."""
         return {"success": bool(self.success), "message": self.message, "problem": self.problem,
                 "contacts": int(self.contacts), "frame": self.frame,
@@ -747,14 +759,15 @@ class SuggestResult:
                 "candidates": dict(self.counts), "seconds": float(self.seconds), "warnings": list(self.warnings)}
 
 
-def failed(message, frame="world"):
+def failed(message: str, frame: str = "world") -> "SuggestResult":
     """Return an unsuccessful result that says why."""
     return SuggestResult(False, message, frame, [], "", {}, [], StopRule([], False, message), {}, 0.0)
 
 
 # ---------------------------------------------------------------------- entry point
-def suggest(problem, posterior, candidates=None, n=1, target=None, target_std=None, criterion="excess", rng=None,
-            min_p_on=0.95, floor_touches=10000, max_touches=100):
+def suggest(problem: TouchProblem, posterior: Any, candidates: Any = None, n: int = 1, target: Any = None,
+            target_std: Any = None, criterion: str = "excess", rng: Optional[np.random.Generator] = None,
+            min_p_on: float = 0.95, floor_touches: float = 10000, max_touches: int = 100) -> "SuggestResult":
     """Rank candidate touches by what they are expected to teach, and apply the stop rule.
 
     Parameters
@@ -812,7 +825,8 @@ def suggest(problem, posterior, candidates=None, n=1, target=None, target_std=No
                          model_std=dict(zip(tgt.labels, rule.display.lin_now)))
 
 
-def _safe_candidates(problem, model, state, cand, posterior, rng, min_p_on):
+def _safe_candidates(problem: TouchProblem, model: Model, state: LinearState, cand: cd.Candidates, posterior: Any,
+                     rng: np.random.Generator, min_p_on: float) -> tuple[cd.Candidates, np.ndarray]:
     """Keep candidates that land on their artefact in ``min_p_on`` of the posterior draws.
 
     The stand-off moves back where drawn artefacts come closer than ``stand_off`` (99 % of
@@ -834,7 +848,8 @@ def _safe_candidates(problem, model, state, cand, posterior, rng, min_p_on):
     return sub.subset(ok), p_on[keep][ok]
 
 
-def _ranked(tgt, state, G, r, n, rule):
+def _ranked(tgt: Target, state: LinearState, G: np.ndarray, r: np.ndarray, n: int,
+            rule: "StopRule") -> list[tuple[int, float, np.ndarray]]:
     """Greedy sequence of n picks; quantities that reached their target_std stop counting.
 
     Quantities without a target keep counting even near their floor: what little they
@@ -855,7 +870,9 @@ def _ranked(tgt, state, G, r, n, rule):
     return out
 
 
-def _suggestion(rank, k, s, tgt, state, cand, G, r, p_on, cov, disp):
+def _suggestion(rank: int, k: int, s: float, tgt: Target, state: LinearState, cand: cd.Candidates, G: np.ndarray,
+                r: np.ndarray,
+                p_on: np.ndarray, cov: np.ndarray, disp: "Display") -> "Suggestion":
     """Build one Suggestion from a pick (``cov``: the covariance before it, given the earlier picks)."""
     SG, den = rank_one(cov, G[k:k + 1], r[k:k + 1])
     before = disp.expected(tgt.quantities(tgt.row_var(cov)))

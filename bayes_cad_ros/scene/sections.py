@@ -488,8 +488,8 @@ def parse_suggest(node: Node, ctx: ParseContext) -> SuggestSpec | None:
         raise node.error("no 'suggest' section in a scene without 'measurements' (nothing is touched)",
                          got="a suggest section")
     target = _suggest_target(node, ctx)
-    unknowns = [u.name for u in ctx.specs.get("unknowns", ())] + [u.name for lk in ctx.specs.get("links", ())
-                                                                 for u in lk.unknowns]
+    unknowns = [u.name for u in ctx.specs.get("unknowns", ())]
+    unknowns += [u.name for lk in ctx.specs.get("links", ()) for u in lk.unknowns]
     tilt = node.get("max_tilt_deg", 45.0).number(nonnegative=True)
     if not tilt < 90.0:
         raise node.get("max_tilt_deg").error("an angle in degrees in [0, 90)")
