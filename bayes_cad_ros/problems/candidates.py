@@ -14,6 +14,7 @@ Arrays: ``C`` candidates, ``n`` moving joints; points and axes in the graph's ro
 """
 
 import math
+import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Optional
@@ -279,13 +280,13 @@ def chain_frames(arm: SerialChain, q: np.ndarray, delta: Optional[np.ndarray] = 
     after it.  The origin matrices are built once; the joint motion is written out.
     """
     q = np.asarray(q, dtype=float)
-    theta = q + np.array([j.offset for j in arm.joints])
+    offsets, base, origins, tool = _chain_constants(arm)
+    theta = q + offsets
     if delta is not None:
         theta = theta + delta
-    T = np.broadcast_to(mat(arm.base), q.shape[:-1] + (4, 4))
+    T = np.broadcast_to(base, q.shape[:-1] + (4, 4))
     frames, k = [], 0
-    for j in arm.all_joints:
-        O = mat(j.origin)
+    for j, O in zip(arm.all_joints, origins):
         if j.kind == FIXED:
             T = T @ O
             continue
@@ -300,7 +301,20 @@ def chain_frames(arm: SerialChain, q: np.ndarray, delta: Optional[np.ndarray] = 
         T = M
         frames.append(T)
         k += 1
-    return np.stack(frames, axis=-3), T @ mat(arm.tool)
+    return np.stack(frames, axis=-3), T @ tool
+
+
+_CONSTANTS: "weakref.WeakKeyDictionary[SerialChain, tuple]" = weakref.WeakKeyDictionary()
+
+
+def _chain_constants(arm: SerialChain) -> tuple:
+    """Joint offsets, base, origin and tool matrices of a numeric chain (built once per chain: IK calls FK often)."""
+    out = _CONSTANTS.get(arm)
+    if out is None:
+        out = (np.array([j.offset for j in arm.joints]), mat(arm.base), [mat(j.origin) for j in arm.all_joints],
+               mat(arm.tool))
+        _CONSTANTS[arm] = out
+    return out
 
 
 def tip_jacobian(arm: SerialChain, q: np.ndarray, delta: Optional[np.ndarray] = None) -> tuple[np.ndarray, ...]:
