@@ -458,20 +458,38 @@ def touch_problem(scene: Scene, contacts: Iterable[Contact], x: np.ndarray, name
     return TouchProblem(builder.graph, setup)
 
 
+HELD_OUT_POSES = 60           # configurations of a tcp_error target
+HELD_OUT_TILT = math.radians(60.0)
+
+
 def _held_out_readings(scene: Scene, names: list[str]) -> np.ndarray:
-    """Joint readings (k, 6) of the nominal model over the ``tcp_error_map`` grid, tool down (cached per scene)."""
+    """Readings (k, n) of a ``tcp_error`` target: the nominal tip in the ``tcp_error_map`` volume (cached per scene).
+
+    Joint values drawn uniformly within the limits (seeded), kept where the nominal model
+    puts the tip inside the volume with the tool within 60 deg of straight down, any spin
+    about it: the tip error over the working volume, not at one tool orientation per point.
+    """
     key = (scene.file, scene.name)
     if key not in _HELD_OUT:
-        from .problems.self_calibration import reach_with_tool_down
         p = scene.problem
         assert p.robot is not None
         tcp = p.tcp_error_map
-        volume, shape = (tcp.volume, tcp.shape) if tcp else (VOLUME, (4, 4, 3))
-        axes = [np.linspace(lo, hi, k) for (lo, hi), k in zip(volume, shape)]
-        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        lo, hi = (np.array([v[i] for v in (tcp.volume if tcp else VOLUME)]) for i in (0, 1))
+        chain = scene.robots[p.robot].chain
         values = {u.name: float(u.prior.moments()[0]) for u in scene.all_unknowns}
-        found = [reach_with_tool_down(scene.robots[p.robot].chain, values, g) for g in grid]
-        _HELD_OUT[key] = np.array([q for q, tilt in found if tilt is not None])
+        limits = np.array([j.limits for j in chain.joints], dtype=float)
+        rng, found = np.random.default_rng(0), []
+        for _ in range(50):
+            q = rng.uniform(limits[:, 0], limits[:, 1], (20_000, chain.n))
+            T = chain.fk(q, values=values)
+            ok = np.all((T[:, :3, 3] >= lo) & (T[:, :3, 3] <= hi), axis=1) & (-T[:, 2, 2] >= math.cos(HELD_OUT_TILT))
+            found += list(q[ok])
+            if len(found) >= HELD_OUT_POSES:
+                break
+        if not found:
+            raise SuggestError(f"{scene.file}: suggest.target tcp_error: the nominal robot does not reach the "
+                               "tcp_error_map volume with the tool within 60 deg of straight down")
+        _HELD_OUT[key] = np.array(found[:HELD_OUT_POSES])
     return _HELD_OUT[key]
 
 
