@@ -139,3 +139,26 @@ def test_cli_suggest_bad_input_exits_2(tmp_path):
     assert r.returncode == 2 and "error" in r.stderr and "Traceback" not in r.stderr
     r = run("suggest", os.path.join(ROOT, "config", "scenes", "paper_two_arm_ik.yaml"), "--contacts", CONTACTS)
     assert r.returncode == 2 and "Traceback" not in r.stderr
+
+
+def test_self_calibration_suggestions_touch_the_spheres_with_the_model_at_the_map():
+    from types import SimpleNamespace
+    from bayes_cad_ros.api import load_contacts
+    sc = load_scene(os.path.join(ROOT, "config", "scenes", "rx90_self_calibration.yaml"))
+    contacts = load_contacts(os.path.join(ROOT, "msg_examples", "rx90_selfcal_contacts_small.yaml"))
+    names = [u.name for u in sc.all_unknowns]
+    x = np.array([u.prior.moments()[0] for u in sc.all_unknowns]) + 1e-4     # a MAP near the nominal model
+    post = SimpleNamespace(names=names, x=x, std=np.full(len(x), 1e-4), success=True, message="", samples=None)
+    doc = suggest_scene(sc, contacts, posterior=post, spec=replace(sc.suggest, n=3)).as_dict()
+    assert doc["success"] and doc["target"] == ["tcp_rms"] and len(doc["suggestions"]) == 3
+    chain, values = sc.robots["arm"].chain, dict(zip(names, x))
+    centres = {f.name[:-2]: [] for f in sc.free}
+    for f in sc.free:
+        centres[f.name[:-2]].append(f.prior.moments()[0])
+    for s in doc["suggestions"]:
+        tip = chain.fk(np.array(s["joints"]["contact"]), values=values)[:3, 3]        # the model at the MAP
+        np.testing.assert_allclose(tip, s["point"], atol=1e-7)
+        assert np.linalg.norm(tip - np.array(centres[s["artefact"]])) == pytest.approx(0.0125, abs=1e-7)
+        assert s["expected_std"]["tcp_rms"] < doc["current_std"]["tcp_rms"]
+    q = doc["stop"]["quantities"][0]
+    assert q["name"] == "tcp_rms" and q["target_std"] == 0.0002 and q["floor"] < q["std"]
