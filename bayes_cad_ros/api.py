@@ -463,7 +463,7 @@ HELD_OUT_TILT = math.radians(60.0)
 
 
 def _held_out_readings(scene: Scene, names: list[str]) -> np.ndarray:
-    """Readings (k, n) of a ``tcp_error`` target: the nominal tip in the ``tcp_error_map`` volume (cached per scene).
+    """Return the readings (k, n) of a ``tcp_error`` target: the nominal tip in the ``tcp_error_map`` volume (cached).
 
     Joint values drawn uniformly within the limits (seeded), kept where the nominal model
     puts the tip inside the volume with the tool within 60 deg of straight down, any spin
