@@ -310,11 +310,11 @@ def landing(model: Model, state: "LinearState", cand: cd.Candidates, samples: An
     arts = cand.artefacts
     T = cd.frame_poses(model, [x.name for x in arts], S)[:, :, 0]               # (A, S, 4, 4)
     dims = [cd.artefact_geometry(x, S, model.x_index) for x in arts]
-    t_all = np.full((len(arts),) + p.shape[:2], np.nan)
-    for i, art in enumerate(arts):
-        t_all[i] = _path_hit(art.kind, T[i], dims[i], p, a)
-    rows = np.arange(len(cand))
-    t = t_all[cand.artefact, rows]
+    t = np.full(p.shape[:2], np.nan)
+    for i, art in enumerate(arts):             # each candidate's path against its own artefact only
+        own = np.flatnonzero(cand.artefact == i)
+        if len(own):
+            t[own] = _path_hit(art.kind, T[i], dims[i], p[own], a[own])
     ok = np.isfinite(t)
     parts: dict[str, list[int]] = {}
     for i, art in enumerate(arts):
