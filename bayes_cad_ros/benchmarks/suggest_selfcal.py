@@ -41,6 +41,7 @@ from . import sim_selfcal as simsc
 from . import sim_touch as sim
 
 TARGET_MM = 0.2
+CRITERION: dict = {}                 # --criterion: instead of the scene's suggest.criterion
 JOINTS = ["j1", "j2", "j3", "j4", "j5", "j6"]
 
 
@@ -111,7 +112,7 @@ def suggested_run(case, sc_scene, lap, rng, max_touches, log):
     """Suggest -> touch -> linearised update until the held-out error <= 0.2 mm; returns the record."""
     contacts, fit = list(case["start"]), lap.fit(case["start"])
     rec = {"seconds": [], "candidates": [], "missed": 0, "first": None, "errors": [rms_mm(fit.x, case)]}
-    spec = replace(sc_scene.suggest, n=3, target_std=None)
+    spec = replace(sc_scene.suggest, n=3, target_std=None, criterion=CRITERION.get("name", sc_scene.suggest.criterion))
     while rec["errors"][-1] > TARGET_MM and len(contacts) < max_touches:
         out = suggest_scene(sc_scene, contacts, posterior=fit, spec=spec, seed=int(rng.integers(2 ** 31)))
         if not out.success:
@@ -211,15 +212,19 @@ def main(argv=None):
     ap.add_argument("--arms", type=int, default=10)
     ap.add_argument("--max-touches", type=int, default=60)
     ap.add_argument("--no-confirm", dest="confirm", action="store_false", help="skip the confirming full solves")
+    ap.add_argument("--criterion", choices=("excess", "std", "information"), help="default: the scene's")
+    ap.add_argument("--first-arm", type=int, default=0, help="simulate arms first-arm, first-arm + 1, ...")
     args = ap.parse_args(argv)
+    if args.criterion:
+        CRITERION["name"] = args.criterion
 
     def log(text):
         print(text, flush=True)
     sc_scene = scene()
     lap = Laplace(sc_scene)
     log(f"self-calibration: touches to {TARGET_MM} mm RMS held-out tip error, suggested (target tcp_error) vs random "
-        f"reachable touches; {args.arms} arms")
-    rows = [run_arm(i, args, sc_scene, lap, log) for i in range(args.arms)]
+        f"reachable touches; {args.arms} arms; criterion {CRITERION.get('name', sc_scene.suggest.criterion)}")
+    rows = [run_arm(i, args, sc_scene, lap, log) for i in range(args.first_arm, args.first_arm + args.arms)]
     report(rows, args, log)
     return 0
 
