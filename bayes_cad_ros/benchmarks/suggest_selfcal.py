@@ -7,7 +7,7 @@ centres off by N(0, 0.05 mm); 60 held-out poses in the working volume):
 
 * start: 4 touches, one per sphere (random cap points, :func:`.sim_selfcal.touch`);
 * **suggested**: ``api.suggest_scene`` (target ``tcp_error``: the predicted RMS tip error
-  over the scene's ``tcp_error_map`` grid) -> the touch simulated from the suggestion's
+  over the scene's ``tcp_error_map`` volume) -> the touch simulated from the suggestion's
   stand-off with the true arm, the controller believing the nominal one
   (:func:`.sim_touch.touch_sphere`) -> add, until the held-out error is <= 0.2 mm;
 * **random**: the same start, then touches drawn uniformly from the reachable, landing-safe

@@ -161,7 +161,7 @@ class SuggestSpec:
     """The ``suggest:`` block: where to touch next (issue 14) and when to stop.
 
     ``target`` is ``"all"`` (every unknown), a tuple of unknown names, or ``"tcp_error"``
-    (self-calibration scenes: the predicted RMS tip error over the ``tcp_error_map`` grid);
+    (self-calibration scenes: the predicted RMS tip error over the ``tcp_error_map`` volume);
     ``target_std`` the stop rule's target: one number for every target quantity, or per
     unknown name (metres or radians; ``tcp_error``: metres RMS).
     """

@@ -96,7 +96,7 @@ solver:                        # = problems.self_calibration.default_options(); 
   n_final: 256
 
 suggest:                       # bayes-cad suggest / ~/suggest_contacts: where to touch next, and when to stop
-  target: tcp_error            # the predicted RMS tip error over problem.tcp_error_map's grid
+  target: tcp_error            # the predicted RMS tip error over problem.tcp_error_map's volume (tool <= 60 deg off down)
   target_std: 0.0002           # stop rule: 0.2 mm RMS
   n: 5
   max_tilt_deg: 40             # stylus up to this from the sphere's inward normal
