@@ -40,8 +40,6 @@ UNANNOTATED_ALLOWED = {
     "bayes_cad_ros.core.arcs", "bayes_cad_ros.core.genetic", "bayes_cad_ros.core.kernels",
     "bayes_cad_ros.core.model", "bayes_cad_ros.core.objective", "bayes_cad_ros.core.robots",
     "bayes_cad_ros.core.solver",
-    # merged before the typing rule; annotated in the suggest integration (issue 14)
-    "bayes_cad_ros.problems.candidates", "bayes_cad_ros.problems.suggest",
     # merged before the typing rule; annotated in the design integration (issue 12)
     "bayes_cad_ros.problems.design", "bayes_cad_ros.problems.placement",
 }
