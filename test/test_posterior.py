@@ -4,9 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from bayes_cad_ros.core.distributions import Fixed, Gaussian, Uniform
 from bayes_cad_ros.core.genetic import SearchSpace
-from bayes_cad_ros.core.graph import KinematicGraph, Link
 from bayes_cad_ros.core.model import Model
 from bayes_cad_ros.core.objective import LogEstimate, Objective
 from bayes_cad_ros.core.posterior import (laplace_cov_on_task, positive_definite, sample_posterior, slice_posterior,
@@ -14,21 +12,8 @@ from bayes_cad_ros.core.posterior import (laplace_cov_on_task, positive_definite
 from bayes_cad_ros.core.refine import quadratic_mode, refine
 from bayes_cad_ros.core.repair import NominalRepair
 from bayes_cad_ros.core.solver import SolverOptions, solve
-
-S1, S2 = 0.02, 0.01
-
-
-def linear_gaussian_model():
-    """x ~ U(-1, 1); a ~ N(0, S1); closing tx = x - a ~ N(0, S2): p(x | data) = N(0, hypot(S1, S2))."""
-    g = KinematicGraph()
-    g.add_unknown("x", Uniform(-1, 1))
-    g.add_free("a", Gaussian(0.0, S1), unit="m")
-    g.attach("world", "A", Link("wa", pose={"tx": "a"}))
-    g.attach("world", "B", Link("wb", pose={"tx": "x"}))
-    free = Uniform(-np.pi, np.pi)
-    laws = {"tx": Gaussian(0.0, S2), "ty": Fixed(0.0), "tz": Fixed(0.0), "rx": free, "ry": free, "rz": free}
-    g.attach("A", "B", Link("close", laws=laws))
-    return Model(g), g
+# x ~ U(-1, 1); a ~ N(0, S1); closing tx = x - a ~ N(0, S2): p(x | data) = N(0, hypot(S1, S2))
+from test_objective import S1, S2, linear_gaussian_model
 
 
 class QuadraticObjective:
@@ -99,13 +84,13 @@ def test_refinement_climbs_a_noisy_ridge_and_reports_its_curvature():
 
 
 def test_laplace_covariance_of_the_linear_gaussian_model():
-    model, _ = linear_gaussian_model()
+    model = linear_gaussian_model()
     cov = laplace_cov_on_task(model, np.array([0.01]), np.zeros((1, 1)), np.zeros((1, 0)))
     np.testing.assert_allclose(cov, [[S1 ** 2 + S2 ** 2]], rtol=1e-4)
 
 
 def test_laplace_covariance_adds_the_tangent_curvature():
-    model, _ = linear_gaussian_model()
+    model = linear_gaussian_model()
     across = S1 ** 2 + S2 ** 2
     cov = laplace_cov_on_task(model, np.array([0.0]), np.array([[across]]), np.ones((1, 1)))
     np.testing.assert_allclose(cov, [[across / 2]], rtol=1e-4)        # two equal curvatures add
@@ -149,7 +134,7 @@ def test_nominal_repair_moves_individuals_onto_the_task_manifold(repo_root):
 
 @pytest.mark.parametrize("sampler", ["importance", "slice"])
 def test_posterior_samplers_match_the_closed_form_posterior(sampler):
-    model, _ = linear_gaussian_model()
+    model = linear_gaussian_model()
     obj = Objective(model, np.random.default_rng(0), n_samples=64, sampler="laplace")
     lo, hi = np.array([-1.0]), np.array([1.0])
     sd = np.hypot(S1, S2)
