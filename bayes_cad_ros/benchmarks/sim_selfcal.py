@@ -36,8 +36,6 @@ RADIUS = 0.0125
 CENTRE_SIGMA = 5e-5
 CONTACT_SIGMA = 5e-5
 VOLUME = ((0.40, 0.75), (-0.40, 0.35), (0.10, 0.55))
-PARAM_NAMES = ("zero_j1", "zero_j2", "zero_j3", "zero_j4", "zero_j5", "zero_j6", "tool_tx", "tool_ty", "tool_tz",
-               "a2", "d4")
 
 
 @dataclass
@@ -70,7 +68,8 @@ def draw_arm(rng):
                     {k: np.array(v) + rng.normal(0.0, CENTRE_SIGMA, 3) for k, v in SPHERES.items()})
 
 
-def _dh(theta, d, a, alpha):
+def dh_matrix(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
+    """Return the standard DH link transform Rz(theta) Tz(d) Tx(a) Rx(alpha) (4, 4)."""
     ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
     return np.array([[ct, -st * ca, st * sa, a * ct],
                      [st, ct * ca, -ct * sa, a * st],
@@ -86,7 +85,7 @@ def flange(q, arm):
     a[1] = arm.a2
     T = np.eye(4)
     for i in range(6):
-        T = T @ _dh(q[i] + OFFSET[i] + arm.zero[i], d[i], a[i], ALPHA[i])
+        T = T @ dh_matrix(q[i] + OFFSET[i] + arm.zero[i], d[i], a[i], ALPHA[i])
     return T
 
 

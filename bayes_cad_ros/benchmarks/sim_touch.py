@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .sim_selfcal import dh_matrix  # one standard-DH matrix for both simulators
+
 # d, a, alpha, offset of the RX90 (paper section 7: j2 offset -pi/2, j3 +pi/2)
 RX90 = ((0.42, 0.0, -math.pi / 2, 0.0), (0.0, 0.45, 0.0, -math.pi / 2), (0.0, 0.0, math.pi / 2, math.pi / 2),
         (0.45, 0.0, -math.pi / 2, 0.0), (0.0, 0.0, math.pi / 2, 0.0), (0.085, 0.0, 0.0, 0.0))
@@ -22,15 +24,6 @@ BASE = (0.55, -0.55, 0.0)
 PROBE = 0.10
 SIGMA_C = 0.5e-3
 BOX = {"x": 0.900, "y": -0.900, "alpha": 0.7854, "sx": 0.300, "sy": 0.300, "sz": 0.300}
-
-
-def dh_matrix(theta, d, a, alpha):
-    """Return the standard DH link transform Rz(theta) Tz(d) Tx(a) Rx(alpha)."""
-    ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
-    return np.array([[ct, -st * ca, st * sa, a * ct],
-                     [st, ct * ca, -ct * sa, a * st],
-                     [0.0, sa, ca, d],
-                     [0.0, 0.0, 0.0, 1.0]])
 
 
 class Arm:
