@@ -26,11 +26,13 @@ from .core.solver import SolverOptions, solve
 from .errors import BayesCadError
 from .io.bag import read_contacts
 from .problems.contacts import Contact, ContactFileError, Rejected, load_contacts_yaml, screen_contacts
+from .problems.design import DesignOptions, DesignResult
 from .problems.display import SceneGeometry
 from .problems.estimates import frame_estimate, frame_poses_at
 from .problems.ik import Arm, precision_report
 from .problems.self_calibration import VOLUME, add_reports, report_document
 from .safe_input import read_file
+from .scene.design import DesignScene, load_design_scene
 from .scene.scene import GraphBuilder, Scene
 from .scene.specs import RobotSpec
 from .scene.urdf_export import ExportError, export_calibration
@@ -398,3 +400,111 @@ def scene_geometry(scene: Scene, graph: KinematicGraph) -> SceneGeometry:
 def ghost_kind(scene: Scene) -> str:
     """How a scene's uncertainty is drawn: ``'free'`` (IK: the arms' errors) or ``'posterior'`` (the unknowns)."""
     return "free" if scene.problem.kind == "ik" else "posterior"
+
+
+# ---------------------------------------------------------------------- workcell design (issue 12)
+def load_design(path: str) -> DesignScene:
+    """Load a design scene (``problem.kind: design``; :mod:`~bayes_cad_ros.scene.design`).
+
+    Parameters
+    ----------
+    path : str
+        The scene file, e.g. ``config/scenes/wheel_mounting_design.yaml``.
+
+    Returns
+    -------
+    DesignScene
+        The problem, its options, the heat-map grid and the seed the scene asks for.
+    """
+    return load_design_scene(path)
+
+
+def design_scene(scene: DesignScene | str, options: DesignOptions | None = None, workers: int | None = None,
+                 scheduler: str | None = None, grid: int | None = None, seed: int | None = None,
+                 draws: int | None = None, progress: Callable[[str, int, int], None] | None = None,
+                 pool: Any = None) -> DesignResult:
+    """Design a workcell: where to place the robot so the task is done with the highest probability.
+
+    The nested strategy of :mod:`~bayes_cad_ros.problems.design` (outer: the placement;
+    inner: the most precise IK branch set), the candidates evaluated on Dask
+    (:class:`~bayes_cad_ros.distributed.CandidatePool`).
+
+    Parameters
+    ----------
+    scene : DesignScene or str
+        A loaded design scene (:func:`load_design`) or its path.
+    options : DesignOptions, optional
+        Default: the scene's (``design.options``, ``draws``, ``heat_map.draws``, comparisons).
+    workers : int, optional
+        LocalCluster worker processes (None: one per core; 0: in this process).
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://HOST:PORT``); exclusive with ``workers``.
+    grid : int, optional
+        Heat-map cells per axis (default: the scene's ``heat_map.grid``).
+    seed : int, optional
+        Default: the scene's ``solver.seed``.  Same seed, same answer for any worker count.
+    draws : int, optional
+        Joint-zero draws of each judged placement's 95 % errors (default: the options').
+    progress : callable, optional
+        ``progress(stage, done, total)`` as candidate chunks finish.
+    pool : CandidatePool, optional
+        An open pool to reuse (then ``workers`` and ``scheduler`` are ignored).
+
+    Returns
+    -------
+    DesignResult
+        A dict; :meth:`~bayes_cad_ros.problems.design.DesignResult.as_dict` is the JSON document.
+        ``success`` is False with the reason in ``message`` when no placement reaches every
+        target, or the chosen joints miss a target at zero joint-zero error (position
+        >= 0.5 mm, axis >= 0.01 rad) or leave the joint limits.
+
+    Raises
+    ------
+    DesignInputError
+        Bad options or arguments (the message names the field).
+    DesignClusterError
+        The Dask scheduler cannot be reached (bounded wait) or a cluster cannot start.
+    """
+    from .problems.design import design
+    sc = load_design(scene) if isinstance(scene, str) else scene
+    if workers is not None and scheduler:
+        raise DesignInputError("workers and scheduler: give one of them (a LocalCluster of K workers, or a running "
+                               "Dask scheduler's address)")
+    opt = options or sc.options
+    if draws is not None:
+        opt = replace(opt, draws=draws)
+    try:
+        opt.validate()
+        if grid is not None and (not isinstance(grid, int) or grid < 2):
+            raise ValueError(f"grid: expected an integer >= 2, got {grid!r}")
+        own = pool is None
+        pool = _design_pool(workers, scheduler) if own else pool
+    except ValueError as exc:
+        raise DesignInputError(str(exc)) from None
+    try:
+        out = design(sc.problem, grid=sc.grid if grid is None else grid, seed=sc.seed if seed is None else seed,
+                     progress=progress, options=opt, pool=pool)
+    except ValueError as exc:
+        raise DesignInputError(str(exc)) from None
+    finally:
+        if own:
+            pool.close()
+    out["scene"] = sc.file
+    return out
+
+
+class DesignInputError(BayesCadError, ValueError):
+    """A design option or argument that cannot be used (the message names it)."""
+
+
+class DesignClusterError(BayesCadError):
+    """The Dask cluster of a design cannot be reached or started."""
+
+
+def _design_pool(workers: int | None, scheduler: str | None) -> Any:
+    """Open the candidate pool, turning a connection failure into one clear error."""
+    from .distributed import CandidatePool, ClusterError
+    try:
+        return CandidatePool(workers, scheduler)
+    except ClusterError as exc:
+        raise DesignClusterError(str(exc)) from None

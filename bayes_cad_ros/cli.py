@@ -2,7 +2,8 @@
 
 Subcommands: ``solve`` (a scene, with contacts from YAML or MCAP), ``check`` (validate a
 scene), ``recover``/``play`` (MCAP session files), ``render`` (pictures), ``export-urdf``
-(the calibrated URDF of a self-calibration), ``demo`` (the paper's calibration on the
+(the calibrated URDF of a self-calibration), ``design`` (workcell design: the robot
+placement for a task, issue 12), ``demo`` (the paper's calibration on the
 shipped data), ``bench`` (benchmark tables).  The work is done
 by :mod:`bayes_cad_ros.api`; this module translates arguments and prints.
 
@@ -251,6 +252,147 @@ def _add_bench_parser(sub: argparse._SubParsersAction) -> None:
     b.set_defaults(func=cmd_bench)
 
 
+# ---------------------------------------------------------------------- design (issue 12)
+def _design_progress(stream: TextIO) -> Callable[[str, int, int], None]:
+    """Print one line per finished stage (and the heat map's progress by tenths) on ``stream``."""
+    last: dict[str, Any] = {}
+
+    def show(stage: str, done: int, total: int) -> None:
+        tenth = 10 * done // max(1, total)
+        if done == total or (stage == "heat map" and tenth != last.get(stage)):
+            stream.write(f"  {stage:<14} {done:>5}/{total}\n")
+            stream.flush()
+        last[stage] = tenth
+    return show
+
+
+def _mm(v: Any) -> str:
+    return "   -" if v is None else f"{1e3 * v:7.2f}"
+
+
+def design_text(doc: dict[str, Any]) -> str:
+    """Return what ``design`` prints for a design result document (``DesignResult.as_dict()``)."""
+    status = doc["message"] if doc["success"] else f"NOT GOOD: {doc['message']}"
+    lines = [f"{doc['problem']}: {status}", f"strategy: {doc['strategy']}"]
+    c = doc.get("chosen") or {}
+    if c.get("feasible"):
+        p = doc["placement"]
+        lo, hi = p["yaw_interval"]
+        lines += ["", f"placement: base_x {p['base_x']:.4f} m, base_y {p['base_y']:.4f} m, base_yaw {p['base_yaw']:.4f} "
+                  f"rad (any yaw in [{lo:.3f}, {hi:.3f}] does as well: it only shifts joint 1)",
+                  f"arm configuration: shoulder {c['arm_set']['shoulder']:+d}, elbow {c['arm_set']['elbow']:+d}; "
+                  f"log G {c['log_g']:.3f} +- {c['log_g_se']:.3f}", "",
+                  f"{'target':<8}" + "".join(f"{j:>8}" for j in next(iter(c["joints"].values())))
+                  + f"{'95% err mm':>12}{'+-':>7}{'nominal mm':>12}{'axis 95% mrad':>15}"]
+        for t in c["per_target"]:
+            q = c["joints"][t["target"]]
+            lines.append(f"{t['target']:<8}" + "".join(f"{v:8.4f}" for v in q.values())
+                         + f"{_mm(t['error_95_m']):>12}{_mm(t['error_95_se_m']):>7}{t['nominal_position_m'] * 1e3:12.2e}"
+                         f"{t['axis_95_rad'] * 1e3:15.2f}")
+        lines.append(f"worst: {c['worst']['target']} {_mm(c['worst']['error_95_m']).strip()} +- "
+                     f"{_mm(c['worst']['error_95_se_m']).strip()} mm (95 % tool position error over "
+                     f"{doc['options']['draws']} joint-zero draws; joints in rad)")
+    lines += ["", "comparison (same evaluator):", f"{'placement':<16}{'base_x':>8}{'base_y':>8}{'yaw':>8}{'log G':>9}"
+              f"{'worst bolt':>12}{'95% err mm':>12}{'+- mm':>7}{'ratio':>8}"]
+    for name in ("chosen", "manipulability", "person"):
+        s = doc.get(name) or {}
+        if not s.get("feasible"):
+            lines.append(f"{name:<16}  does not reach every target")
+            continue
+        pl, w = s["placement"], s["worst"]
+        ratio = "" if name == "chosen" else f"{doc.get('ratios', {}).get(f'chosen/{name}', float('nan')):8.3f}"
+        lines.append(f"{name:<16}{pl['base_x']:8.3f}{pl['base_y']:8.3f}{pl['base_yaw']:8.3f}{s['log_g']:9.2f}"
+                     f"{w['target']:>12}{_mm(w['error_95_m']):>12}{_mm(w['error_95_se_m']):>7}{ratio}")
+    lines += _design_checks(doc)
+    return "\n".join(lines)
+
+
+def _design_checks(doc: dict[str, Any]) -> list[str]:
+    lines = []
+    acc, ag = doc.get("acceptance") or {}, doc.get("agreement") or {}
+    if acc:
+        lines.append("ratio = chosen / other worst-bolt error; lower by more than the Monte Carlo s.e.: "
+                     + ", ".join(f"{k[len('lower_than_'):]} {'yes' if v['holds'] else 'NO'}"
+                                 for k, v in acc.items() if k.startswith("lower_than_")))
+    if ag:
+        heat = doc["heat_map"]
+        lines.append(f"heat map ({len(heat['base_x'])} x {len(heat['base_y'])} cells, yaw and arm set optimised per "
+                     f"cell): the optimiser's cell {ag.get('optimiser_cell')} is {ag.get('cells_from_best_log_g')} "
+                     f"cell(s) from the best log G cell and {ag.get('cells_from_best_error')} from the lowest-error "
+                     f"cell{' (or their mirror images)' if ag.get('mirror_symmetric') else ''}: "
+                     f"{'agrees' if ag.get('within_one_cell') else 'DOES NOT agree'}")
+    if acc:
+        lines.append(f"nominal (delta = 0: every target within 0.5 mm and 0.01 rad) and within the joint limits: "
+                     f"{'yes' if acc['nominal_and_within_limits'] else 'NO'}")
+    t, pool = doc.get("timings") or {}, doc.get("pool") or {}
+    if t:
+        lines.append(f"time {t.get('total', 0.0):.1f} s on {pool.get('workers')} worker(s) ({pool.get('kind')})")
+    lines += [f"warning: {w}" for w in doc.get("warnings", [])]
+    return lines
+
+
+def _workers(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0 (0: in this process), got {text!r}")
+    return v
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    """Design a workcell: the best robot placement for the task, with the comparisons and the heat map."""
+    from .api import design_scene, load_design
+    scene = load_design(args.scene)
+    if args.grid is not None and args.grid < 2:
+        raise CliError(f"--grid: expected an integer >= 2, got {args.grid}")
+    out = design_scene(scene, workers=args.workers, scheduler=args.scheduler, grid=args.grid, seed=args.seed,
+                       draws=args.draws, progress=None if args.quiet else _design_progress(sys.stderr))
+    doc = out.as_dict()
+    print(design_text(doc))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(doc, f, indent=1)
+        print(f"wrote {args.json}")
+    if args.png:
+        from .render import draw_heat_map
+        draw_heat_map(doc, args.png)
+        print(f"wrote {args.png}")
+    if not doc["success"]:
+        print(f"bayes-cad: the answer is not good: {doc['message']}", file=sys.stderr)
+        return EXIT_NOT_GOOD
+    return EXIT_OK
+
+
+def _add_design_parser(sub: argparse._SubParsersAction) -> None:
+    """Add the ``design`` subcommand."""
+    de = sub.add_parser("design", help="workcell design: where to place the robot so the task is done most precisely",
+                        epilog=EXIT_STATUS, formatter_class=argparse.RawDescriptionHelpFormatter)
+    de.add_argument("scene", help="design scene YAML (problem.kind: design), e.g. config/scenes/wheel_mounting_design.yaml")
+    de.add_argument("--grid", type=_positive, help="heat-map cells per axis (default: the scene's heat_map.grid)")
+    where = de.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=_workers, help="LocalCluster worker processes (default: one per core; 0: "
+                       "in this process)")
+    where.add_argument("--scheduler", help="a running Dask scheduler, tcp://HOST:PORT (see README, Workcell design)")
+    de.add_argument("--json", help="write the JSON result here")
+    de.add_argument("--png", help="write the heat map of the worst-target 95 %% error here (PNG)")
+    de.add_argument("--seed", type=_seed, help="override the scene's solver seed")
+    de.add_argument("--draws", type=_positive, help="joint-zero draws of each judged placement (default: the scene's)")
+    de.add_argument("--quiet", action="store_true", help="no progress lines")
+    de.set_defaults(func=cmd_design)
+
+
 def _export_urdf_parser(sub: Any) -> None:
     ex = sub.add_parser("export-urdf", help="write the calibrated URDF (and calibration.yaml) of a self-calibration")
     ex.add_argument("scene", help="the self-calibration scene YAML")
@@ -312,6 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--quiet", action="store_true", help="no progress lines")
     d.set_defaults(func=cmd_demo)
 
+    _add_design_parser(sub)
     _add_bench_parser(sub)
     return p
 

@@ -35,6 +35,28 @@ from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
+from .errors import BayesCadError
+
+
+CONNECT_TIMEOUT = 10.0        # seconds to reach a running scheduler before giving up
+SCHEMES = ("tcp://", "tls://", "inproc://", "ucx://")
+
+
+class ClusterError(BayesCadError):
+    """A Dask scheduler that cannot be reached (or a cluster that cannot start); the message says which."""
+
+
+def check_address(address: str) -> str:
+    """Return a scheduler address ``SCHEME://HOST:PORT`` unchanged, or raise ClusterError saying what is wrong."""
+    if not isinstance(address, str) or not address.startswith(SCHEMES):
+        raise ClusterError(f"scheduler: expected an address such as tcp://HOST:8786, got {address!r}")
+    if address.startswith(("tcp://", "tls://")):
+        host, _, port = address.split("://", 1)[1].rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ClusterError(f"scheduler: expected an address such as tcp://HOST:8786 (a host and a port 1-65535), "
+                               f"got {address!r}")
+    return address
+
 
 def stage_key(stage: str) -> int:
     """Return a stable integer for a stage name (part of every candidate's spawn key)."""
@@ -47,7 +69,17 @@ def candidate_seeds(seed: int, stage: str, n: int, start: int = 0) -> list:
     return [np.random.SeedSequence(int(seed), spawn_key=(key, start + i)) for i in range(n)]
 
 
-def _run_chunk(fn, items, seeds, args):
+def _connect(address: str, timeout: float) -> Any:
+    """A Client of a running scheduler, or ClusterError within about ``timeout`` seconds."""
+    from distributed import Client
+    try:
+        return Client(address, timeout=timeout)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ClusterError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s "
+                           f"({type(exc).__name__}: {exc}); is `dask scheduler` running there and the port open?") from None
+
+
+def _run_chunk(fn: Callable, items: list, seeds: list, args: tuple) -> list:
     """Worker side: one chunk of candidates, each with its own seed."""
     return fn(items, seeds, *args)
 
@@ -65,19 +97,21 @@ class CandidatePool:
         Chunks submitted at once (default 2 per worker).
     timeout : float, optional
         Seconds one ``map`` call may take before it raises ``TimeoutError`` (default: no limit).
+    connect_timeout : float
+        Seconds to reach ``scheduler`` before :class:`ClusterError`.
     """
 
     def __init__(self, workers: Optional[int] = None, scheduler: Optional[str] = None,
-                 max_in_flight: Optional[int] = None, timeout: Optional[float] = None):
+                 max_in_flight: Optional[int] = None, timeout: Optional[float] = None,
+                 connect_timeout: float = CONNECT_TIMEOUT) -> None:
         if workers is not None and (not isinstance(workers, int) or workers < 0):
             raise ValueError(f"workers: expected an integer >= 0, got {workers!r}")
         self.timeout = timeout
-        self.cluster = None
-        self.client = None
+        self.cluster: Any = None
+        self.client: Any = None
         self.scheduler = scheduler
         if scheduler:
-            from distributed import Client
-            self.client = Client(scheduler, timeout=30)
+            self.client = _connect(check_address(scheduler), connect_timeout)
         elif workers != 0:
             from distributed import Client, LocalCluster
             self.cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,

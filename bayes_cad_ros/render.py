@@ -227,3 +227,68 @@ def _check_result(doc: dict[str, Any], path: str) -> None:
     for key, ok, what in RESULT_FIELDS:
         if not ok(doc.get(key), doc):
             raise ResultFileError(f"{path}: {key}: expected {what}")
+
+
+# ---------------------------------------------------------------------- workcell design (issue 12)
+DESIGN_MARKERS = (("chosen", "*", "red"), ("manipulability", "s", "white"), ("person", "^", "orange"))
+
+
+def is_design_result(doc: dict[str, Any]) -> bool:
+    """Tell whether a document is a design result (``bayes-cad design --json``)."""
+    return isinstance(doc, dict) and "heat_map" in doc and "chosen" in doc
+
+
+def draw_heat_map(doc: dict[str, Any], out: str, dpi: int = 100) -> str:
+    """Draw a design's heat map (worst-target 95 % error over base_x x base_y) into a PNG.
+
+    Parameters
+    ----------
+    doc : dict
+        A design result document (``DesignResult.as_dict()``).
+    out : str
+        The PNG file.
+    dpi : int
+
+    Returns
+    -------
+    str
+        ``out``.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    heat = _design_field(doc, "heat_map", dict)
+    xs, ys = (np.asarray(heat[k], dtype=float) for k in ("base_x", "base_y"))
+    W = np.array([[np.nan if v is None else 1e3 * float(v) for v in row] for row in heat["worst_error_95"]])
+    if W.shape != (len(xs), len(ys)) or len(xs) < 2 or len(ys) < 2:
+        raise ResultFileError("heat_map: expected worst_error_95 of len(base_x) x len(base_y) cells")
+    fig, ax = plt.subplots(figsize=(7.0, 6.0), dpi=dpi)
+    dx, dy = (xs[1] - xs[0]) / 2, (ys[1] - ys[0]) / 2
+    im = ax.imshow(np.ma.masked_invalid(W.T), origin="lower", cmap="viridis_r", aspect="auto",
+                   extent=(xs[0] - dx, xs[-1] + dx, ys[0] - dy, ys[-1] + dy))
+    fig.colorbar(im, ax=ax, label="worst-target 95 % tool position error (mm)")
+    for name, marker, colour in DESIGN_MARKERS:
+        s = doc.get(name) or {}
+        if s.get("feasible"):
+            p = s["placement"]
+            ax.plot(p["base_x"], p["base_y"], marker, color=colour, mec="k", ms=12,
+                    label=f"{name}: {1e3 * s['worst']['error_95_m']:.2f} mm")
+    if "best_cell_error" in heat:
+        i, j = heat["best_cell_error"]
+        ax.plot(xs[i], ys[j], "o", mfc="none", mec="red", ms=18, label="best cell")
+    ax.set_xlabel("base_x (m)")
+    ax.set_ylabel("base_y (m)")
+    ax.set_title(f"{doc.get('problem', 'design')}: yaw and arm set optimised per cell; grey: unreachable", fontsize=9)
+    ax.set_facecolor("0.8")
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out
+
+
+def _design_field(doc: dict[str, Any], key: str, kind: type) -> Any:
+    v = doc.get(key)
+    if not isinstance(v, kind):
+        raise ResultFileError(f"{key}: expected {'a mapping' if kind is dict else kind.__name__} in a design result")
+    return v
