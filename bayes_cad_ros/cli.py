@@ -192,14 +192,38 @@ def cmd_play(args: argparse.Namespace) -> int:
 
 def cmd_render(args: argparse.Namespace) -> int:
     """Draw a solution (or two, side by side) with its uncertainty clouds."""
-    from .render import ResultFileError, load_result, render
+    from .render import ResultFileError, is_design_result, load_result, render
+    first = load_result(args.result)
+    if is_design_result(first):
+        return _render_design(args, first)
+    if args.compare is True:
+        raise CliError("--compare: give the second result JSON to draw beside the first (a bare --compare is for a "
+                       "design result)")
     scene, contacts = _scene_and_contacts(args)
     graph = scene.graph(contacts)
-    docs = [load_result(args.result)] + ([load_result(args.compare)] if args.compare else [])
+    docs = [first] + ([load_result(args.compare)] if args.compare else [])
     try:
         render(scene, graph, docs, args.output, n_ghosts=args.ghosts, contacts=contacts)
     except ResultFileError as exc:      # a document of another scene: name the file(s)
         raise CliError(f"{' and '.join(p for p in (args.result, args.compare) if p)}: {exc}") from None
+    print(f"wrote {args.output}")
+    return 0
+
+
+def _render_design(args: argparse.Namespace, doc: dict[str, Any]) -> int:
+    """``render SCENE --result DESIGN.json [--compare [manipulability|person]]``: the cell(s) with tool ghosts."""
+    from .api import load_design
+    from .render import ResultFileError, render_design
+    compare = "manipulability" if args.compare is True else args.compare
+    if compare not in (None, "manipulability", "person"):
+        raise CliError(f"--compare: for a design result, 'manipulability' or 'person' (or nothing: manipulability), "
+                       f"got {compare!r}")
+    if args.contacts:
+        raise CliError("--contacts: a design result has no contacts")
+    try:
+        render_design(load_design(args.scene), doc, args.output, compare=compare, n_ghosts=args.ghosts)
+    except ResultFileError as exc:
+        raise CliError(f"{args.result}: {exc}") from None
     print(f"wrote {args.output}")
     return 0
 
@@ -438,8 +462,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     rn = sub.add_parser("render", help="draw a solution with its uncertainty clouds (PNG, headless)")
     rn.add_argument("scene")
-    rn.add_argument("--result", required=True, help="result JSON of `solve`")
-    rn.add_argument("--compare", help="a second result JSON, drawn beside the first on the same scale")
+    rn.add_argument("--result", required=True, help="result JSON of `solve` (or of `design`)")
+    rn.add_argument("--compare", nargs="?", const=True, help="a second result JSON, drawn beside the first on the same "
+                    "scale; for a design result: the placement drawn beside the chosen one, 'manipulability' (the "
+                    "default of a bare --compare) or 'person'")
     rn.add_argument("--contacts", help="the contacts (calibration scenes), to draw the contact points")
     rn.add_argument("--ghosts", type=int, default=30, help="sampled copies drawn per panel")
     rn.add_argument("-o", "--output", required=True, help="PNG file")

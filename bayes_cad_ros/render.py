@@ -187,6 +187,9 @@ def load_result(path: str) -> dict[str, Any]:
         raise ResultFileError(f"{path}: not JSON ({exc})") from None
     except RecursionError:
         raise ResultFileError(f"{path}: not a result (JSON nested too deeply)") from None
+    if isinstance(doc, dict) and is_design_result(doc):        # bayes-cad design --json
+        check_design_result(doc, path)
+        return doc
     if not isinstance(doc, dict) or "parameters" not in doc:
         raise ResultFileError(f"{path}: not a bayes-cad result (no 'parameters')")
     _check_result(doc, path)
@@ -292,3 +295,131 @@ def _design_field(doc: dict[str, Any], key: str, kind: type) -> Any:
     if not isinstance(v, kind):
         raise ResultFileError(f"{key}: expected {'a mapping' if kind is dict else kind.__name__} in a design result")
     return v
+
+
+def _finite_map(v: object, n: int | None = None) -> bool:
+    return isinstance(v, dict) and (n is None or len(v) == n) and all(_finite(x) for x in v.values())
+
+
+def check_design_result(doc: dict[str, Any], path: str = "result") -> None:
+    """Check the parts of a design document that are drawn (placements, joints, errors); ResultFileError if not."""
+    for name, _, _ in DESIGN_MARKERS:
+        s = doc.get(name)
+        if not isinstance(s, dict) or not isinstance(s.get("feasible"), bool):
+            raise ResultFileError(f"{path}: {name}: expected a judged placement {{feasible, ...}}")
+        if not s["feasible"]:
+            continue
+        if not _finite_map(s.get("placement"), 3) or set(s["placement"]) != {"base_x", "base_y", "base_yaw"}:
+            raise ResultFileError(f"{path}: {name}.placement: expected {{base_x, base_y, base_yaw}} finite numbers")
+        joints = s.get("joints")
+        if not isinstance(joints, dict) or not joints or not all(_finite_map(q) for q in joints.values()):
+            raise ResultFileError(f"{path}: {name}.joints: expected {{target: {{joint: finite number}}}}")
+        if not isinstance(s.get("worst"), dict) or not _finite(s["worst"].get("error_95_m")):
+            raise ResultFileError(f"{path}: {name}.worst.error_95_m: expected a finite number")
+
+
+def render_design(scene: Any, doc: dict[str, Any], out: str, compare: str | None = "manipulability",
+                  n_ghosts: int = 30, seed: int = 0, magnify: float = 5.0, size: tuple[float, float] = (7.0, 6.0),
+                  dpi: int = 100) -> str:
+    """Draw the cell at a design's chosen placement, beside a comparison placement, into a PNG.
+
+    Each panel: the arm reaching every target (the first solid, the others thin), the hub
+    and the targets, and ``n_ghosts`` tool frames per target (a short segment along the
+    tool axis) at joint-zero draws of the robot's own uncertainty, on one scale.
+
+    Parameters
+    ----------
+    scene : DesignScene
+        The design scene of the document (:func:`~bayes_cad_ros.api.load_design`).
+    doc : dict
+        Its design result (``bayes-cad design --json``).
+    out : str
+        The PNG file.
+    compare : str or None
+        ``'manipulability'``, ``'person'`` or None (the chosen placement alone).
+    n_ghosts : int
+        Joint-zero draws per target.
+    seed : int
+        Of the draws (the same draws in every panel).
+    magnify : float
+        The ghosts' deviations from the nominal tool frame are drawn this many times larger
+        (a 10 mm error is invisible at the scale of the cell); the title says so.
+
+    Returns
+    -------
+    str
+        ``out``.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    if doc.get("problem") not in (None, scene.name):
+        raise ResultFileError(f"the result is of problem {doc.get('problem')!r}, not of this scene ({scene.name!r})")
+    check_design_result(doc)
+    names = ["chosen"] + ([compare] if compare else [])
+    fig = plt.figure(figsize=(size[0] * len(names), size[1]), dpi=dpi)
+    axes, pts = [], []
+    for i, name in enumerate(names):
+        ax = fig.add_subplot(1, len(names), i + 1, projection="3d")
+        s = doc[name]
+        if not s["feasible"]:
+            ax.set_title(f"{name}: does not reach every target", fontsize=9)
+            continue
+        pts.append(_draw_cell(ax, scene.problem, s, n_ghosts, np.random.default_rng(seed), magnify))
+        p, w = s["placement"], s["worst"]
+        ax.set_title(f"{name}: base ({p['base_x']:.3f}, {p['base_y']:.3f}) m, yaw {p['base_yaw']:.2f} rad\n"
+                     f"worst {w['target']} 95 % error {1e3 * w['error_95_m']:.2f} mm "
+                     f"(ghosts: tool at {n_ghosts} joint-zero draws, deviations x{magnify:g})", fontsize=9)
+        axes.append(ax)
+    if pts:
+        P = np.concatenate(pts)
+        _one_scale(axes, np.stack([P.min(axis=0), P.max(axis=0)]))
+    fig.tight_layout()
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out
+
+
+def _draw_cell(ax: Any, problem: Any, s: dict[str, Any], n_ghosts: int, rng: np.random.Generator,
+               magnify: float) -> np.ndarray:
+    """Draw one judged placement; return the points drawn (N, 3) for the common scale."""
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+    from .problems.placement import placement_matrix
+    arm, p = problem.arm, s["placement"]
+    base = placement_matrix(p["base_x"], p["base_y"], p["base_yaw"], problem.base_z)
+    targets = dict(problem.targets)
+    drawn = [base[:3, 3][None]]
+    L = problem.model().sample_l(rng, n_ghosts)               # the robot's joint-zero law, as the evaluator's
+    segs = []
+    for k, (t, q) in enumerate(s["joints"].items()):
+        if t not in targets:
+            raise ResultFileError(f"joints: target {t!r} is not one of this scene's ({sorted(targets)})")
+        q = np.array([q[j.name] for j in arm.joints]) if all(j.name in q for j in arm.joints) else None
+        if q is None:
+            raise ResultFileError(f"joints.{t}: expected the joints {[j.name for j in arm.joints]}")
+        chain = np.stack([base[:3, 3]] + [(base @ arm.fk(q, upto=i))[:3, 3] for i in range(1, arm.n + 1)]
+                         + [(base @ arm.fk(q))[:3, 3]])
+        ax.plot(*chain.T, "-o", color="0.25", lw=3 if k == 0 else 0.8, ms=3 if k == 0 else 1, alpha=1 if k == 0 else 0.5)
+        T0 = base @ arm.fk(q)
+        G = base @ arm.fk(np.broadcast_to(q, (n_ghosts, arm.n)), delta=L[:, :arm.n])
+        tip = T0[:3, 3] + magnify * (G[:, :3, 3] - T0[:3, 3])
+        axis = T0[:3, 2] + magnify * (G[:, :3, 2] - T0[:3, 2])
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        segs += [np.stack([a, a - 0.05 * z]) for a, z in zip(tip, axis)]
+        drawn += [chain, tip]
+        ax.scatter(*targets[t][:3], color="red", s=14, depthshade=False)
+    ax.add_collection3d(Line3DCollection(segs, colors=[(0.95, 0.45, 0.1, 0.5)], linewidths=0.8))
+    hub = problem.hub
+    if hub:
+        c, n = np.asarray(hub["centre"]), np.asarray(hub["normal"], dtype=float)
+        u = np.cross(n, [0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.cross(n, [1.0, 0.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        a = np.linspace(0, 2 * np.pi, 49)
+        ring = c + hub.get("radius", 0.2) * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
+        ax.plot(*ring.T, color=(0.25, 0.55, 0.85), lw=1.5)
+        drawn.append(ring)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    return np.concatenate(drawn)
