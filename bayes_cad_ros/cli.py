@@ -278,7 +278,7 @@ def _add_bench_parser(sub: argparse._SubParsersAction) -> None:
 
 # ---------------------------------------------------------------------- design (issue 12)
 def _design_progress(stream: TextIO) -> Callable[[str, int, int], None]:
-    """Print one line per finished stage (and the heat map's progress by tenths) on ``stream``."""
+    """Return a printer of one line per finished stage (the heat map by tenths) on ``stream``."""
     last: dict[str, Any] = {}
 
     def show(stage: str, done: int, total: int) -> None:

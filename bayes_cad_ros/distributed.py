@@ -30,6 +30,7 @@ calls.  The Dask protocol is unauthenticated: keep the scheduler on a trusted ne
 import logging
 import math
 import os
+import socket
 import zlib
 from typing import Any, Callable, Optional, Sequence
 
@@ -70,13 +71,17 @@ def candidate_seeds(seed: int, stage: str, n: int, start: int = 0) -> list:
 
 
 def _connect(address: str, timeout: float) -> Any:
-    """A Client of a running scheduler, or ClusterError within about ``timeout`` seconds."""
+    """Return a Client of a running scheduler, or raise ClusterError within about ``timeout`` seconds."""
     from distributed import Client
     try:
+        if address.startswith(("tcp://", "tls://")):
+            # a refused port or an unknown host fails here at once (Dask would retry until its timeout)
+            host, _, port = address.split("://", 1)[1].rpartition(":")
+            socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
         return Client(address, timeout=timeout)
     except (OSError, TimeoutError, ValueError) as exc:
-        raise ClusterError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s "
-                           f"({type(exc).__name__}: {exc}); is `dask scheduler` running there and the port open?") from None
+        raise ClusterError(f"cannot reach the Dask scheduler at {address} ({type(exc).__name__}: {exc}; waited at "
+                           f"most {timeout:g} s); is `dask scheduler` running there and the port open?") from None
 
 
 def _run_chunk(fn: Callable, items: list, seeds: list, args: tuple) -> list:

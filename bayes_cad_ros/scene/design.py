@@ -30,6 +30,7 @@ from ..core.expressions import Expr
 from ..core.poses import PARAMS, mat, vect
 from ..problems.design import PLACEMENT, DesignOptions, DesignProblem
 from ..safe_input import parse_yaml, read_text
+from .exprs import constant
 from .loader import MAX_SCENE_BYTES, SCENE_YAML, _ahead
 from .robots import parse_robot
 from .schema import Node, ParseContext, SceneError
@@ -101,8 +102,8 @@ def build_design_scene(root: Node, base_dir: str) -> DesignScene:
     ctx = ParseContext(root.file, base_dir, ahead=_ahead(root))
     header = parse_header(root.get("scene", {}), ctx)
     unknowns = {u.name: u for u in parse_unknowns(root.get("unknowns", {}), ctx)}
-    dn = root.get("design").mapping(allowed=DESIGN_KEYS, required=("robot", "placement", "targets",
-                                                                    "task_distribution"))
+    dn = root.get("design").mapping(allowed=DESIGN_KEYS,
+                                    required=("robot", "placement", "targets", "task_distribution"))
     names = [n.string() for n in dn.get("placement").list(length=3)]
     bounds = _placement_bounds(dn.get("placement"), names, unknowns)
     arm, base_z = _robot(root.get("robots"), dn.get("robot"), names, header.root, base_dir)
@@ -131,7 +132,7 @@ def build_design_scene(root: Node, base_dir: str) -> DesignScene:
 
 
 def _placement_bounds(pn: Node, names: list[str], unknowns: dict[str, Any]) -> dict[str, tuple[float, float]]:
-    """Search boxes of the placement unknowns (bounds, else the prior's support), keyed x/y/yaw."""
+    """Return the search boxes of the placement unknowns (bounds, else the prior's support), keyed x/y/yaw."""
     if len(set(names)) != 3:
         raise pn.error("three different unknowns (x, y, yaw)", got=str(names))
     out = {}
@@ -147,7 +148,7 @@ def _placement_bounds(pn: Node, names: list[str], unknowns: dict[str, Any]) -> d
 
 
 def _robot(rsn: Node, name_node: Node, placement: list[str], root: str, base_dir: str) -> tuple[Any, float]:
-    """The design's robot chain (base at the identity) and its base height; the base must carry the placement."""
+    """Return the design's robot chain (base at the identity) and base height; its base must carry the placement."""
     name = name_node.string()
     robots = dict(rsn.items())
     if name not in robots:
@@ -164,17 +165,17 @@ def _robot(rsn: Node, name_node: Node, placement: list[str], root: str, base_dir
     want = {"tx": placement[0], "ty": placement[1], "rz": placement[2]}
     for p in PARAMS:
         e = pose.get(p, Expr(0.0))
-        if p in want and not (e.variables() == {want[p]} and e.coefs[want[p]] == 1.0 and e.const == 0.0):
+        if p in want and not (e.variables() == {want[p]} and getattr(e, "coefs")[want[p]] == 1.0 and constant(e) == 0.0):
             raise bn.get("pose").child(p, None).error(f"the placement unknown {want[p]!r}")
-        if p not in want and not e.is_const or p in ("rx", "ry") and e.const != 0.0:
+        if p not in want and not e.is_const or p in ("rx", "ry") and constant(e) != 0.0:
             raise bn.get("pose").child(p, None).error("0" if p in ("rx", "ry") else "a number (the base height)")
     rest = Node({k: v for k, v in rn.value.items() if k not in ROBOT_DESIGN_KEYS}, rn.file, rn.path)
     spec = parse_robot(name, rest, base_dir)
-    return spec.chain, float(pose.get("tz", Expr(0.0)).const)
+    return spec.chain, float(constant(pose.get("tz", Expr(0.0))))
 
 
 def _frame_poses(links: Any, root: str, node: Node) -> dict[str, np.ndarray]:
-    """World poses (4, 4) of every frame the links place from the root with constant poses."""
+    """Return the world poses (4, 4) of every frame the links place from the root with constant poses."""
     by_child = {lk.child: lk for lk in links}
     out: dict[str, np.ndarray] = {root: np.eye(4)}
 
@@ -187,7 +188,7 @@ def _frame_poses(links: Any, root: str, node: Node) -> dict[str, np.ndarray]:
         parent = pose_of(lk.parent, depth + 1)
         if parent is None:
             return None
-        v = [float(Expr.of(lk.pose.get(p, 0.0)).const) for p in PARAMS]
+        v = [float(constant(Expr.of(lk.pose.get(p, 0.0)))) for p in PARAMS]
         out[frame] = parent @ mat(np.array(v))
         return out[frame]
 
@@ -197,7 +198,7 @@ def _frame_poses(links: Any, root: str, node: Node) -> dict[str, np.ndarray]:
 
 
 def _hub(hn: Node, frames: dict[str, np.ndarray]) -> dict[str, Any]:
-    """Display geometry of the hub: its frame's origin and z axis (the outward normal), its radius."""
+    """Return the hub's display geometry: its frame's origin and z axis (the outward normal), its radius."""
     hn.mapping(allowed={"frame", "radius"})
     if not hn.has("frame"):
         return {}
@@ -210,9 +211,8 @@ def _hub(hn: Node, frames: dict[str, np.ndarray]) -> dict[str, Any]:
 
 
 def _options(dn: Node) -> DesignOptions:
-    """DesignOptions from ``design.options``, ``draws``, ``heat_map.draws`` and ``comparisons``."""
-    names = {f.name for f in fields(DesignOptions)} - {"draws", "map_draws", "manipulability_grid",
-                                                        "person_distance"}
+    """Read the design options from ``design.options``, ``draws``, ``heat_map.draws`` and ``comparisons``."""
+    names = {f.name for f in fields(DesignOptions)} - {"draws", "map_draws", "manipulability_grid", "person_distance"}
     on = dn.get("options", {}).mapping(allowed=names)
     kw: dict[str, Any] = {k: n.integer(minimum=0, maximum=10 ** 7) for k, n in on.items()}
     if dn.has("draws"):
