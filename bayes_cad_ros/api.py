@@ -453,10 +453,9 @@ def design_scene(scene: DesignScene | str, options: DesignOptions | None = None,
     Returns
     -------
     DesignResult
-        A dict; :meth:`~bayes_cad_ros.problems.design.DesignResult.as_dict` is the JSON document.
-        ``success`` is False with the reason in ``message`` when no placement reaches every
-        target, or the chosen joints miss a target at zero joint-zero error (position
-        >= 0.5 mm, axis >= 0.01 rad) or leave the joint limits.
+        A dict (``as_dict()``: the JSON document); ``success`` False with the reason in
+        ``message`` when no placement reaches every target, or the chosen joints miss a
+        target at zero joint-zero error (0.5 mm, 0.01 rad) or leave the joint limits.
 
     Raises
     ------
@@ -467,20 +466,9 @@ def design_scene(scene: DesignScene | str, options: DesignOptions | None = None,
     """
     from .problems.design import design
     sc = load_design(scene) if isinstance(scene, str) else scene
-    if workers is not None and scheduler:
-        raise DesignInputError("workers and scheduler: give one of them (a LocalCluster of K workers, or a running "
-                               "Dask scheduler's address)")
-    opt = options or sc.options
-    if draws is not None:
-        opt = replace(opt, draws=draws)
-    try:
-        opt.validate()
-        if grid is not None and (not isinstance(grid, int) or grid < 2):
-            raise ValueError(f"grid: expected an integer >= 2, got {grid!r}")
-        own = pool is None
-        pool = _design_pool(workers, scheduler) if own else pool
-    except ValueError as exc:
-        raise DesignInputError(str(exc)) from None
+    opt = _design_options(sc, options, workers, scheduler, grid, draws)
+    own = pool is None
+    pool = _design_pool(workers, scheduler) if own else pool
     try:
         out = design(sc.problem, grid=sc.grid if grid is None else grid, seed=sc.seed if seed is None else seed,
                      progress=progress, options=opt, pool=pool)
@@ -501,10 +489,29 @@ class DesignClusterError(BayesCadError):
     """The Dask cluster of a design cannot be reached or started."""
 
 
+def _design_options(sc: DesignScene, options: DesignOptions | None, workers: int | None, scheduler: str | None,
+                    grid: int | None, draws: int | None) -> DesignOptions:
+    """Return the options of a design (the scene's unless given), checked with the arguments; DesignInputError if bad."""
+    if workers is not None and scheduler:
+        raise DesignInputError("workers and scheduler: give one of them (a LocalCluster of K workers, or a running "
+                               "Dask scheduler's address)")
+    opt = options or sc.options
+    try:
+        opt = replace(opt, draws=draws) if draws is not None else opt
+        opt.validate()
+    except (ValueError, TypeError) as exc:
+        raise DesignInputError(str(exc)) from None
+    if grid is not None and (not isinstance(grid, int) or grid < 2):
+        raise DesignInputError(f"grid: expected an integer >= 2, got {grid!r}")
+    return opt
+
+
 def _design_pool(workers: int | None, scheduler: str | None) -> Any:
-    """Open the candidate pool, turning a connection failure into one clear error."""
+    """Open the candidate pool, turning a bad count or address, or a connection failure, into one clear error."""
     from .distributed import CandidatePool, ClusterError
     try:
         return CandidatePool(workers, scheduler)
     except ClusterError as exc:
         raise DesignClusterError(str(exc)) from None
+    except ValueError as exc:
+        raise DesignInputError(str(exc)) from None

@@ -235,10 +235,22 @@ def print_selfcal(n_arms, seed=0):
         print(f"   failed (exit status {out.returncode})")
 
 
+def print_design(pairs, grid=15, full_graph=0):
+    """Workcell design (issue 12): ``benchmarks/design.py`` in a child process (1/2-worker A/B, accuracy)."""
+    print(f"Workcell design (issue 12): {pairs} interleaved 1-/2-worker pairs of full designs, grid {grid}", flush=True)
+    out = subprocess.run([sys.executable, "-m", "bayes_cad_ros.benchmarks.design", "--pairs", str(pairs), "--grid",
+                          str(grid), "--full-graph", str(full_graph)], env=os.environ.copy())
+    if out.returncode != 0:
+        print(f"   failed (exit status {out.returncode})")
+
+
 def main(args):
     """``bayes-cad bench``."""
     if args.child:
         print(json.dumps(scaling_child(int(args.child))))
+        return 0
+    if getattr(args, "design", False):         # the design section alone (it takes minutes)
+        print_design(args.design_pairs, args.design_grid, args.design_full_graph)
         return 0
     from .resources import find
     contacts = load_contacts_yaml(find("msg_examples/paper_contacts.yaml"))

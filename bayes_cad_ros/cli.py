@@ -272,6 +272,11 @@ def _add_bench_parser(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--engine-scaling", default="10,100,1000,3000", help="--engine: contact counts ('' to skip)")
     b.add_argument("--ab", default="", help="--engine: a checkout of another commit, timed alternately with this one")
     b.add_argument("--ab-rounds", type=int, default=3)
+    b.add_argument("--design", action="store_true", help="only the workcell design section: full designs with 1 and 2 "
+                   "workers interleaved (same seed, same answer), speed-up, accuracy ratios")
+    b.add_argument("--design-pairs", type=int, default=2, help="--design: 1-worker/2-worker pairs")
+    b.add_argument("--design-grid", type=int, default=15, help="--design: heat-map cells per axis")
+    b.add_argument("--design-full-graph", type=int, default=0, help="--design: seeds of the whole-graph engine solve")
     b.add_argument("--child", help=argparse.SUPPRESS)
     b.set_defaults(func=cmd_bench)
 

@@ -137,13 +137,13 @@ class CandidatePool:
         """'inline', 'local' (LocalCluster) or 'scheduler'."""
         return "inline" if self.client is None else ("scheduler" if self.scheduler else "local")
 
-    def __enter__(self):
+    def __enter__(self) -> "CandidatePool":
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def close(self):
+    def close(self) -> None:
         """Close the client and the cluster this pool started (a remote scheduler stays up)."""
         if self.client is not None:
             self.client.close()
@@ -174,12 +174,13 @@ class CandidatePool:
         return self._map_dask(fn, items, seeds, args, chunks, progress, self.timeout if timeout is None else timeout)
 
     @staticmethod
-    def _check(out, a, b):
+    def _check(out: list, a: int, b: int) -> list:
         if len(out) != b - a:
             raise RuntimeError(f"candidate function returned {len(out)} results for {b - a} candidates")
         return out
 
-    def _map_inline(self, fn, items, seeds, args, chunks, progress):
+    def _map_inline(self, fn: Callable, items: list, seeds: list, args: tuple, chunks: list[tuple[int, int]],
+                    progress: Optional[Callable[[int, int], Any]]) -> list:
         results = []
         for a, b in chunks:
             results.extend(self._check(fn(items[a:b], seeds[a:b], *args), a, b))
@@ -187,7 +188,8 @@ class CandidatePool:
                 progress(b, len(items))
         return results
 
-    def _map_dask(self, fn, items, seeds, args, chunks, progress, timeout):
+    def _map_dask(self, fn: Callable, items: list, seeds: list, args: tuple, chunks: list[tuple[int, int]],
+                  progress: Optional[Callable[[int, int], Any]], timeout: Optional[float]) -> list:
         from distributed import as_completed
         n = len(items)
         # the arguments travel with each chunk: a design problem pickles to a few kB, and
@@ -198,7 +200,7 @@ class CandidatePool:
         where = {}
         done = 0
 
-        def submit():
+        def submit() -> Any:
             a, b = pending.pop()
             fut = self.client.submit(_run_chunk, fn, items[a:b], seeds[a:b], args, pure=False)
             where[fut.key] = (a, b, fut)

@@ -1,10 +1,12 @@
 """Benchmark of the workcell design (wheel mounting): time, 1 -> 2 worker speed-up, accuracy ratios.
 
-Not a test: it prints what it measured.  Run it alone with
-``python -m bayes_cad_ros.benchmarks.design [--pairs 2] [--grid 15] [--full-graph 2]``.
+Not a test: it prints what it measured.  ``bayes-cad bench --design`` runs it in a child
+process; alone: ``python -m bayes_cad_ros.benchmarks.design [--pairs 2] [--grid 15] [--full-graph 2]``.
+Every design goes through the library's entry point, :func:`bayes_cad_ros.api.design_scene`,
+on the shipped scene ``config/scenes/wheel_mounting_design.yaml``.
 
 * **Speed**: full designs with a 1-worker and a 2-worker ``LocalCluster``, interleaved
-  (1, 2, 2, 1, 1, 2, ...) so that a change of the host's load hits both alike; each row
+  (1, 2, 1, 2, ...) so that a change of the host's load hits both alike; each row
   gives the host's load averages before and after (other jobs share the cores) and the
   CPU seconds of this process and of the workers (the work done, whatever share of the
   cores the other jobs left).  The time includes starting and closing the cluster.
@@ -26,12 +28,17 @@ import time
 
 import numpy as np
 
+from ..api import design_scene, load_design
 from ..core.objective import Objective
 from ..core.solver import SolverOptions, solve
 from ..distributed import CandidatePool
 from ..core.poses import invert
 from ..problems import design as D
 from ..problems import placement as pl
+from ..resources import find
+
+
+STAGES = ("pool_start", "heat_map", "optimiser", "finalists_polish_judge")
 
 
 def _load():
@@ -43,7 +50,7 @@ def _cpu_seconds():
     return r.ru_utime + r.ru_stime
 
 
-def timed_design(problem, workers, grid=15, seed=0, options=None):
+def timed_design(scene, workers, grid=15, seed=0, options=None):
     """One full design on a fresh LocalCluster of ``workers`` (0: in-process).
 
     Returns (seconds, result, (load before, load after), cpu) where ``cpu`` holds the CPU
@@ -54,7 +61,7 @@ def timed_design(problem, workers, grid=15, seed=0, options=None):
     t = time.perf_counter()
     pool = CandidatePool(workers)
     try:
-        res = D.design(problem, grid=grid, seed=seed, options=options, pool=pool)
+        res = design_scene(scene, options, grid=grid, seed=seed, pool=pool)
         workers_cpu = sum(pool.client.run(_cpu_seconds).values()) if pool.client is not None else 0.0
     finally:
         pool.close()
@@ -62,24 +69,27 @@ def timed_design(problem, workers, grid=15, seed=0, options=None):
     return sec, res, (before, _load()), {"main": _cpu_seconds() - cpu0, "workers": workers_cpu}
 
 
-def speed(problem, pairs=2, grid=15, seed=0, options=None):
-    """Interleaved 1- and 2-worker designs; returns a dict with every run and the medians."""
-    order = []
-    for k in range(pairs):
-        order += [1, 2] if k % 2 == 0 else [2, 1]
+def speed(scene, pairs=2, grid=15, seed=0, options=None):
+    """Interleaved 1- and 2-worker designs (1, 2, 1, 2, ...); returns a dict with every run and the medians."""
+    order = [1, 2] * pairs
     runs, docs = [], {}
     for w in order:
-        sec, res, (before, after), cpu = timed_design(problem, w, grid, seed, options)
+        sec, res, (before, after), cpu = timed_design(scene, w, grid, seed, options)
         runs.append({"workers": w, "seconds": sec, "load_before": before, "load_after": after,
-                     "cpu_main": cpu["main"], "cpu_workers": cpu["workers"]})
+                     "cpu_main": cpu["main"], "cpu_workers": cpu["workers"], "stages": dict(res["timings"])})
         doc = res.as_dict()
         doc.pop("timings")
         doc.pop("pool")
+        doc.pop("scene", None)
         docs.setdefault(w, doc)
+        same = docs[w] == doc
+        if not same:
+            runs[-1]["differs"] = True
     t1 = [r["seconds"] for r in runs if r["workers"] == 1]
     t2 = [r["seconds"] for r in runs if r["workers"] == 2]
     return {"runs": runs, "median_1": statistics.median(t1), "median_2": statistics.median(t2),
-            "speedup": statistics.median(t1) / statistics.median(t2), "same_answer": docs.get(1) == docs.get(2),
+            "speedup": statistics.median(t1) / statistics.median(t2),
+            "same_answer": docs.get(1) == docs.get(2) and not any(r.get("differs") for r in runs),
             "result": res}
 
 
@@ -167,10 +177,13 @@ def report(sp, fg=None, checks=None):
     res = sp["result"]
     lines = ["Workcell design (wheel mounting, paper Figure 5)", "",
              f"{'run':>4}{'workers':>9}{'seconds':>10}{'CPU s main':>12}{'CPU s workers':>15}"
-             "   load before -> after (1, 5, 15 min)"]
+             f"{'start':>7}{'map':>7}{'optim':>7}{'final':>7}   load before -> after (1, 5, 15 min)"]
     for i, r in enumerate(sp["runs"]):
-        lines.append(f"{i + 1:>4}{r['workers']:>9}{r['seconds']:>10.1f}{r['cpu_main']:>12.1f}{r['cpu_workers']:>15.1f}   "
-                     f"{r['load_before']} -> {r['load_after']}")
+        st = r["stages"]
+        lines.append(f"{i + 1:>4}{r['workers']:>9}{r['seconds']:>10.1f}{r['cpu_main']:>12.1f}{r['cpu_workers']:>15.1f}"
+                     + "".join(f"{st.get(k, float('nan')):7.1f}" for k in STAGES)
+                     + f"   {r['load_before']} -> {r['load_after']}")
+    lines.append("stages (s): cluster start, heat map, optimiser, finalists + polish + comparisons + judging")
     lines += ["", f"median full design: 1 worker {sp['median_1']:.1f} s, 2 workers {sp['median_2']:.1f} s "
               f"(goal <= 60 s); speed-up 1 -> 2 workers {sp['speedup']:.2f}x (goal >= 1.6x); "
               f"same answer with 1 and 2 workers: {sp['same_answer']}", ""]
@@ -216,8 +229,9 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--full-graph", type=int, default=0, help="seeds of the whole-graph engine solve to compare")
     a = ap.parse_args(argv)
-    problem = D.wheel_mounting_problem()
-    sp = speed(problem, a.pairs, a.grid, a.seed)
+    scene = load_design(find("config/scenes/wheel_mounting_design.yaml"))
+    problem = scene.problem
+    sp = speed(scene, a.pairs, a.grid, a.seed)
     chosen = sp["result"].chosen
     x = problem.x_vector([chosen["placement"][n] for n in D.PLACEMENT],
                          [list(chosen["joints"][t].values()) for t in problem.target_names])

@@ -59,7 +59,7 @@ front of the hub, 0.6 m away, facing it).
 import math
 import time
 from dataclasses import dataclass, field, fields
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
@@ -72,12 +72,14 @@ from ..core.robots import rx90
 from . import placement as pl
 
 PLACEMENT = ("base_x", "base_y", "base_yaw")
-WHEEL = {"hub_x": 1.0, "hub_centre": (1.0, 0.0, 0.5), "pitch_diameter": 0.1143, "bolts": 5, "first_angle": 90.0,
-         "tool_z": 0.15, "zero_sigma": 0.01, "position_sigma": 0.0005, "axis_sigma": 0.01}
+Progress = Optional[Callable[[str, int, int], None]]          # progress(stage, done, total)
+WHEEL: dict[str, Any] = {"hub_x": 1.0, "hub_centre": (1.0, 0.0, 0.5), "pitch_diameter": 0.1143, "bolts": 5,
+                         "first_angle": 90.0, "tool_z": 0.15, "zero_sigma": 0.01, "position_sigma": 0.0005,
+                         "axis_sigma": 0.01}
 
 
-def _task_laws(position_sigma, axis_sigma):
-    laws = {p: Gaussian(0.0, position_sigma) for p in ("tx", "ty", "tz")}
+def _task_laws(position_sigma: float, axis_sigma: float) -> dict[str, Distribution]:
+    laws: dict[str, Distribution] = {p: Gaussian(0.0, position_sigma) for p in ("tx", "ty", "tz")}
     laws.update(rx=Gaussian(0.0, axis_sigma), ry=Gaussian(0.0, axis_sigma), rz=Uniform(-math.pi, math.pi))
     return laws
 
@@ -95,7 +97,7 @@ class DesignProblem:
     """
 
     name: str
-    arm: object
+    arm: Any
     targets: list
     task_laws: dict
     bounds: dict
@@ -103,7 +105,7 @@ class DesignProblem:
     hub: dict = field(default_factory=dict)
     description: str = ""
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         missing = [p for p in PARAMS if p not in self.task_laws]
         if missing:
             raise ValueError(f"design {self.name!r}: task_laws needs a law on every pose parameter; missing {missing}")
@@ -123,39 +125,39 @@ class DesignProblem:
             raise ValueError(f"design {self.name!r}: the arm's base must be the identity (the placement moves it)")
         pl.rx90_geometry(self.arm)
         self.targets = [(str(t), np.asarray(v, dtype=float)) for t, v in self.targets]
-        self._cache = {}
+        self._cache: dict[str, Any] = {}
 
-    def __getstate__(self):
+    def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_cache"] = {}                   # compiled models are rebuilt where they are used
         return state
 
     @property
-    def target_names(self):
+    def target_names(self) -> list[str]:
         """Names of the targets, in order."""
         return [t for t, _ in self.targets]
 
-    def target_matrices(self):
+    def target_matrices(self) -> np.ndarray:
         """Target frames (B, 4, 4) in the world."""
         return mat(np.stack([v for _, v in self.targets]))
 
-    def joint_names(self, target):
+    def joint_names(self, target: str) -> list[str]:
         """Unknown names of one target's joints."""
         return [f"{target}_{j.name}" for j in self.arm.joints]
 
-    def graph(self):
+    def graph(self) -> KinematicGraph:
         """Return the design's kinematic graph, built once."""
         if "graph" not in self._cache:
             self._cache["graph"] = design_graph(self)
         return self._cache["graph"]
 
-    def model(self):
+    def model(self) -> Model:
         """Return the compiled model of :meth:`graph` (cached)."""
         if "model" not in self._cache:
             self._cache["model"] = Model(self.graph())
         return self._cache["model"]
 
-    def layout(self):
+    def layout(self) -> tuple[np.ndarray, np.ndarray]:
         """Return the indices in the unknowns vector of the placement (3,) and joints (B, 6), in the model's order."""
         if "layout" not in self._cache:
             idx = self.model().x_index
@@ -163,7 +165,7 @@ class DesignProblem:
                                      np.array([[idx[n] for n in self.joint_names(t)] for t in self.target_names]))
         return self._cache["layout"]
 
-    def x_vector(self, placement, joints):
+    def x_vector(self, placement: Any, joints: Any) -> np.ndarray:
         """Unknowns (..., dx) in the model's order from placements (..., 3) and joints (..., B, 6)."""
         ip, iq = self.layout()
         placement, joints = np.asarray(placement, dtype=float), np.asarray(joints, dtype=float)
@@ -172,15 +174,15 @@ class DesignProblem:
         x[..., iq.ravel()] = joints.reshape(joints.shape[:-2] + (-1,))
         return x
 
-    def split(self, x):
+    def split(self, x: Any) -> tuple[np.ndarray, np.ndarray]:
         """(placements (..., 3), joints (..., B, 6)) of unknowns vectors (..., dx)."""
         ip, iq = self.layout()
         x = np.asarray(x)
         return x[..., ip], x[..., iq]
 
 
-def wheel_mounting_problem(position_sigma=WHEEL["position_sigma"], axis_sigma=WHEEL["axis_sigma"],
-                           zero_sigma=WHEEL["zero_sigma"], bolts=WHEEL["bolts"]):
+def wheel_mounting_problem(position_sigma: float = WHEEL["position_sigma"], axis_sigma: float = WHEEL["axis_sigma"],
+                           zero_sigma: float = WHEEL["zero_sigma"], bolts: int = WHEEL["bolts"]) -> DesignProblem:
     """Return the paper's Figure 5 example as a :class:`DesignProblem` (see the module docstring)."""
     arm = rx90("robot", tool=(0, 0, WHEEL["tool_z"], 0, 0, 0), zero_sigma=zero_sigma, joint_prefix="j")
     cx, cy, cz = WHEEL["hub_centre"]
@@ -196,7 +198,7 @@ def wheel_mounting_problem(position_sigma=WHEEL["position_sigma"], axis_sigma=WH
                          hub=hub, description="place an RX90 to tighten five wheel bolts with the highest probability")
 
 
-def design_graph(problem):
+def design_graph(problem: DesignProblem) -> KinematicGraph:
     """Return the whole design problem as one kinematic graph (see the module docstring)."""
     g = KinematicGraph("world")
     b = problem.bounds
@@ -218,7 +220,8 @@ def design_graph(problem):
 
 
 # ---------------------------------------------------------------------- inner problem: joints at a placement
-def joint_candidates(problem, xy, yaw=None):
+def joint_candidates(problem: DesignProblem, xy: Any, yaw: Optional[np.ndarray] = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nominal joint solutions of every target for placements, one per arm set.
 
     ``xy`` (M, 2); ``yaw`` None (centred per shoulder, see :func:`.placement.centred_yaw`)
@@ -252,7 +255,7 @@ def joint_candidates(problem, xy, yaw=None):
     return X, feasible, yaws
 
 
-def quantile_se(values, p=0.95):
+def quantile_se(values: np.ndarray, p: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
     """Quantile of ``values`` (..., n) along the last axis with its Monte Carlo s.e. (order statistics).
 
     The s.e. is the half-width of the distribution-free 95 % interval of the quantile
@@ -265,7 +268,7 @@ def quantile_se(values, p=0.95):
     return np.quantile(values, p, axis=-1), (v[..., hi] - v[..., lo]) / (2 * 1.96)
 
 
-def tool_errors(problem, x, rng, draws):
+def tool_errors(problem: DesignProblem, x: np.ndarray, rng: np.random.Generator, draws: int) -> dict[str, np.ndarray]:
     """Per-target tool errors under ``draws`` joint-zero draws (shared by all targets).
 
     Returns a dict: ``q95`` and ``q95_se`` (B,) of the tool position error norm (m),
@@ -286,7 +289,8 @@ def tool_errors(problem, x, rng, draws):
             "nominal_axis": np.arccos(np.clip(O0[..., 2, 2], -1.0, 1.0)).reshape(-1)}
 
 
-def score_placement(problem, item, rng, n_samples=256, draws=0, candidates=None):
+def score_placement(problem: DesignProblem, item: Any, rng: np.random.Generator, n_samples: int = 256, draws: int = 0,
+                    candidates: Optional[tuple[np.ndarray, np.ndarray, np.ndarray]] = None) -> dict[str, Any]:
     """Solve the inner problem at one placement: the most probable branch set and its log G.
 
     ``item``: (x, y) (yaw centred per shoulder) or (x, y, yaw) (fixed yaw).  Returns a
@@ -318,14 +322,14 @@ def score_placement(problem, item, rng, n_samples=256, draws=0, candidates=None)
     return out
 
 
-def score_chunk(items, seeds, problem, options):
+def score_chunk(items: list, seeds: list, problem: DesignProblem, options: dict[str, Any]) -> list[dict[str, Any]]:
     """Worker function of :class:`~bayes_cad_ros.distributed.CandidatePool`: one result per placement.
 
     The nominal IK of the whole chunk is one batched call (it is deterministic); each
     placement's Monte Carlo uses its own seed.
     """
     items = [tuple(float(v) for v in it) for it in items]
-    cands = [None] * len(items)
+    cands: list[Optional[tuple[np.ndarray, np.ndarray, np.ndarray]]] = [None] * len(items)
     for fixed in (False, True):
         idx = [k for k, it in enumerate(items) if (len(it) == 3) == fixed]
         if idx:
@@ -338,7 +342,8 @@ def score_chunk(items, seeds, problem, options):
 
 
 # ---------------------------------------------------------------------- comparison placements
-def manipulability_placement(problem, grid=41, zooms=3):
+def manipulability_placement(problem: DesignProblem, grid: int = 41, zooms: int = 3
+                             ) -> tuple[tuple[float, float, float], float]:
     """Return the placement that maximises the smallest Yoshikawa manipulability over the targets.
 
     What manipulability-scored placement tools pick: the score of a placement is the best
@@ -364,11 +369,12 @@ def manipulability_placement(problem, grid=41, zooms=3):
         if best is None:
             raise ValueError(f"design {problem.name!r}: no placement in the bounds reaches every target")
         centre, step, n = best, step / 4.0, 9
+    assert best is not None
     s, yaw = _manipulability_scores(problem, best[None])
     return (float(best[0]), float(best[1]), float(yaw[0])), float(s[0])
 
 
-def _manipulability_scores(problem, xy):
+def _manipulability_scores(problem: DesignProblem, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Best arm set's smallest manipulability (M,) over targets and its yaw (M,)."""
     X, feas, yaws = joint_candidates(problem, xy)
     M = feas.shape[0]
@@ -378,7 +384,7 @@ def _manipulability_scores(problem, xy):
     return score[np.arange(M), k], yaws[np.arange(M), k]
 
 
-def person_placement(problem, distance=0.6):
+def person_placement(problem: DesignProblem, distance: float = 0.6) -> tuple[float, float, float]:
     """Return a person's choice: centred in front of the hub, ``distance`` away on the floor, facing it."""
     c = np.asarray(problem.hub.get("centre", np.mean([v[:3] for _, v in problem.targets], axis=0)), dtype=float)
     n = np.asarray(problem.hub.get("normal", [-1.0, 0.0, 0.0]), dtype=float)
@@ -405,7 +411,7 @@ class DesignOptions:
     person_distance: float = 0.6
     chunk_size: int = 0             # candidates per Dask task (0: about eight tasks per worker)
 
-    def validate(self):
+    def validate(self) -> "DesignOptions":
         """Raise ValueError naming the first bad option."""
         for f in fields(self):
             v = getattr(self, f.name)
@@ -433,12 +439,12 @@ class DesignResult(dict):
 
     __getattr__ = dict.__getitem__
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, Any]:
         """Return the JSON-safe document (NaN and infinities as null)."""
         return _json_safe(dict(self))
 
 
-def _json_safe(v):
+def _json_safe(v: Any) -> Any:
     if isinstance(v, dict):
         return {str(k): _json_safe(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
@@ -454,7 +460,8 @@ def _json_safe(v):
     return v
 
 
-def _optimise(pool, problem, opt, seed, progress):
+def _optimise(pool: Any, problem: DesignProblem, opt: "DesignOptions", seed: int, progress: Progress
+              ) -> tuple[np.ndarray, np.ndarray, int, list[dict[str, Any]]]:
     """Cross-entropy search over (base_x, base_y); each generation goes to the pool.
 
     Generation 0 is uniform over the box; each next one keeps the ``elites`` best of the
@@ -495,7 +502,8 @@ def _optimise(pool, problem, opt, seed, progress):
     return pts, v, count, history
 
 
-def _polish(pool, problem, opt, seed, start, value, scale, progress):
+def _polish(pool: Any, problem: DesignProblem, opt: "DesignOptions", seed: int, start: np.ndarray, value: float,
+            scale: Any, progress: Progress) -> tuple[np.ndarray, float, int]:
     """Zoom grids (5 x 5) around the best finalist at ``n_final`` samples; the half-width shrinks by 3.
 
     The optimum sits where the arm folds closest to the hub, beside placements it cannot
@@ -521,15 +529,15 @@ def _polish(pool, problem, opt, seed, start, value, scale, progress):
     return best, best_v, count
 
 
-def _stage_progress(progress, stage):
+def _stage_progress(progress: Progress, stage: str) -> Optional[Callable[[int, int], None]]:
     if progress is None:
         return None
     return lambda done, total: progress(stage, done, total)
 
 
-def _finalists(points, values, k, min_dist=1e-3):
+def _finalists(points: np.ndarray, values: np.ndarray, k: int, min_dist: float = 1e-3) -> list[int]:
     """Return the indices of the k best distinct (farther apart than ``min_dist``) finite candidates."""
-    out = []
+    out: list[int] = []
     for i in np.argsort(-values, kind="stable"):
         if not np.isfinite(values[i]) or len(out) >= k:
             break
@@ -538,10 +546,11 @@ def _finalists(points, values, k, min_dist=1e-3):
     return out
 
 
-def _heat_map(pool, problem, grid, opt, seed, progress):
+def _heat_map(pool: Any, problem: DesignProblem, grid: int, opt: "DesignOptions", seed: int, progress: Progress
+              ) -> dict[str, Any]:
     """Worst-target 95 % error and log G over a grid x grid of (base_x, base_y) cell centres."""
-    xs = np.linspace(*problem.bounds["base_x"], grid)
-    ys = np.linspace(*problem.bounds["base_y"], grid)
+    (x0, x1), (y0, y1) = problem.bounds["base_x"], problem.bounds["base_y"]
+    xs, ys = np.linspace(x0, x1, grid), np.linspace(y0, y1, grid)
     items = [(x, y) for x in xs for y in ys]
     options = {"n_samples": opt.n_samples, "draws": opt.map_draws}
     res = pool.map(score_chunk, items, seed, "heat_map", args=(problem, options),
@@ -566,7 +575,7 @@ def _heat_map(pool, problem, grid, opt, seed, progress):
     return out
 
 
-def _summary(problem, r):
+def _summary(problem: DesignProblem, r: dict[str, Any]) -> dict[str, Any]:
     """Summarise a judged placement as a JSON-ready dict (``r`` from :func:`score_placement` with draws)."""
     if not r["feasible"]:
         return {"feasible": False, "placement": list(r["item"])}
@@ -590,13 +599,13 @@ def _summary(problem, r):
             "joint_limit_margin_rad": float(pl.limit_margin(problem.arm, q).min())}
 
 
-def _tolerances(problem):
+def _tolerances(problem: DesignProblem) -> tuple[float, float]:
     """Nominal tolerances: one standard deviation of the position and axis-tilt laws."""
     sd = {p: math.sqrt(float(np.max(problem.task_laws[p].moments()[1]))) for p in ("tx", "ty", "tz", "rx", "ry")}
     return max(sd["tx"], sd["ty"], sd["tz"]), max(sd["rx"], sd["ry"])
 
 
-def _yaw_interval(problem, summary):
+def _yaw_interval(problem: DesignProblem, summary: dict[str, Any]) -> list[float]:
     """Yaws that keep every target's joint 1 within its limits (log G is the same over it)."""
     lo, hi = problem.arm.joints[0].limits
     q1 = np.array([list(v.values())[0] for v in summary["joints"].values()])
@@ -604,7 +613,7 @@ def _yaw_interval(problem, summary):
     return [float(yaw + q1.max() - hi), float(yaw + q1.min() - lo)]
 
 
-def _mirror_symmetric(problem):
+def _mirror_symmetric(problem: DesignProblem) -> bool:
     """Tell whether the targets and the base_y bounds are symmetric under y -> -y (mirror optima)."""
     T = problem.target_matrices()
     p = T[:, :3, 3]
@@ -614,14 +623,14 @@ def _mirror_symmetric(problem):
     return bool(same and abs(lo + hi) < 1e-12 and np.allclose(T[:, 1, 2], 0.0))
 
 
-def _agreement(problem, heat, placement):
+def _agreement(problem: DesignProblem, heat: dict[str, Any], placement: tuple[float, float]) -> dict[str, Any]:
     """Where the optimiser's placement falls on the heat map, against its best cells."""
     if "best_cell_log_g" not in heat:
         return {"within_one_cell": False, "reason": "no feasible cell"}
     xs, ys = heat["base_x"], heat["base_y"]
     cell = [int(np.argmin(np.abs(xs - placement[0]))), int(np.argmin(np.abs(ys - placement[1])))]
     sym = _mirror_symmetric(problem)
-    out = {"optimiser_cell": cell, "mirror_symmetric": sym}
+    out: dict[str, Any] = {"optimiser_cell": cell, "mirror_symmetric": sym}
     for key in ("best_cell_log_g", "best_cell_error"):
         best = heat[key]
         d = max(abs(cell[0] - best[0]), abs(cell[1] - best[1]))
@@ -632,7 +641,8 @@ def _agreement(problem, heat, placement):
     return out
 
 
-def _yaw_check(problem, summary, seed, n_samples, offsets=(-1.0, -0.5, 0.5, 1.0)):
+def _yaw_check(problem: DesignProblem, summary: dict[str, Any], seed: int, n_samples: int,
+               offsets: tuple[float, ...] = (-1.0, -0.5, 0.5, 1.0)) -> dict[str, Any]:
     """Evaluate log G with the base yaw turned by each offset and every joint 1 turned back (one sample set).
 
     Offsets outside the flat interval (a joint 1 would leave its limits) are skipped.
@@ -655,7 +665,7 @@ def _yaw_check(problem, summary, seed, n_samples, offsets=(-1.0, -0.5, 0.5, 1.0)
 
 def design(problem: DesignProblem, grid: int = 15, workers: Optional[int] = None, scheduler: Optional[str] = None,
            seed: int = 0, progress: Optional[Callable[[str, int, int], None]] = None,
-           options: Optional[DesignOptions] = None, pool=None) -> DesignResult:
+           options: Optional[DesignOptions] = None, pool: Any = None) -> DesignResult:
     """Design the placement: heat map, optimiser, finalists, comparison placements.
 
     Parameters
@@ -700,14 +710,15 @@ def design(problem: DesignProblem, grid: int = 15, workers: Optional[int] = None
     return out
 
 
-def _timed(timings, name, fn, *args):
+def _timed(timings: dict[str, float], name: str, fn: Callable, *args: Any) -> Any:
     t = time.perf_counter()
     value = fn(*args)
     timings[name] = time.perf_counter() - t
     return value
 
 
-def _run_design(pool, problem, grid, opt, seed, progress, timings):
+def _run_design(pool: Any, problem: DesignProblem, grid: int, opt: "DesignOptions", seed: int, progress: Progress,
+                timings: dict[str, float]) -> "DesignResult":
     heat = _timed(timings, "heat_map", _heat_map, pool, problem, grid, opt, seed, progress)
     P, V, count, history = _timed(timings, "optimiser", _optimise, pool, problem, opt, seed, progress)
     base = {"problem": problem.name, "seed": seed, "strategy": "nested: outer placement (base_x, base_y), "
@@ -740,7 +751,8 @@ def _run_design(pool, problem, grid, opt, seed, progress, timings):
     return _assemble(problem, base, chosen, m_sum, p_sum, seed, opt)
 
 
-def _assemble(problem, base, chosen, manip, person, seed, opt):
+def _assemble(problem: DesignProblem, base: dict[str, Any], chosen: dict[str, Any], manip: dict[str, Any],
+              person: dict[str, Any], seed: int, opt: "DesignOptions") -> "DesignResult":
     """Add the comparisons, ratios, acceptance figures and checks to the result."""
     out = DesignResult(base, chosen=chosen, manipulability=manip, person=person)
     if not chosen["feasible"]:
@@ -752,7 +764,8 @@ def _assemble(problem, base, chosen, manip, person, seed, opt):
     pc = chosen["placement"]
     out["agreement"] = _agreement(problem, base["heat_map"], (pc["base_x"], pc["base_y"]))
     wc, sc = chosen["worst"]["error_95_m"], chosen["worst"]["error_95_se_m"]
-    ratios, acc = {}, {}
+    ratios: dict[str, float] = {}
+    acc: dict[str, Any] = {}
     for name, other in (("manipulability", manip), ("person", person)):
         if not other["feasible"]:
             continue

@@ -16,6 +16,7 @@ Helpers of the design problem (:mod:`.design`), pure numpy on top of
 """
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -26,7 +27,7 @@ BRANCH_LABELS = [(s, e, f) for s in (1, -1) for e in (1, -1) for f in (1, -1)]
 ARM_SETS = [(s, e) for s in (1, -1) for e in (1, -1)]          # shoulder x elbow, wrist chosen per set
 
 
-def rx90_geometry(arm):
+def rx90_geometry(arm: Any) -> tuple[float, float, float, float, np.ndarray]:
     """Return ``(d1, a2, d4, tool_z, offsets)`` of an RX90-type chain, or raise ValueError.
 
     The chain's joint origins hold the DH rows shifted by one (see :mod:`..core.robots`):
@@ -49,13 +50,13 @@ def rx90_geometry(arm):
     return float(o[1][2]), float(o[2][0]), float(o[4][2]), float(o[6][2]), np.array([j.offset for j in arm.joints])
 
 
-def wrist_centres(arm, T):
+def wrist_centres(arm: Any, T: np.ndarray) -> np.ndarray:
     """Wrist centres (..., 3) of tool targets T (..., 4, 4): the tool point minus the wrist-tool length."""
     _, _, _, dt, _ = rx90_geometry(arm)
     return T[..., :3, 3] - dt * T[..., :3, 2]
 
 
-def closed_form_ik(arm, T):
+def closed_form_ik(arm: Any, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """All IK solutions of the tool point and axis for targets T (..., 4, 4) in the base's parent frame.
 
     Returns ``q`` (..., 8, 6) wrapped to [-pi, pi) in :data:`BRANCH_LABELS` order and
@@ -98,7 +99,7 @@ def closed_form_ik(arm, T):
     return q_out, reach
 
 
-def placement_matrix(x, y, yaw, z=0.0):
+def placement_matrix(x: Any, y: Any, yaw: Any, z: float = 0.0) -> np.ndarray:
     """Return base poses (..., 4, 4) on the floor: translation (x, y, z), rotation yaw about z."""
     x, y, yaw = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x, y, yaw)))
     v = np.zeros(x.shape + (6,))
@@ -106,7 +107,7 @@ def placement_matrix(x, y, yaw, z=0.0):
     return mat(v)
 
 
-def centred_yaw(wrist_world, x, y, shoulder):
+def centred_yaw(wrist_world: np.ndarray, x: Any, y: Any, shoulder: int) -> np.ndarray:
     """Yaw (...,) that puts joint 1 mid-range for wrist centres (B, 3) seen from bases at (x, y).
 
     The circular mean of the wrist-centre bearings, plus pi for the back-reaching shoulder.
@@ -118,14 +119,14 @@ def centred_yaw(wrist_world, x, y, shoulder):
     return wrap_angle(mean + (0.0 if shoulder > 0 else math.pi))
 
 
-def limit_margin(arm, q):
+def limit_margin(arm: Any, q: np.ndarray) -> np.ndarray:
     """Smallest distance (...,) of joints q (..., 6) to their limits (negative: outside)."""
     lo = np.array([j.limits[0] for j in arm.joints])
     hi = np.array([j.limits[1] for j in arm.joints])
     return np.min(np.minimum(q - lo, hi - q), axis=-1)
 
 
-def geometric_jacobian(arm, q):
+def geometric_jacobian(arm: Any, q: np.ndarray) -> np.ndarray:
     """Geometric Jacobian (..., 6, 6) at the tool point in the base's parent frame (rows v then w)."""
     q = np.asarray(q, dtype=float)
     p = arm.fk(q)[..., :3, 3]
@@ -137,7 +138,7 @@ def geometric_jacobian(arm, q):
     return np.stack(cols, axis=-1)
 
 
-def manipulability(arm, q):
+def manipulability(arm: Any, q: np.ndarray) -> np.ndarray:
     """Yoshikawa manipulability ``sqrt(det(J J^T))`` (...,) of joints q (..., 6)."""
     J = geometric_jacobian(arm, q)
     return np.sqrt(np.abs(np.linalg.det(J @ np.swapaxes(J, -1, -2))))
