@@ -84,6 +84,19 @@ def _connect(address: str, timeout: float) -> Any:
                            f"most {timeout:g} s); is `dask scheduler` running there and the port open?") from None
 
 
+def _local_cluster(n: int) -> tuple[Any, Any]:
+    """Start a LocalCluster of ``n`` one-thread processes on the loopback and its Client (ClusterError if it cannot)."""
+    from distributed import Client, LocalCluster
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, silence_logs=logging.WARNING,
+                               scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
+    except (RuntimeError, OSError, TimeoutError) as exc:
+        # e.g. a main module the worker processes cannot re-import (spawn), or no free port
+        raise ClusterError(f"cannot start a LocalCluster of {n} worker processes ({type(exc).__name__}: {exc})") from None
+    return cluster, Client(cluster)
+
+
 def _run_chunk(fn: Callable, items: list, seeds: list, args: tuple) -> list:
     """Worker side: one chunk of candidates, each with its own seed."""
     return fn(items, seeds, *args)
@@ -118,11 +131,7 @@ class CandidatePool:
         if scheduler:
             self.client = _connect(check_address(scheduler), connect_timeout)
         elif workers != 0:
-            from distributed import Client, LocalCluster
-            self.cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                                        host="127.0.0.1", dashboard_address=None, silence_logs=logging.WARNING,
-                                        scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
-            self.client = Client(self.cluster)
+            self.cluster, self.client = _local_cluster(workers or os.cpu_count() or 1)
         self.max_in_flight = max_in_flight or 2 * max(1, self.n_workers)
 
     @property

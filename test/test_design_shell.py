@@ -183,3 +183,15 @@ def test_design_scene_uses_the_pool_it_is_given_and_leaves_it_open(small_scene):
     res = design_scene(sc, seed=5, pool=spy)
     assert spy.maps >= 5 and spy.closes == 0 and res.pool == {"kind": "inline", "workers": 1}
     assert math.isfinite(res.chosen["log_g"])
+
+
+def test_a_cluster_that_cannot_start_is_one_clear_error(small_scene, monkeypatch, capsys):
+    import distributed
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("Nanny failed to start.")
+    monkeypatch.setattr(distributed, "LocalCluster", broken)
+    with pytest.raises(ClusterError, match="cannot start a LocalCluster of 2 worker processes"):
+        CandidatePool(workers=2)
+    assert cli.main(["design", small_scene, "--workers", "2", "--quiet"]) == 2
+    assert "cannot start a LocalCluster" in capsys.readouterr().err
