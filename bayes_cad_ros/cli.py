@@ -65,8 +65,16 @@ def _seed(text: str) -> int:
 def _scene_and_contacts(args: argparse.Namespace) -> tuple[Any, list]:
     from .api import load_contacts
     from .problems.contacts import ContactError, screen_contacts
+    from .scene.design import is_design_file
     from .scene.loader import load_scene
-    scene = load_scene(args.scene)
+    from .scene.schema import SceneError
+    try:
+        scene = load_scene(args.scene)
+    except SceneError:
+        if is_design_file(args.scene):       # a design scene: `design` reads it
+            raise CliError(f"{args.scene}: a workcell design scene (problem.kind: design): run `bayes-cad design "
+                           f"{args.scene}`") from None
+        raise
     contacts = load_contacts(args.contacts) if args.contacts else []
     try:                 # validated here too, so that the message names the contact file
         screen_contacts(contacts, scene.validator)
@@ -330,7 +338,8 @@ def design_text(doc: dict[str, Any]) -> str:
             continue
         pl, w = s["placement"], s["worst"]
         ratio = "" if name == "chosen" else f"{doc.get('ratios', {}).get(f'chosen/{name}', float('nan')):8.3f}"
-        lines.append(f"{name:<16}{pl['base_x']:8.3f}{pl['base_y']:8.3f}{pl['base_yaw']:8.3f}{s['log_g']:9.2f}"
+        x, y, yaw = (round(pl[k], 3) + 0.0 for k in ("base_x", "base_y", "base_yaw"))       # no "-0.000"
+        lines.append(f"{name:<16}{x:8.3f}{y:8.3f}{yaw:8.3f}{s['log_g']:9.2f}"
                      f"{w['target']:>12}{_mm(w['error_95_m']):>12}{_mm(w['error_95_se_m']):>7}{ratio}")
     lines += _design_checks(doc)
     return "\n".join(lines)

@@ -195,3 +195,10 @@ def test_a_cluster_that_cannot_start_is_one_clear_error(small_scene, monkeypatch
         CandidatePool(workers=2)
     assert cli.main(["design", small_scene, "--workers", "2", "--quiet"]) == 2
     assert "cannot start a LocalCluster" in capsys.readouterr().err
+
+
+def test_solve_and_check_point_a_design_scene_to_design(repo_root, capsys):
+    path = os.path.join(repo_root, "config", "scenes", "wheel_mounting_design.yaml")
+    for cmd in ("check", "solve"):
+        assert cli.main([cmd, path]) == 2
+        assert "run `bayes-cad design" in capsys.readouterr().err

@@ -95,6 +95,15 @@ def is_design_document(root: Node) -> bool:
     return isinstance(problem, dict) and problem.get("kind") == "design"
 
 
+def is_design_file(path: str) -> bool:
+    """Tell whether a file is a readable YAML scene that says ``problem.kind: design`` (False on any error)."""
+    try:
+        text = read_text(path, MAX_SCENE_BYTES, SceneError)
+        return is_design_document(Node(parse_yaml(text, path, SceneError, SCENE_YAML), path))
+    except SceneError:
+        return False
+
+
 def build_design_scene(root: Node, base_dir: str) -> DesignScene:
     """Read a parsed design document (see the module docstring)."""
     root.mapping(allowed=TOP_KEYS, required=("robots", "links", "design", "problem"))
