@@ -11,6 +11,7 @@ returning a result object; the command line and the node only translate argument
 
 import math
 import os
+import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -467,11 +468,14 @@ def design_scene(scene: DesignScene | str, options: DesignOptions | None = None,
     from .problems.design import design
     sc = load_design(scene) if isinstance(scene, str) else scene
     opt = _design_options(sc, options, workers, scheduler, grid, draws)
-    own = pool is None
+    own, t0 = pool is None, time.perf_counter()
     pool = _design_pool(workers, scheduler) if own else pool
+    started = time.perf_counter() - t0
     try:
         out = design(sc.problem, grid=sc.grid if grid is None else grid, seed=sc.seed if seed is None else seed,
                      progress=progress, options=opt, pool=pool)
+        out["timings"]["pool_start"] = started              # design() was given the pool: it started here
+        out["timings"]["total"] += started
     except ValueError as exc:
         raise DesignInputError(str(exc)) from None
     finally:

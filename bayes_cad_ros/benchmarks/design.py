@@ -60,8 +60,10 @@ def timed_design(scene, workers, grid=15, seed=0, options=None):
     before, cpu0 = _load(), _cpu_seconds()
     t = time.perf_counter()
     pool = CandidatePool(workers)
+    started = time.perf_counter() - t
     try:
         res = design_scene(scene, options, grid=grid, seed=seed, pool=pool)
+        res["timings"]["pool_start"] = started
         workers_cpu = sum(pool.client.run(_cpu_seconds).values()) if pool.client is not None else 0.0
     finally:
         pool.close()
