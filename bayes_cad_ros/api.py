@@ -4,8 +4,9 @@ Today: :func:`solve_scene` (a calibration, self-calibration or IK scene, with it
 contacts) returning a :class:`SceneResult`, :func:`load_contacts` (a YAML or MCAP contact
 file), :func:`scene_geometry` (what the displays draw), and :func:`export_urdf` (the
 calibrated URDF and ``calibration.yaml`` of a self-calibration; :func:`write_calibration`
-is the node's never-raising form).  Later jobs (workcell design, where to touch next) are
-sibling functions here, each taking a loaded :class:`~bayes_cad_ros.scene.scene.Scene` and
+is the node's never-raising form), :func:`design_scene` (workcell design: where to place a
+robot so a task is done with the highest probability; :func:`load_design` reads its scene).
+Later jobs (where to touch next) are sibling functions here, each taking a loaded scene and
 returning a result object; the command line and the node only translate arguments and messages.
 """
 
