@@ -443,14 +443,13 @@ def design_scene(scene: DesignScene | str, options: DesignOptions | None = None,
         Address of a running Dask scheduler (``tcp://HOST:PORT``); exclusive with ``workers``.
     grid : int, optional
         Heat-map cells per axis (default: the scene's ``heat_map.grid``).
-    seed : int, optional
-        Default: the scene's ``solver.seed``.  Same seed, same answer for any worker count.
-    draws : int, optional
-        Joint-zero draws of each judged placement's 95 % errors (default: the options').
+    seed, draws : int, optional
+        Default: the scene's ``solver.seed`` (same seed, same answer for any worker count) and
+        joint-zero draws of each judged placement's 95 % errors.
     progress : callable, optional
         ``progress(stage, done, total)`` as candidate chunks finish.
     pool : CandidatePool, optional
-        An open pool to reuse (then ``workers`` and ``scheduler`` are ignored).
+        An open pool to reuse (left open; ``workers`` and ``scheduler`` are then ignored).
 
     Returns
     -------
@@ -461,17 +460,15 @@ def design_scene(scene: DesignScene | str, options: DesignOptions | None = None,
 
     Raises
     ------
-    DesignInputError
-        Bad options or arguments (the message names the field).
-    DesignClusterError
-        The Dask scheduler cannot be reached (bounded wait) or a cluster cannot start.
+    DesignInputError, DesignClusterError
+        Bad options or arguments (the message names the field); an unreachable Dask scheduler
+        (bounded wait) or a cluster that cannot start.
     """
     from .problems.design import design
     sc = load_design(scene) if isinstance(scene, str) else scene
     opt = _design_options(sc, options, workers, scheduler, grid, draws)
     own, t0 = pool is None, time.perf_counter()
-    pool = _design_pool(workers, scheduler) if own else pool
-    started = time.perf_counter() - t0
+    pool, started = (_design_pool(workers, scheduler) if own else pool), time.perf_counter() - t0
     try:
         out = design(sc.problem, grid=sc.grid if grid is None else grid, seed=sc.seed if seed is None else seed,
                      progress=progress, options=opt, pool=pool)
