@@ -4,13 +4,15 @@ Today: :func:`solve_scene` (a calibration, self-calibration or IK scene, with it
 contacts) returning a :class:`SceneResult`, :func:`load_contacts` (a YAML or MCAP contact
 file), :func:`scene_geometry` (what the displays draw), and :func:`export_urdf` (the
 calibrated URDF and ``calibration.yaml`` of a self-calibration; :func:`write_calibration`
-is the node's never-raising form).  Later jobs (workcell design, where to touch next) are
-sibling functions here, each taking a loaded :class:`~bayes_cad_ros.scene.scene.Scene` and
+is the node's never-raising form), :func:`design_scene` (workcell design: where to place a
+robot so a task is done with the highest probability; :func:`load_design` reads its scene).
+Later jobs (where to touch next) are sibling functions here, each taking a loaded scene and
 returning a result object; the command line and the node only translate arguments and messages.
 """
 
 import math
 import os
+import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -26,6 +28,7 @@ from .core.solver import SolverOptions, solve
 from .errors import BayesCadError
 from .io.bag import read_contacts
 from .problems.contacts import Contact, ContactFileError, Rejected, load_contacts_yaml, screen_contacts
+from .problems.design import DesignOptions, DesignResult
 from .problems.display import SceneGeometry
 from .problems.estimates import frame_estimate, frame_poses_at
 from .problems.ik import Arm, precision_report
@@ -33,6 +36,7 @@ from .problems.candidates import CandidateOptions
 from .problems.self_calibration import VOLUME, add_reports, report_document
 from .problems.suggest import SuggestResult, TcpErrorTarget, TouchProblem, TouchSetup, suggest
 from .safe_input import read_file
+from .scene.design import DesignScene, load_design_scene
 from .scene.scene import GraphBuilder, Scene
 from .scene.specs import RobotSpec, SuggestSpec
 from .scene.urdf_export import ExportError, export_calibration
@@ -554,3 +558,118 @@ def suggest_scene(scene: Scene, contacts: Iterable[Contact] = (), options: Solve
     if not res.success and out.success:
         out.success, out.message = False, f"the solve says it cannot be trusted: {res.message}"
     return out
+
+
+# ---------------------------------------------------------------------- workcell design (issue 12)
+def load_design(path: str) -> DesignScene:
+    """Load a design scene (``problem.kind: design``; :mod:`~bayes_cad_ros.scene.design`).
+
+    Parameters
+    ----------
+    path : str
+        The scene file, e.g. ``config/scenes/wheel_mounting_design.yaml``.
+
+    Returns
+    -------
+    DesignScene
+        The problem, its options, the heat-map grid and the seed the scene asks for.
+    """
+    return load_design_scene(path)
+
+
+def design_scene(scene: DesignScene | str, options: DesignOptions | None = None, workers: int | None = None,
+                 scheduler: str | None = None, grid: int | None = None, seed: int | None = None,
+                 draws: int | None = None, progress: Callable[[str, int, int], None] | None = None,
+                 pool: Any = None) -> DesignResult:
+    """Design a workcell: where to place the robot so the task is done with the highest probability.
+
+    The nested strategy of :mod:`~bayes_cad_ros.problems.design` (outer: the placement;
+    inner: the most precise IK branch set), the candidates evaluated on Dask
+    (:class:`~bayes_cad_ros.distributed.CandidatePool`).
+
+    Parameters
+    ----------
+    scene : DesignScene or str
+        A loaded design scene (:func:`load_design`) or its path.
+    options : DesignOptions, optional
+        Default: the scene's (``design.options``, ``draws``, ``heat_map.draws``, comparisons).
+    workers : int, optional
+        LocalCluster worker processes (None: one per core; 0: in this process).
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://HOST:PORT``); exclusive with ``workers``.
+    grid : int, optional
+        Heat-map cells per axis (default: the scene's ``heat_map.grid``).
+    seed, draws : int, optional
+        Default: the scene's ``solver.seed`` (same seed, same answer for any worker count) and
+        joint-zero draws of each judged placement's 95 % errors.
+    progress : callable, optional
+        ``progress(stage, done, total)`` as candidate chunks finish.
+    pool : CandidatePool, optional
+        An open pool to reuse (left open; ``workers`` and ``scheduler`` are then ignored).
+
+    Returns
+    -------
+    DesignResult
+        A dict (``as_dict()``: the JSON document); ``success`` False with the reason in
+        ``message`` when no placement reaches every target, or the chosen joints miss a
+        target at zero joint-zero error (0.5 mm, 0.01 rad) or leave the joint limits.
+
+    Raises
+    ------
+    DesignInputError, DesignClusterError
+        Bad options or arguments (the message names the field); an unreachable Dask scheduler
+        (bounded wait) or a cluster that cannot start.
+    """
+    from .problems.design import design
+    sc = load_design(scene) if isinstance(scene, str) else scene
+    opt = _design_options(sc, options, workers, scheduler, grid, draws)
+    own, t0 = pool is None, time.perf_counter()
+    pool, started = (_design_pool(workers, scheduler) if own else pool), time.perf_counter() - t0
+    try:
+        out = design(sc.problem, grid=sc.grid if grid is None else grid, seed=sc.seed if seed is None else seed,
+                     progress=progress, options=opt, pool=pool)
+        out["timings"]["pool_start"] = started              # design() was given the pool: it started here
+        out["timings"]["total"] += started
+    except ValueError as exc:
+        raise DesignInputError(str(exc)) from None
+    finally:
+        if own:
+            pool.close()
+    out["scene"] = sc.file
+    return out
+
+
+class DesignInputError(BayesCadError, ValueError):
+    """A design option or argument that cannot be used (the message names it)."""
+
+
+class DesignClusterError(BayesCadError):
+    """The Dask cluster of a design cannot be reached or started."""
+
+
+def _design_options(sc: DesignScene, options: DesignOptions | None, workers: int | None, scheduler: str | None,
+                    grid: int | None, draws: int | None) -> DesignOptions:
+    """Return the options of a design (the scene's unless given), checked with the arguments; DesignInputError if bad."""
+    if workers is not None and scheduler:
+        raise DesignInputError("workers and scheduler: give one of them (a LocalCluster of K workers, or a running "
+                               "Dask scheduler's address)")
+    opt = options or sc.options
+    try:
+        opt = replace(opt, draws=draws) if draws is not None else opt
+        opt.validate()
+    except (ValueError, TypeError) as exc:
+        raise DesignInputError(str(exc)) from None
+    if grid is not None and (not isinstance(grid, int) or grid < 2):
+        raise DesignInputError(f"grid: expected an integer >= 2, got {grid!r}")
+    return opt
+
+
+def _design_pool(workers: int | None, scheduler: str | None) -> Any:
+    """Open the candidate pool, turning a bad count or address, or a connection failure, into one clear error."""
+    from .distributed import CandidatePool, ClusterError
+    try:
+        return CandidatePool(workers, scheduler)
+    except ClusterError as exc:
+        raise DesignClusterError(str(exc)) from None
+    except ValueError as exc:
+        raise DesignInputError(str(exc)) from None

@@ -251,6 +251,15 @@ def print_suggest(n_arms, floor_arms):
     return status
 
 
+def print_design(pairs, grid=15, full_graph=0):
+    """Workcell design (issue 12): ``benchmarks/design.py`` in a child process (1/2-worker A/B, accuracy)."""
+    print(f"Workcell design (issue 12): {pairs} interleaved 1-/2-worker pairs of full designs, grid {grid}", flush=True)
+    out = subprocess.run([sys.executable, "-m", "bayes_cad_ros.benchmarks.design", "--pairs", str(pairs), "--grid",
+                          str(grid), "--full-graph", str(full_graph)], env=os.environ.copy())
+    if out.returncode != 0:
+        print(f"   failed (exit status {out.returncode})")
+
+
 def main(args):
     """``bayes-cad bench``."""
     if args.child:
@@ -258,6 +267,9 @@ def main(args):
         return 0
     if getattr(args, "suggest", False):
         return print_suggest(args.suggest_arms, args.suggest_floor_arms)
+    if getattr(args, "design", False):         # the design section alone (it takes minutes)
+        print_design(args.design_pairs, args.design_grid, args.design_full_graph)
+        return 0
     from .resources import find
     contacts = load_contacts_yaml(find("msg_examples/paper_contacts.yaml"))
     print(f"bayes_cad_ros benchmark  (machine: {os.cpu_count()} cores, python {sys.version.split()[0]}; "

@@ -2,7 +2,8 @@
 
 Subcommands: ``solve`` (a scene, with contacts from YAML or MCAP), ``check`` (validate a
 scene), ``recover``/``play`` (MCAP session files), ``render`` (pictures), ``export-urdf``
-(the calibrated URDF of a self-calibration), ``suggest`` (where to touch next), ``demo`` (the paper's calibration on the
+(the calibrated URDF of a self-calibration), ``suggest`` (where to touch next), ``design`` (workcell design: the robot
+placement for a task, issue 12), ``demo`` (the paper's calibration on the
 shipped data), ``bench`` (benchmark tables).  The work is done
 by :mod:`bayes_cad_ros.api`; this module translates arguments and prints.
 
@@ -65,8 +66,16 @@ def _seed(text: str) -> int:
 def _scene_and_contacts(args: argparse.Namespace) -> tuple[Any, list]:
     from .api import load_contacts
     from .problems.contacts import ContactError, screen_contacts
+    from .scene.design import is_design_file
     from .scene.loader import load_scene
-    scene = load_scene(args.scene)
+    from .scene.schema import SceneError
+    try:
+        scene = load_scene(args.scene)
+    except SceneError:
+        if is_design_file(args.scene):       # a design scene: `design` reads it
+            raise CliError(f"{args.scene}: a workcell design scene (problem.kind: design): run `bayes-cad design "
+                           f"{args.scene}`") from None
+        raise
     contacts = load_contacts(args.contacts) if args.contacts else []
     try:                 # validated here too, so that the message names the contact file
         screen_contacts(contacts, scene.validator)
@@ -192,14 +201,38 @@ def cmd_play(args: argparse.Namespace) -> int:
 
 def cmd_render(args: argparse.Namespace) -> int:
     """Draw a solution (or two, side by side) with its uncertainty clouds."""
-    from .render import ResultFileError, load_result, render
+    from .render import ResultFileError, is_design_result, load_result, render
+    first = load_result(args.result)
+    if is_design_result(first):
+        return _render_design(args, first)
+    if args.compare is True:
+        raise CliError("--compare: give the second result JSON to draw beside the first (a bare --compare is for a "
+                       "design result)")
     scene, contacts = _scene_and_contacts(args)
     graph = scene.graph(contacts)
-    docs = [load_result(args.result)] + ([load_result(args.compare)] if args.compare else [])
+    docs = [first] + ([load_result(args.compare)] if args.compare else [])
     try:
         render(scene, graph, docs, args.output, n_ghosts=args.ghosts, contacts=contacts)
     except ResultFileError as exc:      # a document of another scene: name the file(s)
         raise CliError(f"{' and '.join(p for p in (args.result, args.compare) if p)}: {exc}") from None
+    print(f"wrote {args.output}")
+    return 0
+
+
+def _render_design(args: argparse.Namespace, doc: dict[str, Any]) -> int:
+    """``render SCENE --result DESIGN.json [--compare [manipulability|person]]``: the cell(s) with tool ghosts."""
+    from .api import load_design
+    from .render import ResultFileError, render_design
+    compare = "manipulability" if args.compare is True else args.compare
+    if compare not in (None, "manipulability", "person"):
+        raise CliError(f"--compare: for a design result, 'manipulability' or 'person' (or nothing: manipulability), "
+                       f"got {compare!r}")
+    if args.contacts:
+        raise CliError("--contacts: a design result has no contacts")
+    try:
+        render_design(load_design(args.scene), doc, args.output, compare=compare, n_ghosts=args.ghosts)
+    except ResultFileError as exc:
+        raise CliError(f"{args.result}: {exc}") from None
     print(f"wrote {args.output}")
     return 0
 
@@ -252,6 +285,11 @@ def _add_bench_parser(sub: argparse._SubParsersAction) -> None:
                    "closed loop, floors, self-calibration touches to 0.2 mm, time per suggestion")
     b.add_argument("--suggest-arms", type=int, default=10, help="--suggest: simulated arms per section")
     b.add_argument("--suggest-floor-arms", type=int, default=3, help="--suggest: box arms checked at 100 touches")
+    b.add_argument("--design", action="store_true", help="only the workcell design section: full designs with 1 and 2 "
+                   "workers interleaved (same seed, same answer), speed-up, accuracy ratios")
+    b.add_argument("--design-pairs", type=int, default=2, help="--design: 1-worker/2-worker pairs")
+    b.add_argument("--design-grid", type=int, default=15, help="--design: heat-map cells per axis")
+    b.add_argument("--design-full-graph", type=int, default=0, help="--design: seeds of the whole-graph engine solve")
     b.add_argument("--child", help=argparse.SUPPRESS)
     b.set_defaults(func=cmd_bench)
 
@@ -333,11 +371,146 @@ def _add_suggest_parser(sub: Any) -> None:
     sg.set_defaults(func=cmd_suggest)
 
 
+# ---------------------------------------------------------------------- design (issue 12)
+def _design_progress(stream: TextIO) -> Callable[[str, int, int], None]:
+    """Return a printer of one line per finished stage (the heat map by tenths) on ``stream``."""
+    last: dict[str, Any] = {}
+
+    def show(stage: str, done: int, total: int) -> None:
+        tenth = 10 * done // max(1, total)
+        if done == total or (stage == "heat map" and tenth != last.get(stage)):
+            stream.write(f"  {stage:<14} {done:>5}/{total}\n")
+            stream.flush()
+        last[stage] = tenth
+    return show
+
+
+def _mm(v: Any) -> str:
+    return "   -" if v is None else f"{1e3 * v:7.2f}"
+
+
+def design_text(doc: dict[str, Any]) -> str:
+    """Return what ``design`` prints for a design result document (``DesignResult.as_dict()``)."""
+    status = doc["message"] if doc["success"] else f"NOT GOOD: {doc['message']}"
+    lines = [f"{doc['problem']}: {status}", f"strategy: {doc['strategy']}"]
+    c = doc.get("chosen") or {}
+    if c.get("feasible"):
+        p = doc["placement"]
+        lo, hi = p["yaw_interval"]
+        lines += ["", f"placement: base_x {p['base_x']:.4f} m, base_y {p['base_y']:.4f} m, base_yaw {p['base_yaw']:.4f} "
+                  f"rad (any yaw in [{lo:.3f}, {hi:.3f}] does as well: it only shifts joint 1)",
+                  f"arm configuration: shoulder {c['arm_set']['shoulder']:+d}, elbow {c['arm_set']['elbow']:+d}; "
+                  f"log G {c['log_g']:.3f} +- {c['log_g_se']:.3f}", "",
+                  f"{'target':<8}" + "".join(f"{j:>8}" for j in next(iter(c["joints"].values())))
+                  + f"{'95% err mm':>12}{'+-':>7}{'nominal mm':>12}{'axis 95% mrad':>15}"]
+        for t in c["per_target"]:
+            q = c["joints"][t["target"]]
+            lines.append(f"{t['target']:<8}" + "".join(f"{v:8.4f}" for v in q.values())
+                         + f"{_mm(t['error_95_m']):>12}{_mm(t['error_95_se_m']):>7}{t['nominal_position_m'] * 1e3:12.2e}"
+                         f"{t['axis_95_rad'] * 1e3:15.2f}")
+        lines.append(f"worst: {c['worst']['target']} {_mm(c['worst']['error_95_m']).strip()} +- "
+                     f"{_mm(c['worst']['error_95_se_m']).strip()} mm (95 % tool position error over "
+                     f"{doc['options']['draws']} joint-zero draws; joints in rad)")
+    lines += ["", "comparison (same evaluator):", f"{'placement':<16}{'base_x':>8}{'base_y':>8}{'yaw':>8}{'log G':>9}"
+              f"{'worst bolt':>12}{'95% err mm':>12}{'+- mm':>7}{'ratio':>8}"]
+    for name in ("chosen", "manipulability", "person"):
+        s = doc.get(name) or {}
+        if not s.get("feasible"):
+            lines.append(f"{name:<16}  does not reach every target")
+            continue
+        pl, w = s["placement"], s["worst"]
+        ratio = "" if name == "chosen" else f"{doc.get('ratios', {}).get(f'chosen/{name}', float('nan')):8.3f}"
+        x, y, yaw = (round(pl[k], 3) + 0.0 for k in ("base_x", "base_y", "base_yaw"))       # no "-0.000"
+        lines.append(f"{name:<16}{x:8.3f}{y:8.3f}{yaw:8.3f}{s['log_g']:9.2f}"
+                     f"{w['target']:>12}{_mm(w['error_95_m']):>12}{_mm(w['error_95_se_m']):>7}{ratio}")
+    lines += _design_checks(doc)
+    return "\n".join(lines)
+
+
+def _design_checks(doc: dict[str, Any]) -> list[str]:
+    lines = []
+    acc, ag = doc.get("acceptance") or {}, doc.get("agreement") or {}
+    if acc:
+        lines.append("ratio = chosen / other worst-bolt error; lower by more than the Monte Carlo s.e.: "
+                     + ", ".join(f"{k[len('lower_than_'):]} {'yes' if v['holds'] else 'NO'}"
+                                 for k, v in acc.items() if k.startswith("lower_than_")))
+    if ag:
+        heat = doc["heat_map"]
+        lines.append(f"heat map ({len(heat['base_x'])} x {len(heat['base_y'])} cells, yaw and arm set optimised per "
+                     f"cell): the optimiser's cell {ag.get('optimiser_cell')} is {ag.get('cells_from_best_log_g')} "
+                     f"cell(s) from the best log G cell and {ag.get('cells_from_best_error')} from the lowest-error "
+                     f"cell{' (or their mirror images)' if ag.get('mirror_symmetric') else ''}: "
+                     f"{'agrees' if ag.get('within_one_cell') else 'DOES NOT agree'}")
+    if acc:
+        lines.append(f"nominal (delta = 0: every target within 0.5 mm and 0.01 rad) and within the joint limits: "
+                     f"{'yes' if acc['nominal_and_within_limits'] else 'NO'}")
+    t, pool = doc.get("timings") or {}, doc.get("pool") or {}
+    if t:
+        lines.append(f"time {t.get('total', 0.0):.1f} s on {pool.get('workers')} worker(s) ({pool.get('kind')})")
+    lines += [f"warning: {w}" for w in doc.get("warnings", [])]
+    return lines
+
+
+def _workers(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0 (0: in this process), got {text!r}")
+    return v
+
+
 def _positive(text: str) -> int:
-    v = _seed(text)
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
     if v < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
     return v
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    """Design a workcell: the best robot placement for the task, with the comparisons and the heat map."""
+    from .api import design_scene, load_design
+    scene = load_design(args.scene)
+    if args.grid is not None and args.grid < 2:
+        raise CliError(f"--grid: expected an integer >= 2, got {args.grid}")
+    out = design_scene(scene, workers=args.workers, scheduler=args.scheduler, grid=args.grid, seed=args.seed,
+                       draws=args.draws, progress=None if args.quiet else _design_progress(sys.stderr))
+    doc = out.as_dict()
+    print(design_text(doc))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(doc, f, indent=1)
+        print(f"wrote {args.json}")
+    if args.png:
+        from .render import draw_heat_map
+        draw_heat_map(doc, args.png)
+        print(f"wrote {args.png}")
+    if not doc["success"]:
+        print(f"bayes-cad: the answer is not good: {doc['message']}", file=sys.stderr)
+        return EXIT_NOT_GOOD
+    return EXIT_OK
+
+
+def _add_design_parser(sub: argparse._SubParsersAction) -> None:
+    """Add the ``design`` subcommand."""
+    de = sub.add_parser("design", help="workcell design: where to place the robot so the task is done most precisely",
+                        epilog=EXIT_STATUS, formatter_class=argparse.RawDescriptionHelpFormatter)
+    de.add_argument("scene", help="design scene YAML (problem.kind: design), e.g. config/scenes/wheel_mounting_design.yaml")
+    de.add_argument("--grid", type=_positive, help="heat-map cells per axis (default: the scene's heat_map.grid)")
+    where = de.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=_workers, help="LocalCluster worker processes (default: one per core; 0: "
+                       "in this process)")
+    where.add_argument("--scheduler", help="a running Dask scheduler, tcp://HOST:PORT (see README, Workcell design)")
+    de.add_argument("--json", help="write the JSON result here")
+    de.add_argument("--png", help="write the heat map of the worst-target 95 %% error here (PNG)")
+    de.add_argument("--seed", type=_seed, help="override the scene's solver seed")
+    de.add_argument("--draws", type=_positive, help="joint-zero draws of each judged placement (default: the scene's)")
+    de.add_argument("--quiet", action="store_true", help="no progress lines")
+    de.set_defaults(func=cmd_design)
 
 
 def _export_urdf_parser(sub: Any) -> None:
@@ -385,8 +558,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     rn = sub.add_parser("render", help="draw a solution with its uncertainty clouds (PNG, headless)")
     rn.add_argument("scene")
-    rn.add_argument("--result", required=True, help="result JSON of `solve`")
-    rn.add_argument("--compare", help="a second result JSON, drawn beside the first on the same scale")
+    rn.add_argument("--result", required=True, help="result JSON of `solve` (or of `design`)")
+    rn.add_argument("--compare", nargs="?", const=True, help="a second result JSON, drawn beside the first on the same "
+                    "scale; for a design result: the placement drawn beside the chosen one, 'manipulability' (the "
+                    "default of a bare --compare) or 'person'")
     rn.add_argument("--contacts", help="the contacts (calibration scenes), to draw the contact points")
     rn.add_argument("--ghosts", type=int, default=30, help="sampled copies drawn per panel")
     rn.add_argument("-o", "--output", required=True, help="PNG file")
@@ -402,6 +577,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--quiet", action="store_true", help="no progress lines")
     d.set_defaults(func=cmd_demo)
 
+    _add_design_parser(sub)
     _add_bench_parser(sub)
     return p
 

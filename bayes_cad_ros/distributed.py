@@ -30,10 +30,34 @@ calls.  The Dask protocol is unauthenticated: keep the scheduler on a trusted ne
 import logging
 import math
 import os
+import socket
 import zlib
 from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
+
+from .errors import BayesCadError
+
+
+WORKERS_TIMEOUT = 60.0        # seconds for a LocalCluster's workers registered with its scheduler
+CONNECT_TIMEOUT = 10.0        # seconds to reach a running scheduler before giving up
+SCHEMES = ("tcp://", "tls://", "inproc://", "ucx://")
+
+
+class ClusterError(BayesCadError):
+    """A Dask scheduler that cannot be reached (or a cluster that cannot start); the message says which."""
+
+
+def check_address(address: str) -> str:
+    """Return a scheduler address ``SCHEME://HOST:PORT`` unchanged, or raise ClusterError saying what is wrong."""
+    if not isinstance(address, str) or not address.startswith(SCHEMES):
+        raise ClusterError(f"scheduler: expected an address such as tcp://HOST:8786, got {address!r}")
+    if address.startswith(("tcp://", "tls://")):
+        host, _, port = address.split("://", 1)[1].rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ClusterError(f"scheduler: expected an address such as tcp://HOST:8786 (a host and a port 1-65535), "
+                               f"got {address!r}")
+    return address
 
 
 def stage_key(stage: str) -> int:
@@ -47,7 +71,43 @@ def candidate_seeds(seed: int, stage: str, n: int, start: int = 0) -> list:
     return [np.random.SeedSequence(int(seed), spawn_key=(key, start + i)) for i in range(n)]
 
 
-def _run_chunk(fn, items, seeds, args):
+def _connect(address: str, timeout: float) -> Any:
+    """Return a Client of a running scheduler, or raise ClusterError within about ``timeout`` seconds."""
+    from distributed import Client
+    try:
+        if address.startswith(("tcp://", "tls://")):
+            # a refused port or an unknown host fails here at once (Dask would retry until its timeout)
+            host, _, port = address.split("://", 1)[1].rpartition(":")
+            socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+        return Client(address, timeout=timeout)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ClusterError(f"cannot reach the Dask scheduler at {address} ({type(exc).__name__}: {exc}; waited at "
+                           f"most {timeout:g} s); is `dask scheduler` running there and the port open?") from None
+
+
+def _local_cluster(n: int) -> tuple[Any, Any]:
+    """Start a LocalCluster of ``n`` one-thread processes on the loopback and its Client (ClusterError if it cannot)."""
+    from distributed import Client, LocalCluster
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, silence_logs=logging.WARNING,
+                               scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
+    except (RuntimeError, OSError, TimeoutError) as exc:
+        # e.g. a main module the worker processes cannot re-import (spawn), or no free port
+        raise ClusterError(f"cannot start a LocalCluster of {n} worker processes ({type(exc).__name__}: {exc})") from None
+    client = Client(cluster)
+    try:
+        # a loaded host registers workers late: without the wait the pool counted 1 of 2 (chunk sizes, reports)
+        client.wait_for_workers(n, timeout=WORKERS_TIMEOUT)
+    except (TimeoutError, OSError) as exc:
+        client.close()
+        cluster.close()
+        raise ClusterError(f"a LocalCluster of {n} worker processes did not register them within "
+                           f"{WORKERS_TIMEOUT:g} s ({type(exc).__name__})") from None
+    return cluster, client
+
+
+def _run_chunk(fn: Callable, items: list, seeds: list, args: tuple) -> list:
     """Worker side: one chunk of candidates, each with its own seed."""
     return fn(items, seeds, *args)
 
@@ -65,25 +125,23 @@ class CandidatePool:
         Chunks submitted at once (default 2 per worker).
     timeout : float, optional
         Seconds one ``map`` call may take before it raises ``TimeoutError`` (default: no limit).
+    connect_timeout : float
+        Seconds to reach ``scheduler`` before :class:`ClusterError`.
     """
 
     def __init__(self, workers: Optional[int] = None, scheduler: Optional[str] = None,
-                 max_in_flight: Optional[int] = None, timeout: Optional[float] = None):
+                 max_in_flight: Optional[int] = None, timeout: Optional[float] = None,
+                 connect_timeout: float = CONNECT_TIMEOUT) -> None:
         if workers is not None and (not isinstance(workers, int) or workers < 0):
             raise ValueError(f"workers: expected an integer >= 0, got {workers!r}")
         self.timeout = timeout
-        self.cluster = None
-        self.client = None
+        self.cluster: Any = None
+        self.client: Any = None
         self.scheduler = scheduler
         if scheduler:
-            from distributed import Client
-            self.client = Client(scheduler, timeout=30)
+            self.client = _connect(check_address(scheduler), connect_timeout)
         elif workers != 0:
-            from distributed import Client, LocalCluster
-            self.cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                                        host="127.0.0.1", dashboard_address=None, silence_logs=logging.WARNING,
-                                        scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
-            self.client = Client(self.cluster)
+            self.cluster, self.client = _local_cluster(workers or os.cpu_count() or 1)
         self.max_in_flight = max_in_flight or 2 * max(1, self.n_workers)
 
     @property
@@ -98,13 +156,13 @@ class CandidatePool:
         """'inline', 'local' (LocalCluster) or 'scheduler'."""
         return "inline" if self.client is None else ("scheduler" if self.scheduler else "local")
 
-    def __enter__(self):
+    def __enter__(self) -> "CandidatePool":
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def close(self):
+    def close(self) -> None:
         """Close the client and the cluster this pool started (a remote scheduler stays up)."""
         if self.client is not None:
             self.client.close()
@@ -135,12 +193,13 @@ class CandidatePool:
         return self._map_dask(fn, items, seeds, args, chunks, progress, self.timeout if timeout is None else timeout)
 
     @staticmethod
-    def _check(out, a, b):
+    def _check(out: list, a: int, b: int) -> list:
         if len(out) != b - a:
             raise RuntimeError(f"candidate function returned {len(out)} results for {b - a} candidates")
         return out
 
-    def _map_inline(self, fn, items, seeds, args, chunks, progress):
+    def _map_inline(self, fn: Callable, items: list, seeds: list, args: tuple, chunks: list[tuple[int, int]],
+                    progress: Optional[Callable[[int, int], Any]]) -> list:
         results = []
         for a, b in chunks:
             results.extend(self._check(fn(items[a:b], seeds[a:b], *args), a, b))
@@ -148,7 +207,8 @@ class CandidatePool:
                 progress(b, len(items))
         return results
 
-    def _map_dask(self, fn, items, seeds, args, chunks, progress, timeout):
+    def _map_dask(self, fn: Callable, items: list, seeds: list, args: tuple, chunks: list[tuple[int, int]],
+                  progress: Optional[Callable[[int, int], Any]], timeout: Optional[float]) -> list:
         from distributed import as_completed
         n = len(items)
         # the arguments travel with each chunk: a design problem pickles to a few kB, and
@@ -159,7 +219,7 @@ class CandidatePool:
         where = {}
         done = 0
 
-        def submit():
+        def submit() -> Any:
             a, b = pending.pop()
             fut = self.client.submit(_run_chunk, fn, items[a:b], seeds[a:b], args, pure=False)
             where[fut.key] = (a, b, fut)
