@@ -20,7 +20,6 @@ point-on-face link that closes one cycle.
 import math
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from ..core.distributions import HalfGaussian, Uniform
 from ..core.geometry import Face, Vertex
@@ -147,6 +146,7 @@ def solve_probe_ik(arm, target, axis, delta=None, q0=None, restarts=8, rng=None)
     starts = [np.array([yaw, 0.3, 0.6, 0.0, 0.8, 0.0]) if q0 is None else np.asarray(q0, dtype=float)]
     starts += [np.array([yaw, 0, 0, 0, 0, 0]) + rng.normal(0, 0.6, 6) for _ in range(restarts)]
     best = None
+    from scipy.optimize import least_squares     # lazy: `bayes-cad check` never needs it
     for s in starts:
         def res(q):
             T = arm.fk(q, delta)
@@ -224,6 +224,7 @@ def least_squares_fit(contacts, arm=None, x0=None):
             out.append(F2W[:3, 2] @ (p - F2W[:3, 3]))
         return np.array(out)
 
+    from scipy.optimize import least_squares     # lazy: `bayes-cad check` never needs it
     sol = least_squares(res, x0, x_scale=np.array([0.01, 0.01, 0.01, 0.01, 0.01, 0.01]))
     dof = max(len(contacts) - len(NAMES), 1)
     s2 = float(sol.fun @ sol.fun) / dof

@@ -8,7 +8,6 @@ the rotation vector of ``R_sample R_map^T``.
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..core.model import Model
 
@@ -51,6 +50,7 @@ def frame_estimate(model: Model, frame: str, x_map: np.ndarray, samples: np.ndar
         ``frame``, ``position`` (3), ``orientation_xyzw`` (4), ``covariance`` (36, REP 103
         order: x y z then rotations about X Y Z) and ``matrix`` (4x4), as plain lists.
     """
+    from scipy.spatial.transform import Rotation      # lazy: scipy.spatial costs ~0.1 s to import
     T = frame_poses_at(model, frame, x_map[None])[0]
     S = frame_poses_at(model, frame, samples)
     dp = S[:, :3, 3] - T[:3, 3]

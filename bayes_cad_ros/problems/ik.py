@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from ..core.distributions import Gaussian, Uniform
 from ..core.geometry import Face
@@ -368,6 +367,7 @@ def nominal_ik_solutions(model: Model, task_link: str, n: int = 20, rng: np.rand
         rx, ry, _ = euler_from_matrix(M[:3, :3])
         return np.array([M[0, 3], M[1, 3], M[2, 3], rx, ry])
 
+    from scipy.optimize import least_squares     # lazy: `bayes-cad check` and solves without it skip scipy.optimize
     sols = []
     for _ in range(max_tries):
         x0 = rng.uniform(lo, hi)

@@ -25,7 +25,6 @@ from typing import Any, Optional, Tuple, Union
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.optimize import least_squares
 
 from ..core.distributions import Distribution, Gaussian
 from ..core.expressions import Expr
@@ -304,6 +303,7 @@ def tool_ik(arm: SerialChain, values: Mapping[str, Any], target: np.ndarray, axi
         T = arm.fk(q, values=values)
         return np.concatenate([T[:3, 3] - target, 0.1 * (T[:3, 2] - axis), 1e-6 * (q - q0)])
 
+    from scipy.optimize import least_squares     # lazy: `bayes-cad check` never needs it
     sol = least_squares(res, q0, xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=500)
     return sol.x, float(np.linalg.norm(sol.fun[:3]))
 
@@ -375,6 +375,7 @@ def least_squares_fit(contacts: Sequence[Contact], arm: Optional[SerialChain] = 
     def res(x: np.ndarray) -> np.ndarray:
         return np.linalg.norm(predict_tips(arm, names, x, q) - centres, axis=-1) - SPHERE_RADIUS
 
+    from scipy.optimize import least_squares     # lazy: `bayes-cad check` never needs it
     sol = least_squares(res, x0, x_scale=scale)
     dof = max(len(contacts) - len(names), 1)
     s2 = float(sol.fun @ sol.fun) / dof

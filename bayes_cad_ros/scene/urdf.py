@@ -31,7 +31,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..core.distributions import Distribution, Gaussian
 from ..core.expressions import Expr
@@ -159,6 +158,7 @@ def _joint(el: _Element) -> UrdfJoint:
     if kind not in URDF_TYPES:
         raise UrdfError(f"{what}: type {kind!r} is not a URDF joint type ({', '.join(sorted(URDF_TYPES))})")
     o = _child(el, "origin")
+    from scipy.spatial.transform import Rotation      # lazy: scipy.spatial costs ~0.1 s to import
     T = np.eye(4)
     rpy = _floats(o.get("rpy") if o is not None else None, 3, "0 0 0", f"{what} origin rpy")
     T[:3, :3] = Rotation.from_euler("xyz", rpy).as_matrix()     # URDF rpy: fixed axes x, y, z
@@ -325,6 +325,7 @@ def _align(axis: Sequence[float] | np.ndarray) -> np.ndarray:
     s, c = np.linalg.norm(v), float(z @ a)
     if s < 1e-12:
         return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    from scipy.spatial.transform import Rotation
     return Rotation.from_rotvec(v / s * math.atan2(s, c)).as_matrix()
 
 
@@ -552,6 +553,7 @@ def chain_from_urdf(xml: str | bytes, name: str, base_link: str | None = None, t
 
 def _xyz_rpy(T: np.ndarray) -> tuple[str, str]:
     """URDF origin strings for a transform (rpy exact even at gimbal lock)."""
+    from scipy.spatial.transform import Rotation
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)      # gimbal lock: scipy still returns exact angles
         rpy = Rotation.from_matrix(T[:3, :3]).as_euler("xyz")

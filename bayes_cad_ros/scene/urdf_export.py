@@ -29,7 +29,6 @@ from typing import Any, Optional, Tuple, Union
 
 import numpy as np
 import yaml
-from scipy.spatial.transform import Rotation
 
 from ..core.poses import invert, mat
 from ..core.robots import FIXED, PRISMATIC, REVOLUTE, SerialChain
@@ -52,6 +51,7 @@ def origin_attributes(T: np.ndarray) -> Tuple[str, str]:
     """URDF ``xyz`` and ``rpy`` strings of a transform (4, 4), exact to double precision."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)          # gimbal lock: the angles are still exact
+        from scipy.spatial.transform import Rotation     # lazy: `bayes-cad check` never needs it
         rpy = Rotation.from_matrix(T[:3, :3]).as_euler("xyz")
     fmt = " ".join(["{:.17g}"] * 3)
 
@@ -151,6 +151,7 @@ def _urdf_origin(joint_el: ET.Element) -> np.ndarray:
     T = np.eye(4)
     o = joint_el.find("origin")
     if o is not None:
+        from scipy.spatial.transform import Rotation     # lazy: `bayes-cad check` never needs it
         T[:3, :3] = Rotation.from_euler("xyz", [float(v) for v in o.get("rpy", "0 0 0").split()]).as_matrix()
         T[:3, 3] = [float(v) for v in o.get("xyz", "0 0 0").split()]
     return T
