@@ -97,3 +97,60 @@ def test_bad_options_are_refused_with_their_name():
         SolverOptions.from_dict({"ga": {"popsize": 10}})
     with pytest.raises(ValueError, match=r"solver: unknown option\(s\) \['speed'\]"):
         SolverOptions.from_dict({"speed": 1})
+
+
+class _ThresholdObjective:
+    """Stub objective: individual i is null below T = i; its log value is -i / max(T, 1e-9)."""
+
+    n, mode = 8, "prior"
+
+    def __init__(self):
+        self.calls = 0
+
+    def resample(self, n=None):
+        return self
+
+    def __call__(self, X, T):
+        self.calls += 1
+        v = np.where(T >= X[:, 0], -X[:, 0] / max(T, 1e-9), -1e9)
+
+        class Est:
+            log_value, log_se = v, np.zeros(len(v))
+        return Est
+
+
+def test_initialisation_gallop_finds_the_round_by_round_temperature():
+    """The galloped temperature search lands on the grid point that stepping one round at a time reaches."""
+    space = SearchSpace(["x"], [0.0], [40.0], [1e-3])
+    opts = GAOptions(population=20, init_spread=0.0)
+    ga = GeneticAlgorithm(_ThresholdObjective(), space, opts, np.random.default_rng(0))
+    temps = ga._grid(ga._null_step, 0)
+    for share in (0.3, 0.5, 0.9):
+        k, (v, _) = ga._gallop(temps, lambda v: np.mean(v < -1e8) <= share)
+        first = next(j for j, T in enumerate(temps) if np.mean(ga.X[:, 0] > T) <= share)
+        assert k == first
+        assert ga.obj.calls <= 4 * np.log2(first + 2) + 2 and np.mean(v < -1e8) <= share
+        ga.obj.calls = 0
+    np.testing.assert_allclose(temps[:20], 0.5 * np.arange(1, 21))             # the paper's T += dT first
+    np.testing.assert_allclose(temps[20:23], 10.0 * 1.25 ** np.arange(1, 4))   # then x1.25
+
+
+def test_settled_best_stops_the_annealing_and_the_result_is_the_same(paper_graph, truth):
+    """Once T < 1 and the GA's best stopped moving, the refinement takes over (saying so); same accuracy.
+
+    The paper's calibration (the full schedule's figures: 2 mm / 5 mrad, truth in every interval).
+    """
+    short = solve(paper_graph, SolverOptions(seed=1))
+    full = solve(paper_graph, SolverOptions(seed=1, ga_settle=False))
+    stop = short.diagnostics["ga_stop"]
+    assert "refinement takes over" in stop and float(stop.split("T=")[1].split(")")[0]) < 1.0
+    assert full.diagnostics["ga_stop"] == "schedule complete"
+    assert short.diagnostics["ga_generations"] < full.diagnostics["ga_generations"]
+    for res in (short, full):
+        err = np.abs(res.x - truth)
+        assert np.all(err[[0, 1, 3, 4, 5]] < 2e-3) and err[2] < 5e-3
+        assert np.all((res.ci95[:, 0] <= truth) & (truth <= res.ci95[:, 1]))
+    # two MAPs within the posterior's width of each other: log densities within ~0.5 plus the s.e.
+    assert abs(short.log_posterior - full.log_posterior) < 3 * np.hypot(short.log_posterior_se, full.log_posterior_se) + 0.5
+    with pytest.raises(ValueError, match="ga_settle"):
+        SolverOptions(ga_settle="yes").validate()

@@ -150,3 +150,25 @@ def test_relaxed_objective_tends_to_the_exact_one():
     gaps = [np.max(np.abs(obj(XS, T).log_value - v0)) for T in (1e-1, 1e-2, 1e-3, 1e-4)]
     assert gaps == sorted(gaps, reverse=True) and gaps[-1] < 1e-3
     np.testing.assert_allclose(v0, exact_log_g(XS[:, 0]), atol=0.2)
+
+
+def test_prior_mode_pose_cache_equals_fresh_evaluation(paper_graph):
+    """Cached closing poses re-weighted at another T equal a fresh evaluation (hits, misses, evictions)."""
+    model = Model(paper_graph)
+    rng = np.random.default_rng(5)
+    obj = Objective(model, rng, n_samples=16, sampler="prior")
+    lo = np.array([v.bounds[0] for v in model.x_vars])
+    hi = np.array([v.bounds[1] for v in model.x_vars])
+    X = rng.uniform(lo, hi, (12, model.dx))
+    obj._log_weights(X, 3.0, "prior")
+    obj._pose_cache.cap = 16                       # force evictions below
+    obj._pose_cache.owner = obj._pose_cache.owner[:16]
+    for T, Xt in ((1.0, X), (0.0, np.concatenate([X[::3], rng.uniform(lo, hi, (9, model.dx)), X[1:2]])),
+                  (0.5, X[::-1])):
+        got = obj._log_weights(Xt, T, "prior")
+        want = model.log_integrand(Xt, obj.L_prior, T)
+        np.testing.assert_array_equal(np.isfinite(got), np.isfinite(want))
+        np.testing.assert_allclose(got[np.isfinite(got)], want[np.isfinite(want)], rtol=1e-12, atol=1e-9)
+    assert len(obj._pose_cache.keys) <= 16
+    obj.resample(16)
+    assert obj._pose_cache is None                 # a new sample set drops the cache

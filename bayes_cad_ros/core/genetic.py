@@ -143,6 +143,7 @@ class GeneticAlgorithm:
     """Stepper over the three phases; see the module docstring."""
 
     NULL_ROUNDS = 20
+    REDRAW_SHARE = 0.5      # initialisation: redraw null individuals once at most this share is null
 
     def __init__(self, objective, space, options, rng, repair=None):
         self.obj = objective
@@ -235,31 +236,31 @@ class GeneticAlgorithm:
         return self._record()
 
     def _init_round(self):
-        """Paper's INITIALIZATION: redraw null individuals, raising T, until none is null."""
+        """Paper's INITIALIZATION: raise T (redrawing null individuals) until none is null.
+
+        Every individual is re-weighted at each raised T (the objective keeps the closing
+        poses of the prior sample set: only the kernels are recomputed); those still null
+        are redrawn only once at most ``REDRAW_SHARE`` of the population is null: while
+        most random individuals are null at this T, fresh ones (exchangeable with them)
+        would be null too, and each costs a full evaluation (1000 contacts: ~3000
+        evaluations, a third of the solve, when every round redrew).  The temperatures
+        are the paper's grid (T += dT, x1.25 after NULL_ROUNDS rounds); rounds that would
+        only re-weight are searched by :meth:`_gallop` (~2 log2(k) re-weights for k rounds).
+        """
         if self.val is None:
             self.val, self.se = self._evaluate(self.X)
         null = self.val < LOG_ZERO
         if np.any(null):
-            # the paper's T += dT; after NULL_ROUNDS rounds T grows by 25 % per round instead
-            # (1000 contacts needed ~50 rounds of 0.5 to reach T ~ 25, 6-9 s of a solve; the
-            # paper's example needs 17-18 and is unchanged)
-            self._null_rounds += 1
-            grow = self._null_rounds > self.NULL_ROUNDS
-            self.T = max(self.T + self.opt.dT, 1.25 * self.T) if grow else self.T + self.opt.dT
-            if self.T > self.opt.t_max:
-                raise RuntimeError(f"GA initialisation: individuals still have zero probability at "
-                                   f"T={self.T:g}; check the problem's laws and search box")
-            fresh, Xf = self._fix(self.space.random(self.rng, int(null.sum())))
-            self.pop[null] = fresh
-            self.X[null] = Xf
-            self.val[null], self.se[null] = self._evaluate(self.X[null])
+            self._null_round(null)
             return
         spread = float(np.max(self.val) - np.median(self.val))
         if self.opt.init_spread > 0 and spread > self.opt.init_spread and self.T < self.opt.t_max:
             # every individual is non-null, but values still differ by e^spread: the relaxed
             # landscape is too steep to guide the search; widen it further (no redraw needed)
-            self.T = max(self.T, self.opt.dT) * 1.25
-            self.val, self.se = self._evaluate(self.X)
+            temps = self._grid(lambda T, k: max(T, self.opt.dT) * 1.25, 0)
+            k, (self.val, self.se) = self._gallop(
+                temps, lambda v: float(np.max(v) - np.median(v)) <= self.opt.init_spread)
+            self.T = temps[k]
             return
         if len(self.val) > self.opt.population:
             # oversampled start: keep the best `population` of the init_factor x population draws
@@ -269,6 +270,77 @@ class GeneticAlgorithm:
         self.T0 = self.T
         self.phase = "anneal" if self.T > 0 else "augment"
         self._new_stage()
+
+    def _null_step(self, T, rounds):
+        """The temperature after null round number ``rounds``: the paper's T += dT, then x1.25.
+
+        After NULL_ROUNDS rounds T grows by 25 % per round (1000 contacts needed ~50 rounds
+        of 0.5 to reach T ~ 25; the paper's example needs 17-18 and is unchanged).
+        """
+        return max(T + self.opt.dT, 1.25 * T) if rounds > self.NULL_ROUNDS else T + self.opt.dT
+
+    def _grid(self, step, rounds):
+        """Temperatures of the next rounds (one past t_max at most) from the current T."""
+        temps, T = [], self.T
+        while T <= self.opt.t_max and len(temps) < 10_000:
+            rounds += 1
+            T = step(T, rounds)
+            temps.append(T)
+        return temps
+
+    def _gallop(self, temps, ok):
+        """First index k of ``temps`` at whose T ``ok(values)`` holds (or the last one), with (values, se).
+
+        Probes 1, 2, 4, ... rounds ahead, then bisects: the conditions (few null
+        individuals, a small spread) only get truer as T rises and the kernels widen.
+        """
+        got = {}
+
+        def probe(j):
+            got[j] = self._evaluate_at(temps[j])
+            return ok(got[j][0])
+        lo, hi, j = -1, len(temps) - 1, 0
+        while j < len(temps) - 1:
+            if probe(j):
+                hi = j
+                break
+            lo, j = j, 2 * j + 1
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if probe(mid):
+                hi = mid
+            else:
+                lo = mid
+        if hi not in got:
+            probe(hi)
+        return hi, got[hi]
+
+    def _evaluate_at(self, T):
+        est = self.obj(self.X, T)
+        return est.log_value, est.log_se
+
+    def _null_round(self, null):
+        """One or more null rounds: raise T (gallop while most are null), then redraw the null ones."""
+        P = len(null)
+        if null.sum() > self.REDRAW_SHARE * P:
+            temps = self._grid(self._null_step, self._null_rounds)
+            k, (val, se) = self._gallop(temps, lambda v: np.sum(v < LOG_ZERO) <= self.REDRAW_SHARE * P)
+            self._null_rounds += k + 1
+            self.T = temps[k]
+        else:
+            self._null_rounds += 1
+            self.T = self._null_step(self.T, self._null_rounds)
+            val, se = self._evaluate_at(self.T) if self.T <= self.opt.t_max else (self.val, self.se)
+        if self.T > self.opt.t_max:
+            raise RuntimeError(f"GA initialisation: individuals still have zero probability at "
+                               f"T={self.T:g}; check the problem's laws and search box")
+        self.val, self.se = val, se
+        null = self.val < LOG_ZERO
+        if np.any(null):
+            fresh, Xf = self._fix(self.space.random(self.rng, int(null.sum())))
+            self.pop[null] = fresh
+            self.X[null] = Xf
+            self.val[null], self.se[null] = self._evaluate(self.X[null])
 
     def _shrink(self, n):
         """Keep the best ``n`` individuals (0: all): the basin is found when annealing ends.

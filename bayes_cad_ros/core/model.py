@@ -220,7 +220,14 @@ class Model:
             plan.setdefault(gid, ([], []))
             plan[gid][0].append(idx)
             plan[gid][1].append(pos)
-        return [(gid, np.array(ix), np.array(ps)) for gid, (ix, ps) in plan.items()]
+        return [(gid, Model._as_slice(np.array(ix)), np.array(ps)) for gid, (ix, ps) in plan.items()]
+
+    @staticmethod
+    def _as_slice(ix):
+        """A run of consecutive indices as a slice (its gather is a view, not a copy)."""
+        if len(ix) and np.all(np.diff(ix) == 1):
+            return slice(int(ix[0]), int(ix[-1]) + 1)
+        return ix
 
     def _build_batches(self, s):
         batches = []
@@ -237,7 +244,11 @@ class Model:
         """Assemble (B, ...) arrays of parent frames from their groups' arrays."""
         parts = [(store[gid][idx], pos) for gid, idx, pos in plan]
         if len(parts) == 1 and np.array_equal(parts[0][1], np.arange(B)):
-            return parts[0][0]
+            out = parts[0][0]
+            if out.base is not None:          # a view into a (maybe cached) group array: never written through
+                out = out.view()
+                out.flags.writeable = False
+            return out
         shape = np.broadcast_shapes(*(p.shape[1:] for p, _ in parts))
         out = np.empty((B,) + shape)
         for arr, pos in parts:
@@ -344,7 +355,7 @@ class Model:
         """Poses in the root frame of named frames, stacked (len(names), ...)."""
         store = self.frames(X, L, free_store)
         plan = self._gather_plan(names, self.loc)
-        return self._gather(plan, store, len(names))
+        return np.array(self._gather(plan, store, len(names)))
 
     # ------------------------------------------------------------------ relations
     def _relative(self, batch, store, lookup=None):
@@ -389,12 +400,24 @@ class Model:
         """
         if store is None:
             store = self.frames(X, L, free_store)
+        if poly is not None:
+            poses = [poly.relative(self, b, store, lookup) for b in self.batches]
+        else:
+            poses = self.closing_poses(store, lookup)
+        return self.log_terms(X, poses, T)
+
+    def closing_poses(self, store: dict, lookup: Any = None) -> list:
+        """Relative poses of every relation batch: [(t (B, ..., 3), R (B, ..., 3, 3) or None)]."""
+        return [self._relative(b, store, lookup) for b in self.batches]
+
+    def log_terms(self, X: Optional[np.ndarray], poses: list, T: float) -> Any:
+        """Sum over the relation batches of log laws x inequality kernels at given closing poses.
+
+        ``poses`` from :meth:`closing_poses`; the objective re-weights cached poses at a
+        new temperature this way without recomputing any frame.  Returns (P or 1, N).
+        """
         total = 0.0
-        for b in self.batches:
-            if poly is not None:
-                t, R = poly.relative(self, b, store, lookup)
-            else:
-                t, R = self._relative(b, store, lookup)
+        for b, (t, R) in zip(self.batches, poses):
             geom = b.geometry(X) if X is not None else b.geometry(np.zeros((1, self.dx)))
             terms = b.rep.batch_log_terms(t, R, geom, b.laws, b.scale, T, tree=b.tree)
             total = total + terms.sum(axis=0)

@@ -172,6 +172,70 @@ def expectation_propagation(J, r, laws, T, tau, nu, lam0, m0, iters, damping=0.8
     return mu, Lam, tau, nu
 
 
+class _PoseCache:
+    """Closing poses (per relation batch) of recently evaluated individuals on one sample set.
+
+    At most ``budget // per_row`` individuals (``per_row``: relation links x samples, the
+    poses of one individual) and :attr:`MAX_ROWS`; the oldest are overwritten first.
+    """
+
+    MAX_ROWS = 1024
+
+    def __init__(self, budget, per_row):
+        self.cap = max(0, min(self.MAX_ROWS, int(budget // max(1, per_row))))
+        self.keys: dict = {}
+        self.owner: list = [None] * self.cap
+        self.t: Optional[list] = None
+        self.R: Optional[list] = None
+        self.next = 0
+
+    def find(self, X):
+        """Cache slots of the rows of X (-1: not cached) and the indices of the missing rows."""
+        slots = np.array([self.keys.get(x.tobytes(), -1) for x in X], dtype=np.int64)
+        return slots, np.flatnonzero(slots < 0)
+
+    def gather(self, slots, miss, fresh, P):
+        """Poses (B, P, N, ...) of all rows: cached ones from their slots, missing ones from ``fresh``."""
+        if fresh is not None and miss.size == P:
+            return fresh
+        hit = np.flatnonzero(slots >= 0)
+        out = []
+        for b in range(len(self.t)):
+            parts = []
+            for arrs in (self.t, self.R):
+                if arrs[b] is None:
+                    parts.append(None)
+                    continue
+                a = np.empty(arrs[b].shape[:1] + (P,) + arrs[b].shape[2:])
+                a[:, hit] = arrs[b][:, slots[hit]]
+                if miss.size:
+                    src = fresh[b][0] if arrs is self.t else fresh[b][1]
+                    a[:, miss] = np.broadcast_to(src, a[:, miss].shape)
+                parts.append(a)
+            out.append(tuple(parts))
+        return out
+
+    def put(self, X, poses):
+        """Store the poses of the rows of X (their population axis is 1)."""
+        n = min(len(X), self.cap)
+        if n == 0:
+            return
+        if self.t is None:
+            self.t = [np.empty(t.shape[:1] + (self.cap,) + t.shape[2:]) for t, _ in poses]
+            self.R = [None if R is None else np.empty(R.shape[:1] + (self.cap,) + R.shape[2:]) for _, R in poses]
+        for i in range(len(X) - n, len(X)):
+            k = self.next
+            self.next = (self.next + 1) % self.cap
+            if self.owner[k] is not None:
+                self.keys.pop(self.owner[k], None)
+            self.owner[k] = X[i].tobytes()
+            self.keys[self.owner[k]] = k
+            for b, (t, R) in enumerate(poses):
+                self.t[b][:, k] = t[:, i] if t.shape[1] > 1 else t[:, 0]
+                if R is not None:
+                    self.R[b][:, k] = R[:, i] if R.shape[1] > 1 else R[:, 0]
+
+
 class Objective:
     """Batched estimator of ``log G_N^T(X)`` for a compiled :class:`~.model.Model`."""
 
@@ -218,6 +282,7 @@ class Objective:
             self.N = 1
         self.L_prior = self.model.sample_l(self.rng, self.N)[None]          # (1, N, dl)
         self._free_store = None
+        self._pose_cache: Optional[_PoseCache] = None
         self.n_def = int(round(self.defensive * self.N)) if self.defensive > 0 and self.N > 1 else 0
         self.n_lap = self.N - self.n_def
         self.Z = self.rng.standard_normal((self.n_lap, dl))
@@ -228,6 +293,27 @@ class Objective:
         if self._free_store is None:
             self._free_store = self.model.eval_free_frames(self.L_prior)
         return self._free_store
+
+    def _prior_poses(self, X):
+        """Closing poses of the prior sample set at X: cached per individual, computed for new ones only.
+
+        The GA re-evaluates every individual whenever T changes (each annealing generation,
+        each initialisation round); on the common prior sample set the closing poses do not
+        depend on T, so only their log kernels are recomputed (measured at 1000 contacts:
+        the poses are ~90 % of a prior-mode evaluation).
+        """
+        m = self.model
+        if self._pose_cache is None:
+            self._pose_cache = _PoseCache(self.budget * 8, self.N * max(1, m.n_cycles()))
+        cache = self._pose_cache
+        slots, miss = cache.find(X)
+        fresh = None
+        if miss.size:
+            fresh = m.closing_poses(m.frames(X[miss], self.L_prior, self._prior_store()))
+        poses = cache.gather(slots, miss, fresh, len(X))
+        if miss.size:
+            cache.put(X[miss], fresh)
+        return poses
 
     def _arc(self):
         if self.arc is None and self.use_arc_model:
@@ -279,8 +365,7 @@ class Objective:
             L = np.zeros((1, 1, 0))
             return np.broadcast_to(m.log_integrand(X, L, T), (X.shape[0], 1))
         if mode == "prior":
-            store = m.frames(X, self.L_prior, self._prior_store())
-            return np.broadcast_to(m.log_integrand(X, self.L_prior, T, store=store), (X.shape[0], self.N))
+            return np.broadcast_to(m.log_terms(X, self._prior_poses(X), T), (X.shape[0], self.N))
         mu, C = self.proposal(X, T)
         Lq = mu[:, None, :] + self.Z @ np.swapaxes(C, -1, -2)
         L = np.concatenate([Lq, np.broadcast_to(self.L_def, (X.shape[0],) + self.L_def.shape[1:])], axis=1)

@@ -48,6 +48,7 @@ class SolverOptions:
     slice_burn: int = 20
     time_budget: float = 0.0         # seconds; 0 = no limit (the GA stops early when exceeded)
     blas_threads: int = 1            # BLAS threads during the solve (0: leave the library's setting)
+    ga_settle: bool = True           # stop annealing once T < 1 and the GA's best settled (Solver._settled)
     jit: str = "auto"                # compiled kernels (numba): auto | on | off (auto: see Solver._use_jit)
 
     @classmethod
@@ -92,6 +93,8 @@ class SolverOptions:
                 raise ValueError(f"{where}.{name}: expected a positive integer, got {v!r}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"{where}.seed: expected a non-negative integer, got {self.seed!r}")
+        if not isinstance(self.ga_settle, bool):
+            raise ValueError(f"{where}.ga_settle: expected true or false, got {self.ga_settle!r}")
         if self.jit not in ("auto", "on", "off"):
             raise ValueError(f"{where}.jit: expected 'auto', 'on' or 'off', got {self.jit!r}")
         if not isinstance(self.blas_threads, int) or self.blas_threads < 0:
@@ -160,6 +163,7 @@ class Solver:
         self._stage_seconds: dict = {}
         self._ga_stop: Optional[str] = None
         self._best_seen: Optional[np.ndarray] = None
+        self._settle_seen: Optional[np.ndarray] = None
 
     JIT_MIN_RELATIONS = 50
 
@@ -200,7 +204,7 @@ class Solver:
                 phase = self.ga.phase
                 p = self.ga.step()
                 over = self.opt.time_budget > 0 and self._elapsed + time.perf_counter() - t > self.opt.time_budget
-                if self.ga.done or over or (phase == "anneal" and self._basin_found()):
+                if self.ga.done or over or (phase == "anneal" and (self._basin_found() or self._settled())):
                     self.stage = "refine"
                 return p
             if self.stage == "refine":
@@ -269,6 +273,32 @@ class Solver:
                              f"{self.objective.n} at the GA's best, which moved < {self.BASIN_MOVE:.0%} of the box "
                              f"in {self.BASIN_EVERY} generations; the joint slice sampler takes over")
         return bool(settled)
+
+    SETTLE_T = 1.0           # the settled-best stop applies below this temperature
+
+    def _settled(self) -> bool:
+        """Stop the annealing once T < ``SETTLE_T`` and the GA's best has stopped moving.
+
+        Over-determined problems only (no repair; IK keeps its full schedule: its basins
+        are far apart and the GA must keep several).  Measured on the paper calibration:
+        the best's log value plateaus near T = 1 (~65 at N = 16), the remaining ~10
+        annealing and 3 sample-growth generations (a third of the GA's evaluations)
+        leave it there, and the refinement (+6 log units from there) does the converging.
+        Checked every ``BASIN_EVERY`` generations: the best moved less than ``BASIN_MOVE``
+        of the search box since the last check.  ``ga_settle`` off: the full schedule.
+        """
+        ga = self.ga
+        if not self.opt.ga_settle or self.repair is not None or ga.T >= self.SETTLE_T \
+                or ga.generation % self.BASIN_EVERY:
+            return False
+        x_best = ga.X[int(np.nanargmax(ga.val))].copy()
+        prev, self._settle_seen = self._settle_seen, x_best
+        span = self.space.hi - self.space.lo
+        if prev is None or not np.all(np.abs(x_best - prev) < self.BASIN_MOVE * span):
+            return False
+        self._ga_stop = (f"stopped at generation {ga.generation} (T={ga.T:.3g}): the GA's best moved < "
+                         f"{self.BASIN_MOVE:.0%} of the box in {self.BASIN_EVERY} generations; the refinement takes over")
+        return True
 
     def _probe(self) -> None:
         """Measure the objective's ESS at the GA's best and choose the posterior sampler.
