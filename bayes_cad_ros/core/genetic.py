@@ -320,8 +320,21 @@ class GeneticAlgorithm:
         return est.log_value, est.log_se
 
     def _null_round(self, null):
-        """One or more null rounds: raise T (gallop while most are null), then redraw the null ones."""
+        """One or more null rounds: raise T (gallop while most are null), then redraw the null ones.
+
+        With a repair operator (IK), one round of the paper's rule: raise T, redraw the null ones.
+        """
         P = len(null)
+        if self.repair is not None:
+            # the paper's rounds as they were: repaired individuals (IK) are cheap to
+            # evaluate and their redraws keep the initial population on the task manifold
+            self._null_rounds += 1
+            self.T = self._null_step(self.T, self._null_rounds)
+            if self.T > self.opt.t_max:
+                raise RuntimeError(f"GA initialisation: individuals still have zero probability at "
+                                   f"T={self.T:g}; check the problem's laws and search box")
+            self._redraw(null)
+            return
         if null.sum() > self.REDRAW_SHARE * P:
             temps = self._grid(self._null_step, self._null_rounds)
             k, (val, se) = self._gallop(temps, lambda v: np.sum(v < LOG_ZERO) <= self.REDRAW_SHARE * P)
@@ -337,10 +350,14 @@ class GeneticAlgorithm:
         self.val, self.se = val, se
         null = self.val < LOG_ZERO
         if np.any(null):
-            fresh, Xf = self._fix(self.space.random(self.rng, int(null.sum())))
-            self.pop[null] = fresh
-            self.X[null] = Xf
-            self.val[null], self.se[null] = self._evaluate(self.X[null])
+            self._redraw(null)
+
+    def _redraw(self, null):
+        """Redraw the null individuals and evaluate them at the current T."""
+        fresh, Xf = self._fix(self.space.random(self.rng, int(null.sum())))
+        self.pop[null] = fresh
+        self.X[null] = Xf
+        self.val[null], self.se[null] = self._evaluate(self.X[null])
 
     def _shrink(self, n):
         """Keep the best ``n`` individuals (0: all): the basin is found when annealing ends.
