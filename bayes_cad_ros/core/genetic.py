@@ -272,7 +272,7 @@ class GeneticAlgorithm:
         self._new_stage()
 
     def _null_step(self, T, rounds):
-        """The temperature after null round number ``rounds``: the paper's T += dT, then x1.25.
+        """Return the temperature after null round number ``rounds``: the paper's T += dT, then x1.25.
 
         After NULL_ROUNDS rounds T grows by 25 % per round (1000 contacts needed ~50 rounds
         of 0.5 to reach T ~ 25; the paper's example needs 17-18 and is unchanged).

@@ -224,7 +224,7 @@ class Model:
 
     @staticmethod
     def _as_slice(ix):
-        """A run of consecutive indices as a slice (its gather is a view, not a copy)."""
+        """Return a run of consecutive indices as a slice (its gather is a view, not a copy)."""
         if len(ix) and np.all(np.diff(ix) == 1):
             return slice(int(ix[0]), int(ix[-1]) + 1)
         return ix

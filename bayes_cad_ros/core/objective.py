@@ -295,7 +295,7 @@ class Objective:
         return self._free_store
 
     def _prior_poses(self, X):
-        """Closing poses of the prior sample set at X: cached per individual, computed for new ones only.
+        """Return the closing poses of the prior sample set at X: cached per individual, computed for new ones only.
 
         The GA re-evaluates every individual whenever T changes (each annealing generation,
         each initialisation round); on the common prior sample set the closing poses do not
