@@ -164,6 +164,9 @@ class GeneticAlgorithm:
         self.history = []
         self.T0 = None
         self._null_rounds = 0
+        # re-weight and gallop through null rounds (see _init_round); the solver sets it for
+        # many-relation problems, where every redraw is a costly evaluation
+        self.gallop_nulls = False
 
     def _fix(self, bits):
         """Decode; with a repair operator, repair and write the result back (Lamarckian)."""
@@ -238,7 +241,8 @@ class GeneticAlgorithm:
     def _init_round(self):
         """Paper's INITIALIZATION: raise T (redrawing null individuals) until none is null.
 
-        Every individual is re-weighted at each raised T (the objective keeps the closing
+        With ``gallop_nulls`` (many relations), every individual is re-weighted at each
+        raised T (the objective keeps the closing
         poses of the prior sample set: only the kernels are recomputed); those still null
         are redrawn only once at most ``REDRAW_SHARE`` of the population is null: while
         most random individuals are null at this T, fresh ones (exchangeable with them)
@@ -246,6 +250,8 @@ class GeneticAlgorithm:
         evaluations, a third of the solve, when every round redrew).  The temperatures
         are the paper's grid (T += dT, x1.25 after NULL_ROUNDS rounds); rounds that would
         only re-weight are searched by :meth:`_gallop` (~2 log2(k) re-weights for k rounds).
+        Otherwise the paper's rounds.  The spread rounds below only re-weight: galloped always
+        (the same T as round by round).
         """
         if self.val is None:
             self.val, self.se = self._evaluate(self.X)
@@ -322,12 +328,13 @@ class GeneticAlgorithm:
     def _null_round(self, null):
         """One or more null rounds: raise T (gallop while most are null), then redraw the null ones.
 
-        With a repair operator (IK), one round of the paper's rule: raise T, redraw the null ones.
+        Unless ``gallop_nulls`` (set by the solver for many-relation problems), one round
+        of the paper's rule: raise T, redraw the null ones.
         """
         P = len(null)
-        if self.repair is not None:
-            # the paper's rounds as they were: repaired individuals (IK) are cheap to
-            # evaluate and their redraws keep the initial population on the task manifold
+        if not self.gallop_nulls:
+            # the paper's rounds as they were (few relations: a redraw is cheap, and the
+            # redrawn population is already selected for being non-null at a lower T)
             self._null_rounds += 1
             self.T = self._null_step(self.T, self._null_rounds)
             if self.T > self.opt.t_max:

@@ -154,6 +154,11 @@ class Solver:
         use = self.opt.repair == "on" or (self.opt.repair == "auto" and 0 < self.model.n_repair_features() <= self.model.dx)
         self.repair = NominalRepair(self.model) if use else None
         self.ga = GeneticAlgorithm(self.objective, self.space, self.opt.ga, self.rng, repair=self.repair)
+        # many relations (1000 contacts): no redraws while most are null (measured: the
+        # initialisation 3142 -> ~1800 evaluations, 30 -> 10 s on the loaded host); fewer
+        # (the 40-contact self-calibration): the paper's redraws, whose population the
+        # GA's basin checks were tuned on
+        self.ga.gallop_nulls = self.repair is None and self.model.n_cycles() >= self.GALLOP_MIN_RELATIONS
         self.stage = "ga"
         self.result: Any = None
         self._elapsed = 0.0
@@ -166,6 +171,7 @@ class Solver:
         self._settle_seen: Optional[np.ndarray] = None
 
     JIT_MIN_RELATIONS = 50
+    GALLOP_MIN_RELATIONS = 200
 
     def _use_jit(self) -> bool:
         """Whether to use the compiled kernels.
