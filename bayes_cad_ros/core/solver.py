@@ -48,6 +48,7 @@ class SolverOptions:
     slice_burn: int = 20
     time_budget: float = 0.0         # seconds; 0 = no limit (the GA stops early when exceeded)
     blas_threads: int = 1            # BLAS threads during the solve (0: leave the library's setting)
+    ga_settle: bool = True           # stop annealing once T < 1 and the GA's best settled (Solver._settled)
     jit: str = "auto"                # compiled kernels (numba): auto | on | off (auto: see Solver._use_jit)
 
     @classmethod
@@ -92,6 +93,8 @@ class SolverOptions:
                 raise ValueError(f"{where}.{name}: expected a positive integer, got {v!r}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"{where}.seed: expected a non-negative integer, got {self.seed!r}")
+        if not isinstance(self.ga_settle, bool):
+            raise ValueError(f"{where}.ga_settle: expected true or false, got {self.ga_settle!r}")
         if self.jit not in ("auto", "on", "off"):
             raise ValueError(f"{where}.jit: expected 'auto', 'on' or 'off', got {self.jit!r}")
         if not isinstance(self.blas_threads, int) or self.blas_threads < 0:
@@ -151,6 +154,11 @@ class Solver:
         use = self.opt.repair == "on" or (self.opt.repair == "auto" and 0 < self.model.n_repair_features() <= self.model.dx)
         self.repair = NominalRepair(self.model) if use else None
         self.ga = GeneticAlgorithm(self.objective, self.space, self.opt.ga, self.rng, repair=self.repair)
+        # many relations (1000 contacts): no redraws while most are null (measured: the
+        # initialisation 3142 -> ~1800 evaluations, 30 -> 10 s on the loaded host); fewer
+        # (the 40-contact self-calibration): the paper's redraws, whose population the
+        # GA's basin checks were tuned on
+        self.ga.gallop_nulls = self.repair is None and self.model.n_cycles() >= self.GALLOP_MIN_RELATIONS
         self.stage = "ga"
         self.result: Any = None
         self._elapsed = 0.0
@@ -160,8 +168,10 @@ class Solver:
         self._stage_seconds: dict = {}
         self._ga_stop: Optional[str] = None
         self._best_seen: Optional[np.ndarray] = None
+        self._settle_seen: Optional[np.ndarray] = None
 
     JIT_MIN_RELATIONS = 50
+    GALLOP_MIN_RELATIONS = 200
 
     def _use_jit(self) -> bool:
         """Whether to use the compiled kernels.
@@ -200,7 +210,7 @@ class Solver:
                 phase = self.ga.phase
                 p = self.ga.step()
                 over = self.opt.time_budget > 0 and self._elapsed + time.perf_counter() - t > self.opt.time_budget
-                if self.ga.done or over or (phase == "anneal" and self._basin_found()):
+                if self.ga.done or over or (phase == "anneal" and (self._basin_found() or self._settled())):
                     self.stage = "refine"
                 return p
             if self.stage == "refine":
@@ -269,6 +279,32 @@ class Solver:
                              f"{self.objective.n} at the GA's best, which moved < {self.BASIN_MOVE:.0%} of the box "
                              f"in {self.BASIN_EVERY} generations; the joint slice sampler takes over")
         return bool(settled)
+
+    SETTLE_T = 1.0           # the settled-best stop applies below this temperature
+
+    def _settled(self) -> bool:
+        """Stop the annealing once T < ``SETTLE_T`` and the GA's best has stopped moving.
+
+        Over-determined problems only (no repair; IK keeps its full schedule: its basins
+        are far apart and the GA must keep several).  Measured on the paper calibration:
+        the best's log value plateaus near T = 1 (~65 at N = 16), the remaining ~10
+        annealing and 3 sample-growth generations (a third of the GA's evaluations)
+        leave it there, and the refinement (+6 log units from there) does the converging.
+        Checked every ``BASIN_EVERY`` generations: the best moved less than ``BASIN_MOVE``
+        of the search box since the last check.  ``ga_settle`` off: the full schedule.
+        """
+        ga = self.ga
+        if not self.opt.ga_settle or self.repair is not None or ga.T >= self.SETTLE_T \
+                or ga.generation % self.BASIN_EVERY:
+            return False
+        x_best = ga.X[int(np.nanargmax(ga.val))].copy()
+        prev, self._settle_seen = self._settle_seen, x_best
+        span = self.space.hi - self.space.lo
+        if prev is None or not np.all(np.abs(x_best - prev) < self.BASIN_MOVE * span):
+            return False
+        self._ga_stop = (f"stopped at generation {ga.generation} (T={ga.T:.3g}): the GA's best moved < "
+                         f"{self.BASIN_MOVE:.0%} of the box in {self.BASIN_EVERY} generations; the refinement takes over")
+        return True
 
     def _probe(self) -> None:
         """Measure the objective's ESS at the GA's best and choose the posterior sampler.

@@ -21,7 +21,6 @@ import math
 from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from ..core.distributions import HalfGaussian, Uniform
 from ..core.geometry import Face, Vertex
@@ -153,6 +152,7 @@ def solve_probe_ik(arm: SerialChain, target: np.ndarray, axis: np.ndarray, delta
     starts = [np.array([yaw, 0.3, 0.6, 0.0, 0.8, 0.0]) if q0 is None else np.asarray(q0, dtype=float)]
     starts += [np.array([yaw, 0, 0, 0, 0, 0]) + rng.normal(0, 0.6, 6) for _ in range(restarts)]
     best: Optional[tuple[float, np.ndarray, float]] = None
+    from scipy.optimize import least_squares     # lazy: `bayes-cad check` never needs it
     for s in starts:
         def res(q: np.ndarray, s: np.ndarray = s) -> np.ndarray:
             T = arm.fk(q, delta)
@@ -237,6 +237,7 @@ def least_squares_fit(contacts: Sequence[Contact], arm: Optional[SerialChain] = 
             out.append(F2W[:3, 2] @ (p - F2W[:3, 3]))
         return np.array(out)
 
+    from scipy.optimize import least_squares     # lazy: `bayes-cad check` never needs it
     sol = least_squares(res, x0, x_scale=np.array([0.01, 0.01, 0.01, 0.01, 0.01, 0.01]))
     dof = max(len(contacts) - len(NAMES), 1)
     s2 = float(sol.fun @ sol.fun) / dof
