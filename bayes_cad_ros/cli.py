@@ -22,6 +22,7 @@ import sys
 from dataclasses import replace
 from typing import Any, Callable, TextIO
 
+from .core.genetic import ZeroProbability
 from .core.graph import GraphError
 from .errors import BayesCadError
 
@@ -30,7 +31,8 @@ EXIT_STATUS = """exit status:
   0    success
   2    bad input: a scene, contact file, bag, result or command line that cannot be used (one message on stderr)
   3    solved, but the answer is not good (success: false, e.g. an infeasible or unreachable goal, a failed
-       calibration): the result is printed and written with the reason
+       calibration): the result is printed and written with the reason; when nothing in the search box has
+       non-zero probability (an infeasible problem), the reason alone
   130  interrupted
   1    an internal error (a bug: the traceback is printed)"""
 BUG_HINT = ("bayes-cad: internal error (a bug, not a problem with your input); please report it with the command "
@@ -591,6 +593,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except ZeroProbability as exc:
+        # a valid scene whose task nothing in its search box can meet: the answer is "infeasible", not a bug
+        print(f"bayes-cad: the answer is not good: {exc}", file=sys.stderr)
+        return EXIT_NOT_GOOD
     except (BayesCadError, GraphError, OSError) as exc:
         # the input's fault (a scene, contacts, a bag, a result, a file named here): one line
         print(f"bayes-cad: error: {exc}", file=sys.stderr)

@@ -150,6 +150,24 @@ def test_an_unreachable_goal_is_not_a_success_and_exits_3(repo_root, tmp_path):
     assert doc["extra"]["task_miss"]["tx"] > 1000 and doc["extra"]["infeasible"]
 
 
+def test_a_valid_scene_with_zero_probability_everywhere_exits_3_with_the_reason(paths, tmp_path):
+    """Contact laws at the validator's lower bound (sigma 1e-12 m): nothing in the box meets them.
+
+    It passes ``check``; the GA's initialisation cannot find a non-null individual at any
+    temperature: an infeasible problem (exit 3, one line), not a bug's traceback (exit 1).
+    """
+    with open(paths["scene"]) as f:
+        text = f.read()
+    scene = tmp_path / "tight.yaml"
+    scene.write_text(text.replace("tz: {type: half_gaussian, sigma: 0.0005}", "tz: {type: half_gaussian, sigma: 1.0e-12}"))
+    assert "1.0e-12" in scene.read_text()
+    assert run("check", str(scene), "--contacts", paths["contacts"]).returncode == 0
+    out = run("solve", str(scene), "--contacts", paths["contacts"], "--quiet")
+    assert out.returncode == 3, out.stderr
+    assert "Traceback" not in out.stderr and "internal error" not in out.stderr
+    assert "non-zero probability" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
 def test_a_failed_calibration_exits_3(paths, tmp_path):
     """Every contact relabelled as a touch of the top face: no box fits them (zero probability)."""
     with open(paths["contacts"]) as f:

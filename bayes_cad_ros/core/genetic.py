@@ -36,6 +36,10 @@ import numpy as np
 LOG_ZERO = math.log(sys.float_info.min)   # below this the value is 0.0 in double
 
 
+class ZeroProbability(RuntimeError):
+    """Nothing in the search box has non-zero probability, even with the laws relaxed (an infeasible problem)."""
+
+
 @dataclass
 class GAOptions:
     """Options of the GA (paper values where the paper gives them)."""
@@ -238,6 +242,11 @@ class GeneticAlgorithm:
             raise RuntimeError("the GA is done")
         return self._record()
 
+    def _infeasible(self) -> "ZeroProbability":
+        return ZeroProbability(f"no individual in the search box has non-zero probability, even with the laws "
+                               f"relaxed to T={self.T:g} (GA initialisation): the problem is infeasible as posed; "
+                               "check its laws, tolerances and search box")
+
     def _init_round(self):
         """Paper's INITIALIZATION: raise T (redrawing null individuals) until none is null.
 
@@ -338,8 +347,7 @@ class GeneticAlgorithm:
             self._null_rounds += 1
             self.T = self._null_step(self.T, self._null_rounds)
             if self.T > self.opt.t_max:
-                raise RuntimeError(f"GA initialisation: individuals still have zero probability at "
-                                   f"T={self.T:g}; check the problem's laws and search box")
+                raise self._infeasible()
             self._redraw(null)
             return
         if null.sum() > self.REDRAW_SHARE * P:
@@ -352,8 +360,7 @@ class GeneticAlgorithm:
             self.T = self._null_step(self.T, self._null_rounds)
             val, se = self._evaluate_at(self.T) if self.T <= self.opt.t_max else (self.val, self.se)
         if self.T > self.opt.t_max:
-            raise RuntimeError(f"GA initialisation: individuals still have zero probability at "
-                               f"T={self.T:g}; check the problem's laws and search box")
+            raise self._infeasible()
         self.val, self.se = val, se
         null = self.val < LOG_ZERO
         if np.any(null):
