@@ -178,3 +178,16 @@ def test_a_failed_calibration_exits_3(paths, tmp_path):
     assert out.returncode == 3, out.stderr
     assert json.loads((tmp_path / "r.json").read_text())["success"] is False
     assert "Traceback" not in out.stderr
+
+
+def test_check_imports_no_scipy(paths):
+    """`bayes-cad check` stays a cold start: scipy (0.2-0.3 s of imports) is loaded only where a solve uses it."""
+    code = ("import sys; from bayes_cad_ros.cli import main; rc = main(['check', sys.argv[1], '--contacts', sys.argv[2]]); "
+            "print(sorted({m.split('.')[0] + '.' + m.split('.')[1] for m in sys.modules if m.startswith('scipy.')})); "
+            "sys.exit(rc)")
+    env = os.environ.copy()
+    env["PYTHONPATH"] = os.path.dirname(os.path.dirname(os.path.abspath(__file__))) + os.pathsep + env.get("PYTHONPATH", "")
+    out = subprocess.run([sys.executable, "-c", code, paths["scene"], paths["contacts"]], capture_output=True, text=True,
+                         env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout.splitlines()[-1]

@@ -40,7 +40,6 @@ from dataclasses import dataclass, field
 from typing import Any, Optional
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..core.model import Model
 from . import candidates as cd
@@ -680,6 +679,7 @@ def _touches_to_target(target: Target, cov: np.ndarray, G: np.ndarray, r: np.nda
 # ---------------------------------------------------------------------- result
 def _pose_dict(T: np.ndarray) -> dict[str, list[float]]:
     """Position and quaternion (x, y, z, w) of a (4, 4) pose."""
+    from scipy.spatial.transform import Rotation      # lazy: `bayes-cad check` imports this module (0.19 s)
     q = Rotation.from_matrix(T[:3, :3]).as_quat()
     return {"position": [float(v) for v in T[:3, 3]], "orientation": [float(v) for v in q]}
 
