@@ -130,7 +130,8 @@ def compose_rz(parents: np.ndarray, R_xy: np.ndarray, t: np.ndarray, theta: np.n
     return out
 
 
-def _compose_rz_all(parents, R_xy, t, theta, out):
+def _compose_rz_all(parents: np.ndarray, R_xy: np.ndarray, t: np.ndarray, theta: np.ndarray,
+                    out: np.ndarray) -> None:
     """Loop of :func:`compose_rz` (size-1 population or sample axes broadcast by index)."""
     B, P, N = out.shape[0], out.shape[1], out.shape[2]
     Pp, Np, Pt, Nt = parents.shape[1], parents.shape[2], theta.shape[1], theta.shape[2]
@@ -200,7 +201,8 @@ def half_gauss_tilted(m: float, v: float, lower: float, sigma: float, T: float) 
     return lower + mean, max(m2 - mean * mean, 1e-300)
 
 
-def _site_precision(Jp, rp, taup, nup, lam0, m0, Lam, eta):
+def _site_precision(Jp: np.ndarray, rp: np.ndarray, taup: np.ndarray, nup: np.ndarray, lam0: np.ndarray,
+                    m0: np.ndarray, Lam: np.ndarray, eta: np.ndarray) -> None:
     """Natural parameters of one individual's site posterior: precision Lam, shift eta (in place)."""
     F, d = Jp.shape
     for i in range(d):
@@ -216,7 +218,7 @@ def _site_precision(Jp, rp, taup, nup, lam0, m0, Lam, eta):
                 Lam[i, j] += ti * Jp[f, j]
 
 
-def _cholesky(A, Lc):
+def _cholesky(A: np.ndarray, Lc: np.ndarray) -> bool:
     """Lower Cholesky factor of A into Lc (in place); False if A is not positive definite."""
     d = A.shape[0]
     for i in range(d):
@@ -233,7 +235,7 @@ def _cholesky(A, Lc):
     return True
 
 
-def _cholesky_inverse(Lc, out):
+def _cholesky_inverse(Lc: np.ndarray, out: np.ndarray) -> None:
     """(Lc Lc^T)^-1 into out, column by column (forward then backward substitution)."""
     d = Lc.shape[0]
     col = np.zeros(d)
@@ -252,7 +254,8 @@ def _cholesky_inverse(Lc, out):
             out[i, c] = col[i]
 
 
-def _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc):
+def _posterior(Jp: np.ndarray, rp: np.ndarray, taup: np.ndarray, nup: np.ndarray, lam0: np.ndarray, m0: np.ndarray,
+               mu: np.ndarray, Lam: np.ndarray, Sig: np.ndarray, eta: np.ndarray, Lc: np.ndarray) -> bool:
     """Site posterior of one individual: precision Lam, covariance Sig, mean mu; False if not positive definite."""
     d = Jp.shape[1]
     _site_precision(Jp, rp, taup, nup, lam0, m0, Lam, eta)
@@ -267,7 +270,9 @@ def _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc):
     return True
 
 
-def _site_update(Jp, rp, f, kind, a, b, T, taup, nup, mu, Sig, ok, cap):
+def _site_update(Jp: np.ndarray, rp: np.ndarray, f: int, kind: np.ndarray, a: np.ndarray, b: np.ndarray, T: float,
+                 taup: np.ndarray, nup: np.ndarray, mu: np.ndarray, Sig: np.ndarray, ok: bool,
+                 cap: float) -> tuple[float, float]:
     """Return site f's new (tau, nu) from its cavity and tilted moments (the old ones if the update is not valid)."""
     d = Jp.shape[1]
     s = 0.0
@@ -294,7 +299,7 @@ def _site_update(Jp, rp, f, kind, a, b, T, taup, nup, mu, Sig, ok, cap):
     return taup[f], nup[f]
 
 
-def _moved_little(mu, mu_old, Sig):
+def _moved_little(mu: np.ndarray, mu_old: np.ndarray, Sig: np.ndarray) -> bool:
     """Tell whether every component of the mean moved by less than a tenth of its posterior std."""
     for i in range(mu.shape[0]):
         if not abs(mu[i] - mu_old[i]) < 0.1 * math.sqrt(max(Sig[i, i], 1e-300)):
@@ -302,7 +307,9 @@ def _moved_little(mu, mu_old, Sig):
     return True
 
 
-def _ep_individual(Jp, rp, kind, a, b, T, taup, nup, lam0, m0, iters, damping, mu, Lam):
+def _ep_individual(Jp: np.ndarray, rp: np.ndarray, kind: np.ndarray, a: np.ndarray, b: np.ndarray, T: float,
+                   taup: np.ndarray, nup: np.ndarray, lam0: np.ndarray, m0: np.ndarray, iters: int, damping: float,
+                   mu: np.ndarray, Lam: np.ndarray) -> None:
     """EP sweeps of one individual, in place (the reference's per-individual semantics)."""
     F, d = Jp.shape
     Sig = np.empty((d, d))
@@ -333,7 +340,9 @@ def _ep_individual(Jp, rp, kind, a, b, T, taup, nup, lam0, m0, iters, damping, m
         mu[:] = math.nan
 
 
-def _ep_all(J, r, kind, a, b, T, tau, nu, lam0, m0, iters, damping, mu, Lam):
+def _ep_all(J: np.ndarray, r: np.ndarray, kind: np.ndarray, a: np.ndarray, b: np.ndarray, T: float, tau: np.ndarray,
+            nu: np.ndarray, lam0: np.ndarray, m0: np.ndarray, iters: int, damping: float, mu: np.ndarray,
+            Lam: np.ndarray) -> None:
     """EP of every individual (the compiled entry point)."""
     for p in range(J.shape[0]):
         _ep_individual(J[p], r[p], kind, a, b, T, tau[p], nu[p], lam0, m0, iters, damping, mu[p], Lam[p])
