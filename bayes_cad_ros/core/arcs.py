@@ -14,15 +14,16 @@ used and the objective evaluates chains exactly.
 
 import itertools
 from math import comb
+from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
-from .model import L_CLS
+from .model import L_CLS, Model, _Batch
 
 
-def _monomial_index(d, degree):
+def _monomial_index(d: int, degree: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """For each degree k >= 2: (index into the degree k-1 block, variable index)."""
-    blocks = [[(i,) for i in range(d)]]
+    blocks: list[list[tuple[int, ...]]] = [[(i,) for i in range(d)]]
     plans = []
     for _ in range(2, degree + 1):
         prev = blocks[-1]
@@ -33,7 +34,7 @@ def _monomial_index(d, degree):
     return plans
 
 
-def monomials(u, degree):
+def monomials(u: np.ndarray, degree: int) -> np.ndarray:
     """Monomial features of u (M, d) up to ``degree``: (M, C(d + degree, degree)).
 
     Column order: 1, then degree 1, 2, ... blocks, each in combinations-with-replacement
@@ -54,8 +55,8 @@ def monomials(u, degree):
 class ArcModel:
     """Polynomial model of the class-L frames read by X-dependent computations."""
 
-    def __init__(self, model, rng, degrees=(2, 3), tol=2e-6, spread=1.5, max_features=400,
-                 chunk_elements=2_000_000):
+    def __init__(self, model: Model, rng: np.random.Generator, degrees: Sequence[int] = (2, 3), tol: float = 2e-6,
+                 spread: float = 1.5, max_features: int = 400, chunk_elements: int = 2_000_000) -> None:
         self.model = model
         m0, var0 = model.l_moments()
         self.center = m0
@@ -63,10 +64,10 @@ class ArcModel:
         self.spread = spread
         self.frames, self.full = self._needed(model)
         self.index = {f: i for i, f in enumerate(self.frames)}
-        self._columns = {}
-        self.degree = None
-        self.errors = {}
-        self.W = None
+        self._columns: dict[Any, tuple[_Batch, Any]] = {}
+        self.degree: Optional[int] = None
+        self.errors: dict[int, dict[str, float]] = {}
+        self.W: Optional[np.ndarray] = None
         if not self.frames or model.dl == 0:
             self.ok = True
             self.degree = 0
@@ -90,10 +91,10 @@ class ArcModel:
         self.ok = self.W is not None
 
     @staticmethod
-    def _needed(model):
+    def _needed(model: Model) -> tuple[list[str], list[str]]:
         """Class-L frames read by relations or by X/XL groups, and which need rotations."""
         s = model.structure
-        need = {}
+        need: dict[str, bool] = {}
         for b in model.batches:
             for f in b.parents:
                 if model.frame_class[f] == L_CLS:
@@ -110,7 +111,7 @@ class ArcModel:
         frames = sorted(need, key=lambda f: model.loc[f])
         return frames, [f for f in frames if need[f]]
 
-    def _flatten(self, T):
+    def _flatten(self, T: np.ndarray) -> np.ndarray:
         """(Bn, 1, M, 4, 4) -> (M, 3 Bn + 9 Bfull) columns: translations then rotations."""
         t = T[:, 0, :, :3, 3]                                  # (Bn, M, 3)
         cols = [np.moveaxis(t, 0, 1).reshape(t.shape[1], -1)]
@@ -120,7 +121,7 @@ class ArcModel:
             cols.append(np.moveaxis(R, 0, 1).reshape(R.shape[1], -1))
         return np.concatenate(cols, axis=1)
 
-    def _exact_samples(self, rng, n):
+    def _exact_samples(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
         u = self.spread * rng.standard_normal((n, self.model.dl))
         L = self.center + self.scale * u
         for j, v in enumerate(self.model.l_vars):
@@ -134,7 +135,7 @@ class ArcModel:
             out.append(self._flatten(self.model._gather(plan, store, len(self.frames))))
         return L, np.concatenate(out, axis=0)
 
-    def fusable(self, batch):
+    def fusable(self, batch: _Batch) -> bool:
         """Whether a batch's closing poses can be fused: modelled children, X-dependent parents (cached)."""
         key = ("fusable", id(batch))
         if key not in self._columns:
@@ -143,20 +144,22 @@ class ArcModel:
             self._columns[key] = (batch, ok)
         return self._columns[key][1]
 
-    def columns(self, batch):
+    def columns(self, batch: _Batch) -> np.ndarray:
         """Coefficients (F, B, 3) of the translations of a batch's children (cached per batch)."""
         key = id(batch)
         if key not in self._columns:
             cols = np.array([[3 * self.index[f] + i for i in range(3)] for f in batch.children])
+            assert self.W is not None, "columns of a fitted model only"
             self._columns[key] = (batch, np.ascontiguousarray(self.W[:, cols]))
         return self._columns[key][1]
 
-    def evaluate(self, L):
+    def evaluate(self, L: np.ndarray) -> "_PolyFrames":
         """Modelled frames for samples L (Pl, N, dl), evaluated lazily (see _PolyFrames)."""
+        assert self.degree is not None, "evaluate a fitted model only"
         Phi = monomials(((L - self.center) / self.scale).reshape(-1, self.model.dl), self.degree)
         return _PolyFrames(self, Phi, L.shape[:-1])
 
-    def report(self):
+    def report(self) -> dict:
         """Report what was fitted and how well (for the result's diagnostics)."""
         return {"frames": len(self.frames), "degree": self.degree, "used": bool(self.ok),
                 "fit_errors": self.errors}
@@ -178,15 +181,15 @@ class _PolyFrames:
     # (measured: 200 individuals x 16 samples 1.3 ms vs 5.7 ms folded; equal near 64)
     FOLD_MIN_SAMPLES = 48
 
-    def __init__(self, arc, Phi, lead):
+    def __init__(self, arc: ArcModel, Phi: np.ndarray, lead: tuple[int, ...]) -> None:
         self.arc = arc
         self.Phi = Phi
         self.lead = lead
         self.full_index = {f: i for i, f in enumerate(arc.full)}
-        self._t = None
-        self._R = None
+        self._t: Optional[np.ndarray] = None
+        self._R: Optional[np.ndarray] = None
 
-    def _all(self):
+    def _all(self) -> tuple[np.ndarray, Optional[np.ndarray]]:
         if self._t is None:
             arc = self.arc
             Y = self.Phi @ arc.W
@@ -196,17 +199,18 @@ class _PolyFrames:
                 self._R = np.moveaxis(Y[:, 3 * nb:].reshape(self.lead + (len(arc.full), 3, 3)), -3, 0)
         return self._t, self._R
 
-    def get(self, names, need_R):
+    def get(self, names: Sequence[str], need_R: bool) -> tuple[Optional[np.ndarray], np.ndarray]:
         """(R or None, t) for frames ``names``, stacked on a leading axis."""
         t_all, R_all = self._all()
         idx = [self.arc.index[f] for f in names]
         t = t_all if idx == list(range(len(self.arc.frames))) else t_all[idx]
         R = None
         if need_R:
+            assert R_all is not None, "rotations of frames flagged as needing them only"
             R = R_all[[self.full_index[f] for f in names]]
         return R, t
 
-    def matrices(self, names):
+    def matrices(self, names: Sequence[str]) -> np.ndarray:
         """Full 4x4 poses of modelled frames (those flagged as needing rotations)."""
         R, t = self.get(names, True)
         T = np.zeros(t.shape[:-1] + (4, 4))
@@ -215,7 +219,7 @@ class _PolyFrames:
         T[..., 3, 3] = 1.0
         return T
 
-    def relative(self, model, batch, store, lookup):
+    def relative(self, model: Model, batch: _Batch, store: dict, lookup: Optional[Callable]) -> tuple[np.ndarray, Any]:
         """Compute the closing pose (t, R) of a relation batch; fused when the batch allows it."""
         if not self.arc.fusable(batch):
             return model._relative(batch, store, lookup)
