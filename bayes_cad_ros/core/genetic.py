@@ -30,6 +30,7 @@ tells when the schedule is over.  All randomness comes from ``rng``.
 import math
 import sys
 from dataclasses import asdict, dataclass
+from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
@@ -61,7 +62,7 @@ class GAOptions:
     init_factor: int = 1         # draw init_factor x population random individuals, keep the best
     augment_population: int = 50  # phase 3 keeps the best this many (0: all)
 
-    def validate(self):
+    def validate(self) -> "GAOptions":
         """Raise ValueError naming the first bad option."""
         checks = [("population", self.population >= 4), ("n0", self.n0 >= 1), ("n_max", self.n_max >= self.n0),
                   ("alpha", 0 < self.alpha < 1), ("beta", self.beta > 1), ("nc1", self.nc1 >= 1),
@@ -89,7 +90,7 @@ class Progress:
     evaluations: int
     sampler: str
 
-    def as_dict(self):
+    def as_dict(self) -> dict:
         """Plain dict (JSON)."""
         return asdict(self)
 
@@ -97,7 +98,8 @@ class Progress:
 class SearchSpace:
     """Bit-string coding of the unknowns over their search boxes."""
 
-    def __init__(self, names, lows, highs, resolutions):
+    def __init__(self, names: Sequence[str], lows: Sequence[float], highs: Sequence[float],
+                 resolutions: Sequence[float]) -> None:
         self.names = list(names)
         self.lo = np.asarray(lows, dtype=float)
         self.hi = np.asarray(highs, dtype=float)
@@ -111,7 +113,7 @@ class SearchSpace:
         self.resolution = (self.hi - self.lo) / self.levels
 
     @classmethod
-    def from_model(cls, model):
+    def from_model(cls, model: Any) -> "SearchSpace":
         """Space of a compiled model's unknowns."""
         v = model.x_vars
         return cls([x.name for x in v], [x.bounds[0] for x in v], [x.bounds[1] for x in v],
@@ -149,7 +151,9 @@ class GeneticAlgorithm:
     NULL_ROUNDS = 20
     REDRAW_SHARE = 0.5      # initialisation: redraw null individuals once at most this share is null
 
-    def __init__(self, objective, space, options, rng, repair=None):
+    # objective: a core.objective.Objective (Any: that module imports this one)
+    def __init__(self, objective: Any, space: SearchSpace, options: GAOptions, rng: np.random.Generator,
+                 repair: Optional[Callable[[np.ndarray], np.ndarray]] = None) -> None:
         self.obj = objective
         self.space = space
         self.opt = options.validate()
@@ -161,18 +165,18 @@ class GeneticAlgorithm:
         self.N = int(options.n0)
         self.obj.resample(self.N)
         self.pop, self.X = self._fix(space.random(rng, options.population * options.init_factor))
-        self.val = None
-        self.se = None
+        self.val: Optional[np.ndarray] = None
+        self.se: Optional[np.ndarray] = None
         self._stale = True
         self._count = 0                 # generations at the current T or N
-        self.history = []
-        self.T0 = None
+        self.history: list[Progress] = []
+        self.T0: Optional[float] = None
         self._null_rounds = 0
         # re-weight and gallop through null rounds (see _init_round); the solver sets it for
         # many-relation problems, where every redraw is a costly evaluation
         self.gallop_nulls = False
 
-    def _fix(self, bits):
+    def _fix(self, bits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Decode; with a repair operator, repair and write the result back (Lamarckian)."""
         X = self.space.decode(bits)
         if self.repair is None:
@@ -181,21 +185,21 @@ class GeneticAlgorithm:
         return bits, self.space.decode(bits)
 
     @property
-    def done(self):
+    def done(self) -> bool:
         """True once phase 3 is over."""
         return self.phase == "done"
 
     # ------------------------------------------------------------------ evaluation
-    def _evaluate(self, X):
+    def _evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         est = self.obj(X, self.T)
         return est.log_value, est.log_se
 
-    def _refresh(self):
+    def _refresh(self) -> None:
         if self._stale:
             self.val, self.se = self._evaluate(self.X)
             self._stale = False
 
-    def _new_stage(self, resample=None):
+    def _new_stage(self, resample: Optional[int] = None) -> None:
         """T, N or the sample set changed: current values become stale.
 
         They are re-evaluated together with the next generation's children (one
@@ -204,6 +208,7 @@ class GeneticAlgorithm:
         """
         if resample is not None:
             self.obj.resample(resample)
+        assert self.val is not None, "a stage starts after the first evaluation"
         self.obj.adapt(self.X[int(np.argmax(self.val))], self.T)
         self._stale = True
 
@@ -247,7 +252,7 @@ class GeneticAlgorithm:
                                f"relaxed to T={self.T:g} (GA initialisation): the problem is infeasible as posed; "
                                "check its laws, tolerances and search box")
 
-    def _init_round(self):
+    def _init_round(self) -> None:
         """Paper's INITIALIZATION: raise T (redrawing null individuals) until none is null.
 
         With ``gallop_nulls`` (many relations), every individual is re-weighted at each
@@ -279,6 +284,7 @@ class GeneticAlgorithm:
             return
         if len(self.val) > self.opt.population:
             # oversampled start: keep the best `population` of the init_factor x population draws
+            assert self.se is not None, "evaluated with val"
             keep = np.argsort(-self.val, kind="stable")[:self.opt.population]
             self.pop, self.X, self.val, self.se = self.pop[keep], self.X[keep], self.val[keep], self.se[keep]
         # Re-evaluate(population) at T0, then anneal
@@ -286,7 +292,7 @@ class GeneticAlgorithm:
         self.phase = "anneal" if self.T > 0 else "augment"
         self._new_stage()
 
-    def _null_step(self, T, rounds):
+    def _null_step(self, T: float, rounds: int) -> float:
         """Return the temperature after null round number ``rounds``: the paper's T += dT, then x1.25.
 
         After NULL_ROUNDS rounds T grows by 25 % per round (1000 contacts needed ~50 rounds
@@ -294,16 +300,18 @@ class GeneticAlgorithm:
         """
         return max(T + self.opt.dT, 1.25 * T) if rounds > self.NULL_ROUNDS else T + self.opt.dT
 
-    def _grid(self, step, rounds):
+    def _grid(self, step: Callable[[float, int], float], rounds: int) -> list[float]:
         """Temperatures of the next rounds (one past t_max at most) from the current T."""
-        temps, T = [], self.T
+        temps: list[float] = []
+        T = self.T
         while T <= self.opt.t_max and len(temps) < 10_000:
             rounds += 1
             T = step(T, rounds)
             temps.append(T)
         return temps
 
-    def _gallop(self, temps, ok):
+    def _gallop(self, temps: list[float],
+                ok: Callable[[np.ndarray], Any]) -> tuple[int, tuple[np.ndarray, np.ndarray]]:
         """First index k of ``temps`` at whose T ``ok(values)`` holds (or the last one), with (values, se).
 
         Probes 1, 2, 4, ... rounds ahead, then bisects: the conditions (few null
@@ -311,7 +319,7 @@ class GeneticAlgorithm:
         """
         got = {}
 
-        def probe(j):
+        def probe(j: int) -> Any:
             got[j] = self._evaluate_at(temps[j])
             return ok(got[j][0])
         lo, hi, j = -1, len(temps) - 1, 0
@@ -330,11 +338,11 @@ class GeneticAlgorithm:
             probe(hi)
         return hi, got[hi]
 
-    def _evaluate_at(self, T):
+    def _evaluate_at(self, T: float) -> tuple[np.ndarray, np.ndarray]:
         est = self.obj(self.X, T)
         return est.log_value, est.log_se
 
-    def _null_round(self, null):
+    def _null_round(self, null: np.ndarray) -> None:
         """One or more null rounds: raise T (gallop while most are null), then redraw the null ones.
 
         Unless ``gallop_nulls`` (set by the solver for many-relation problems), one round
@@ -358,6 +366,7 @@ class GeneticAlgorithm:
         else:
             self._null_rounds += 1
             self.T = self._null_step(self.T, self._null_rounds)
+            assert self.val is not None and self.se is not None, "null rounds follow the first evaluation"
             val, se = self._evaluate_at(self.T) if self.T <= self.opt.t_max else (self.val, self.se)
         if self.T > self.opt.t_max:
             raise self._infeasible()
@@ -366,24 +375,26 @@ class GeneticAlgorithm:
         if np.any(null):
             self._redraw(null)
 
-    def _redraw(self, null):
+    def _redraw(self, null: np.ndarray) -> None:
         """Redraw the null individuals and evaluate them at the current T."""
         fresh, Xf = self._fix(self.space.random(self.rng, int(null.sum())))
         self.pop[null] = fresh
         self.X[null] = Xf
+        assert self.val is not None and self.se is not None, "redraws follow an evaluation"
         self.val[null], self.se[null] = self._evaluate(self.X[null])
 
-    def _shrink(self, n):
+    def _shrink(self, n: int) -> None:
         """Keep the best ``n`` individuals (0: all): the basin is found when annealing ends.
 
         The sample-growth phase then only sharpens the ranking inside it, at up to n_max
         samples per individual, the GA's most expensive generations.
         """
         if 0 < n < len(self.X):
+            assert self.val is not None and self.se is not None, "the annealing evaluated them"
             keep = np.argsort(-np.where(np.isfinite(self.val), self.val, -np.inf), kind="stable")[:n]
             self.pop, self.X, self.val, self.se = self.pop[keep], self.X[keep], self.val[keep], self.se[keep]
 
-    def _generation(self):
+    def _generation(self) -> None:
         P = len(self.X)
         parents = self._select(P)
         kids = self._crossover(self.pop[parents])
@@ -409,14 +420,15 @@ class GeneticAlgorithm:
         self.pop, self.X, self.val, self.se = pop[keep], X[keep], val[keep], se[keep]
         self.generation += 1
 
-    def _select(self, n):
+    def _select(self, n: int) -> np.ndarray:
         """Tournament selection: indices of n parents."""
         k = self.opt.tournament
+        assert self.val is not None, "generations follow the initialisation"
         cand = self.rng.integers(0, len(self.val), size=(n, k))
         v = np.where(np.isnan(self.val), -np.inf, self.val)[cand]
         return cand[np.arange(n), np.argmax(v, axis=1)]
 
-    def _crossover(self, parents):
+    def _crossover(self, parents: np.ndarray) -> np.ndarray:
         """One-point crossover of consecutive pairs."""
         n, L = parents.shape
         kids = parents.copy()
@@ -427,8 +439,10 @@ class GeneticAlgorithm:
         kids[1:2 * (n // 2):2] = np.where(mask, a, b)
         return kids
 
-    def _mutate(self, kids):
+    def _mutate(self, kids: np.ndarray) -> np.ndarray:
         """With probability ``mutation`` a child has bits flipped (each with p = 2/L, at least one)."""
+        n: int
+        L: int
         n, L = kids.shape
         hit = self.rng.random(n) < self.opt.mutation
         flips = (self.rng.random((n, L)) < 2.0 / L) & hit[:, None]
@@ -440,11 +454,12 @@ class GeneticAlgorithm:
     def best(self) -> tuple[np.ndarray, float, float]:
         """(x, log value, log se) of the best individual of the current stage."""
         self._refresh()
+        assert self.val is not None and self.se is not None, "_refresh evaluated them"
         i = int(np.argmax(self.val))
         return self.X[i].copy(), float(self.val[i]), float(self.se[i])
 
-    def _record(self, phase=None):
-        if self.val is not None and not self._stale:
+    def _record(self, phase: Optional[str] = None) -> Progress:
+        if self.val is not None and self.se is not None and not self._stale:
             i = int(np.argmax(self.val))
             best, se = float(self.val[i]), float(self.se[i])
         else:

@@ -267,6 +267,7 @@ class Solver:
         ga = self.ga
         if ga.phase == "anneal" and ga.generation % self.BASIN_EVERY:
             return False
+        assert ga.val is not None, "checked during the annealing, after the initialisation"
         x_best = ga.X[int(np.nanargmax(ga.val))]
         prev, self._best_seen = self._best_seen, x_best.copy()
         ess = float(self.objective(x_best[None], 0.0).ess[0])
@@ -297,6 +298,7 @@ class Solver:
         if not self.opt.ga_settle or self.repair is not None or ga.T >= self.SETTLE_T \
                 or ga.generation % self.BASIN_EVERY:
             return False
+        assert ga.val is not None, "checked during the annealing, after the initialisation"
         x_best = ga.X[int(np.nanargmax(ga.val))].copy()
         prev, self._settle_seen = self._settle_seen, x_best
         span = self.space.hi - self.space.lo
@@ -330,6 +332,7 @@ class Solver:
         self._probe()
         ga = self.ga
         starts, order = self._starts()
+        assert ga.val is not None and ga.se is not None, "ga.best() in _probe evaluated them"
         if self._sampler == "slice":
             x = ga.X[starts[0]].copy()
             self._refined = RefineResult(x, float(ga.val[starts[0]]), float(ga.se[starts[0]]),
