@@ -38,7 +38,6 @@ def test_mypy_on_the_typed_packages():
 UNANNOTATED_ALLOWED = {
     # the engine modules another branch is changing (annotated after the engine round-2 merge)
     "bayes_cad_ros.core.model", "bayes_cad_ros.core.objective", "bayes_cad_ros.core.robots",
-    "bayes_cad_ros.core.solver",
 }
 
 

@@ -11,13 +11,14 @@ from __future__ import annotations
 import contextlib
 import time
 from dataclasses import dataclass, field, fields
-from typing import TYPE_CHECKING, Any, Callable, Optional
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Optional
 
 import numpy as np
 
 from .genetic import GAOptions, GeneticAlgorithm, Progress, SearchSpace
 
 if TYPE_CHECKING:      # the engine modules are imported when a Solver is built, not by `bayes-cad check`
+    from .objective import LogEstimate
     from .posterior import PosteriorSample
     from .result import SolveResult
 
@@ -108,7 +109,7 @@ _THREADPOOLS: list = []
 
 
 @contextlib.contextmanager
-def blas_threads(n):
+def blas_threads(n: int) -> Iterator[None]:
     """Limit the BLAS thread pool to ``n`` threads inside the block (``n = 0``: unchanged).
 
     The solve's matrix products are small (a population x samples x 84 monomials at most):
@@ -193,7 +194,7 @@ class Solver:
         return kernels.available()
 
     @property
-    def done(self):
+    def done(self) -> bool:
         """True when the result is ready."""
         return self.stage == "done"
 
@@ -202,7 +203,7 @@ class Solver:
         with blas_threads(self.opt.blas_threads):
             return self._step()
 
-    def _step(self):
+    def _step(self) -> Progress:
         t = time.perf_counter()
         stage = self.stage
         try:
@@ -227,11 +228,11 @@ class Solver:
             self._elapsed += dt
             self._stage_seconds[stage] = self._stage_seconds.get(stage, 0.0) + dt
 
-    def _progress(self, phase, best, se):
+    def _progress(self, phase: str, best: float, se: float) -> Progress:
         return Progress(phase, self.ga.generation, 0.0, int(self.objective.n), float(best), float(se),
                         int(self.objective.evaluations), self.objective.mode)
 
-    def _starts(self):
+    def _starts(self) -> tuple[list, np.ndarray]:
         """Return the GA's best individual and the best ones of other basins (up to refine_starts).
 
         Another basin: more than a quarter of the search box away (max over unknowns)
@@ -239,6 +240,7 @@ class Solver:
         (the two arms can meet near either base) often holds several.
         """
         ga = self.ga
+        assert ga.val is not None, "called after ga.best() evaluated the population"
         order = np.argsort(-np.where(np.isfinite(ga.val), ga.val, -np.inf))
         span = self.space.hi - self.space.lo
         starts = [order[0]]
@@ -453,10 +455,12 @@ class Solver:
             "map_from": names[keep[k]],
             "map_candidates": {names[i]: float(v) for i, v in zip(keep, est.log_value)}})
 
-    def _intervals(self, ps, x_map, sample, redundancy):
+    def _intervals(self, ps: PosteriorSample, x_map: np.ndarray, sample: bool,
+                   redundancy: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[str], list[str]]:
         """Summaries from the samples, or from the curvature when they are too few (with a warning or note)."""
         from .posterior import positive_definite
-        warnings, notes = [], []
+        warnings: list[str] = []
+        notes: list[str] = []
         std, ci95, corr, cov = ps.std, ps.ci95, ps.corr, ps.cov
         if ps.ess >= self.opt.min_posterior_ess:
             return std, ci95, corr, cov, warnings, notes
@@ -477,7 +481,8 @@ class Solver:
         s = np.where(std > 0, std, 1.0)
         return std, ci95, cov / np.outer(s, s), cov, warnings, notes
 
-    def _result(self, ps, x_map, final, std, ci95, corr, cov, warnings, notes) -> SolveResult:
+    def _result(self, ps: PosteriorSample, x_map: np.ndarray, final: LogEstimate, std: np.ndarray, ci95: np.ndarray,
+                corr: np.ndarray, cov: np.ndarray, warnings: list[str], notes: list[str]) -> SolveResult:
         from .result import SolveResult
         m, obj, r = self.model, self.objective, self._refined
         ok = bool(np.isfinite(final.log_value[0]))
