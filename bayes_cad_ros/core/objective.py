@@ -26,18 +26,19 @@ from __future__ import annotations
 
 import math
 
-from typing import Optional
+from typing import Any, Optional, Sequence
 
 import numpy as np
 
 from .arcs import ArcModel
+from .model import Model
 
 from .genetic import LOG_ZERO  # noqa: F401  (re-exported: below this a value is 0.0 in double)
 
 __all__ = ["LOG_ZERO", "LogEstimate", "Objective", "expectation_propagation", "log_mean_exp"]
 
 
-def _safe_inv(A):
+def _safe_inv(A: np.ndarray) -> np.ndarray:
     """Batched inverse; singular or non-finite items become NaN instead of raising."""
     ok = np.all(np.isfinite(A), axis=(-2, -1))
     out = np.full_like(A, np.nan)
@@ -59,14 +60,14 @@ class LogEstimate:
 
     __slots__ = ("log_value", "log_se", "ess", "n", "mode")
 
-    def __init__(self, log_value, log_se, ess, n, mode):
+    def __init__(self, log_value: np.ndarray, log_se: np.ndarray, ess: np.ndarray, n: int, mode: str) -> None:
         self.log_value = log_value
         self.log_se = log_se
         self.ess = ess
         self.n = n
         self.mode = mode
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return f"LogEstimate(n={self.n}, mode={self.mode}, log_value={self.log_value!r})"
 
 
@@ -88,7 +89,8 @@ def log_mean_exp(lw: np.ndarray, axis: int = -1) -> tuple[np.ndarray, np.ndarray
     return log_value, log_se, ess
 
 
-def _ep_posterior(J, r, tau, nu, lam0, m0):
+def _ep_posterior(J: np.ndarray, r: np.ndarray, tau: np.ndarray, nu: np.ndarray, lam0: np.ndarray,
+                  m0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gaussian posterior of the sites: (mean (P, d), precision (P, d, d), covariance (P, d, d))."""
     Jt = np.swapaxes(J, 1, 2)
     Lam = np.diag(lam0) + (Jt * tau[:, None, :]) @ J
@@ -97,7 +99,8 @@ def _ep_posterior(J, r, tau, nu, lam0, m0):
     return (Sigma @ eta[..., None])[..., 0], Lam, Sigma
 
 
-def _ep_site_update(laws, T, vc, mc, tau, nu, tau_cap):
+def _ep_site_update(laws: Sequence[tuple[int, int, Any]], T: float, vc: np.ndarray, mc: np.ndarray, tau: np.ndarray,
+                    nu: np.ndarray, tau_cap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Return new site parameters from the laws' tilted moments at the cavities (vc, mc) (P, F)."""
     tau_new, nu_new = tau.copy(), nu.copy()
     for a, b, law in laws:
@@ -114,7 +117,9 @@ def _ep_site_update(laws, T, vc, mc, tau, nu, tau_cap):
     return tau_new, nu_new
 
 
-def expectation_propagation(J, r, laws, T, tau, nu, lam0, m0, iters, damping=0.8):
+def expectation_propagation(J: np.ndarray, r: np.ndarray, laws: Sequence[tuple[int, int, Any]], T: float,
+                            tau: np.ndarray, nu: np.ndarray, lam0: np.ndarray, m0: np.ndarray, iters: int,
+                            damping: float = 0.8) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Parallel, damped EP for P Gaussian-prior models with sites on linear projections.
 
     Parameters
@@ -181,7 +186,7 @@ class _PoseCache:
 
     MAX_ROWS = 1024
 
-    def __init__(self, budget, per_row):
+    def __init__(self, budget: int, per_row: int) -> None:
         self.cap = max(0, min(self.MAX_ROWS, int(budget // max(1, per_row))))
         self.keys: dict = {}
         self.owner: list = [None] * self.cap
@@ -189,19 +194,20 @@ class _PoseCache:
         self.R: Optional[list] = None
         self.next = 0
 
-    def find(self, X):
+    def find(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Cache slots of the rows of X (-1: not cached) and the indices of the missing rows."""
         slots = np.array([self.keys.get(x.tobytes(), -1) for x in X], dtype=np.int64)
         return slots, np.flatnonzero(slots < 0)
 
-    def gather(self, slots, miss, fresh, P):
+    def gather(self, slots: np.ndarray, miss: np.ndarray, fresh: Optional[list], P: int) -> list:
         """Poses (B, P, N, ...) of all rows: cached ones from their slots, missing ones from ``fresh``."""
         if fresh is not None and miss.size == P:
             return fresh
         hit = np.flatnonzero(slots >= 0)
+        assert self.t is not None and self.R is not None, "some rows are cached, so put() has stored poses"
         out = []
         for b in range(len(self.t)):
-            parts = []
+            parts: list[Optional[np.ndarray]] = []
             for arrs in (self.t, self.R):
                 if arrs[b] is None:
                     parts.append(None)
@@ -209,13 +215,14 @@ class _PoseCache:
                 a = np.empty(arrs[b].shape[:1] + (P,) + arrs[b].shape[2:])
                 a[:, hit] = arrs[b][:, slots[hit]]
                 if miss.size:
+                    assert fresh is not None, "the caller computes the missing rows' poses"
                     src = fresh[b][0] if arrs is self.t else fresh[b][1]
                     a[:, miss] = np.broadcast_to(src, a[:, miss].shape)
                 parts.append(a)
             out.append(tuple(parts))
         return out
 
-    def put(self, X, poses):
+    def put(self, X: np.ndarray, poses: list) -> None:
         """Store the poses of the rows of X (their population axis is 1)."""
         n = min(len(X), self.cap)
         if n == 0:
@@ -223,6 +230,7 @@ class _PoseCache:
         if self.t is None:
             self.t = [np.empty(t.shape[:1] + (self.cap,) + t.shape[2:]) for t, _ in poses]
             self.R = [None if R is None else np.empty(R.shape[:1] + (self.cap,) + R.shape[2:]) for _, R in poses]
+        assert self.R is not None, "stored together with self.t"
         for i in range(len(X) - n, len(X)):
             k = self.next
             self.next = (self.next + 1) % self.cap
@@ -239,9 +247,10 @@ class _PoseCache:
 class Objective:
     """Batched estimator of ``log G_N^T(X)`` for a compiled :class:`~.model.Model`."""
 
-    def __init__(self, model, rng, n_samples=64, sampler="auto", defensive=0.1, inflate=1.2,
-                 gn_iters=3, ep_iters=20, ep_damping=0.8, fd_step=0.1, ess_switch=0.25,
-                 budget=500_000, arc_model=True, jit=False):
+    def __init__(self, model: Model, rng: np.random.Generator, n_samples: int = 64, sampler: str = "auto",
+                 defensive: float = 0.1, inflate: float = 1.2, gn_iters: int = 3, ep_iters: int = 20,
+                 ep_damping: float = 0.8, fd_step: float = 0.1, ess_switch: float = 0.25,
+                 budget: int = 500_000, arc_model: bool = True, jit: bool = False) -> None:
         if sampler not in ("auto", "prior", "laplace"):
             raise ValueError(f"sampler must be 'auto', 'prior' or 'laplace', got {sampler!r}")
         self.model = model
@@ -258,17 +267,18 @@ class Objective:
         self.budget = int(budget)
         self.use_arc_model = arc_model
         self.jit = bool(jit)
-        self.arc = None
-        self._stencil_store = None
+        self.arc: Optional[ArcModel] = None
+        self._stencil_store: Optional[dict] = None
         self.evaluations = 0
         self.draws = 0
+        self.m0: np.ndarray
         self.m0, var0 = model.l_moments() if model.dl else (np.zeros(0), np.zeros(0))
         self.var0 = np.where(var0 > 0, var0, 1e-12)
         self.resample(n_samples)
 
     # ------------------------------------------------------------------ sample sets
     @property
-    def n(self):
+    def n(self) -> int:
         """Samples per individual of the current sample set."""
         return self.N
 
@@ -281,7 +291,7 @@ class Objective:
         if dl == 0:
             self.N = 1
         self.L_prior = self.model.sample_l(self.rng, self.N)[None]          # (1, N, dl)
-        self._free_store = None
+        self._free_store: Optional[dict] = None
         self._pose_cache: Optional[_PoseCache] = None
         self.n_def = int(round(self.defensive * self.N)) if self.defensive > 0 and self.N > 1 else 0
         self.n_lap = self.N - self.n_def
@@ -289,12 +299,12 @@ class Objective:
         self.L_def = self.L_prior[:, :self.n_def]
         return self
 
-    def _prior_store(self):
+    def _prior_store(self) -> dict:
         if self._free_store is None:
             self._free_store = self.model.eval_free_frames(self.L_prior)
         return self._free_store
 
-    def _prior_poses(self, X):
+    def _prior_poses(self, X: np.ndarray) -> list:
         """Return the closing poses of the prior sample set at X: cached per individual, computed for new ones only.
 
         The GA re-evaluates every individual whenever T changes (each annealing generation,
@@ -312,10 +322,11 @@ class Objective:
             fresh = m.closing_poses(m.frames(X[miss], self.L_prior, self._prior_store()))
         poses = cache.gather(slots, miss, fresh, len(X))
         if miss.size:
+            assert fresh is not None, "computed above for the missing rows"
             cache.put(X[miss], fresh)
         return poses
 
-    def _arc(self):
+    def _arc(self) -> Optional[ArcModel]:
         if self.arc is None and self.use_arc_model:
             self.arc = ArcModel(self.model, np.random.default_rng(self.rng.integers(2 ** 63)))
         return self.arc if (self.arc is not None and self.arc.ok) else None
@@ -358,7 +369,7 @@ class Objective:
         log_value = np.where(np.isnan(log_value), -np.inf, log_value)
         return LogEstimate(log_value, se, ess, self.N, mode)
 
-    def _log_weights(self, X, T, mode):
+    def _log_weights(self, X: np.ndarray, T: float, mode: str) -> np.ndarray:
         """Log importance weights (P, N) of the current sample set at X."""
         m = self.model
         if mode == "none":
@@ -372,7 +383,7 @@ class Objective:
         li = self._integrand(X, L, T)
         return li + m.log_prior_l(L) - self._log_q(L, mu, C)
 
-    def _frames_kw(self, X, L):
+    def _frames_kw(self, X: np.ndarray, L: np.ndarray) -> dict:
         """Frame store and lookups for per-individual free samples L (arc model when it fits)."""
         arc = self._arc()
         if arc is None:
@@ -381,10 +392,10 @@ class Objective:
         store = self.model.frames_modelled(X, L, poly)
         return {"store": store, "lookup": self.model.lookup_modelled(store, poly), "poly": poly}
 
-    def _integrand(self, X, L, T):
+    def _integrand(self, X: np.ndarray, L: np.ndarray, T: float) -> np.ndarray:
         return self.model.log_integrand(X, L, T, **self._frames_kw(X, L))
 
-    def _log_q(self, L, mu, C):
+    def _log_q(self, L: np.ndarray, mu: np.ndarray, C: np.ndarray) -> np.ndarray:
         """Log density of the defensive mixture proposal at L (P, N, dl).
 
         The first ``n_lap`` samples are ``mu + C z`` with the stored standard normals z,
@@ -402,7 +413,7 @@ class Objective:
         f = self.n_def / self.N
         return np.logaddexp(math.log1p(-f) + lq, math.log(f) + self.model.log_prior_l(L))
 
-    def _stencil_features(self, X, steps, T):
+    def _stencil_features(self, X: np.ndarray, steps: np.ndarray, T: float) -> tuple:
         """Proposal features on the stencil around the prior mean, shared by all individuals."""
         m = self.model
         if self._stencil_store is None:
@@ -411,7 +422,7 @@ class Objective:
         store = m.frames(X, self._stencil_L, self._stencil_store)
         return m.gauss_features(X, self._stencil_L, T, store=store)
 
-    def _gauss(self, X, L, T):
+    def _gauss(self, X: np.ndarray, L: np.ndarray, T: float) -> tuple:
         kw = self._frames_kw(X, L)
         kw.pop("poly", None)
         return self.model.gauss_features(X, L, T, **kw)
@@ -470,7 +481,7 @@ class Objective:
                     break
         return self._inflated_cholesky(mu, Lam)
 
-    def _inflated_cholesky(self, mu, Lam):
+    def _inflated_cholesky(self, mu: np.ndarray, Lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(mu, chol) of the inflated proposal covariances; failed individuals fall back to the prior."""
         P = len(mu)
         cov = self.inflate ** 2 * _safe_inv(Lam)
@@ -491,7 +502,7 @@ class Objective:
         return mu, C
 
     @staticmethod
-    def _initial_sites(laws, T, P, F):
+    def _initial_sites(laws: Sequence[tuple[int, int, Any]], T: float, P: int, F: int) -> tuple[np.ndarray, np.ndarray]:
         """Sites start as each law's Gaussian factor (precision tau, shift nu per feature)."""
         tau = np.zeros((P, F))
         nu = np.zeros((P, F))
@@ -501,7 +512,8 @@ class Objective:
             nu[:, a:b] = np.broadcast_to(np.asarray(mean, dtype=float), (b - a,)) * tau[:, a:b]
         return tau, nu
 
-    def _ep(self, J, r, laws, T, tau, nu, lam0, iters):
+    def _ep(self, J: np.ndarray, r: np.ndarray, laws: list[tuple[int, int, Any]], T: float, tau: np.ndarray,
+            nu: np.ndarray, lam0: np.ndarray, iters: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Parallel EP on sites in the projections ``z = r + J L``; returns (mu, Lambda, tau, nu).
 
         The compiled kernel (:mod:`.kernels`) when enabled and the laws allow it, else the
