@@ -37,7 +37,7 @@ def test_mypy_on_the_typed_packages():
 # disallow_untyped_defs (the test below checks that the two lists agree, so an entry leaves both at once).
 UNANNOTATED_ALLOWED = {
     # the engine modules another branch is changing (annotated after the engine round-2 merge)
-    "bayes_cad_ros.core.model", "bayes_cad_ros.core.robots",
+    "bayes_cad_ros.core.robots",
 }
 
 

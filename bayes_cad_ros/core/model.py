@@ -19,7 +19,7 @@ kernels.  Arrays passed in: ``X`` of shape (P, dx) and ``L`` of shape (Pl, N, dl
 
 from __future__ import annotations
 
-from typing import Any, Optional, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Optional, Sequence
 
 import numpy as np
 
@@ -27,11 +27,14 @@ from .distributions import Inequality
 from .expressions import AffineMap
 from .poses import invert, mat
 
+if TYPE_CHECKING:
+    from .graph import Structure
+
 F_CLS, X_CLS, L_CLS, XL_CLS = 0, 1, 2, 3
 ROOT = "root"
 
 
-def _mat_rz(R_xy, p):
+def _mat_rz(R_xy: np.ndarray, p: np.ndarray) -> np.ndarray:
     """mat(p) when rx, ry are the constant angles of R_xy (B, 4, 4): R = R_xy Rz(rz)."""
     B = R_xy.shape[0]
     Rb = R_xy.reshape((B,) + (1,) * (p.ndim - 2) + (4, 4))
@@ -46,7 +49,7 @@ def _mat_rz(R_xy, p):
     return M
 
 
-def _compose_rz(parents, R_xy, t, theta):
+def _compose_rz(parents: np.ndarray, R_xy: np.ndarray, t: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """Return parents @ [R_xy Rz(theta), t] for B frames: parents (B, ..., 4, 4), theta (B, ...)."""
     B = parents.shape[0]
     shape = np.broadcast_shapes(parents.shape[:-2], theta.shape)
@@ -69,7 +72,9 @@ def _compose_rz(parents, R_xy, t, theta):
 class _Group:
     """Frames of one depth and class, evaluated together."""
 
-    def __init__(self, gid, cls, frames, links, directions, params, x_index, l_index):
+    # links: the compiled graph's Links (Any: their parent, child and relation, Optional on a Link, are set)
+    def __init__(self, gid: int, cls: int, frames: list[str], links: list[Any], directions: list[int],
+                 params: list[list], x_index: dict[str, int], l_index: dict[str, int]) -> None:
         self.gid = gid
         self.cls = cls
         self.frames = frames
@@ -87,16 +92,17 @@ class _Group:
             c = self.amap.const.reshape(-1, 6)
             self.R_xy = mat(np.concatenate([np.zeros((len(frames), 3)), c[:, 3:5], np.zeros((len(frames), 1))], axis=1))
         posts = [lk.relation.post if lk.relation is not None else None for lk in links]
-        self.post = None
+        self.post: Optional[np.ndarray] = None
         if any(p is not None and not np.allclose(p, np.eye(4)) for p in posts):
             self.post = np.stack([np.eye(4) if p is None else p for p in posts])
-        self.parents = None   # list of (src gid, src index array, positions array)
+        # list of (src gid, src index array, positions array), set by Model._build_groups right after
+        self.parents: Any = None
 
 
 class _Batch:
     """Relation links of one signature (closing links, or relation links in the tree)."""
 
-    def __init__(self, links, tree, x_index):
+    def __init__(self, links: list[Any], tree: bool, x_index: dict[str, int]) -> None:
         self.links = links
         self.rep = links[0].relation
         self.tree = tree
@@ -111,7 +117,7 @@ class _Batch:
         self.parents = [lk.parent for lk in links]
         self.children = [lk.child for lk in links]
 
-    def geometry(self, X):
+    def geometry(self, X: np.ndarray) -> np.ndarray:
         """Dimension values (B, P or 1, 1, m)."""
         B = len(self.links)
         if self.geom is None:
@@ -152,11 +158,11 @@ class Model:
                                               {ROOT: np.eye(4)[None, None, None]}, None, None)
 
     # ------------------------------------------------------------------ compile
-    def _build_groups(self, s):
+    def _build_groups(self, s: Structure) -> None:
         info = self._frame_info(s, self._needed_frames(s))
         keys = sorted({(dep, c) for dep, c, *_ in info.values()})
-        self.groups = []
-        self.loc = {self.graph.root: (ROOT, 0)}
+        self.groups: list[_Group] = []
+        self.loc: dict[Any, tuple[Any, int]] = {self.graph.root: (ROOT, 0)}
         for gid, (dep, c) in enumerate(keys):
             frames = [f for f in s.order if f in info and info[f][:2] == (dep, c)]
             g = _Group(gid, c, frames, [info[f][2] for f in frames], [info[f][3] for f in frames],
@@ -168,9 +174,9 @@ class Model:
             g.parents = self._gather_plan([s.tree_parent[f] for f in g.frames], self.loc)
         self.keep = self._kept_arrays(s)
 
-    def _needed_frames(self, s):
+    def _needed_frames(self, s: Structure) -> set[str]:
         """Frames some relation, estimate or descendant needs, with their tree ancestors."""
-        needed = set(self.extra_frames)
+        needed: set[Any] = set(self.extra_frames)
         for lk in list(s.closing) + list(s.tree_relations):
             needed.update((lk.parent, lk.child))
         closure = set()
@@ -180,7 +186,7 @@ class Model:
                 f = s.tree_parent[f]
         return closure
 
-    def _frame_info(self, s, closure):
+    def _frame_info(self, s: Structure, closure: set[str]) -> dict[str, tuple]:
         """Dependency class of each needed frame and what its group needs: {frame: (depth, class, link, dir, params)}."""
         cls = {self.graph.root: F_CLS}
         info = {}
@@ -196,7 +202,7 @@ class Model:
         self.frame_class = cls
         return info
 
-    def _kept_arrays(self, s):
+    def _kept_arrays(self, s: Structure) -> set:
         """Group arrays that must survive an evaluation.
 
         Those read by a group of another class (evaluated in another pass), by relation
@@ -212,9 +218,9 @@ class Model:
         return keep
 
     @staticmethod
-    def _gather_plan(frames, loc):
+    def _gather_plan(frames: Sequence[str], loc: dict[str, tuple[Any, int]]) -> list[tuple[Any, Any, np.ndarray]]:
         """Group a list of frame locations by source group: [(gid, src idx, positions)]."""
-        plan = {}
+        plan: dict[Any, tuple[list[int], list[int]]] = {}
         for pos, f in enumerate(frames):
             gid, idx = loc[f]
             plan.setdefault(gid, ([], []))
@@ -223,16 +229,17 @@ class Model:
         return [(gid, Model._as_slice(np.array(ix)), np.array(ps)) for gid, (ix, ps) in plan.items()]
 
     @staticmethod
-    def _as_slice(ix):
+    def _as_slice(ix: np.ndarray) -> Any:
         """Return a run of consecutive indices as a slice (its gather is a view, not a copy)."""
         if len(ix) and np.all(np.diff(ix) == 1):
             return slice(int(ix[0]), int(ix[-1]) + 1)
         return ix
 
-    def _build_batches(self, s):
-        batches = []
+    def _build_batches(self, s: Structure) -> list[_Batch]:
+        batches: list[_Batch] = []
         for tree, links in ((False, s.closing), (True, s.tree_relations)):
-            by_sig = {}
+            by_sig: dict[Any, list[Any]] = {}
+            lk: Any                     # a relation link: its relation is set
             for lk in links:
                 by_sig.setdefault(lk.relation.signature(), []).append(lk)
             batches.extend(_Batch(lks, tree, self.x_index) for lks in by_sig.values())
@@ -240,7 +247,7 @@ class Model:
 
     # ------------------------------------------------------------------ frames
     @staticmethod
-    def _gather(plan, store, B):
+    def _gather(plan: list[tuple[Any, Any, np.ndarray]], store: dict, B: int) -> np.ndarray:
         """Assemble (B, ...) arrays of parent frames from their groups' arrays."""
         parts = [(store[gid][idx], pos) for gid, idx, pos in plan]
         if len(parts) == 1 and np.array_equal(parts[0][1], np.arange(B)):
@@ -255,10 +262,10 @@ class Model:
             out[pos] = arr
         return out
 
-    def _eval_groups(self, groups, store, X, L):
+    def _eval_groups(self, groups: list[_Group], store: dict, X: Optional[np.ndarray], L: Optional[np.ndarray]) -> dict:
         store = dict(store)
         Xb = X[:, None, :] if X is not None else None
-        last_use = {}
+        last_use: dict[Any, int] = {}
         for i, g in enumerate(groups):
             for gid, _, _ in g.parents:
                 last_use[gid] = i
@@ -290,7 +297,7 @@ class Model:
             self._drop(g, i, last_use, store)
         return store
 
-    def _drop(self, g, i, last_use, store):
+    def _drop(self, g: _Group, i: int, last_use: dict[Any, int], store: dict) -> None:
         """Drop intermediate arrays nobody reads any more."""
         for gid, _, _ in g.parents:
             if last_use.get(gid) == i and gid not in self.keep and gid in store:
@@ -307,7 +314,7 @@ class Model:
         groups = [g for g in self.groups if g.cls in (X_CLS, XL_CLS)]
         return self._eval_groups(groups, store, X, L)
 
-    def frames_modelled(self, X, L, poly):
+    def frames_modelled(self, X: np.ndarray, L: np.ndarray, poly: Any) -> dict:
         """Like :meth:`frames`, with class-L frames taken from an arc model (``poly``)."""
         store = dict(self._fixed_store)
         for g in self.groups:
@@ -326,11 +333,11 @@ class Model:
         groups = [g for g in self.groups if g.cls in (X_CLS, XL_CLS)]
         return self._eval_groups(groups, store, X, L)
 
-    def lookup_modelled(self, store, poly):
+    def lookup_modelled(self, store: dict, poly: Any) -> Callable:
         """Relation-endpoint lookup that reads class-L frames from ``poly``."""
         exact = self._lookup_exact(store)
 
-        def lookup(names, need_R):
+        def lookup(names: Sequence[str], need_R: bool) -> tuple[Optional[np.ndarray], np.ndarray]:
             is_l = [self.frame_class[f] == L_CLS for f in names]
             if all(is_l):
                 return poly.get(names, need_R)
@@ -346,6 +353,7 @@ class Model:
             for (Rp, tp), pos in parts:
                 t[pos] = tp
                 if need_R:
+                    assert R is not None, "allocated when need_R"
                     R[pos] = Rp
             return R, t
         return lookup
@@ -358,7 +366,8 @@ class Model:
         return np.array(self._gather(plan, store, len(names)))
 
     # ------------------------------------------------------------------ relations
-    def _relative(self, batch, store, lookup=None):
+    def _relative(self, batch: _Batch, store: dict,
+                  lookup: Optional[Callable] = None) -> tuple[np.ndarray, Optional[np.ndarray]]:
         """Compute the closing poses of a batch: translation (B, ..., 3) and rotation or None."""
         lookup = lookup or self._lookup_exact(store)
         Ru, tu = lookup(batch.parents, True)
@@ -369,7 +378,7 @@ class Model:
         R = np.matmul(np.swapaxes(Ru, -1, -2), Rv) if batch.need_R else None
         return t, R
 
-    def _plan_for(self, names):
+    def _plan_for(self, names: Sequence[str]) -> list[tuple[Any, Any, np.ndarray]]:
         """Return the cached gather plan of a frame list (relation batches ask for the same lists every call)."""
         key = tuple(names)
         plan = self._plans.get(key)
@@ -377,14 +386,15 @@ class Model:
             plan = self._plans[key] = self._gather_plan(names, self.loc)
         return plan
 
-    def _lookup_exact(self, store):
-        def lookup(names, need_R):
+    def _lookup_exact(self, store: dict) -> Callable:
+        def lookup(names: Sequence[str], need_R: bool) -> tuple[Optional[np.ndarray], np.ndarray]:
             plan = self._plan_for(names)
             T = self._gather(plan, store, len(names))
             return (T[..., :3, :3] if need_R else None), T[..., :3, 3]
         return lookup
 
-    def log_integrand(self, X, L, T, free_store=None, lookup=None, store=None, poly=None):
+    def log_integrand(self, X: np.ndarray, L: np.ndarray, T: float, free_store: Optional[dict] = None,
+                      lookup: Optional[Callable] = None, store: Optional[dict] = None, poly: Any = None) -> Any:
         """Sum over all relation links of log laws x inequality kernels.
 
         Parameters
@@ -416,21 +426,24 @@ class Model:
         ``poses`` from :meth:`closing_poses`; the objective re-weights cached poses at a
         new temperature this way without recomputing any frame.  Returns (P or 1, N).
         """
-        total = 0.0
+        total: Any = 0.0
         for b, (t, R) in zip(self.batches, poses):
             geom = b.geometry(X) if X is not None else b.geometry(np.zeros((1, self.dx)))
             terms = b.rep.batch_log_terms(t, R, geom, b.laws, b.scale, T, tree=b.tree)
             total = total + terms.sum(axis=0)
         return total
 
-    def gauss_features(self, X, L, T, free_store=None, lookup=None, store=None):
+    def gauss_features(self, X: np.ndarray, L: np.ndarray, T: float, free_store: Optional[dict] = None,
+                       lookup: Optional[Callable] = None, store: Optional[dict] = None) -> tuple[Any, Any]:
         """Compute the closing features that inform the proposal: (P', N', F) and their laws.
 
         The laws come as a list of ``(start, stop, stacked law)`` over the feature axis.
         """
         if store is None:
             store = self.frames(X, L, free_store)
-        feats, laws, start = [], [], 0
+        feats: list[np.ndarray] = []
+        laws: list[tuple[int, int, Any]] = []
+        start = 0
         for b in self.batches:
             if b.tree:
                 continue
@@ -443,10 +456,10 @@ class Model:
         if not feats:
             return None, None
         shape = np.broadcast_shapes(*(f.shape[:-1] for f in feats))
-        feats = np.concatenate([np.broadcast_to(f, shape + f.shape[-1:]) for f in feats], axis=-1)
-        return feats, laws
+        stacked = np.concatenate([np.broadcast_to(f, shape + f.shape[-1:]) for f in feats], axis=-1)
+        return stacked, laws
 
-    def repair_residuals(self, X, L):
+    def repair_residuals(self, X: np.ndarray, L: np.ndarray) -> Any:
         """Standardised nominal residuals of the closing relations: (P', N', F)."""
         store = self.frames(X, L)
         out = []
