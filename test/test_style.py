@@ -35,10 +35,7 @@ def test_mypy_on_the_typed_packages():
 
 # Modules whose public functions may still lack annotations: exactly those setup.cfg exempts from mypy's
 # disallow_untyped_defs (the test below checks that the two lists agree, so an entry leaves both at once).
-UNANNOTATED_ALLOWED = {
-    # the engine modules another branch is changing (annotated after the engine round-2 merge)
-    "bayes_cad_ros.core.robots",
-}
+UNANNOTATED_ALLOWED: set = set()
 
 
 def _public_defs(tree):

@@ -24,18 +24,19 @@ numeric forward kinematics then needs the variables' values (``fk(..., values=..
 
 import math
 import numbers
+from typing import Any, Mapping, Optional, Sequence, cast
 
 import numpy as np
 
-from .distributions import Gaussian
-from .expressions import Expr
-from .graph import Link
+from .distributions import Distribution, Gaussian
+from .expressions import Expr, ExprLike
+from .graph import KinematicGraph, Link
 from .poses import PARAMS, mat, rotation_matrix, vect
 
 REVOLUTE, PRISMATIC, FIXED = "revolute", "prismatic", "fixed"
 
 
-def pose_exprs(pose, what="pose"):
+def pose_exprs(pose: Any, what: str = "pose") -> tuple[Expr, ...]:
     """Six Exprs ``(tx ty tz rx ry rz)`` from a 6-sequence or a mapping of PARAMS (missing = 0).
 
     Entries may be numbers, variable names or :class:`Expr`.
@@ -55,23 +56,24 @@ def pose_exprs(pose, what="pose"):
         raise ValueError(f"{what}: {exc}") from None
 
 
-def _const(exprs):
+def _const(exprs: Sequence[Expr]) -> Optional[np.ndarray]:
     """Numeric array of constant Exprs, or None when any depends on a variable."""
     if all(e.is_const for e in exprs):
         return np.array([e.const for e in exprs], dtype=float)
     return None
 
 
-def _variables(exprs):
+def _variables(exprs: Sequence[Expr]) -> set[str]:
     return set().union(*(e.variables() for e in exprs))
 
 
-def _evaluate(exprs, values, what):
+def _evaluate(exprs: Sequence[Expr], values: Optional[Mapping[str, Any]], what: str) -> np.ndarray:
     """Evaluate Exprs with ``values`` (scalars or broadcastable arrays): (..., len(exprs))."""
     missing = sorted(_variables(exprs) - set(values or {}))
     if missing:
         raise ValueError(f"{what} depends on {missing}: pass their values")
-    cols = [np.asarray(e.evaluate(values), dtype=float) for e in exprs]
+    # values is None only when no expression has a variable, and then evaluate reads none
+    cols = [np.asarray(e.evaluate(cast("Mapping[str, Any]", values)), dtype=float) for e in exprs]
     return np.stack(np.broadcast_arrays(*cols), axis=-1)
 
 
@@ -81,8 +83,9 @@ class ChainJoint:
     ``origin`` (6 entries) and ``offset`` may hold affine expressions of unknowns.
     """
 
-    def __init__(self, name, kind=REVOLUTE, origin=(0, 0, 0, 0, 0, 0), offset=0.0, zero_prior=None,
-                 limits=(-math.pi, math.pi)):
+    def __init__(self, name: str, kind: str = REVOLUTE, origin: Any = (0, 0, 0, 0, 0, 0), offset: ExprLike = 0.0,
+                 zero_prior: Optional[Distribution] = None,
+                 limits: tuple[float, float] = (-math.pi, math.pi)) -> None:
         if kind not in (REVOLUTE, PRISMATIC, FIXED):
             raise ValueError(f"joint {name!r}: kind must be revolute, prismatic or fixed, got {kind!r}")
         self.name = name
@@ -102,16 +105,16 @@ class ChainJoint:
         self.limits = (float(lo), float(hi))
 
     @property
-    def symbolic(self):
+    def symbolic(self) -> bool:
         """True when the origin or the offset depends on variables."""
         return self._origin is None or not self.offset_expr.is_const
 
-    def variables(self):
+    def variables(self) -> set[str]:
         """Names of the variables the origin and offset depend on."""
         return _variables(self.origin_exprs) | self.offset_expr.variables()
 
     @property
-    def origin(self):
+    def origin(self) -> np.ndarray:
         """Numeric origin pose (6,); ValueError when it depends on variables (see :meth:`origin_at`)."""
         if self._origin is None:
             raise ValueError(f"joint {self.name!r}: the origin depends on {sorted(_variables(self.origin_exprs))}; "
@@ -119,31 +122,31 @@ class ChainJoint:
         return self._origin
 
     @property
-    def offset(self):
+    def offset(self) -> float:
         """Numeric joint offset; ValueError when it depends on variables (see :meth:`offset_at`)."""
         if not self.offset_expr.is_const:
             raise ValueError(f"joint {self.name!r}: the offset depends on {sorted(self.offset_expr.variables())}; "
                              "use offset_at(values)")
         return self.offset_expr.const
 
-    def origin_at(self, values=None):
+    def origin_at(self, values: Optional[Mapping[str, Any]] = None) -> np.ndarray:
         """Origin pose for variable values (scalars or arrays): (..., 6)."""
         if self._origin is not None:
             return self._origin
         return _evaluate(self.origin_exprs, values, f"joint {self.name!r} origin")
 
-    def offset_at(self, values=None):
+    def offset_at(self, values: Optional[Mapping[str, Any]] = None) -> Any:
         """Return the joint offset for variable values (scalar or array)."""
         if self.offset_expr.is_const:
             return self.offset_expr.const
         return _evaluate([self.offset_expr], values, f"joint {self.name!r} offset")[..., 0]
 
     @property
-    def zero_sigma(self):
+    def zero_sigma(self) -> float:
         """Standard deviation of the joint-zero prior."""
         return float(math.sqrt(self.zero_prior.moments()[1]))
 
-    def pose_exprs(self, theta):
+    def pose_exprs(self, theta: ExprLike) -> dict[str, Expr]:
         """Return the joint's link parameters for a joint value expression ``theta``."""
         o = self.origin_exprs
         pose = dict(zip(PARAMS, o))
@@ -155,7 +158,7 @@ class ChainJoint:
                 pose[p] = Expr.of(theta) * float(axis[k]) + o[k]
         return pose
 
-    def transform(self, theta, values=None):
+    def transform(self, theta: Any, values: Optional[Mapping[str, Any]] = None) -> np.ndarray:
         """Return the numeric link transforms for joint values theta: (...,) -> (..., 4, 4)."""
         theta = np.asarray(theta, dtype=float)
         origin = self.origin_at(values)
@@ -170,17 +173,17 @@ class ChainJoint:
         return T
 
 
-def fold_tool(flange, tool):
+def fold_tool(flange: Sequence[Expr], tool: Sequence[Expr]) -> Optional[tuple[Expr, ...]]:
     """Return the pose Exprs of ``mat(flange) @ mat(tool)`` when affine, else None.
 
     The product is affine in the translations when both rotations are numeric
     (``t = t_f + R_f t_tool``); the rotation is then a constant.
     """
     if _const(flange) is not None and _const(tool) is not None:
-        return pose_exprs(vect(mat(_const(flange)) @ mat(_const(tool))))
+        return pose_exprs(vect(mat(cast(np.ndarray, _const(flange))) @ mat(cast(np.ndarray, _const(tool)))))
     if _const(flange[3:]) is None or _const(tool[3:]) is None:
         return None
-    Rf = rotation_matrix(*_const(flange[3:]))
+    Rf = rotation_matrix(*cast(np.ndarray, _const(flange[3:])))      # numeric: checked above
     # entries of |R| <= 1e-15 are rounding noise of pi/2 angles: no coefficient for them
     t = [flange[i] + sum((tool[k] * float(Rf[i, k]) for k in range(3) if abs(Rf[i, k]) > 1e-15), Expr(0.0))
          for i in range(3)]
@@ -195,7 +198,8 @@ class SerialChain:
     expressions of unknowns (see the module docstring).
     """
 
-    def __init__(self, name, joints, base=(0, 0, 0, 0, 0, 0), tool=(0, 0, 0, 0, 0, 0)):
+    def __init__(self, name: str, joints: Sequence[ChainJoint], base: Any = (0, 0, 0, 0, 0, 0),
+                 tool: Any = (0, 0, 0, 0, 0, 0)) -> None:
         self.name = name
         self.all_joints = list(joints)
         self.joints = [j for j in self.all_joints if j.kind != FIXED]
@@ -204,13 +208,14 @@ class SerialChain:
         self._tool = _const(self.tool_exprs)
         # (D_n, tool) when from_dh folded the last DH step into the tool: lets a URDF
         # export keep a flange link between the last joint and the tool
-        self.flange_split = None
+        self.flange_split: Optional[tuple[tuple[Expr, ...], tuple[Expr, ...]]] = None
         names = [j.name for j in self.all_joints]
         if len(set(names)) != len(names):
             raise ValueError(f"robot {name!r}: joint names must be unique")
 
     @classmethod
-    def from_dh(cls, name, table, base=(0, 0, 0, 0, 0, 0), tool=(0, 0, 0, 0, 0, 0)):
+    def from_dh(cls, name: str, table: Sequence[Mapping[str, Any]], base: Any = (0, 0, 0, 0, 0, 0),
+                tool: Any = (0, 0, 0, 0, 0, 0)) -> "SerialChain":
         """From standard DH rows ``dict(name, d, a, alpha, offset, zero_prior, limits)``.
 
         ``d, a, alpha, offset`` and the tool's entries may be affine expressions of
@@ -227,7 +232,7 @@ class SerialChain:
                               f"robot {name!r} joint {row['name']!r}")
         tool_e = pose_exprs(tool, f"robot {name!r} tool")
         folded = fold_tool(prev, tool_e)
-        split = (prev, tool_e)
+        split: Optional[tuple[tuple[Expr, ...], tuple[Expr, ...]]] = (prev, tool_e)
         if folded is None:
             joints.append(ChainJoint(f"{joints[-1].name}_flange", FIXED, origin=prev))
             folded, split = tool_e, None
@@ -236,17 +241,17 @@ class SerialChain:
         return chain
 
     @property
-    def joint_names(self):
+    def joint_names(self) -> list[str]:
         """Names of the moving joints, in chain order."""
         return [j.name for j in self.joints]
 
     @property
-    def n(self):
+    def n(self) -> int:
         """Number of moving joints."""
         return len(self.joints)
 
     @property
-    def tool(self):
+    def tool(self) -> np.ndarray:
         """Numeric tool pose (6,); ValueError when it depends on variables."""
         if self._tool is None:
             raise ValueError(f"robot {self.name!r}: the tool depends on {sorted(_variables(self.tool_exprs))}; "
@@ -254,15 +259,15 @@ class SerialChain:
         return self._tool
 
     @property
-    def symbolic(self):
+    def symbolic(self) -> bool:
         """True when any origin, offset or the tool depends on variables."""
         return self._tool is None or any(j.symbolic for j in self.all_joints)
 
-    def variables(self):
+    def variables(self) -> set[str]:
         """Names of the variables the kinematic parameters depend on."""
         return _variables(self.tool_exprs).union(*(j.variables() for j in self.all_joints))
 
-    def bind(self, values):
+    def bind(self, values: Mapping[str, Any]) -> "SerialChain":
         """Numeric copy of the chain with every expression evaluated at ``values`` (scalars)."""
         joints = [ChainJoint(j.name, j.kind, origin=np.asarray(j.origin_at(values), dtype=float),
                              offset=float(j.offset_at(values)), zero_prior=j.zero_prior, limits=j.limits)
@@ -270,7 +275,8 @@ class SerialChain:
         tool = self._tool if self._tool is not None else _evaluate(self.tool_exprs, values, f"robot {self.name!r} tool")
         return SerialChain(self.name, joints, base=self.base, tool=np.asarray(tool, dtype=float))
 
-    def fk(self, q, delta=None, upto=None, values=None):
+    def fk(self, q: Any, delta: Any = None, upto: Optional[int] = None,
+           values: Optional[Mapping[str, Any]] = None) -> np.ndarray:
         """Tool pose in the base's parent frame, batched: q (..., n) -> (..., 4, 4).
 
         ``upto=k`` stops after the k-th moving joint (no tool).  ``values``: variable
@@ -307,7 +313,9 @@ class SerialChain:
         tool = self._tool if self._tool is not None else _evaluate(self.tool_exprs, values, f"robot {self.name!r} tool")
         return T @ mat(tool)
 
-    def add_to_graph(self, graph, prefix, joint_values, base_frame=None, zero_vars=None, tool_frame=None):
+    def add_to_graph(self, graph: KinematicGraph, prefix: str, joint_values: Sequence[ExprLike],
+                     base_frame: Optional[str] = None, zero_vars: Optional[Sequence[str]] = None,
+                     tool_frame: Optional[str] = None) -> str:
         """Add the chain as links; returns the tool frame name.
 
         ``joint_values``: one Expr (number or variable name) per moving joint.
@@ -339,9 +347,9 @@ class SerialChain:
         graph.attach(parent, tool, Link(f"{prefix}/tool", pose=dict(zip(PARAMS, self.tool_exprs))))
         return tool
 
-    def declare_zeros(self, graph, prefix=""):
+    def declare_zeros(self, graph: KinematicGraph, prefix: str = "") -> list[str]:
         """Declare one shared free variable per joint zero with its prior; returns the names."""
-        names = []
+        names: list[str] = []
         for j in self.joints:
             name = f"{prefix}{j.name}_zero"
             graph.add_free(name, j.zero_prior, unit="rad" if j.kind == REVOLUTE else "m")
@@ -359,8 +367,8 @@ RX90_DH = [  # d, a, alpha, offset: the paper's table (section 7: j2 offset -pi/
 ]
 
 
-def rx90(name="rx90", base=(0, 0, 0, 0, 0, 0), tool=(0, 0, 0, 0, 0, 0), zero_sigma=0.01,
-         joint_prefix="j", limit=math.radians(170.0)):
+def rx90(name: str = "rx90", base: Any = (0, 0, 0, 0, 0, 0), tool: Any = (0, 0, 0, 0, 0, 0), zero_sigma: float = 0.01,
+         joint_prefix: str = "j", limit: float = math.radians(170.0)) -> SerialChain:
     """Staubli RX90 with the DH table used in the paper's examples (metres, radians)."""
     table = [dict(name=f"{joint_prefix}{i + 1}", d=d, a=a, alpha=al, offset=off,
                   zero_prior=Gaussian(0.0, zero_sigma), limits=(-limit, limit))
