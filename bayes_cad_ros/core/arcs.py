@@ -35,12 +35,21 @@ def _monomial_index(d: int, degree: int) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def monomials(u: np.ndarray, degree: int) -> np.ndarray:
-    """Monomial features of u (M, d) up to ``degree``: (M, C(d + degree, degree)).
+    """Monomial features of u up to ``degree``.
 
     Column order: 1, then degree 1, 2, ... blocks, each in combinations-with-replacement
     order; each block is one vectorised product of the previous block and u.  Computed
     feature-major (rows are features) so that the gathers are contiguous; the result is
     returned as a transposed view, which BLAS reads without a copy.
+
+    Parameters
+    ----------
+    u : (M, d) array
+    degree : int
+
+    Returns
+    -------
+    (M, C(d + degree, degree)) array
     """
     M, d = u.shape
     ut = np.ascontiguousarray(u.T)
@@ -53,7 +62,23 @@ def monomials(u: np.ndarray, degree: int) -> np.ndarray:
 
 
 class ArcModel:
-    """Polynomial model of the class-L frames read by X-dependent computations."""
+    """Polynomial model of the class-L frames read by X-dependent computations.
+
+    Parameters
+    ----------
+    model : Model
+    rng : numpy.random.Generator
+        Draws the fit and validation samples.
+    degrees : sequence of int
+        Degrees tried in order; the first whose fit error on fresh points is within
+        ``tol`` (metres, and rotation-matrix entries) is kept (``ok``), else none is.
+    spread : float
+        Fit region: ``u ~ N(0, spread^2)`` in prior standard deviations.
+    max_features : int
+        Degrees with more monomials than this are not tried.
+    chunk_elements : int
+        Bounds the frame arrays of one exact evaluation of the fit samples.
+    """
 
     def __init__(self, model: Model, rng: np.random.Generator, degrees: Sequence[int] = (2, 3), tol: float = 2e-6,
                  spread: float = 1.5, max_features: int = 400, chunk_elements: int = 2_000_000) -> None:
@@ -145,7 +170,13 @@ class ArcModel:
         return self._columns[key][1]
 
     def columns(self, batch: _Batch) -> np.ndarray:
-        """Coefficients (F, B, 3) of the translations of a batch's children (cached per batch)."""
+        """Coefficients of the translations of a batch's children (cached per batch).
+
+        Returns
+        -------
+        (F, B, 3) array
+            F monomials, B children.
+        """
         key = id(batch)
         if key not in self._columns:
             cols = np.array([[3 * self.index[f] + i for i in range(3)] for f in batch.children])
@@ -154,7 +185,17 @@ class ArcModel:
         return self._columns[key][1]
 
     def evaluate(self, L: np.ndarray) -> "_PolyFrames":
-        """Modelled frames for samples L (Pl, N, dl), evaluated lazily (see _PolyFrames)."""
+        """Modelled frames for free samples, evaluated lazily (see _PolyFrames).
+
+        Parameters
+        ----------
+        L : (Pl, N, dl) array
+
+        Returns
+        -------
+        _PolyFrames
+            Looked up like exact frames: translations (B, Pl, N, 3), rotations (B, Pl, N, 3, 3).
+        """
         assert self.degree is not None, "evaluate a fitted model only"
         Phi = monomials(((L - self.center) / self.scale).reshape(-1, self.model.dl), self.degree)
         return _PolyFrames(self, Phi, L.shape[:-1])

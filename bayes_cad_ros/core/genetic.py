@@ -120,7 +120,17 @@ class SearchSpace:
                    [x.resolution for x in v])
 
     def decode(self, bits: np.ndarray) -> np.ndarray:
-        """(P, n_bits) uint8 -> (P, dx) values (reflected Gray code per parameter)."""
+        """Decode bit strings to values (reflected Gray code per parameter).
+
+        Parameters
+        ----------
+        bits : (P, n_bits) uint8 array
+
+        Returns
+        -------
+        (P, dx) array
+            Values on each parameter's grid ``lo + k * resolution``.
+        """
         out = np.empty((bits.shape[0], len(self.names)))
         for j in range(len(self.names)):
             g = bits[:, self.offsets[j]:self.offsets[j + 1]]
@@ -130,7 +140,17 @@ class SearchSpace:
         return out
 
     def encode(self, X: np.ndarray) -> np.ndarray:
-        """(P, dx) values -> nearest codes (P, n_bits)."""
+        """Encode values as the codes of their nearest grid points.
+
+        Parameters
+        ----------
+        X : (P, dx) or (dx,) array
+            Clipped to the search box.
+
+        Returns
+        -------
+        (P, n_bits) uint8 array
+        """
         X = np.atleast_2d(X)
         out = np.zeros((X.shape[0], self.n_bits), dtype=np.uint8)
         for j in range(len(self.names)):
@@ -141,7 +161,17 @@ class SearchSpace:
         return out
 
     def random(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """Return n random codes."""
+        """Return n random codes.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+        n : int
+
+        Returns
+        -------
+        (n, n_bits) uint8 array
+        """
         return rng.integers(0, 2, size=(n, self.n_bits), dtype=np.uint8)
 
 
@@ -452,7 +482,13 @@ class GeneticAlgorithm:
 
     # ------------------------------------------------------------------ results
     def best(self) -> tuple[np.ndarray, float, float]:
-        """(x, log value, log se) of the best individual of the current stage."""
+        """Return the best individual of the current stage (its values re-evaluated if stale).
+
+        Returns
+        -------
+        x : (dx,) array
+        log_value, log_se : float
+        """
         self._refresh()
         assert self.val is not None and self.se is not None, "_refresh evaluated them"
         i = int(np.argmax(self.val))

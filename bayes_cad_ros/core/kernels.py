@@ -60,6 +60,18 @@ def site_arrays(laws: list, F: int, T: float) -> Optional[tuple]:
 
     Gaussian-like laws (the default ``tilted_moments``): ``a, b`` = the mean and std of
     ``gaussian_approx(T)``; half-Gaussians: ``a, b`` = lower edge and sigma.
+
+    Parameters
+    ----------
+    laws : list of (start, stop, law)
+        Stacked laws over the feature axis, as :meth:`.model.Model.gauss_features` gives them.
+    F : int
+        Number of features.
+    T : float
+
+    Returns
+    -------
+    (kind (F,) int64, a (F,), b (F,)) arrays, or None
     """
     from .distributions import Distribution, HalfGaussian
     kind = np.zeros(F, dtype=np.int64)
@@ -86,8 +98,17 @@ def ep_sweeps(J: np.ndarray, r: np.ndarray, laws: list, T: float, tau: np.ndarra
               lam0: np.ndarray, m0: np.ndarray, iters: int, damping: float = 0.8) -> Optional[tuple]:
     """Compiled :func:`~.objective.expectation_propagation`; None when a law is not supported.
 
-    Parameters and returns as the reference: J (P, F, d), r (P, F), tau and nu (P, F),
-    lam0 and m0 (d,); returns ``(mu (P, d), Lam (P, d, d), tau, nu)``.
+    Parameters
+    ----------
+    J : (P, F, d) array
+    r, tau, nu : (P, F) arrays
+    laws, T, iters, damping
+        As the reference.
+    lam0, m0 : (d,) arrays
+
+    Returns
+    -------
+    (mu (P, d), Lam (P, d, d), tau (P, F), nu (P, F)) arrays, or None
     """
     if not available():
         return None
@@ -188,7 +209,12 @@ def _piece(z: float, v: float, width: float, side: float) -> tuple:
 
 
 def half_gauss_tilted(m: float, v: float, lower: float, sigma: float, T: float) -> tuple:
-    """Moments of ``N(x; m, v)`` times the relaxed half-Gaussian kernel (as ``HalfGaussian.tilted_moments``)."""
+    """Moments of ``N(x; m, v)`` times the relaxed half-Gaussian kernel (as ``HalfGaussian.tilted_moments``).
+
+    Returns
+    -------
+    mean, variance : float
+    """
     z = m - lower
     l0, e0, v0 = _piece(z, v, sigma * (1.0 + T), 1.0)
     if T <= 0.0:

@@ -304,12 +304,36 @@ class Model:
                 del store[gid]
 
     def eval_free_frames(self, L: np.ndarray) -> dict:
-        """Frames of class L for samples ``L`` (Pl, N, dl): the cache reused across X."""
+        """Frames of class L for free samples: the cache reused across X.
+
+        Parameters
+        ----------
+        L : (Pl, N, dl) array
+
+        Returns
+        -------
+        dict
+            Group id -> (B, Pl, N, 4, 4) poses in the root frame (size-1 axes for fixed frames).
+        """
         groups = [g for g in self.groups if g.cls == L_CLS]
         return self._eval_groups(groups, self._fixed_store, None, L)
 
     def frames(self, X: Optional[np.ndarray], L: np.ndarray, free_store: Optional[dict] = None) -> dict:
-        """All needed frames: dict gid -> array; ``free_store`` from eval_free_frames."""
+        """All needed frames, by group.
+
+        Parameters
+        ----------
+        X : (P, dx) array or None
+            None when no frame depends on the unknowns.
+        L : (Pl, N, dl) array
+        free_store : dict, optional
+            From :meth:`eval_free_frames` on the same L (reused across X).
+
+        Returns
+        -------
+        dict
+            Group id -> (B, P or Pl or 1, N or 1, 4, 4) poses in the root frame (``Pl`` is 1 or P).
+        """
         store = free_store if free_store is not None else self.eval_free_frames(L)
         groups = [g for g in self.groups if g.cls in (X_CLS, XL_CLS)]
         return self._eval_groups(groups, store, X, L)
@@ -360,7 +384,19 @@ class Model:
 
     def frame_poses(self, names: Sequence[str], X: np.ndarray, L: np.ndarray,
                     free_store: Optional[dict] = None) -> np.ndarray:
-        """Poses in the root frame of named frames, stacked (len(names), ...)."""
+        """Poses in the root frame of named frames.
+
+        Parameters
+        ----------
+        names : sequence of str
+        X : (P, dx) array
+        L : (Pl, N, dl) array
+        free_store : dict, optional
+
+        Returns
+        -------
+        (len(names), P or Pl or 1, N or 1, 4, 4) array
+        """
         store = self.frames(X, L, free_store)
         plan = self._gather_plan(names, self.loc)
         return np.array(self._gather(plan, store, len(names)))
@@ -424,7 +460,17 @@ class Model:
         """Sum over the relation batches of log laws x inequality kernels at given closing poses.
 
         ``poses`` from :meth:`closing_poses`; the objective re-weights cached poses at a
-        new temperature this way without recomputing any frame.  Returns (P or 1, N).
+        new temperature this way without recomputing any frame.
+
+        Parameters
+        ----------
+        X : (P, dx) array or None
+        poses : list of (t (B, ..., 3), R (B, ..., 3, 3) or None)
+        T : float
+
+        Returns
+        -------
+        (P or 1, N) array
         """
         total: Any = 0.0
         for b, (t, R) in zip(self.batches, poses):
@@ -435,9 +481,22 @@ class Model:
 
     def gauss_features(self, X: np.ndarray, L: np.ndarray, T: float, free_store: Optional[dict] = None,
                        lookup: Optional[Callable] = None, store: Optional[dict] = None) -> tuple[Any, Any]:
-        """Compute the closing features that inform the proposal: (P', N', F) and their laws.
+        """Compute the closing features that inform the proposal, and their laws.
 
-        The laws come as a list of ``(start, stop, stacked law)`` over the feature axis.
+        Parameters
+        ----------
+        X : (P, dx) array
+        L : (Pl, N, dl) array
+        T : float
+        free_store, lookup, store
+            As :meth:`log_integrand`.
+
+        Returns
+        -------
+        feats : (P', N', F) array or None
+            None when no closing relation has features.
+        laws : list of (start, stop, stacked law) or None
+            Over the feature axis.
         """
         if store is None:
             store = self.frames(X, L, free_store)
@@ -460,7 +519,18 @@ class Model:
         return stacked, laws
 
     def repair_residuals(self, X: np.ndarray, L: np.ndarray) -> Any:
-        """Standardised nominal residuals of the closing relations: (P', N', F)."""
+        """Standardised nominal residuals of the closing relations.
+
+        Parameters
+        ----------
+        X : (P, dx) array
+        L : (Pl, N, dl) array
+
+        Returns
+        -------
+        (P', N', F) array or None
+            None when no closing relation has residuals.
+        """
         store = self.frames(X, L)
         out = []
         for b in self.batches:
@@ -487,7 +557,17 @@ class Model:
 
     # ------------------------------------------------------------------ priors
     def log_prior_x(self, X: np.ndarray, T: float = 0.0) -> np.ndarray:
-        """Relaxed log prior of unknowns plus their inequality constraints: (P,)."""
+        """Relaxed log prior of unknowns plus their inequality constraints.
+
+        Parameters
+        ----------
+        X : (P, dx) array
+        T : float
+
+        Returns
+        -------
+        (P,) array
+        """
         out = np.zeros(X.shape[0])
         for j, v in enumerate(self.x_vars):
             out = out + v.prior.log_kernel(X[:, j], T)
@@ -497,20 +577,44 @@ class Model:
         return out
 
     def log_prior_l(self, L: np.ndarray) -> np.ndarray:
-        """Normalised log prior density of free samples (..., dl) -> (...)."""
+        """Normalised log prior density of free samples.
+
+        Parameters
+        ----------
+        L : (..., dl) array
+
+        Returns
+        -------
+        (...) array
+        """
         out = 0.0
         for j, v in enumerate(self.l_vars):
             out = out + v.prior.log_pdf(L[..., j])
         return np.asarray(out) + np.zeros(L.shape[:-1])
 
     def sample_l(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """Return n samples (n, dl) from the free variables' priors."""
+        """Return n samples from the free variables' priors.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+        n : int
+
+        Returns
+        -------
+        (n, dl) array
+        """
         if self.dl == 0:
             return np.zeros((n, 0))
         return np.stack([v.prior.sample(rng, n) for v in self.l_vars], axis=-1)
 
     def l_moments(self) -> tuple[np.ndarray, np.ndarray]:
-        """Prior means and variances of the free variables."""
+        """Prior means and variances of the free variables.
+
+        Returns
+        -------
+        mean, var : (dl,) arrays
+        """
         m = np.array([float(v.prior.moments()[0]) for v in self.l_vars])
         var = np.array([float(v.prior.moments()[1]) for v in self.l_vars])
         return m, var

@@ -56,7 +56,16 @@ def _safe_inv(A: np.ndarray) -> np.ndarray:
 
 
 class LogEstimate:
-    """Per-individual log estimates with their standard errors and ESS."""
+    """Per-individual log estimates with their standard errors and ESS.
+
+    Parameters
+    ----------
+    log_value, log_se, ess : (P,) arrays
+    n : int
+        Draws per individual.
+    mode : str
+        The sampler: ``prior``, ``laplace`` or ``none`` (no free variables).
+    """
 
     __slots__ = ("log_value", "log_se", "ess", "n", "mode")
 
@@ -72,7 +81,19 @@ class LogEstimate:
 
 
 def log_mean_exp(lw: np.ndarray, axis: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """log(mean(exp(lw))) with its log standard error and the ESS, along ``axis``."""
+    """log(mean(exp(lw))) with its log standard error and the ESS, along ``axis``.
+
+    Parameters
+    ----------
+    lw : (..., N, ...) array
+        Log weights; N along ``axis``.
+    axis : int
+
+    Returns
+    -------
+    log_value, log_se, ess : (...) arrays
+        The other axes; ``-inf``, ``inf`` and 0 where every weight is zero.
+    """
     lw = np.moveaxis(np.asarray(lw, dtype=float), axis, -1)
     n = lw.shape[-1]
     m = np.max(lw, axis=-1)
@@ -435,6 +456,9 @@ class Objective:
         damped updates), so truncated laws such as the contact half-Gaussian are matched
         by the moments of the truncated posterior rather than by their own moments.
         The outer loop re-linearises at the new centre.
+
+        Parameters: X (P, dx), T.  Returns: mu (P, dl) and the lower Cholesky factor
+        (P, dl, dl) of the inflated proposal covariance.
         """
         P, dl = X.shape[0], self.model.dl
         lam0 = 1.0 / self.var0
@@ -528,7 +552,18 @@ class Objective:
 
     # ------------------------------------------------------------------ adaptation
     def prior_ess(self, x: np.ndarray, T: float = 0.0) -> float:
-        """ESS of the paper's prior-sampling estimator at one individual x (dx,)."""
+        """ESS of the paper's prior-sampling estimator at one individual.
+
+        Parameters
+        ----------
+        x : (dx,) array
+        T : float
+
+        Returns
+        -------
+        float
+            At most N (0 when every weight is zero, N without free variables); not counted as an evaluation.
+        """
         if self.model.dl == 0:
             return float(self.N)
         est = self(np.atleast_2d(x), T, mode="prior")

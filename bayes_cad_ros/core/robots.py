@@ -39,7 +39,16 @@ REVOLUTE, PRISMATIC, FIXED = "revolute", "prismatic", "fixed"
 def pose_exprs(pose: Any, what: str = "pose") -> tuple[Expr, ...]:
     """Six Exprs ``(tx ty tz rx ry rz)`` from a 6-sequence or a mapping of PARAMS (missing = 0).
 
-    Entries may be numbers, variable names or :class:`Expr`.
+    Parameters
+    ----------
+    pose : (6,) sequence or array, or mapping of PARAMS
+        Entries may be numbers, variable names or :class:`Expr`.
+    what : str
+        Names the pose in error messages.
+
+    Returns
+    -------
+    tuple of 6 Expr
     """
     if isinstance(pose, dict):
         bad = set(pose) - set(PARAMS)
@@ -130,7 +139,17 @@ class ChainJoint:
         return self.offset_expr.const
 
     def origin_at(self, values: Optional[Mapping[str, Any]] = None) -> np.ndarray:
-        """Origin pose for variable values (scalars or arrays): (..., 6)."""
+        """Origin pose for variable values.
+
+        Parameters
+        ----------
+        values : mapping of str to float or (...) array, optional
+            Needed when the origin depends on variables.
+
+        Returns
+        -------
+        (6,) or (..., 6) array
+        """
         if self._origin is not None:
             return self._origin
         return _evaluate(self.origin_exprs, values, f"joint {self.name!r} origin")
@@ -159,7 +178,20 @@ class ChainJoint:
         return pose
 
     def transform(self, theta: Any, values: Optional[Mapping[str, Any]] = None) -> np.ndarray:
-        """Return the numeric link transforms for joint values theta: (...,) -> (..., 4, 4)."""
+        """Return the numeric link transforms for joint values.
+
+        Parameters
+        ----------
+        theta : (...) array
+            Joint values including the offset (rad or m).
+        values : mapping, optional
+            Variable values, as :meth:`origin_at`.
+
+        Returns
+        -------
+        (..., 4, 4) array
+            Broadcast over theta and the origin's leading axes.
+        """
         theta = np.asarray(theta, dtype=float)
         origin = self.origin_at(values)
         shape = np.broadcast_shapes(theta.shape, np.shape(origin)[:-1])
@@ -277,11 +309,23 @@ class SerialChain:
 
     def fk(self, q: Any, delta: Any = None, upto: Optional[int] = None,
            values: Optional[Mapping[str, Any]] = None) -> np.ndarray:
-        """Tool pose in the base's parent frame, batched: q (..., n) -> (..., 4, 4).
+        """Tool pose in the base's parent frame, batched.
 
-        ``upto=k`` stops after the k-th moving joint (no tool).  ``values``: variable
-        values (scalars or arrays broadcasting against ``q[..., 0]``) for a chain whose
-        parameters are expressions, e.g. posterior samples of the unknowns.
+        Parameters
+        ----------
+        q : (..., n) array
+            Joint readings of the moving joints.
+        delta : (..., n) array, optional
+            Joint-zero errors added to q.
+        upto : int, optional
+            Stop after the k-th moving joint (no tool).
+        values : mapping, optional
+            Variable values (scalars or arrays broadcasting against ``q[..., 0]``) for a
+            chain whose parameters are expressions, e.g. posterior samples of the unknowns.
+
+        Returns
+        -------
+        (..., 4, 4) array
         """
         q = np.asarray(q, dtype=float)
         if not self.symbolic:
