@@ -20,7 +20,6 @@ and errors naming the file and the key path.
 """
 
 import math
-import os
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
@@ -29,9 +28,8 @@ import numpy as np
 from ..core.expressions import Expr
 from ..core.poses import PARAMS, mat, vect
 from ..problems.design import PLACEMENT, DesignOptions, DesignProblem
-from ..safe_input import parse_yaml, read_text
 from .exprs import constant
-from .loader import MAX_SCENE_BYTES, SCENE_YAML, _ahead
+from .loader import _ahead, read_scene_document
 from .robots import parse_robot
 from .schema import Node, ParseContext, SceneError
 from .sections import parse_entities, parse_header, parse_links, parse_unknowns
@@ -76,16 +74,7 @@ def load_design_scene(path: str | None = None, text: str | None = None, label: s
     SceneError
         Naming the file, the key path and what was expected.
     """
-    file = label or path or "<scene>"
-    if text is None:
-        if path is None:
-            raise SceneError("load_design_scene: give a path or the YAML text")
-        text = read_text(path, MAX_SCENE_BYTES, SceneError, label=file)
-    elif len(text) > MAX_SCENE_BYTES:
-        raise SceneError(f"{file}: too large ({len(text)} characters; the limit is {MAX_SCENE_BYTES} bytes)")
-    data = parse_yaml(text, file, SceneError, SCENE_YAML)
-    base_dir = os.path.dirname(os.path.abspath(path)) if path else os.getcwd()
-    return build_design_scene(Node(data, file), base_dir)
+    return build_design_scene(*read_scene_document(path, text, label, "load_design_scene"))
 
 
 def is_design_document(root: Node) -> bool:
@@ -98,8 +87,7 @@ def is_design_document(root: Node) -> bool:
 def is_design_file(path: str) -> bool:
     """Tell whether a file is a readable YAML scene that says ``problem.kind: design`` (False on any error)."""
     try:
-        text = read_text(path, MAX_SCENE_BYTES, SceneError)
-        return is_design_document(Node(parse_yaml(text, path, SceneError, SCENE_YAML), path))
+        return is_design_document(read_scene_document(path, None, None, "is_design_file")[0])
     except SceneError:
         return False
 

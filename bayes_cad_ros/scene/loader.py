@@ -48,16 +48,25 @@ def load_scene(path: str | None = None, text: str | None = None, label: str | No
     SceneError
         Naming the file, the key path and what was expected.
     """
+    return build_scene(*read_scene_document(path, text, label, "load_scene"))
+
+
+def read_scene_document(path: str | None, text: str | None, label: str | None, caller: str) -> tuple[Node, str]:
+    """Read (bounded) and parse a scene document: its root node and the directory relative paths resolve against.
+
+    ``caller`` names the loader in the error when neither ``path`` nor ``text`` is given;
+    every other error is a :class:`SceneError` naming the file.
+    """
     file = label or path or "<scene>"
     if text is None:
         if path is None:
-            raise SceneError("load_scene: give a path or the YAML text")
+            raise SceneError(f"{caller}: give a path or the YAML text")
         text = read_text(path, MAX_SCENE_BYTES, SceneError, label=file)
     elif len(text) > MAX_SCENE_BYTES:
         raise SceneError(f"{file}: too large ({len(text)} characters; the limit is {MAX_SCENE_BYTES} bytes)")
     data = parse_yaml(text, file, SceneError, SCENE_YAML)
     base_dir = os.path.dirname(os.path.abspath(path)) if path else os.getcwd()
-    return build_scene(Node(data, file), base_dir)
+    return Node(data, file), base_dir
 
 
 def _ahead(root: Node) -> set[str]:
