@@ -400,18 +400,28 @@ class BayesCadNode(Node):
             response.success, response.message = False, msg
             return response
         self.get_logger().info(msg)
-        timeout = float(self.get_parameter("solve_timeout").value)
-        if not self.session.wait(timeout):
-            reason = f"solve_timeout={timeout:g} s exceeded"
-            if not self.session.abort(reason):
-                response.success, response.message = False, f"{reason}; the solve has not ended yet"
-                return response
+        if self._timed_out("solve", response):
+            return response
         if self.session.last_error:
             response.success, response.message = False, f"solve failed: {self.session.last_error}"
             return response
         response.success = True
         response.message = cv.dumps(self.session.last_result.as_dict())
         return response
+
+    def _timed_out(self, what: str, response) -> bool:
+        """Wait up to ``solve_timeout`` for the running job; past it, abort it (kill and respawn the worker).
+
+        Returns True, with ``response`` filled in, when the job is still running after the abort.
+        """
+        timeout = float(self.get_parameter("solve_timeout").value)
+        if self.session.wait(timeout):
+            return False
+        reason = f"solve_timeout={timeout:g} s exceeded"
+        if self.session.abort(reason):
+            return False
+        response.success, response.message = False, f"{reason}; the {what} has not ended yet"
+        return True
 
     def _srv_suggest(self, request, response):
         """Where to touch next: runs on the solver process like ~/solve (this callback group is reentrant)."""
@@ -421,12 +431,8 @@ class BayesCadNode(Node):
             response.success, response.message = False, msg
             return response
         self.get_logger().info(msg)
-        timeout = float(self.get_parameter("solve_timeout").value)
-        if not self.session.wait(timeout):
-            reason = f"solve_timeout={timeout:g} s exceeded"
-            if not self.session.abort(reason):
-                response.success, response.message = False, f"{reason}; the suggestion has not ended yet"
-                return response
+        if self._timed_out("suggestion", response):
+            return response
         doc, error = done.get("doc"), done.get("error", self.session.last_error)
         if doc is None:
             response.success, response.message = False, f"suggest failed: {error}"
