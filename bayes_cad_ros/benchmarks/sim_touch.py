@@ -99,6 +99,23 @@ def follow(controller, q, target, iterations=20, tol=1e-12):
     return q
 
 
+def straight_path(controller, q_standoff, gap):
+    """Return ``at(s, q0) -> (q, gap(q))``: the joints that put the controller's tip ``s`` along its tool axis.
+
+    The path starts at the stand-off pose (tool axis fixed); ``q0`` seeds the controller's
+    IK; ``gap(q)`` is the true tip's signed distance to contact (positive outside).
+    """
+    start = controller.fk(q_standoff)
+    axis = start[:3, 2]
+
+    def at(s, q0):
+        target = start.copy()
+        target[:3, 3] = start[:3, 3] + s * axis
+        q = follow(controller, q0, target)
+        return q, gap(q)
+    return at
+
+
 def touch(true_arm, box, q_standoff, rng, sigma=SIGMA_C, max_travel=0.06, controller=None):
     """Advance from the stand-off along the tool axis until the true tip touches the true box.
 
@@ -108,14 +125,7 @@ def touch(true_arm, box, q_standoff, rng, sigma=SIGMA_C, max_travel=0.06, contro
     """
     controller = controller or Arm()
     d = abs(rng.normal(0.0, sigma))
-    start = controller.fk(q_standoff)
-    axis = start[:3, 2]
-
-    def at(s, q0):
-        target = start.copy()
-        target[:3, 3] = start[:3, 3] + s * axis
-        q = follow(controller, q0, target)
-        return q, float(np.max(box.distances(true_arm.fk(q)[:3, 3]))) - d
+    at = straight_path(controller, q_standoff, lambda q: float(np.max(box.distances(true_arm.fk(q)[:3, 3]))) - d)
 
     s, (q, g) = 0.0, at(0.0, q_standoff)
     if g <= 0:
@@ -163,14 +173,7 @@ def touch_sphere(true_arm, centre, radius, q_standoff, rng, controller, sigma=5e
     first contact without stepping through it.  Returns a :class:`Touch` (``face`` empty).
     """
     trigger = radius + rng.normal(0.0, sigma)
-    start = controller.fk(q_standoff)
-    axis = start[:3, 2]
-
-    def at(s, q0):
-        target = start.copy()
-        target[:3, 3] = start[:3, 3] + s * axis
-        q = follow(controller, q0, target)
-        return q, float(np.linalg.norm(true_arm.fk(q)[:3, 3] - centre)) - trigger
+    at = straight_path(controller, q_standoff, lambda q: float(np.linalg.norm(true_arm.fk(q)[:3, 3] - centre)) - trigger)
 
     s, (q, g) = 0.0, at(0.0, q_standoff)
     if g <= 0:
