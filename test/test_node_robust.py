@@ -263,10 +263,15 @@ def test_a_flood_of_distinct_joint_names_stays_under_the_memory_cap(cell):
 
 
 # ---------------------------------------------------------------------- the supervised solver process
-def test_a_killed_solver_is_answered_within_2s_and_a_slow_one_is_killed_at_solve_timeout(cell):
+def test_a_killed_solver_is_answered_within_2s_and_a_slow_one_is_killed_at_solve_timeout(cell, paper_contacts):
     from std_srvs.srv import Trigger
     proc, client, _ = cell
-    assert all(r.successful for r in client.set_parameters(solver__ga__nc1=50))          # solves of minutes
+    assert client.call("clear_measurements").success          # its own contacts: it must not rely on test order
+    for c in paper_contacts:
+        client.pub_contacts.publish(contact_msg(c))
+    assert client.wait_for(lambda: status(client)["contacts_accepted"] == 10, 20)
+    # solves of minutes: 50 generations without improvement, and no early stop once the best settles
+    assert all(r.successful for r in client.set_parameters(solver__ga__nc1=50, solver__ga_settle=False))
     pid = status(client)["worker"]["pid"]
     fut = client.srv["solve"].call_async(Trigger.Request())
     assert client.wait_for(lambda: (status(client)["progress"] or {}).get("generation", 0) > 0, 60)
@@ -283,7 +288,7 @@ def test_a_killed_solver_is_answered_within_2s_and_a_slow_one_is_killed_at_solve
     r = client.call("solve", timeout=60)
     assert not r.success and "solve_timeout=1 s exceeded: the solver process was killed and restarted" in r.message
     assert time.monotonic() - t0 < 15.0 and status(client)["worker"]["restarts"] == 2
-    assert all(r.successful for r in client.set_parameters(solve_timeout=600.0, solver__ga__nc1=1))
+    assert all(r.successful for r in client.set_parameters(solve_timeout=600.0, solver__ga__nc1=1, solver__ga_settle=True))
     r = client.call("solve", timeout=300)
     assert r.success, r.message                                                        # the next solve works
 

@@ -195,7 +195,7 @@ def slow_worker_session(repo_root, paper_contacts):
 def _slow(s):
     from dataclasses import replace
     fast = s.solver_options
-    s.solver_options = replace(fast, ga=replace(fast.ga, nc1=50))
+    s.solver_options = replace(fast, ga_settle=False, ga=replace(fast.ga, nc1=50))    # no early stop: minutes
     return fast
 
 
