@@ -25,19 +25,8 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "test"))
 
-from ros_helpers import Client, NodeProcess, isolated_env, joint_msg, pick_domain, ros_context, rss_mb  # noqa: E402
-
-
-def children(pid):
-    """Direct child pids of a process."""
-    out = []
-    for task in os.listdir(f"/proc/{pid}/task") if os.path.isdir(f"/proc/{pid}/task") else []:
-        try:
-            with open(f"/proc/{pid}/task/{task}/children") as f:
-                out += [int(p) for p in f.read().split()]
-        except OSError:
-            pass
-    return out
+from ros_helpers import (Client, NodeProcess, children, isolated_env, joint_msg, pick_domain, ros_context,  # noqa: E402
+                         rss_mb)
 
 
 def publish(client, rate, seconds, distinct, sent):
