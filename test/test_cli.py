@@ -165,7 +165,7 @@ def test_a_valid_scene_with_zero_probability_everywhere_exits_3_with_the_reason(
     out = run("solve", str(scene), "--contacts", paths["contacts"], "--quiet")
     assert out.returncode == 3, out.stderr
     assert "Traceback" not in out.stderr and "internal error" not in out.stderr
-    assert "non-zero probability" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    assert "zero probability" in out.stderr and len(out.stderr.strip().splitlines()) == 1
 
 
 def test_a_failed_calibration_exits_3(paths, tmp_path):

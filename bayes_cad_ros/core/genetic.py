@@ -38,7 +38,7 @@ LOG_ZERO = math.log(sys.float_info.min)   # below this the value is 0.0 in doubl
 
 
 class ZeroProbability(RuntimeError):
-    """Nothing in the search box has non-zero probability, even with the laws relaxed (an infeasible problem)."""
+    """Individuals keep zero probability with the laws relaxed to the largest temperature (an infeasible problem)."""
 
 
 @dataclass
@@ -278,8 +278,8 @@ class GeneticAlgorithm:
         return self._record()
 
     def _infeasible(self) -> "ZeroProbability":
-        return ZeroProbability(f"no individual in the search box has non-zero probability, even with the laws "
-                               f"relaxed to T={self.T:g} (GA initialisation): the problem is infeasible as posed; "
+        return ZeroProbability(f"GA initialisation: individuals still have zero probability with the laws relaxed to "
+                               f"T={self.T:g}: the problem is infeasible as posed (or its search box far too wide); "
                                "check its laws, tolerances and search box")
 
     def _init_round(self) -> None:
