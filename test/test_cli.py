@@ -10,13 +10,9 @@ import pytest
 
 from bayes_cad_ros.io.bag import write_contacts
 from bayes_cad_ros.problems.contacts import load_contacts_yaml
+from cli_helpers import run_cli, source_env
 
-
-def run(*args, cwd=None):
-    env = os.environ.copy()
-    env["PYTHONPATH"] = os.path.dirname(os.path.dirname(os.path.abspath(__file__))) + os.pathsep + env.get("PYTHONPATH", "")
-    return subprocess.run([sys.executable, "-m", "bayes_cad_ros", *args], capture_output=True, text=True,
-                          env=env, cwd=cwd, timeout=300)
+run = run_cli
 
 
 @pytest.fixture(scope="module")
@@ -185,9 +181,7 @@ def test_check_imports_no_scipy(paths):
     code = ("import sys; from bayes_cad_ros.cli import main; rc = main(['check', sys.argv[1], '--contacts', sys.argv[2]]); "
             "print(sorted({m.split('.')[0] + '.' + m.split('.')[1] for m in sys.modules if m.startswith('scipy.')})); "
             "sys.exit(rc)")
-    env = os.environ.copy()
-    env["PYTHONPATH"] = os.path.dirname(os.path.dirname(os.path.abspath(__file__))) + os.pathsep + env.get("PYTHONPATH", "")
     out = subprocess.run([sys.executable, "-c", code, paths["scene"], paths["contacts"]], capture_output=True, text=True,
-                         env=env, timeout=120)
+                         env=source_env(), timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout.splitlines()[-1]

@@ -9,8 +9,6 @@ render and node tests (the node must give the same MAP with the same seed).
 import json
 import math
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -27,6 +25,7 @@ from bayes_cad_ros.problems.contacts import load_contacts_yaml
 from bayes_cad_ros.scene.loader import load_scene
 from bayes_cad_ros.scene.schema import SceneError
 from bayes_cad_ros.scene.urdf import chain_from_urdf
+from cli_helpers import run_cli
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENE = os.path.join(ROOT, "config", "scenes", "rx90_self_calibration.yaml")
@@ -235,10 +234,7 @@ def test_urdf_robot_with_unknown_zeros_and_tool_and_its_export(tmp_path):
 
 # ---------------------------------------------------------------------- command line, export, render
 def run(*args):
-    env = os.environ.copy()
-    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
-    return subprocess.run([sys.executable, "-m", "bayes_cad_ros", *args], capture_output=True, text=True, env=env,
-                          timeout=600)
+    return run_cli(*args, timeout=600)
 
 
 @pytest.fixture(scope="module")

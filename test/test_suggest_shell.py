@@ -3,8 +3,6 @@
 import json
 import math
 import os
-import subprocess
-import sys
 from dataclasses import replace
 
 import numpy as np
@@ -17,6 +15,7 @@ from bayes_cad_ros.core.poses import mat
 from bayes_cad_ros.problems import calibration as cal
 from bayes_cad_ros.scene.loader import load_scene
 from bayes_cad_ros.scene.schema import SceneError
+from cli_helpers import run_cli
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENE = os.path.join(ROOT, "config", "scenes", "paper_calibration.yaml")
@@ -24,11 +23,7 @@ CONTACTS = os.path.join(ROOT, "msg_examples", "paper_contacts.yaml")
 LIMIT = 2.9670597283903604
 
 
-def run(*args):
-    env = os.environ.copy()
-    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
-    return subprocess.run([sys.executable, "-m", "bayes_cad_ros", *args], capture_output=True, text=True, env=env,
-                          timeout=300)
+run = run_cli
 
 
 @pytest.fixture(scope="module")
