@@ -19,7 +19,8 @@ kernels.  Arrays passed in: ``X`` of shape (P, dx) and ``L`` of shape (Pl, N, dl
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Callable, Optional, Sequence
+import functools
+from typing import TYPE_CHECKING, Any, Callable, Optional, Sequence, cast
 
 import numpy as np
 
@@ -69,6 +70,43 @@ def _compose_rz(parents: np.ndarray, R_xy: np.ndarray, t: np.ndarray, theta: np.
     return out
 
 
+def _concat_features(parts: list[np.ndarray]) -> Optional[np.ndarray]:
+    """Concatenate (..., F_i) feature blocks over their broadcast leading shape (None when there are none)."""
+    if not parts:
+        return None
+    shape = np.broadcast_shapes(*(o.shape[:-1] for o in parts))
+    return np.concatenate([np.broadcast_to(o, shape + o.shape[-1:]) for o in parts], axis=-1)
+
+
+class _JointPlan:
+    """The tree parameters the unknowns enter, for analytic Jacobians of closing poses.
+
+    Joint ``k`` is the link reaching ``frames[k]``; the unknowns move either its ``rz``
+    (``rot[k]``: a revolute joint about the frame's own z axis) or one translation
+    component ``comp[k]`` (prismatic: along the parent frame's axis), at rate
+    ``G[k] @ dX`` (G: (K, dx), from the affine link parameters).
+    """
+
+    def __init__(self, frames: list[str], parents: list[str], comp: list[int], G: list[np.ndarray]) -> None:
+        self.frames = frames
+        self.parents = parents
+        self.comp = np.array(comp, dtype=int)
+        self.rot = self.comp == 5
+        self.cols = np.where(self.rot, 2, self.comp)           # the axis column: own z, or the parent's axis
+        self.G = np.array(G, dtype=float).reshape(len(frames), -1)
+        self.signs: dict[int, np.ndarray] = {}                  # id(batch) -> (B, K) +1 child side, -1 parent side
+
+
+@functools.lru_cache(maxsize=8)
+def _twist_rotations(eps: float) -> np.ndarray:
+    """Rotations by +-eps about x, y, z: (2, 3, 3, 3), [sign, axis]."""
+    out = np.empty((2, 3, 3, 3))
+    for i, s in enumerate((eps, -eps)):
+        for k in range(3):
+            out[i, k] = mat(np.r_[0.0, 0.0, 0.0, s * (np.arange(3) == k)])[:3, :3]
+    return out
+
+
 class _Group:
     """Frames of one depth and class, evaluated together."""
 
@@ -88,6 +126,8 @@ class _Group:
         self.fixed_t = self.rz_only and not (varying[rows].any() or varying[rows + 1].any() or varying[rows + 2].any())
         if self.fixed_t:
             self.t_const = self.amap.const.reshape(-1, 6)[:, :3].copy()
+            # the joint angles alone: the other five parameters are constants here
+            self.theta = AffineMap([p[5] for p in params], x_index, l_index)
         if self.rz_only:
             c = self.amap.const.reshape(-1, 6)
             self.R_xy = mat(np.concatenate([np.zeros((len(frames), 3)), c[:, 3:5], np.zeros((len(frames), 1))], axis=1))
@@ -130,6 +170,50 @@ class _Batch:
         return np.moveaxis(g, -2, 0)
 
 
+class ChainTable:
+    """A model's frame tree at fixed free values, flattened for :mod:`.chain_kernel`.
+
+    Frames in evaluation order (parents first): constant ones (not depending on the
+    unknowns) as their root poses ``Tc``; the others as ``T[par] @ mat(c6 + A6 @ x) @ post``
+    (inverted for reverse links).  Joints and relation links as in :class:`_JointPlan`,
+    by frame index: ``lu, lv`` the parent and child frames of each closing relation link
+    (batch by batch), ``S`` (NR, K) which side of it each joint moves.
+    """
+
+    def __init__(self, model: Model, plan: _JointPlan, batches: list[_Batch], L: np.ndarray) -> None:
+        store = model.eval_free_frames(L)
+        names = [model.graph.root] + [f for g in model.groups for f in g.frames]
+        index = {f: i for i, f in enumerate(names)}
+        n, dx = len(names), model.dx
+        self.par = np.zeros(n, dtype=np.int64)
+        self.const = np.ones(n, dtype=np.bool_)
+        self.Tc = np.tile(np.eye(4), (n, 1, 1))
+        self.c6, self.A6 = np.zeros((n, 6)), np.zeros((n, 6, dx))
+        self.rev = np.zeros(n, dtype=np.bool_)
+        self.post = np.tile(np.eye(4), (n, 1, 1))
+        for g in model.groups:
+            if g.cls not in (X_CLS, XL_CLS):
+                for i, f in enumerate(g.frames):
+                    self.Tc[index[f]] = store[g.gid][i].reshape(-1, 4, 4)[0]
+                continue
+            c6 = g.amap(None, L[0, 0]) if not g.amap.uses_x else g.amap(np.zeros(dx), L[0, 0])
+            for i, f in enumerate(g.frames):
+                k = index[f]
+                self.const[k] = False
+                self.par[k] = index[model.structure.tree_parent[f]]
+                self.c6[k] = c6[6 * i:6 * i + 6]
+                self.A6[k] = g.amap.ax[6 * i:6 * i + 6]
+                self.rev[k] = g.reverse[i]
+                if g.post is not None:
+                    self.post[k] = g.post[i]
+        self.jf = np.array([index[f] for f in plan.frames], dtype=np.int64)
+        self.jp = np.array([index[f] for f in plan.parents], dtype=np.int64)
+        self.jrot, self.jcol, self.G = plan.rot.astype(np.bool_), plan.cols.astype(np.int64), plan.G
+        self.lu = np.array([index[f] for b in batches for f in b.parents], dtype=np.int64)
+        self.lv = np.array([index[f] for b in batches for f in b.children], dtype=np.int64)
+        self.S = np.concatenate([model._batch_signs(b, plan) for b in batches]) if batches else np.zeros((0, 0))
+
+
 class Model:
     """Batched evaluator of one compiled :class:`KinematicGraph`."""
 
@@ -149,6 +233,7 @@ class Model:
         self.l_index = {n: i for i, n in enumerate(self.l_names)}
         self.dx, self.dl = len(self.x_names), len(self.l_names)
         self._plans: dict = {}
+        self._joints: Any = False   # the analytic-Jacobian plan: False until built, None when unsupported
         self.jit = False           # compiled chain kernel (set by the Solver, see kernels.compose_rz)
         self._build_groups(s)
         self.batches = self._build_batches(s)
@@ -262,7 +347,8 @@ class Model:
             out[pos] = arr
         return out
 
-    def _eval_groups(self, groups: list[_Group], store: dict, X: Optional[np.ndarray], L: Optional[np.ndarray]) -> dict:
+    def _eval_groups(self, groups: list[_Group], store: dict, X: Optional[np.ndarray], L: Optional[np.ndarray],
+                     keep_all: bool = False) -> dict:
         store = dict(store)
         Xb = X[:, None, :] if X is not None else None
         last_use: dict[Any, int] = {}
@@ -271,22 +357,20 @@ class Model:
                 last_use[gid] = i
         for i, g in enumerate(groups):
             B = len(g.frames)
+            if g.fixed_t and g.post is None and not g.reverse.any():
+                th = g.theta(Xb, L)
+                th = np.moveaxis(th[None, None, :] if th.ndim == 1 else th, -1, 0)          # (B, P', N')
+                if th.shape[1:3] != (1, 1):
+                    # revolute joint with a fixed origin: compose rotations and translations
+                    # directly (two GEMMs and a column mix) instead of 4x4 products
+                    store[g.gid] = self._revolute(g, self._gather(g.parents, store, B), th)
+                    if not keep_all:
+                        self._drop(g, i, last_use, store)
+                    continue
             p = g.amap(Xb, L)
             if p.ndim == 1:
                 p = p[None, None, :]
             p = np.moveaxis(p.reshape(p.shape[:-1] + (B, 6)), -2, 0)
-            if g.fixed_t and g.post is None and not g.reverse.any() and p.shape[1:3] != (1, 1):
-                # revolute joint with a fixed origin: compose rotations and translations
-                # directly (two GEMMs and a column mix) instead of 4x4 products
-                parents = self._gather(g.parents, store, B)
-                fast = None
-                if self.jit:
-                    from .kernels import compose_rz
-                    fast = compose_rz(parents, g.R_xy[:, :3, :3], g.t_const, p[..., 5])
-                store[g.gid] = fast if fast is not None else _compose_rz(parents, g.R_xy[:, :3, :3], g.t_const,
-                                                                         p[..., 5])
-                self._drop(g, i, last_use, store)
-                continue
             M = _mat_rz(g.R_xy, p) if g.rz_only and p.shape[1:3] != (1, 1) else mat(p)
             if g.post is not None:
                 M = M @ g.post.reshape((B, 1, 1, 4, 4))
@@ -294,8 +378,18 @@ class Model:
                 M[g.reverse] = invert(M[g.reverse])
             parents = self._gather(g.parents, store, B)
             store[g.gid] = np.matmul(parents, M)
-            self._drop(g, i, last_use, store)
+            if not keep_all:
+                self._drop(g, i, last_use, store)
         return store
+
+    def _revolute(self, g: _Group, parents: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """Frames of a fixed-origin revolute group: parents (B, ..., 4, 4), theta (B, P', N')."""
+        if self.jit:
+            from .kernels import compose_rz
+            fast = compose_rz(parents, g.R_xy[:, :3, :3], g.t_const, theta)
+            if fast is not None:
+                return fast
+        return _compose_rz(parents, g.R_xy[:, :3, :3], g.t_const, theta)
 
     def _drop(self, g: _Group, i: int, last_use: dict[Any, int], store: dict) -> None:
         """Drop intermediate arrays nobody reads any more."""
@@ -532,28 +626,213 @@ class Model:
             None when no closing relation has residuals.
         """
         store = self.frames(X, L)
+        out = [self._repair_block(b, *self._relative(b, store), b.geometry(X)) for b in self.batches if not b.tree]
+        return _concat_features([o for o in out if o is not None])
+
+    @staticmethod
+    def _repair_block(b: _Batch, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray) -> Optional[np.ndarray]:
+        """Standardised repair residuals of one batch at its closing poses: (P', N', F_b), type-major over B links."""
+        feats, targets, scales = b.rep.batch_repair(t, R, geom, b.laws)
         out = []
-        for b in self.batches:
-            if b.tree:
-                continue
-            t, R = self._relative(b, store)
-            feats, targets, scales = b.rep.batch_repair(t, R, b.geometry(X), b.laws)
-            for f, tg, sc in zip(feats, targets, scales):
-                tg = np.asarray(tg, dtype=float)
-                sc = np.asarray(sc, dtype=float)
-                tg = tg.reshape(tg.shape + (1,) * (f.ndim - tg.ndim))
-                sc = sc.reshape(sc.shape + (1,) * (f.ndim - sc.ndim)) if sc.ndim < f.ndim else sc
-                out.append(np.moveaxis((f - tg) / sc, 0, -1))
-        if not out:
-            return None
-        shape = np.broadcast_shapes(*(o.shape[:-1] for o in out))
-        return np.concatenate([np.broadcast_to(o, shape + o.shape[-1:]) for o in out], axis=-1)
+        for f, tg, sc in zip(feats, targets, scales):
+            tg = np.asarray(tg, dtype=float)
+            sc = np.asarray(sc, dtype=float)
+            tg = tg.reshape(tg.shape + (1,) * (f.ndim - tg.ndim))
+            sc = sc.reshape(sc.shape + (1,) * (f.ndim - sc.ndim)) if sc.ndim < f.ndim else sc
+            out.append(np.moveaxis((f - tg) / sc, 0, -1))
+        return _concat_features(out)
 
     def n_repair_features(self) -> int:
         """How many standardised residuals the nominal repair would pull to zero."""
         r = self.repair_residuals(np.array([[0.5 * (v.bounds[0] + v.bounds[1]) for v in self.x_vars]]),
                                   self.l_moments()[0][None, None, :] if self.dl else np.zeros((1, 1, 0)))
         return 0 if r is None else r.shape[-1]
+
+    # ------------------------------------------------------------------ Jacobians
+    def _joint_plan(self) -> Optional[_JointPlan]:
+        """Build (once) the plan of :meth:`repair_jacobian`; None when an unknown enters otherwise.
+
+        Supported: unknowns in the ``rz`` or the translation of forward tree links without
+        a post-transform, and no unknown in a closing relation's dimensions.
+        """
+        if self._joints is not False:
+            return cast(Optional[_JointPlan], self._joints)
+        self._joints = None
+        frames, parents, comp, G = [], [], [], []
+        for g in self.groups:
+            if g.cls not in (X_CLS, XL_CLS) or not g.amap.uses_x:
+                continue
+            ax = g.amap.ax.reshape(len(g.frames), 6, self.dx)
+            for i, f in enumerate(g.frames):
+                if not ax[i].any():
+                    continue
+                if ax[i, 3:5].any() or g.reverse[i] or (g.post is not None and not np.allclose(g.post[i], np.eye(4))):
+                    return None
+                for c in np.flatnonzero(np.abs(ax[i]).sum(axis=1)):
+                    frames.append(f)
+                    parents.append(self.structure.tree_parent[f])
+                    comp.append(int(c))
+                    G.append(ax[i, c])
+        if any(b.geom is not None and b.geom.uses_x for b in self.batches if not b.tree):
+            return None
+        self._joints = _JointPlan(frames, parents, comp, G)
+        return self._joints
+
+    def has_repair_jacobian(self) -> bool:
+        """Whether :meth:`repair_jacobian` is analytic here (the unknowns enter through joints only)."""
+        return self._joint_plan() is not None
+
+    def _ancestry(self, frame: str) -> set[str]:
+        """The frame and its tree ancestors."""
+        out = {frame}
+        while frame != self.graph.root:
+            frame = self.structure.tree_parent[frame]
+            out.add(frame)
+        return out
+
+    def _batch_signs(self, b: _Batch, plan: _JointPlan) -> np.ndarray:
+        """(B, K): +1 when joint k moves only the child of link b, -1 only its parent, 0 both or neither."""
+        key = id(b)
+        if key not in plan.signs:
+            S = np.zeros((len(b.links), len(plan.frames)))
+            for i, (u, v) in enumerate(zip(b.parents, b.children)):
+                au, av = self._ancestry(u), self._ancestry(v)
+                S[i] = [float(f in av) - float(f in au) for f in plan.frames]
+            plan.signs[key] = S
+        return plan.signs[key]
+
+    def repair_jacobian(self, X: np.ndarray, L: np.ndarray,
+                        eps: float = 1e-6) -> Optional[tuple[np.ndarray, np.ndarray]]:
+        """Nominal repair residuals and their Jacobian with respect to the unknowns.
+
+        The chain part is analytic (a revolute joint moves a frame by the twist
+        ``(z_k x (p - p_k), z_k)``, a prismatic one by ``(a_k, 0)``; compiled with
+        ``jit``, see :mod:`.chain_kernel`); the relation part (residuals as a function of
+        the closing pose) takes central differences along the six body-twist directions
+        of the closing pose, all in one batched call.
+
+        Parameters
+        ----------
+        X : (P, dx) array
+        L : (Pl, N, dl) array
+        eps : float
+            Step of the twist differences (m, rad).
+
+        Returns
+        -------
+        (r, J) or None
+            r (P', N', F) as :meth:`repair_residuals`, J (P', N', F, dx); None when the
+            unknowns enter otherwise than through joints (then use finite differences)
+            or no closing relation has residuals.
+        """
+        plan = self._joint_plan()
+        if plan is None:
+            return None
+        batches = [b for b in self.batches if not b.tree]
+        poses = self._closing_twists_jit(X, L, batches) if self.jit else None
+        if poses is None:
+            poses = self._closing_twists(X, L, batches, plan)
+        rs, Js = [], []
+        for bt, (t, R, xi) in zip(batches, poses):
+            out = self._relation_jacobian(bt, t, R, xi, bt.geometry(X), eps)
+            if out is not None:
+                rs.append(out[0])
+                Js.append(out[1])
+        if not rs:
+            return None
+        shape = np.broadcast_shapes(*(r.shape[:-1] for r in rs))
+        r = np.concatenate([np.broadcast_to(x, shape + x.shape[-1:]) for x in rs], axis=-1)
+        J = np.concatenate([np.broadcast_to(x, shape + x.shape[-2:]) for x in Js], axis=-2)
+        return r, J
+
+    def _closing_twists(self, X: np.ndarray, L: np.ndarray, batches: list[_Batch],
+                        plan: _JointPlan) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Closing poses and their body twists per unknown, batch by batch (the numpy reference).
+
+        Returns [(t (B, P', N', 3), R (B, P', N', 3, 3), xi (B, P', N', 6, dx))].
+        """
+        groups = [g for g in self.groups if g.cls in (X_CLS, XL_CLS)]
+        store = self._eval_groups(groups, self.eval_free_frames(L), X, L, keep_all=True)
+        K = len(plan.frames)
+        Tj = self._gather(self._plan_for(plan.frames), store, K) if K else np.zeros((0, 1, 1, 4, 4))
+        Tp = self._gather(self._plan_for(plan.parents), store, K) if K else np.zeros((0, 1, 1, 4, 4))
+        src = np.where(plan.rot.reshape((K,) + (1,) * (Tj.ndim - 1)), Tj, Tp)
+        axis = np.moveaxis(src[..., :3, :3], -1, 1)[np.arange(K), plan.cols]          # (K, ..., 3)
+        lookup = self._lookup_exact(store)
+        out = []
+        for b in batches:
+            Ru, tu = lookup(b.parents, True)
+            Rv, tv = lookup(b.children, True)
+            t = np.einsum("...ji,...j->...i", Ru, tv - tu)
+            R = np.matmul(np.swapaxes(Ru, -1, -2), Rv)
+            coef = self._batch_signs(b, plan)[:, :, None] * plan.G[None]           # (B, K, dx)
+            rot = plan.rot.reshape((1, -1) + (1,) * (tv.ndim - 1))
+            lever = np.cross(axis[None], tv[:, None] - Tj[None, ..., :3, 3])        # (B, K, ..., 3)
+            Wv = np.einsum("bkj,bk...x->b...xj", coef, np.where(rot, lever, axis[None]))
+            Ww = np.einsum("bkj,k...x->b...xj", coef, np.where(rot[0], axis, 0.0))
+            xi = np.concatenate([np.einsum("b...yx,b...yj->b...xj", Rv, W) for W in (Wv, Ww)], axis=-2)
+            out.append((np.broadcast_to(t, R.shape[:-1]), R, xi))
+        return out
+
+    def _closing_twists_jit(self, X: np.ndarray, L: np.ndarray,
+                            batches: list[_Batch]) -> Optional[list[tuple[np.ndarray, np.ndarray, np.ndarray]]]:
+        """:meth:`_closing_twists` by the compiled kernel; None when it is off or L has several samples."""
+        from . import chain_kernel
+        if L.shape[:2] != (1, 1) or not chain_kernel.available():
+            return None
+        tab = self.chain_table(L)
+        got = chain_kernel.closing_twists(tab, X)
+        if got is None:
+            return None
+        O, Xi = got
+        out, start = [], 0
+        for b in batches:
+            sl = slice(start, start + len(b.links))
+            start = sl.stop
+            out.append((O[sl, :, None, :3, 3], O[sl, :, None, :3, :3], Xi[sl, :, None]))
+        return out
+
+    def chain_table(self, L: np.ndarray) -> ChainTable:
+        """The frame table of :mod:`.chain_kernel` at one free-value set L (1, 1, dl) (cached per L)."""
+        key = np.asarray(L, dtype=float).tobytes()
+        cache = self._plans.setdefault("chain_tables", {})
+        if key not in cache:
+            plan = self._joint_plan()
+            assert plan is not None, "only for models with an analytic repair Jacobian"
+            cache[key] = ChainTable(self, plan, [b for b in self.batches if not b.tree], L)
+        return cast(ChainTable, cache[key])
+
+    def _relation_jacobian(self, b: _Batch, t: np.ndarray, R: np.ndarray, xi: np.ndarray, geom: np.ndarray,
+                           eps: float) -> Optional[tuple[np.ndarray, np.ndarray]]:
+        """Residuals (P', N', F_b) and Jacobian (P', N', F_b, dx) of one batch from its closing twists."""
+        diff = self._twist_differences(b, t, R, geom, eps)
+        if diff is None:
+            return None
+        r, D = diff                                                       # (P', N', F_b), (6, P', N', F_b)
+        link = np.arange(r.shape[-1]) % len(b.links)                      # features are type-major over links
+        return r, np.einsum("d...c,c...dj->...cj", D, xi[link])
+
+    def _twist_differences(self, b: _Batch, t: np.ndarray, R: np.ndarray, geom: np.ndarray,
+                           eps: float) -> Optional[tuple[np.ndarray, np.ndarray]]:
+        """Residuals at the closing poses and their central differences along the body twists.
+
+        One batched call: the pose itself, then ``O exp(+-eps e_k)`` for the six unit twists
+        (translations along O's own axes, rotations about them), on a new axis after B.
+        """
+        rot = _twist_rotations(eps)
+        ts, Rs = [t], [R]
+        for s in range(2):
+            sign = 1.0 - 2.0 * s
+            ts += [t + sign * eps * R[..., :, k] for k in range(3)] + [t] * 3
+            Rs += [R] * 3 + [R @ rot[s, k] for k in range(3)]
+        B, lead = t.shape[0], t.shape[1:-1]
+        tt = np.stack(ts, axis=1).reshape((B, 13 * lead[0]) + lead[1:] + (3,))
+        RR = np.stack(Rs, axis=1).reshape((B, 13 * lead[0]) + lead[1:] + (3, 3))
+        r = self._repair_block(b, tt, RR, geom)
+        if r is None:
+            return None
+        r = r.reshape((13,) + lead + r.shape[-1:])
+        return r[0], (r[1:7] - r[7:]) / (2.0 * eps)
 
     # ------------------------------------------------------------------ priors
     def log_prior_x(self, X: np.ndarray, T: float = 0.0) -> np.ndarray:

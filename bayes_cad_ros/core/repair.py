@@ -48,6 +48,30 @@ class NominalRepair:
         """
         return self.model.repair_residuals(X, self.L0)[:, 0, :]
 
+    def jacobian(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals and their Jacobian in the unknowns.
+
+        Analytic through the chains (:meth:`.Model.repair_jacobian`); forward
+        differences (``P (d + 1)`` residual rows) when the unknowns enter otherwise.
+
+        Parameters
+        ----------
+        X : (P, d) array
+
+        Returns
+        -------
+        r : (P, F) array
+        J : (P, F, d) array
+        """
+        X = np.asarray(X, dtype=float)
+        out = self.model.repair_jacobian(X, self.L0)
+        if out is not None:
+            return out[0][:, 0, :], out[1][:, 0]
+        P, d = X.shape
+        rs = self.residuals((X[:, None, :] + np.concatenate([np.zeros((1, d)), self.h * np.eye(d)])).reshape(-1, d))
+        rs = rs.reshape(P, d + 1, -1)
+        return rs[:, 0], np.swapaxes((rs[:, 1:] - rs[:, :1]) / self.h, 1, 2)
+
     def tangent(self, x: np.ndarray) -> np.ndarray:
         """Orthonormal basis of the directions that keep the residuals (null space).
 
@@ -60,16 +84,16 @@ class NominalRepair:
         (d, d - rank) array
             ``d - F`` columns when the F residuals are independent.
         """
-        d = len(x)
-        X = np.asarray(x, dtype=float)[None] + np.concatenate([np.zeros((1, d)), self.h * np.eye(d)])
-        r = self.residuals(X)
-        J = (r[1:] - r[:1]).T / self.h                                  # (F, d)
+        J = self.jacobian(np.asarray(x, dtype=float)[None])[1][0]         # (F, d)
         _, sv, Vt = np.linalg.svd(J)
         rank = int(np.sum(sv > 1e-9 * max(sv.max(), 1e-300)))
         return Vt[rank:].T
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
         """Project a population onto the nominal task manifold.
+
+        Levenberg-Marquardt with exact Jacobians when the model gives them, else with
+        one forward-difference Jacobian and Broyden updates.
 
         Parameters
         ----------
@@ -82,11 +106,32 @@ class NominalRepair:
             The repaired unknowns, within the search box.
         """
         X = np.array(X, dtype=float, copy=True)
+        if not self.model.has_repair_jacobian():
+            return self._broyden(X)
+        P, d = X.shape
+        lam = np.full(P, 1e-3)
+        r, J = self.jacobian(X)
+        cost = np.sum(r * r, axis=1)
+        for it in range(self.iterations):
+            idx = np.flatnonzero(cost > self.tol)
+            if len(idx) == 0:
+                break
+            Xn = np.clip(X[idx] + _lm_step(J[idx], r[idx], lam[idx]), self.lo, self.hi)
+            rn, Jn = self.jacobian(Xn)
+            cn = np.sum(rn * rn, axis=1)
+            better = np.isfinite(cn) & (cn < cost[idx])
+            b = idx[better]
+            X[b], r[b], J[b], cost[b] = Xn[better], rn[better], Jn[better], cn[better]
+            lam[idx] = np.where(better, lam[idx] * 0.3, lam[idx] * 10.0)
+            self.calls += 1
+        return X
+
+    def _broyden(self, X: np.ndarray) -> np.ndarray:
+        """Levenberg-Marquardt on one forward-difference Jacobian and Broyden rank-one updates."""
         P, d = X.shape
         lam = np.full(P, 1e-3)
         r = self.residuals(X)
         cost = np.sum(r * r, axis=1)
-        eye = np.eye(d)
         active = cost > self.tol
         J = None
         for it in range(self.iterations):
@@ -97,20 +142,10 @@ class NominalRepair:
             if J is None:
                 # forward differences once; Broyden rank-one updates afterwards (one residual
                 # evaluation per iteration instead of d + 1)
-                stencil = Xa[:, None, :] + self.h * eye[None]
-                rs = self.residuals(stencil.reshape(-1, d)).reshape(len(idx), d, -1)
-                J = np.zeros((P, rs.shape[2], d))
-                J[idx] = np.swapaxes((rs - r[idx][:, None, :]) / self.h, 1, 2)          # (P, F, d)
+                J = np.zeros((P, r.shape[1], d))
+                J[idx] = self.jacobian(Xa)[1]                                          # (P, F, d)
             Ja = J[idx]
-            JtJ = np.swapaxes(Ja, 1, 2) @ Ja
-            g = (np.swapaxes(Ja, 1, 2) @ r[idx][..., None])[..., 0]
-            la = lam[idx][:, None, None]
-            A = JtJ + la * (np.diagonal(JtJ, axis1=1, axis2=2)[:, :, None] * eye + 1e-9 * eye)
-            try:
-                step = -np.linalg.solve(A, g[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                step = -np.stack([np.linalg.lstsq(a, gg, rcond=None)[0] for a, gg in zip(A, g)])
-            Xn = np.clip(Xa + step, self.lo, self.hi)
+            Xn = np.clip(Xa + _lm_step(Ja, r[idx], lam[idx]), self.lo, self.hi)
             rn = self.residuals(Xn)
             cn = np.sum(rn * rn, axis=1)
             dx = Xn - Xa
@@ -125,3 +160,16 @@ class NominalRepair:
             active = cost > self.tol
             self.calls += 1
         return X
+
+
+def _lm_step(J: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """Levenberg-Marquardt steps (Marquardt's diagonal scaling) of a batch: J (P, F, d), r (P, F), lam (P,)."""
+    d = J.shape[2]
+    eye = np.eye(d)
+    JtJ = np.swapaxes(J, 1, 2) @ J
+    g = (np.swapaxes(J, 1, 2) @ r[..., None])[..., 0]
+    A = JtJ + lam[:, None, None] * (np.diagonal(JtJ, axis1=1, axis2=2)[:, :, None] * eye + 1e-9 * eye)
+    try:
+        return -np.linalg.solve(A, g[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        return -np.stack([np.linalg.lstsq(a, gg, rcond=None)[0] for a, gg in zip(A, g)])

@@ -1,0 +1,188 @@
+"""Compiled closing poses and their twist Jacobians for the nominal repair (numba).
+
+Measured first (cProfile, two-arm IK): the nominal repair (:mod:`.repair`) is half of a
+solve; each Levenberg-Marquardt iteration evaluates the frame tree at the nominal free
+values and the chains' Jacobians for a whole population (P ~ 100), and the numpy path
+(:meth:`.model.Model.repair_jacobian`) pays ~20 small array operations per tree depth
+for it.  :func:`closing_twists` does one compiled loop per individual instead: the
+frames of the tree, the closing pose ``O = inv(T_u) T_v`` of every relation link and the
+body twist of ``O`` per unit of each unknown.  The relation's own part (residuals as a
+function of the closing pose) stays in numpy.  Reference: ``Model.repair_jacobian`` with
+``jit`` off; ``test/test_repair.py`` checks the two agree.
+
+Gated like :mod:`.kernels` (numba imported on first use, ``BAYES_CAD_JIT=0`` turns it
+off, compiled once and cached on disk).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Optional
+
+import numpy as np
+
+_STATE: dict = {}
+
+
+def available() -> bool:
+    """Whether the compiled kernel can be used (as :func:`.kernels.available`)."""
+    if "ok" not in _STATE:
+        from . import kernels
+        ok = kernels.available()
+        if ok:
+            try:
+                _STATE["fn"] = _build()
+            except ImportError:
+                ok = False
+        _STATE["ok"] = ok
+    return bool(_STATE["ok"])
+
+
+def closing_twists(tab: Any, X: np.ndarray) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """Closing poses of the relation links and their body-twist Jacobians, per individual.
+
+    Parameters
+    ----------
+    tab : ChainTable
+        The model's frame table (:meth:`.model.Model.chain_table`).
+    X : (P, dx) array
+        Unknowns.
+
+    Returns
+    -------
+    O : (NR, P, 4, 4) array
+        ``inv(T_parent) @ T_child`` of the NR relation links.
+    Xi : (NR, P, 6, dx) array
+        ``O^-1 dO / dX_j`` as twists (translation, rotation) in the child's frame.
+        None when the kernel is off.
+    """
+    if not available():
+        return None
+    X = np.ascontiguousarray(X, dtype=float)
+    P, dx = X.shape
+    NR = len(tab.lu)
+    O = np.empty((NR, P, 4, 4))
+    Xi = np.empty((NR, P, 6, dx))
+    _STATE["fn"](X, tab.par, tab.const, tab.Tc, tab.c6, tab.A6, tab.rev, tab.post, tab.jf, tab.jp, tab.jrot,
+                 tab.jcol, tab.G, tab.lu, tab.lv, tab.S, O, Xi)
+    return O, Xi
+
+
+# ---------------------------------------------------------------------- per-item helpers (plain Python)
+def _mul4(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
+    """Rigid-transform product ``A @ B`` into C (4, 4) (written out: BLAS calls cost more at this size)."""
+    for i in range(3):
+        for j in range(4):
+            C[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+        C[i, 3] += A[i, 3]
+    C[3, 0], C[3, 1], C[3, 2], C[3, 3] = 0.0, 0.0, 0.0, 1.0
+
+
+def _link_matrix(p: np.ndarray, post: np.ndarray, rev: bool, M: np.ndarray, A: np.ndarray, B: np.ndarray) -> None:
+    """``mat(p) @ post``, inverted when ``rev`` (the link read backwards), into M (4, 4); A, B scratch (4, 4)."""
+    ca, sa = math.cos(p[3]), math.sin(p[3])
+    cb, sb = math.cos(p[4]), math.sin(p[4])
+    cc, sc = math.cos(p[5]), math.sin(p[5])
+    A[0, 0], A[0, 1], A[0, 2] = cb * cc, -cb * sc, sb
+    A[1, 0], A[1, 1], A[1, 2] = ca * sc + sa * sb * cc, ca * cc - sa * sb * sc, -sa * cb
+    A[2, 0], A[2, 1], A[2, 2] = sa * sc - ca * sb * cc, sa * cc + ca * sb * sc, ca * cb
+    for i in range(3):
+        A[i, 3] = p[i]
+        A[3, i] = 0.0
+    A[3, 3] = 1.0
+    _mul4(A, post, B)
+    if rev:
+        for i in range(3):
+            for j in range(3):
+                M[i, j] = B[j, i]
+            M[i, 3] = -(B[0, i] * B[0, 3] + B[1, i] * B[1, 3] + B[2, i] * B[2, 3])
+            M[3, i] = 0.0
+        M[3, 3] = 1.0
+    else:
+        M[:, :] = B
+
+
+def _tree(x: np.ndarray, par: np.ndarray, const: np.ndarray, Tc: np.ndarray, c6: np.ndarray, A6: np.ndarray,
+          rev: np.ndarray, post: np.ndarray, T: np.ndarray, p: np.ndarray, M: np.ndarray) -> None:
+    """All frames of the table for one individual (parents before children), into T (NF, 4, 4).
+
+    p (6,) and M (3, 4, 4) are scratch.
+    """
+    for f in range(T.shape[0]):
+        if const[f]:
+            T[f] = Tc[f]
+            continue
+        for i in range(6):
+            acc = c6[f, i]
+            for j in range(x.shape[0]):
+                acc += A6[f, i, j] * x[j]
+            p[i] = acc
+        _link_matrix(p, post[f], rev[f], M[0], M[1], M[2])
+        _mul4(T[par[f]], M[0], T[f])
+
+
+def _closing(T: np.ndarray, u: int, v: int, O: np.ndarray) -> None:
+    """``inv(T[u]) @ T[v]`` into O (4, 4)."""
+    for i in range(3):
+        for j in range(3):
+            O[i, j] = T[u, 0, i] * T[v, 0, j] + T[u, 1, i] * T[v, 1, j] + T[u, 2, i] * T[v, 2, j]
+        O[i, 3] = (T[u, 0, i] * (T[v, 0, 3] - T[u, 0, 3]) + T[u, 1, i] * (T[v, 1, 3] - T[u, 1, 3])
+                   + T[u, 2, i] * (T[v, 2, 3] - T[u, 2, 3]))
+        O[3, i] = 0.0
+    O[3, 3] = 1.0
+
+
+def _twists(T: np.ndarray, v: int, jf: np.ndarray, jp: np.ndarray, jrot: np.ndarray, jcol: np.ndarray,
+            G: np.ndarray, S: np.ndarray, Xi: np.ndarray, lin: np.ndarray, ang: np.ndarray) -> None:
+    """Body twists of one closing pose per unit of each unknown, into Xi (6, dx).
+
+    A revolute joint k moves the child frame by the world twist ``(z_k x (p_v - p_k), z_k)``,
+    a prismatic one by ``(a_k, 0)``; signed by the side of the link it moves, rotated
+    into the child frame, weighted by the joint's rate in the unknowns (G); lin, ang (3,) scratch.
+    """
+    Xi[:, :] = 0.0
+    for k in range(jf.shape[0]):
+        s = S[k]
+        if s == 0.0:
+            continue
+        if jrot[k]:
+            f = jf[k]
+            for i in range(3):
+                ang[i] = T[f, i, 2]
+            dx, dy, dz = T[v, 0, 3] - T[f, 0, 3], T[v, 1, 3] - T[f, 1, 3], T[v, 2, 3] - T[f, 2, 3]
+            lin[0] = ang[1] * dz - ang[2] * dy
+            lin[1] = ang[2] * dx - ang[0] * dz
+            lin[2] = ang[0] * dy - ang[1] * dx
+        else:
+            for i in range(3):
+                lin[i] = T[jp[k], i, jcol[k]]
+                ang[i] = 0.0
+        for i in range(3):
+            bl = s * (T[v, 0, i] * lin[0] + T[v, 1, i] * lin[1] + T[v, 2, i] * lin[2])
+            ba = s * (T[v, 0, i] * ang[0] + T[v, 1, i] * ang[1] + T[v, 2, i] * ang[2])
+            for j in range(G.shape[1]):
+                Xi[i, j] += bl * G[k, j]
+                Xi[3 + i, j] += ba * G[k, j]
+
+
+def _closing_all(X: np.ndarray, par: np.ndarray, const: np.ndarray, Tc: np.ndarray, c6: np.ndarray,
+                 A6: np.ndarray, rev: np.ndarray, post: np.ndarray, jf: np.ndarray, jp: np.ndarray,
+                 jrot: np.ndarray, jcol: np.ndarray, G: np.ndarray, lu: np.ndarray, lv: np.ndarray, S: np.ndarray,
+                 O: np.ndarray, Xi: np.ndarray) -> None:
+    """Loop of :func:`closing_twists` over individuals."""
+    T = np.empty((Tc.shape[0], 4, 4))
+    pose, M, lin, ang = np.empty(6), np.empty((3, 4, 4)), np.empty(3), np.empty(3)
+    for p in range(X.shape[0]):
+        _tree(X[p], par, const, Tc, c6, A6, rev, post, T, pose, M)
+        for ell in range(lu.shape[0]):
+            _closing(T, lu[ell], lv[ell], O[ell, p])
+            _twists(T, lv[ell], jf, jp, jrot, jcol, G, S[ell], Xi[ell, p], lin, ang)
+
+
+def _build() -> Any:
+    """Compile (or load from numba's on-disk cache) the kernel, callees first; returns its entry point."""
+    import numba
+    glb = globals()
+    for name in ("_mul4", "_link_matrix", "_tree", "_closing", "_twists", "_closing_all"):
+        glb[name] = numba.njit(cache=True, nogil=True)(glb[name])
+    return glb["_closing_all"]
