@@ -23,6 +23,10 @@ import numpy as np
 
 _STATE: dict = {}
 
+# frame kinds of the table: a constant root pose (Tc), a constant link (Tc the link matrix),
+# a revolute link ``[R_xy Rz(theta), t]`` (Tc holds R_xy and t), a general affine pose
+CONST, FIXED_LINK, REVOLUTE, GENERAL = 0, 1, 2, 3
+
 
 def available() -> bool:
     """Whether the compiled kernel can be used (as :func:`.kernels.available`)."""
@@ -63,7 +67,7 @@ def closing_twists(tab: Any, X: np.ndarray) -> Optional[tuple[np.ndarray, np.nda
     NR = len(tab.lu)
     O = np.empty((NR, P, 4, 4))
     Xi = np.empty((NR, P, 6, dx))
-    _STATE["fn"](X, tab.par, tab.const, tab.Tc, tab.c6, tab.A6, tab.rev, tab.post, tab.jf, tab.jp, tab.jrot,
+    _STATE["fn"](X, tab.par, tab.kind, tab.Tc, tab.c6, tab.A6, tab.rev, tab.post, tab.jf, tab.jp, tab.jrot,
                  tab.jcol, tab.G, tab.lu, tab.lv, tab.S, O, Xi)
     return O, Xi
 
@@ -102,15 +106,32 @@ def _link_matrix(p: np.ndarray, post: np.ndarray, rev: bool, M: np.ndarray, A: n
         M[:, :] = B
 
 
-def _tree(x: np.ndarray, par: np.ndarray, const: np.ndarray, Tc: np.ndarray, c6: np.ndarray, A6: np.ndarray,
+def _tree(x: np.ndarray, par: np.ndarray, kind: np.ndarray, Tc: np.ndarray, c6: np.ndarray, A6: np.ndarray,
           rev: np.ndarray, post: np.ndarray, T: np.ndarray, p: np.ndarray, M: np.ndarray) -> None:
     """All frames of the table for one individual (parents before children), into T (NF, 4, 4).
 
     p (6,) and M (3, 4, 4) are scratch.
     """
     for f in range(T.shape[0]):
-        if const[f]:
+        k = kind[f]
+        if k == CONST:
             T[f] = Tc[f]
+            continue
+        if k == FIXED_LINK:
+            _mul4(T[par[f]], Tc[f], T[f])
+            continue
+        if k == REVOLUTE:
+            th = c6[f, 5]
+            for j in range(x.shape[0]):
+                th += A6[f, 5, j] * x[j]
+            c, s = math.cos(th), math.sin(th)
+            A = M[0]
+            for i in range(3):
+                A[i, 0] = Tc[f, i, 0] * c + Tc[f, i, 1] * s
+                A[i, 1] = Tc[f, i, 1] * c - Tc[f, i, 0] * s
+                A[i, 2] = Tc[f, i, 2]
+                A[i, 3] = Tc[f, i, 3]
+            _mul4(T[par[f]], A, T[f])
             continue
         for i in range(6):
             acc = c6[f, i]
@@ -165,7 +186,7 @@ def _twists(T: np.ndarray, v: int, jf: np.ndarray, jp: np.ndarray, jrot: np.ndar
                 Xi[3 + i, j] += ba * G[k, j]
 
 
-def _closing_all(X: np.ndarray, par: np.ndarray, const: np.ndarray, Tc: np.ndarray, c6: np.ndarray,
+def _closing_all(X: np.ndarray, par: np.ndarray, kind: np.ndarray, Tc: np.ndarray, c6: np.ndarray,
                  A6: np.ndarray, rev: np.ndarray, post: np.ndarray, jf: np.ndarray, jp: np.ndarray,
                  jrot: np.ndarray, jcol: np.ndarray, G: np.ndarray, lu: np.ndarray, lv: np.ndarray, S: np.ndarray,
                  O: np.ndarray, Xi: np.ndarray) -> None:
@@ -173,7 +194,7 @@ def _closing_all(X: np.ndarray, par: np.ndarray, const: np.ndarray, Tc: np.ndarr
     T = np.empty((Tc.shape[0], 4, 4))
     pose, M, lin, ang = np.empty(6), np.empty((3, 4, 4)), np.empty(3), np.empty(3)
     for p in range(X.shape[0]):
-        _tree(X[p], par, const, Tc, c6, A6, rev, post, T, pose, M)
+        _tree(X[p], par, kind, Tc, c6, A6, rev, post, T, pose, M)
         for ell in range(lu.shape[0]):
             _closing(T, lu[ell], lv[ell], O[ell, p])
             _twists(T, lv[ell], jf, jp, jrot, jcol, G, S[ell], Xi[ell, p], lin, ang)

@@ -181,12 +181,13 @@ class ChainTable:
     """
 
     def __init__(self, model: Model, plan: _JointPlan, batches: list[_Batch], L: np.ndarray) -> None:
+        from .chain_kernel import CONST, FIXED_LINK, GENERAL, REVOLUTE
         store = model.eval_free_frames(L)
         names = [model.graph.root] + [f for g in model.groups for f in g.frames]
         index = {f: i for i, f in enumerate(names)}
         n, dx = len(names), model.dx
         self.par = np.zeros(n, dtype=np.int64)
-        self.const = np.ones(n, dtype=np.bool_)
+        self.kind = np.full(n, CONST, dtype=np.int64)
         self.Tc = np.tile(np.eye(4), (n, 1, 1))
         self.c6, self.A6 = np.zeros((n, 6)), np.zeros((n, 6, dx))
         self.rev = np.zeros(n, dtype=np.bool_)
@@ -196,16 +197,23 @@ class ChainTable:
                 for i, f in enumerate(g.frames):
                     self.Tc[index[f]] = store[g.gid][i].reshape(-1, 4, 4)[0]
                 continue
-            c6 = g.amap(None, L[0, 0]) if not g.amap.uses_x else g.amap(np.zeros(dx), L[0, 0])
+            c6 = g.amap(np.zeros(dx), L[0, 0]).reshape(-1, 6)
+            ax = g.amap.ax.reshape(-1, 6, dx)
             for i, f in enumerate(g.frames):
                 k = index[f]
-                self.const[k] = False
                 self.par[k] = index[model.structure.tree_parent[f]]
-                self.c6[k] = c6[6 * i:6 * i + 6]
-                self.A6[k] = g.amap.ax[6 * i:6 * i + 6]
+                self.c6[k], self.A6[k] = c6[i], ax[i]
                 self.rev[k] = g.reverse[i]
                 if g.post is not None:
                     self.post[k] = g.post[i]
+                plain = not self.rev[k] and np.allclose(self.post[k], np.eye(4))
+                if not ax[i].any():                    # the link itself is constant here
+                    M = mat(c6[i]) @ self.post[k]
+                    self.kind[k], self.Tc[k] = FIXED_LINK, invert(M) if self.rev[k] else M
+                elif plain and not ax[i, :5].any():
+                    self.kind[k], self.Tc[k] = REVOLUTE, mat(np.r_[c6[i, :5], 0.0])
+                else:
+                    self.kind[k] = GENERAL
         self.jf = np.array([index[f] for f in plan.frames], dtype=np.int64)
         self.jp = np.array([index[f] for f in plan.parents], dtype=np.int64)
         self.jrot, self.jcol, self.G = plan.rot.astype(np.bool_), plan.cols.astype(np.int64), plan.G
@@ -633,14 +641,22 @@ class Model:
     def _repair_block(b: _Batch, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray) -> Optional[np.ndarray]:
         """Standardised repair residuals of one batch at its closing poses: (P', N', F_b), type-major over B links."""
         feats, targets, scales = b.rep.batch_repair(t, R, geom, b.laws)
-        out = []
+        if not feats:
+            return None
+        parts = []
         for f, tg, sc in zip(feats, targets, scales):
             tg = np.asarray(tg, dtype=float)
             sc = np.asarray(sc, dtype=float)
             tg = tg.reshape(tg.shape + (1,) * (f.ndim - tg.ndim))
             sc = sc.reshape(sc.shape + (1,) * (f.ndim - sc.ndim)) if sc.ndim < f.ndim else sc
-            out.append(np.moveaxis((f - tg) / sc, 0, -1))
-        return _concat_features(out)
+            parts.append((f - tg) / sc)
+        # (B, ...) blocks to (..., B), stacked along the last axis (a transpose: moveaxis costs more here)
+        shape = np.broadcast_shapes(*(q.shape for q in parts))
+        B = shape[0]
+        out = np.empty(shape[1:] + (len(parts) * B,))
+        for i, q in enumerate(parts):
+            out[..., i * B:(i + 1) * B] = q.transpose(tuple(range(1, q.ndim)) + (0,))
+        return out
 
     def n_repair_features(self) -> int:
         """How many standardised residuals the nominal repair would pull to zero."""
@@ -708,7 +724,7 @@ class Model:
         The chain part is analytic (a revolute joint moves a frame by the twist
         ``(z_k x (p - p_k), z_k)``, a prismatic one by ``(a_k, 0)``; compiled with
         ``jit``, see :mod:`.chain_kernel`); the relation part (residuals as a function of
-        the closing pose) takes central differences along the six body-twist directions
+        the closing pose) takes forward differences along the six body-twist directions
         of the closing pose, all in one batched call.
 
         Parameters
@@ -810,29 +826,33 @@ class Model:
             return None
         r, D = diff                                                       # (P', N', F_b), (6, P', N', F_b)
         link = np.arange(r.shape[-1]) % len(b.links)                      # features are type-major over links
-        return r, np.einsum("d...c,c...dj->...cj", D, xi[link])
+        n = D.ndim
+        Dm = D.transpose(tuple(range(1, n)) + (0,))[..., None, :]           # (P', N', F_b, 1, 6)
+        Xm = xi[link].transpose(tuple(range(1, n - 1)) + (0, n - 1, n))     # (P', N', F_b, 6, dx)
+        return r, (Dm @ Xm)[..., 0, :]
 
     def _twist_differences(self, b: _Batch, t: np.ndarray, R: np.ndarray, geom: np.ndarray,
                            eps: float) -> Optional[tuple[np.ndarray, np.ndarray]]:
-        """Residuals at the closing poses and their central differences along the body twists.
+        """Residuals at the closing poses and their forward differences along the body twists.
 
-        One batched call: the pose itself, then ``O exp(+-eps e_k)`` for the six unit twists
+        One batched call: the pose itself, then ``O exp(eps e_k)`` for the six unit twists
         (translations along O's own axes, rotations about them), on a new axis after B.
+        Forward differences suffice: the residuals are linear in translations and smooth in
+        rotations (relative error ~eps), and they halve the rows of central ones.
         """
-        rot = _twist_rotations(eps)
-        ts, Rs = [t], [R]
-        for s in range(2):
-            sign = 1.0 - 2.0 * s
-            ts += [t + sign * eps * R[..., :, k] for k in range(3)] + [t] * 3
-            Rs += [R] * 3 + [R @ rot[s, k] for k in range(3)]
         B, lead = t.shape[0], t.shape[1:-1]
-        tt = np.stack(ts, axis=1).reshape((B, 13 * lead[0]) + lead[1:] + (3,))
-        RR = np.stack(Rs, axis=1).reshape((B, 13 * lead[0]) + lead[1:] + (3, 3))
-        r = self._repair_block(b, tt, RR, geom)
+        tt = np.empty((B, 7) + lead + (3,))
+        RR = np.empty((B, 7) + lead + (3, 3))
+        tt[:, 0] = tt[:, 4:] = t[:, None]
+        tt[:, 1:4] = t[:, None] + eps * np.moveaxis(R, -1, 1)                # + eps * (column k of R)
+        RR[:, :4] = R[:, None]
+        RR[:, 4:] = np.matmul(R[:, None], _twist_rotations(eps)[0].reshape((1, 3) + (1,) * len(lead) + (3, 3)))
+        r = self._repair_block(b, tt.reshape((B, 7 * lead[0]) + lead[1:] + (3,)),
+                               RR.reshape((B, 7 * lead[0]) + lead[1:] + (3, 3)), geom)
         if r is None:
             return None
-        r = r.reshape((13,) + lead + r.shape[-1:])
-        return r[0], (r[1:7] - r[7:]) / (2.0 * eps)
+        r = r.reshape((7,) + lead + r.shape[-1:])
+        return r[0], (r[1:] - r[:1]) / eps
 
     # ------------------------------------------------------------------ priors
     def log_prior_x(self, X: np.ndarray, T: float = 0.0) -> np.ndarray:

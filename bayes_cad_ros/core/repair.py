@@ -163,13 +163,26 @@ class NominalRepair:
 
 
 def _lm_step(J: np.ndarray, r: np.ndarray, lam: np.ndarray) -> np.ndarray:
-    """Levenberg-Marquardt steps (Marquardt's diagonal scaling) of a batch: J (P, F, d), r (P, F), lam (P,)."""
-    d = J.shape[2]
-    eye = np.eye(d)
-    JtJ = np.swapaxes(J, 1, 2) @ J
-    g = (np.swapaxes(J, 1, 2) @ r[..., None])[..., 0]
-    A = JtJ + lam[:, None, None] * (np.diagonal(JtJ, axis1=1, axis2=2)[:, :, None] * eye + 1e-9 * eye)
+    """Levenberg-Marquardt steps (Marquardt's diagonal scaling) of a batch: J (P, F, d), r (P, F), lam (P,).
+
+    The step solves ``(J^T J + lam D) s = -J^T r`` with ``D = diag(J^T J) + 1e-9``.  With
+    fewer residuals than unknowns (a redundant task: F = 5, d = 12) it is solved in its
+    dual form, ``s = -D^-1/2 K^T (K K^T + lam I)^-1 r`` with ``K = J D^-1/2`` (the same
+    step: F x F systems instead of d x d).
+    """
+    P, F, d = J.shape
+    Dg = np.einsum("pfi,pfi->pi", J, J) + 1e-9                           # (P, d)
     try:
-        return -np.linalg.solve(A, g[..., None])[..., 0]
+        if F < d:
+            K = J / np.sqrt(Dg)[:, None, :]
+            A = K @ np.swapaxes(K, 1, 2) + lam[:, None, None] * np.eye(F)
+            y = np.linalg.solve(A, r[..., None])                            # (P, F, 1)
+            return -(np.swapaxes(K, 1, 2) @ y)[..., 0] / np.sqrt(Dg)
+        JtJ = np.swapaxes(J, 1, 2) @ J
+        g = (np.swapaxes(J, 1, 2) @ r[..., None])[..., 0]
+        return -np.linalg.solve(JtJ + lam[:, None, None] * (Dg[:, :, None] * np.eye(d)), g[..., None])[..., 0]
     except np.linalg.LinAlgError:
+        JtJ = np.swapaxes(J, 1, 2) @ J
+        g = (np.swapaxes(J, 1, 2) @ r[..., None])[..., 0]
+        A = JtJ + lam[:, None, None] * (Dg[:, :, None] * np.eye(d))
         return -np.stack([np.linalg.lstsq(a, gg, rcond=None)[0] for a, gg in zip(A, g)])
