@@ -33,6 +33,10 @@ class NominalRepair:
         self.hi = np.array([v.bounds[1] for v in model.x_vars])
         self.L0 = model.l_moments()[0][None, None, :] if model.dl else np.zeros((1, 1, 0))
         self.calls = 0
+        # initial damping (Marquardt-scaled).  Nearly Gauss-Newton (1e-7) converges faster near
+        # the manifold but costs the two-arm solve more evaluations in all (measured over 5
+        # seeds: 5700 vs 4520 individuals, 30 vs 22 GA steps); 1e-3 as the Broyden path
+        self.lam0 = 1e-3
 
     def residuals(self, X: np.ndarray) -> np.ndarray:
         """Standardised closing residuals at nominal free values.
@@ -109,7 +113,7 @@ class NominalRepair:
         if not self.model.has_repair_jacobian():
             return self._broyden(X)
         P, d = X.shape
-        lam = np.full(P, 1e-3)
+        lam = np.full(P, self.lam0)
         r, J = self.jacobian(X)
         cost = np.sum(r * r, axis=1)
         for it in range(self.iterations):
@@ -129,7 +133,7 @@ class NominalRepair:
     def _broyden(self, X: np.ndarray) -> np.ndarray:
         """Levenberg-Marquardt on one forward-difference Jacobian and Broyden rank-one updates."""
         P, d = X.shape
-        lam = np.full(P, 1e-3)
+        lam = np.full(P, self.lam0)
         r = self.residuals(X)
         cost = np.sum(r * r, axis=1)
         active = cost > self.tol
