@@ -43,7 +43,7 @@ def available() -> bool:
 
 
 def closing_twists(tab: Any, X: np.ndarray) -> Optional[tuple[np.ndarray, np.ndarray]]:
-    """Closing poses of the relation links and their body-twist Jacobians, per individual.
+    """Compute the closing poses of the relation links and their body-twist Jacobians, per individual.
 
     Parameters
     ----------

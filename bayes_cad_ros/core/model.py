@@ -181,7 +181,7 @@ class ChainTable:
     """
 
     def __init__(self, model: Model, plan: _JointPlan, batches: list[_Batch], L: np.ndarray) -> None:
-        from .chain_kernel import CONST, FIXED_LINK, GENERAL, REVOLUTE
+        from .chain_kernel import CONST
         store = model.eval_free_frames(L)
         names = [model.graph.root] + [f for g in model.groups for f in g.frames]
         index = {f: i for i, f in enumerate(names)}
@@ -206,20 +206,25 @@ class ChainTable:
                 self.rev[k] = g.reverse[i]
                 if g.post is not None:
                     self.post[k] = g.post[i]
-                plain = not self.rev[k] and np.allclose(self.post[k], np.eye(4))
-                if not ax[i].any():                    # the link itself is constant here
-                    M = mat(c6[i]) @ self.post[k]
-                    self.kind[k], self.Tc[k] = FIXED_LINK, invert(M) if self.rev[k] else M
-                elif plain and not ax[i, :5].any():
-                    self.kind[k], self.Tc[k] = REVOLUTE, mat(np.r_[c6[i, :5], 0.0])
-                else:
-                    self.kind[k] = GENERAL
+                self._classify(k)
         self.jf = np.array([index[f] for f in plan.frames], dtype=np.int64)
         self.jp = np.array([index[f] for f in plan.parents], dtype=np.int64)
         self.jrot, self.jcol, self.G = plan.rot.astype(np.bool_), plan.cols.astype(np.int64), plan.G
         self.lu = np.array([index[f] for b in batches for f in b.parents], dtype=np.int64)
         self.lv = np.array([index[f] for b in batches for f in b.children], dtype=np.int64)
         self.S = np.concatenate([model._batch_signs(b, plan) for b in batches]) if batches else np.zeros((0, 0))
+
+    def _classify(self, k: int) -> None:
+        """Set the kind of frame k from its link: constant, revolute about its own z, or general."""
+        from .chain_kernel import FIXED_LINK, GENERAL, REVOLUTE
+        ax = self.A6[k]
+        if not ax.any():                                   # the link itself is constant here
+            M = mat(self.c6[k]) @ self.post[k]
+            self.kind[k], self.Tc[k] = FIXED_LINK, invert(M) if self.rev[k] else M
+        elif not self.rev[k] and np.allclose(self.post[k], np.eye(4)) and not ax[:5].any():
+            self.kind[k], self.Tc[k] = REVOLUTE, mat(np.r_[self.c6[k, :5], 0.0])
+        else:
+            self.kind[k] = GENERAL
 
 
 class Model:
@@ -699,7 +704,7 @@ class Model:
         return self._joint_plan() is not None
 
     def _ancestry(self, frame: str) -> set[str]:
-        """The frame and its tree ancestors."""
+        """Return the frame and its tree ancestors."""
         out = {frame}
         while frame != self.graph.root:
             frame = self.structure.tree_parent[frame]
@@ -763,7 +768,7 @@ class Model:
 
     def _closing_twists(self, X: np.ndarray, L: np.ndarray, batches: list[_Batch],
                         plan: _JointPlan) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Closing poses and their body twists per unknown, batch by batch (the numpy reference).
+        """Compute the closing poses and their body twists per unknown, batch by batch (the numpy reference).
 
         Returns [(t (B, P', N', 3), R (B, P', N', 3, 3), xi (B, P', N', 6, dx))].
         """
@@ -809,7 +814,7 @@ class Model:
         return out
 
     def chain_table(self, L: np.ndarray) -> ChainTable:
-        """The frame table of :mod:`.chain_kernel` at one free-value set L (1, 1, dl) (cached per L)."""
+        """Return the frame table of :mod:`.chain_kernel` at one free-value set L (1, 1, dl) (cached per L)."""
         key = np.asarray(L, dtype=float).tobytes()
         cache = self._plans.setdefault("chain_tables", {})
         if key not in cache:
