@@ -243,6 +243,13 @@ class _PoseCache:
             out.append(tuple(parts))
         return out
 
+    def forget(self, slots: np.ndarray) -> None:
+        """Drop the rows held in ``slots`` (their slots are reused later)."""
+        for k in slots:
+            if self.owner[k] is not None:
+                self.keys.pop(self.owner[k], None)
+                self.owner[k] = None
+
     def put(self, X: np.ndarray, poses: list) -> None:
         """Store the poses of the rows of X (their population axis is 1)."""
         n = min(len(X), self.cap)
@@ -252,17 +259,18 @@ class _PoseCache:
             self.t = [np.empty(t.shape[:1] + (self.cap,) + t.shape[2:]) for t, _ in poses]
             self.R = [None if R is None else np.empty(R.shape[:1] + (self.cap,) + R.shape[2:]) for _, R in poses]
         assert self.R is not None, "stored together with self.t"
-        for i in range(len(X) - n, len(X)):
-            k = self.next
-            self.next = (self.next + 1) % self.cap
+        rows = np.arange(len(X) - n, len(X))
+        slots = (self.next + np.arange(n)) % self.cap
+        self.next = int((self.next + n) % self.cap)
+        for i, k in zip(rows, slots):
             if self.owner[k] is not None:
                 self.keys.pop(self.owner[k], None)
             self.owner[k] = X[i].tobytes()
-            self.keys[self.owner[k]] = k
-            for b, (t, R) in enumerate(poses):
-                self.t[b][:, k] = t[:, i] if t.shape[1] > 1 else t[:, 0]
-                if R is not None:
-                    self.R[b][:, k] = R[:, i] if R.shape[1] > 1 else R[:, 0]
+            self.keys[self.owner[k]] = int(k)
+        for b, (t, R) in enumerate(poses):
+            self.t[b][:, slots] = t[:, rows] if t.shape[1] > 1 else t[:, :1]
+            if R is not None:
+                self.R[b][:, slots] = R[:, rows] if R.shape[1] > 1 else R[:, :1]
 
 
 class Objective:
@@ -314,6 +322,7 @@ class Objective:
         self.L_prior = self.model.sample_l(self.rng, self.N)[None]          # (1, N, dl)
         self._free_store: Optional[dict] = None
         self._pose_cache: Optional[_PoseCache] = None
+        self._lap_cache: Optional[_PoseCache] = None
         self.n_def = int(round(self.defensive * self.N)) if self.defensive > 0 and self.N > 1 else 0
         self.n_lap = self.N - self.n_def
         self.Z = self.rng.standard_normal((self.n_lap, dl))
@@ -398,11 +407,61 @@ class Objective:
             return np.broadcast_to(m.log_integrand(X, L, T), (X.shape[0], 1))
         if mode == "prior":
             return np.broadcast_to(m.log_terms(X, self._prior_poses(X), T), (X.shape[0], self.N))
+        if T > 0:
+            return self._reweighted(X, T)
+        return self._laplace_fresh(X, T)[0]
+
+    def _laplace_fresh(self, X: np.ndarray, T: float) -> tuple[np.ndarray, list, np.ndarray]:
+        """Importance weights (P, N) from new proposals at T, with the closing poses and ``log p(L) - log q(L)``."""
+        m = self.model
         mu, C = self.proposal(X, T)
         Lq = mu[:, None, :] + self.Z @ np.swapaxes(C, -1, -2)
         L = np.concatenate([Lq, np.broadcast_to(self.L_def, (X.shape[0],) + self.L_def.shape[1:])], axis=1)
-        li = self._integrand(X, L, T)
-        return li + m.log_prior_l(L) - self._log_q(L, mu, C)
+        kw = self._frames_kw(X, L)
+        poly = kw.pop("poly", None)
+        poses = ([poly.relative(m, b, kw["store"], kw.get("lookup")) for b in m.batches] if poly is not None
+                 else m.closing_poses(kw["store"], kw.get("lookup")))
+        corr = m.log_prior_l(L) - self._log_q(L, mu, C)
+        return m.log_terms(X, poses, T) + corr, poses, corr
+
+    #: a cached proposal is reused at a new T while its ESS there stays above this share of its ESS when built
+    REUSE_ESS = 0.5
+
+    def _reweighted(self, X: np.ndarray, T: float) -> np.ndarray:
+        """Importance weights at T > 0, re-using the proposals of individuals already seen on this sample set.
+
+        The GA re-evaluates its whole population at every new temperature.  An importance
+        estimate is unbiased for any proposal, so a survivor keeps the proposal (and hence
+        the samples L and their closing poses) built when it was first evaluated, and only
+        its kernels are recomputed at the new T (common random numbers across temperature
+        stages).  As T falls the laws narrow and an old proposal grows too wide: it is
+        rebuilt once its ESS at T falls below ``REUSE_ESS`` of its ESS when built (the
+        measured diagnostic), so the estimator's variance stays that of a fresh proposal's
+        order.  Costs the poses of the cached individuals (:class:`_PoseCache`).
+        """
+        m = self.model
+        if self._lap_cache is None:
+            self._lap_cache = _PoseCache(self.budget * 8, self.N * max(1, m.n_cycles()))
+            self._lap_extra = (np.empty((self._lap_cache.cap, self.N)), np.empty(self._lap_cache.cap))
+        cache, (corr_c, ess_c) = self._lap_cache, self._lap_extra
+        lw = np.empty((len(X), self.N))
+        slots, miss = cache.find(X)
+        hit = np.flatnonzero(slots >= 0)
+        if hit.size:
+            assert cache.t is not None and cache.R is not None, "rows are cached, so put() stored poses"
+            poses = [(t[:, slots[hit]], None if R is None else R[:, slots[hit]]) for t, R in zip(cache.t, cache.R)]
+            lw[hit] = m.log_terms(X[hit], poses, T) + corr_c[slots[hit]]
+            stale = hit[log_mean_exp(lw[hit])[2] < self.REUSE_ESS * ess_c[slots[hit]]]
+            cache.forget(slots[stale])
+            miss = np.sort(np.concatenate([miss, stale]))
+        if miss.size:
+            lw[miss], poses, corr = self._laplace_fresh(X[miss], T)
+            cache.put(X[miss], poses)
+            n = min(len(miss), cache.cap)                 # put() stores the last n rows
+            k = np.array([cache.keys[x.tobytes()] for x in X[miss[len(miss) - n:]]], dtype=np.int64)
+            corr_c[k] = corr[len(miss) - n:]
+            ess_c[k] = log_mean_exp(lw[miss[len(miss) - n:]])[2]
+        return lw
 
     def _frames_kw(self, X: np.ndarray, L: np.ndarray) -> dict:
         """Frame store and lookups for per-individual free samples L (arc model when it fits)."""

@@ -232,6 +232,10 @@ def _refine_iteration(st: _RefineState, objective: Objective, fix: Fix, repair: 
     st.fx, x, st.sx = max(options, key=lambda t: t[0])
     st.x = x.copy()
     st.small = st.small + 1 if (st.fx - f_old < tol and np.linalg.norm(step_u) < 1.0 and not flat) else 0
+    # the fitted quadratic is concave and promises less than the estimator's own noise
+    # (the Monte Carlo s.e. of log G at the current point, on this sample set): further
+    # iterations would chase that noise, at a full design of evaluations each
+    noise_bound = predicted < st.sx and not flat and np.linalg.norm(step_u) < 1.0
     cu = Lc @ cov_u @ Lc.T
     cu = 0.5 * (cu + cu.T)
     st.cov = st.basis @ cu @ st.basis.T
@@ -248,4 +252,4 @@ def _refine_iteration(st: _RefineState, objective: Objective, fix: Fix, repair: 
         st.basis = new @ (Uo @ Vt)
     st.history.append(st.fx)
     st.stale = st.stale + 1 if st.fx <= f_old else 0
-    return st.small >= 2 or st.stale >= 3
+    return st.small >= 2 or st.stale >= 3 or noise_bound
