@@ -243,12 +243,17 @@ class _PoseCache:
             out.append(tuple(parts))
         return out
 
+    def _release(self, k: int) -> None:
+        """Free slot k; its key goes only if it still points here (a duplicate row may own a newer slot)."""
+        key = self.owner[k]
+        if key is not None and self.keys.get(key) == k:
+            del self.keys[key]
+        self.owner[k] = None
+
     def forget(self, slots: np.ndarray) -> None:
         """Drop the rows held in ``slots`` (their slots are reused later)."""
         for k in slots:
-            if self.owner[k] is not None:
-                self.keys.pop(self.owner[k], None)
-                self.owner[k] = None
+            self._release(int(k))
 
     def put(self, X: np.ndarray, poses: list) -> None:
         """Store the poses of the rows of X (their population axis is 1)."""
@@ -263,8 +268,7 @@ class _PoseCache:
         slots = (self.next + np.arange(n)) % self.cap
         self.next = int((self.next + n) % self.cap)
         for i, k in zip(rows, slots):
-            if self.owner[k] is not None:
-                self.keys.pop(self.owner[k], None)
+            self._release(int(k))
             self.owner[k] = X[i].tobytes()
             self.keys[self.owner[k]] = int(k)
         for b, (t, R) in enumerate(poses):
