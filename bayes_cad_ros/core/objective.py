@@ -111,12 +111,16 @@ def log_mean_exp(lw: np.ndarray, axis: int = -1) -> tuple[np.ndarray, np.ndarray
 
 
 def _ep_posterior(J: np.ndarray, r: np.ndarray, tau: np.ndarray, nu: np.ndarray, lam0: np.ndarray,
-                  m0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Gaussian posterior of the sites: (mean (P, d), precision (P, d, d), covariance (P, d, d))."""
+                  m0: np.ndarray, Sigma: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gaussian posterior of the sites: (mean (P, d), precision (P, d, d), covariance (P, d, d)).
+
+    ``Sigma``: the inverse of this precision when already known (it depends on J and tau only).
+    """
     Jt = np.swapaxes(J, 1, 2)
     Lam = np.diag(lam0) + (Jt * tau[:, None, :]) @ J
     eta = lam0 * m0 + (Jt @ (nu - tau * r)[..., None])[..., 0]
-    Sigma = _safe_inv(Lam)
+    if Sigma is None:
+        Sigma = _safe_inv(Lam)
     return (Sigma @ eta[..., None])[..., 0], Lam, Sigma
 
 
@@ -170,32 +174,47 @@ def expectation_propagation(J: np.ndarray, r: np.ndarray, laws: Sequence[tuple[i
     tau, nu : (P, F) arrays
         Final sites.
     """
+    mu, Lam, _, tau, nu = _ep_sweeps(J, r, laws, T, tau, nu, lam0, m0, iters, damping)
+    return mu, Lam, tau, nu
+
+
+def _ep_sweeps(J: np.ndarray, r: np.ndarray, laws: Sequence[tuple[int, int, Any]], T: float, tau: np.ndarray,
+               nu: np.ndarray, lam0: np.ndarray, m0: np.ndarray, iters: int, damping: float,
+               Sigma0: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`expectation_propagation`, also returning the posterior covariances (mu, Lam, Sigma, tau, nu).
+
+    ``Sigma0``: the inverse of the initial sites' precision when the caller has it.
+    """
     tau_cap = 1e4 * np.max(tau, axis=1, keepdims=True) + 1e-300
     tau0, nu0 = tau.copy(), nu.copy()
-    mu, Lam, Sigma = _ep_posterior(J, r, tau, nu, lam0, m0)
-    active = np.ones(len(mu), dtype=bool)
+    tau, nu = tau.copy(), nu.copy()
+    mu, Lam, Sigma = _ep_posterior(J, r, tau, nu, lam0, m0, Sigma0)
+    # each sweep updates the individuals still moving only (converged ones keep their sites,
+    # so their posteriors would come out unchanged: the same result as sweeping them all)
+    idx = np.arange(len(mu))
     for _ in range(iters):
-        s = np.sum((J @ Sigma) * J, axis=-1)                                    # marginal variances
-        mk = r + (J @ mu[..., None])[..., 0]
+        Ji, Si, mu_old = J[idx], Sigma[idx], mu[idx]
+        s = np.sum((Ji @ Si) * Ji, axis=-1)                                     # marginal variances
+        mk = r[idx] + (Ji @ mu_old[..., None])[..., 0]
+        ti, ni = tau[idx], nu[idx]
         with np.errstate(divide="ignore", invalid="ignore"):
-            vc = 1.0 / (1.0 / s - tau)
-            mc = vc * (mk / s - nu)
-        tau_new, nu_new = _ep_site_update(laws, T, vc, mc, tau, nu, tau_cap)
-        d = damping * active[:, None]       # converged individuals keep their sites
-        tau = (1 - d) * tau + d * tau_new
-        nu = (1 - d) * nu + d * nu_new
-        mu_old = mu
-        mu, Lam, Sigma = _ep_posterior(J, r, tau, nu, lam0, m0)
+            vc = 1.0 / (1.0 / s - ti)
+            mc = vc * (mk / s - ni)
+        tau_new, nu_new = _ep_site_update(laws, T, vc, mc, ti, ni, tau_cap[idx])
+        tau[idx] = (1 - damping) * ti + damping * tau_new
+        nu[idx] = (1 - damping) * ni + damping * nu_new
+        mu[idx], Lam[idx], Sigma[idx] = _ep_posterior(Ji, r[idx], tau[idx], nu[idx], lam0, m0)
         # an individual has converged when its centre moved by < 0.1 posterior std
-        sd = np.sqrt(np.maximum(np.diagonal(Sigma, axis1=1, axis2=2), 1e-300))
-        active &= ~np.all(np.abs(mu - mu_old) < 0.1 * sd, axis=1)
-        if not np.any(active):
+        sd = np.sqrt(np.maximum(np.diagonal(Sigma[idx], axis1=1, axis2=2), 1e-300))
+        moving = ~np.all(np.abs(mu[idx] - mu_old) < 0.1 * sd, axis=1)
+        if not np.any(moving):
             break
-        bad = ~(np.all(np.isfinite(Sigma), axis=(1, 2)) & np.all(np.isfinite(mu), axis=1))
-        if np.any(bad):                      # restart those individuals from their initial sites
+        bad = idx[~(np.all(np.isfinite(Sigma[idx]), axis=(1, 2)) & np.all(np.isfinite(mu[idx]), axis=1))]
+        if bad.size:                         # restart those individuals from their initial sites
             tau[bad], nu[bad] = tau0[bad], nu0[bad]
-            mu, Lam, Sigma = _ep_posterior(J, r, tau, nu, lam0, m0)
-    return mu, Lam, tau, nu
+            mu[bad], Lam[bad], Sigma[bad] = _ep_posterior(J[bad], r[bad], tau[bad], nu[bad], lam0, m0)
+        idx = idx[moving]
+    return mu, Lam, Sigma, tau, nu
 
 
 class _PoseCache:
@@ -541,37 +560,49 @@ class Objective:
             J = np.where(ok[:, None, None], J, 0.0).copy()
             phi = np.where(ok[:, None], phi, 0.0)
             tau, nu = self._initial_sites(laws, T, P, phi.shape[1])
-            active = np.ones(P, dtype=bool)
-            # while annealing (T > 0) the laws are wide and the GA only ranks individuals:
-            # one linearisation and a few EP sweeps are enough; full accuracy at T = 0
-            gn_iters, ep_iters = (self.gn_iters, self.ep_iters) if T <= 0 else (1, 3)
-            for it in range(gn_iters):
-                idx = np.flatnonzero(active)
-                if it > 0:
-                    # chord step: keep the Jacobian, re-evaluate the features at the new
-                    # centre; the nonlinearity moves the offset most (the Jacobian changes
-                    # by O(|delta|) relative, the offset by O(|delta|^2) absolute)
-                    f1, _ = self._gauss(X[idx], mu[idx][:, None, :], T)
-                    f1 = np.broadcast_to(f1, (len(idx),) + f1.shape[1:])[:, 0]
-                    phi[idx] = np.where(np.isfinite(f1), f1, phi[idx])
-                r = phi[idx] - (J[idx] @ mu[idx][..., None])[..., 0]              # z = r + J L
-                mu_prev = mu[idx]
-                mu[idx], Lam[idx], tau[idx], nu[idx] = self._ep(J[idx], r, laws, T, tau[idx], nu[idx], lam0,
-                                                                ep_iters)
-                if it > 0:
-                    # an individual stops re-linearising once its centre moves by less
-                    # than a tenth of its posterior std (per individual, so that a
-                    # population gives the same proposals as a loop over its members)
-                    sd = np.sqrt(np.maximum(np.diagonal(_safe_inv(Lam[idx]), axis1=1, axis2=2), 1e-300))
-                    active[idx] = ~np.all(np.abs(mu[idx] - mu_prev) < 0.1 * sd, axis=1)
-                if not np.any(active):
-                    break
-        return self._inflated_cholesky(mu, Lam)
+            mu, Lam, Sigma = self._linearised_ep(X, J, phi, laws, T, tau, nu, mu, Lam)
+            return self._inflated_cholesky(mu, Sigma)
+        return self._inflated_cholesky(mu, _safe_inv(Lam))
 
-    def _inflated_cholesky(self, mu: np.ndarray, Lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(mu, chol) of the inflated proposal covariances; failed individuals fall back to the prior."""
+    def _linearised_ep(self, X: np.ndarray, J: np.ndarray, phi: np.ndarray, laws: list, T: float, tau: np.ndarray,
+                       nu: np.ndarray, mu: np.ndarray, Lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """EP on the closing features linearised at the prior mean, re-linearised at its centre: (mu, Lam, Sigma)."""
+        P = len(X)
+        lam0 = 1.0 / self.var0
+        Sigma = np.empty_like(Lam)
+        active = np.ones(P, dtype=bool)
+        # while annealing (T > 0) the laws are wide and the GA only ranks individuals:
+        # one linearisation and a few EP sweeps are enough; full accuracy at T = 0
+        gn_iters, ep_iters = (self.gn_iters, self.ep_iters) if T <= 0 else (1, 3)
+        for it in range(gn_iters):
+            idx = np.flatnonzero(active)
+            if it > 0:
+                # chord step: keep the Jacobian, re-evaluate the features at the new
+                # centre; the nonlinearity moves the offset most (the Jacobian changes
+                # by O(|delta|) relative, the offset by O(|delta|^2) absolute)
+                f1, _ = self._gauss(X[idx], mu[idx][:, None, :], T)
+                f1 = np.broadcast_to(f1, (len(idx),) + f1.shape[1:])[:, 0]
+                phi[idx] = np.where(np.isfinite(f1), f1, phi[idx])
+            r = phi[idx] - (J[idx] @ mu[idx][..., None])[..., 0]              # z = r + J L
+            mu_prev = mu[idx]
+            # the sites' precision depends on J and tau only: a re-linearisation starts
+            # from the covariance the previous one ended with
+            mu[idx], Lam[idx], Sigma[idx], tau[idx], nu[idx] = self._ep(
+                J[idx], r, laws, T, tau[idx], nu[idx], lam0, ep_iters, Sigma[idx] if it > 0 else None)
+            if it > 0:
+                # an individual stops re-linearising once its centre moves by less
+                # than a tenth of its posterior std (per individual, so that a
+                # population gives the same proposals as a loop over its members)
+                sd = np.sqrt(np.maximum(np.diagonal(Sigma[idx], axis1=1, axis2=2), 1e-300))
+                active[idx] = ~np.all(np.abs(mu[idx] - mu_prev) < 0.1 * sd, axis=1)
+            if not np.any(active):
+                break
+        return mu, Lam, Sigma
+
+    def _inflated_cholesky(self, mu: np.ndarray, Sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(mu, chol) of the inflated proposal covariances (posterior ``Sigma``); failed ones fall back to the prior."""
         P = len(mu)
-        cov = self.inflate ** 2 * _safe_inv(Lam)
+        cov = self.inflate ** 2 * Sigma
         cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
         ok = np.all(np.isfinite(cov), axis=(1, 2)) & np.all(np.isfinite(mu), axis=1)
         cov[~ok] = np.diag(self.var0)
@@ -600,18 +631,20 @@ class Objective:
         return tau, nu
 
     def _ep(self, J: np.ndarray, r: np.ndarray, laws: list[tuple[int, int, Any]], T: float, tau: np.ndarray,
-            nu: np.ndarray, lam0: np.ndarray, iters: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Parallel EP on sites in the projections ``z = r + J L``; returns (mu, Lambda, tau, nu).
+            nu: np.ndarray, lam0: np.ndarray, iters: int, Sigma0: Optional[np.ndarray] = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Parallel EP on sites in the projections ``z = r + J L``; returns (mu, Lambda, Sigma, tau, nu).
 
         The compiled kernel (:mod:`.kernels`) when enabled and the laws allow it, else the
-        numpy reference.
+        numpy reference.  ``Sigma0``: the inverse of the initial sites' precision, if known.
         """
         if self.jit:
             from . import kernels
             out = kernels.ep_sweeps(J, r, laws, T, tau, nu, lam0, self.m0, iters, self.ep_damping)
             if out is not None:
-                return out
-        return expectation_propagation(J, r, laws, T, tau, nu, lam0, self.m0, iters, self.ep_damping)
+                mu, Lam, tau, nu = out
+                return mu, Lam, _safe_inv(Lam), tau, nu
+        return _ep_sweeps(J, r, laws, T, tau, nu, lam0, self.m0, iters, self.ep_damping, Sigma0)
 
     # ------------------------------------------------------------------ adaptation
     def prior_ess(self, x: np.ndarray, T: float = 0.0) -> float:
