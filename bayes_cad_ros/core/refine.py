@@ -112,8 +112,9 @@ def refine(objective: Objective, x0: ArrayLike, scale: ArrayLike, lows: np.ndarr
     search box (points are clipped into it).  Each iteration fits the quadratic to the
     design points within ``window`` log units of the best one (far points would make
     the fit global), steps to the model's maximum within the trust radius, and adapts
-    the radius by the ratio of actual to predicted gain.  Stops after ``iterations`` or
-    when two successive iterations gain less than ``tol`` with a small step.  The
+    the radius by the ratio of actual to predicted gain.  Stops after ``iterations``,
+    when two successive iterations gain less than ``tol`` with a small step, or when a
+    concave fit predicts less than ``tol`` for a small step.  The
     ``objective`` must already hold the sample set to use.
 
     With ``repair`` (redundant tasks) the search runs in the tangent space of the
@@ -232,10 +233,13 @@ def _refine_iteration(st: _RefineState, objective: Objective, fix: Fix, repair: 
     st.fx, x, st.sx = max(options, key=lambda t: t[0])
     st.x = x.copy()
     st.small = st.small + 1 if (st.fx - f_old < tol and np.linalg.norm(step_u) < 1.0 and not flat) else 0
-    # the fitted quadratic is concave and promises less than the estimator's own noise
-    # (the Monte Carlo s.e. of log G at the current point, on this sample set): further
-    # iterations would chase that noise, at a full design of evaluations each
-    noise_bound = predicted < st.sx and not flat and np.linalg.norm(step_u) < 1.0
+    # a concave fit that promises less than tol for a small step: the point is within
+    # sqrt(2 tol) ~ 0.3 posterior std of the model's maximum in every direction (the
+    # actual gains, single noisy evaluations, need two confirmations; the fit averages
+    # the whole design).  Measured on the paper calibration: about one iteration fewer
+    # (of 5-10), the same MAP accuracy; a bound at the Monte Carlo s.e. (~0.15 here)
+    # stopped up to 0.55 std away along the ridge (alpha 5.2 mrad off, std 10 mrad)
+    converged = predicted < tol and not flat and np.linalg.norm(step_u) < 1.0
     cu = Lc @ cov_u @ Lc.T
     cu = 0.5 * (cu + cu.T)
     st.cov = st.basis @ cu @ st.basis.T
@@ -252,4 +256,4 @@ def _refine_iteration(st: _RefineState, objective: Objective, fix: Fix, repair: 
         st.basis = new @ (Uo @ Vt)
     st.history.append(st.fx)
     st.stale = st.stale + 1 if st.fx <= f_old else 0
-    return st.small >= 2 or st.stale >= 3 or noise_bound
+    return st.small >= 2 or st.stale >= 3 or converged
