@@ -172,3 +172,56 @@ def test_prior_mode_pose_cache_equals_fresh_evaluation(paper_graph):
     assert len(obj._pose_cache.keys) <= 16
     obj.resample(16)
     assert obj._pose_cache is None                 # a new sample set drops the cache
+
+
+def test_laplace_reweighting_reuses_proposals_across_temperatures(paper_graph, truth):
+    """At a new T > 0 a seen individual keeps its proposal (samples, poses) while its ESS holds; else a fresh one."""
+    from bayes_cad_ros.core.objective import log_mean_exp
+    model = Model(paper_graph)
+    X = truth + np.random.default_rng(4).normal(0, [0.004, 0.004, 0.01, 0.002, 0.002, 0.002], (10, 6))
+    obj = Objective(model, np.random.default_rng(11), n_samples=16, sampler="laplace")
+    ref = Objective(model, np.random.default_rng(11), n_samples=16, sampler="laplace")   # the same sample set
+    lw_built, poses, corr = ref._laplace_fresh(X, 3.0)
+    np.testing.assert_array_equal(obj._log_weights(X, 3.0, "laplace"), lw_built)
+    got = obj._log_weights(X, 1.5, "laplace")
+    reused = model.log_terms(X, poses, 1.5) + corr
+    keep = log_mean_exp(reused)[2] >= Objective.REUSE_ESS * log_mean_exp(lw_built)[2]
+    assert keep.any()
+    np.testing.assert_allclose(got[keep], reused[keep], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got[~keep], ref._laplace_fresh(X[~keep], 1.5)[0], rtol=1e-12, atol=1e-12)
+    # T = 0 (refinement, posterior): always fresh proposals
+    np.testing.assert_array_equal(obj._log_weights(X, 0.0, "laplace"), ref._laplace_fresh(X, 0.0)[0])
+    obj.resample(16)
+    assert obj._lap_cache is None                  # a new sample set drops the cache
+
+
+def test_reused_proposal_estimates_agree_with_fresh_ones_within_their_errors():
+    """An importance estimate is unbiased for any proposal: one built at T = 1 and used at T = 0.5 agrees."""
+    model = linear_gaussian_model()
+    X = np.concatenate([XS, XS + 0.01])
+    reuse = Objective(model, np.random.default_rng(1), n_samples=4000, sampler="laplace")
+    reuse(X, 1.0)
+    a = reuse(X, 0.5)
+    assert reuse._lap_cache is not None and len(reuse._lap_cache.keys) == len(X)
+    b = Objective(model, np.random.default_rng(2), n_samples=4000, sampler="laplace")(X, 0.5)
+    z = (a.log_value - b.log_value) / np.hypot(a.log_se, b.log_se)
+    assert np.all(np.abs(z) < 3.0), z
+
+
+def test_pose_cache_keeps_the_keys_of_duplicate_rows():
+    """A row put twice owns two slots; overwriting the older one must not drop the newer one's key."""
+    from bayes_cad_ros.core.objective import _PoseCache
+    cache = _PoseCache(budget=4, per_row=1)
+    assert cache.cap == 4
+    rows = np.arange(6.0)[:, None]
+
+    def poses(X):
+        return [(np.asarray(X, dtype=float)[None, :, None, :] * np.ones((1, 1, 1, 3)), None)]
+    for batch in ([0, 1, 0], [2, 0], [3, 4, 0], [0, 0, 5]):
+        X = rows[batch]
+        cache.put(X, poses(X))
+        assert all(cache.owner[k] == key for key, k in cache.keys.items())
+        slots, miss = cache.find(X)
+        assert miss.size == 0                      # every row just put is found ...
+        assert cache.t is not None
+        np.testing.assert_array_equal(cache.t[0][0, slots, 0, 0], X[:, 0])   # ... with its own poses

@@ -158,3 +158,13 @@ def test_solver_uses_the_joint_slice_sampler_when_forced_and_reports_it(paper_gr
     assert d["slice"]["evaluations"] > 0 and len(d["slice"]["ess"]) == 6
     assert np.all((res.ci95[:, 0] <= truth) & (truth <= res.ci95[:, 1]))
     assert 2e-3 < res.std[0] < 8e-3                       # the joint-1 zero ridge is explored
+
+
+def test_refinement_stops_once_its_concave_fit_promises_less_than_tol():
+    """Noise-free quadratic: the first Newton step lands on the mode, the next fit predicts ~0 gain: stop."""
+    rng = np.random.default_rng(3)
+    c = np.array([0.02, -0.01, 0.03])
+    obj = QuadraticObjective(c, np.diag([1e4, 4e4, 1e4]), 0.0, rng)
+    res = refine(obj, c + 0.01, np.full(3, 0.01), -np.ones(3), np.ones(3), rng, iterations=12)
+    np.testing.assert_allclose(res.x, c, atol=1e-6)
+    assert res.iterations == 2, res.history              # the rule on actual gains alone needs a third

@@ -435,7 +435,7 @@ class Objective:
         return self._laplace_fresh(X, T)[0]
 
     def _laplace_fresh(self, X: np.ndarray, T: float) -> tuple[np.ndarray, list, np.ndarray]:
-        """Importance weights (P, N) from new proposals at T, with the closing poses and ``log p(L) - log q(L)``."""
+        """Return importance weights (P, N) from new proposals at T, the closing poses and ``log p(L) - log q(L)``."""
         m = self.model
         mu, C = self.proposal(X, T)
         Lq = mu[:, None, :] + self.Z @ np.swapaxes(C, -1, -2)
@@ -451,7 +451,7 @@ class Objective:
     REUSE_ESS = 0.5
 
     def _reweighted(self, X: np.ndarray, T: float) -> np.ndarray:
-        """Importance weights at T > 0, re-using the proposals of individuals already seen on this sample set.
+        """Return importance weights at T > 0, re-using the proposals of individuals seen on this sample set.
 
         The GA re-evaluates its whole population at every new temperature.  An importance
         estimate is unbiased for any proposal, so a survivor keeps the proposal (and hence

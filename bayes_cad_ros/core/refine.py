@@ -112,9 +112,8 @@ def refine(objective: Objective, x0: ArrayLike, scale: ArrayLike, lows: np.ndarr
     search box (points are clipped into it).  Each iteration fits the quadratic to the
     design points within ``window`` log units of the best one (far points would make
     the fit global), steps to the model's maximum within the trust radius, and adapts
-    the radius by the ratio of actual to predicted gain.  Stops after ``iterations``,
-    when two successive iterations gain less than ``tol`` with a small step, or when a
-    concave fit predicts less than ``tol`` for a small step.  The
+    the radius by the ratio of actual to predicted gain.  Stops after ``iterations``, or when
+    two successive iterations gain (or one concave fit predicts) less than ``tol`` with a small step.  The
     ``objective`` must already hold the sample set to use.
 
     With ``repair`` (redundant tasks) the search runs in the tangent space of the
@@ -233,12 +232,10 @@ def _refine_iteration(st: _RefineState, objective: Objective, fix: Fix, repair: 
     st.fx, x, st.sx = max(options, key=lambda t: t[0])
     st.x = x.copy()
     st.small = st.small + 1 if (st.fx - f_old < tol and np.linalg.norm(step_u) < 1.0 and not flat) else 0
-    # a concave fit that promises less than tol for a small step: the point is within
-    # sqrt(2 tol) ~ 0.3 posterior std of the model's maximum in every direction (the
-    # actual gains, single noisy evaluations, need two confirmations; the fit averages
-    # the whole design).  Measured on the paper calibration: about one iteration fewer
-    # (of 5-10), the same MAP accuracy; a bound at the Monte Carlo s.e. (~0.15 here)
-    # stopped up to 0.55 std away along the ridge (alpha 5.2 mrad off, std 10 mrad)
+    # a concave fit promising < tol for a small step: within sqrt(2 tol) ~ 0.3 std of its maximum
+    # in every direction (actual gains, single noisy values, need two confirmations; the fit
+    # averages the design).  Paper calibration: ~1 iteration fewer of 5-10, same MAP accuracy; a
+    # bound at the MC s.e. (~0.15) stopped up to 0.55 std off along the ridge (alpha 5.2 mrad)
     converged = predicted < tol and not flat and np.linalg.norm(step_u) < 1.0
     cu = Lc @ cov_u @ Lc.T
     cu = 0.5 * (cu + cu.T)
@@ -256,4 +253,4 @@ def _refine_iteration(st: _RefineState, objective: Objective, fix: Fix, repair: 
         st.basis = new @ (Uo @ Vt)
     st.history.append(st.fx)
     st.stale = st.stale + 1 if st.fx <= f_old else 0
-    return st.small >= 2 or st.stale >= 3 or converged
+    return bool(st.small >= 2 or st.stale >= 3 or converged)
