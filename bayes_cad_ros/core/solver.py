@@ -272,16 +272,19 @@ class Solver:
         assert ga.val is not None, "checked during the annealing, after the initialisation"
         x_best = ga.X[int(np.nanargmax(ga.val))]
         prev, self._best_seen = self._best_seen, x_best.copy()
+        span = self.space.hi - self.space.lo
+        settled = ga.phase != "anneal" or (prev is not None and np.all(np.abs(x_best - prev) < self.BASIN_MOVE * span))
+        if not settled:
+            return False
+        # the ESS (a T = 0 evaluation, ~10 % of a calibration's GA when done at every check)
+        # only once the best has settled: the same decision
         ess = float(self.objective(x_best[None], 0.0).ess[0])
         if ess >= self.opt.slice_below_ess * self.objective.n:
             return False
-        span = self.space.hi - self.space.lo
-        settled = ga.phase != "anneal" or (prev is not None and np.all(np.abs(x_best - prev) < self.BASIN_MOVE * span))
-        if settled:
-            self._ga_stop = (f"stopped at generation {ga.generation} (T={ga.T:.3g}): objective ESS {ess:.1f} of "
-                             f"{self.objective.n} at the GA's best, which moved < {self.BASIN_MOVE:.0%} of the box "
-                             f"in {self.BASIN_EVERY} generations; the joint slice sampler takes over")
-        return bool(settled)
+        self._ga_stop = (f"stopped at generation {ga.generation} (T={ga.T:.3g}): objective ESS {ess:.1f} of "
+                         f"{self.objective.n} at the GA's best, which moved < {self.BASIN_MOVE:.0%} of the box "
+                         f"in {self.BASIN_EVERY} generations; the joint slice sampler takes over")
+        return True
 
     SETTLE_T = 1.0           # the settled-best stop applies below this temperature
 
