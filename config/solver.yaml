@@ -10,7 +10,7 @@ solver:
   refine_starts: 2         # refine from the best individuals of up to this many basins of the final population
   n_posterior: 64          # samples per individual for the posterior draws
   posterior_draws: 300     # draws of the unknowns per importance round
-  posterior_rounds: 1      # importance rounds at least; more while the last round's ESS < draws / 4
+  posterior_rounds: 2
   n_final: 1024            # fresh samples for the MAP's log posterior and its standard error
   keep_samples: 200        # equally weighted posterior samples kept in the result
   min_posterior_ess: 30    # below this the intervals come from the curvature, with a warning

@@ -36,7 +36,7 @@ class SolverOptions:
     refine_starts: int = 2           # refine from the best individuals of up to this many basins
     n_posterior: int = 64            # samples per individual for posterior draws
     posterior_draws: int = 300       # X draws per importance round
-    posterior_rounds: int = 1          # at least this many; more while the last ESS < n/4 (sample_posterior)
+    posterior_rounds: int = 2
     n_final: int = 1024              # fresh samples for the MAP's log posterior
     keep_samples: int = 200          # equally weighted posterior draws kept in the result
     min_posterior_ess: int = 30      # below this, intervals come from the curvature and a warning
