@@ -678,6 +678,7 @@ class Objective:
         ess = self.prior_ess(x_ref, T)
         if ess < self.ess_switch * self.N:
             self.mode = "laplace"
+            self._pose_cache = None        # prior-mode poses are not read again on this sample set
         return ess
 
     def diagnostics(self) -> dict:
