@@ -112,8 +112,8 @@ def refine(objective: Objective, x0: ArrayLike, scale: ArrayLike, lows: np.ndarr
     search box (points are clipped into it).  Each iteration fits the quadratic to the
     design points within ``window`` log units of the best one (far points would make
     the fit global), steps to the model's maximum within the trust radius, and adapts
-    the radius by the ratio of actual to predicted gain.  Stops after ``iterations`` or
-    when two successive iterations gain less than ``tol`` with a small step.  The
+    the radius by the ratio of actual to predicted gain.  Stops after ``iterations``, or when
+    two successive iterations gain (or one concave fit predicts) less than ``tol`` with a small step.  The
     ``objective`` must already hold the sample set to use.
 
     With ``repair`` (redundant tasks) the search runs in the tangent space of the
@@ -232,6 +232,11 @@ def _refine_iteration(st: _RefineState, objective: Objective, fix: Fix, repair: 
     st.fx, x, st.sx = max(options, key=lambda t: t[0])
     st.x = x.copy()
     st.small = st.small + 1 if (st.fx - f_old < tol and np.linalg.norm(step_u) < 1.0 and not flat) else 0
+    # a concave fit promising < tol for a small step: within sqrt(2 tol) ~ 0.3 std of its maximum
+    # in every direction (actual gains, single noisy values, need two confirmations; the fit
+    # averages the design).  Paper calibration: ~1 iteration fewer of 5-10, same MAP accuracy; a
+    # bound at the MC s.e. (~0.15) stopped up to 0.55 std off along the ridge (alpha 5.2 mrad)
+    converged = predicted < tol and not flat and np.linalg.norm(step_u) < 1.0
     cu = Lc @ cov_u @ Lc.T
     cu = 0.5 * (cu + cu.T)
     st.cov = st.basis @ cu @ st.basis.T
@@ -248,4 +253,4 @@ def _refine_iteration(st: _RefineState, objective: Objective, fix: Fix, repair: 
         st.basis = new @ (Uo @ Vt)
     st.history.append(st.fx)
     st.stale = st.stale + 1 if st.fx <= f_old else 0
-    return st.small >= 2 or st.stale >= 3
+    return bool(st.small >= 2 or st.stale >= 3 or converged)
