@@ -36,6 +36,7 @@ from ..scene.scene import Scene
 def _serve(scene_file: str, conn: Connection, cancel: Any, parent: int) -> None:
     scene = load_scene(scene_file)
     conn.send(("ready", scene.name))
+    _warm_kernels()
 
     def stop() -> bool:
         return cancel.is_set() or os.getppid() != parent      # orphaned: nobody waits for the answer
@@ -56,6 +57,19 @@ def _serve(scene_file: str, conn: Connection, cancel: Any, parent: int) -> None:
             return
         except Exception as exc:   # report, keep serving
             conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"))
+
+
+def _warm_kernels() -> None:
+    """Load numba and the compiled EP kernel now, once per worker, not in the first solve that uses them.
+
+    ~1 s from numba's on-disk cache (the very first compile after an install ~6 s); the node
+    is already answering meanwhile, a solve sent at once waits for it.
+    """
+    try:
+        from ..core import kernels
+        kernels.warm()
+    except Exception:       # not the worker's to report: a solve that needs the kernels says what failed
+        pass
 
 
 def _run_job(scene: Scene, job: tuple, progress: Callable[[Progress], None], stop: Callable[[], bool]) -> Any:
