@@ -13,6 +13,7 @@ used and the objective evaluates chains exactly.
 """
 
 import itertools
+from dataclasses import dataclass
 from math import comb
 from typing import Any, Callable, Optional, Sequence
 
@@ -184,6 +185,20 @@ class ArcModel:
             self._columns[key] = (batch, np.ascontiguousarray(self.W[:, cols]))
         return self._columns[key][1]
 
+    def grouping(self, batch: _Batch) -> "_Grouping":
+        """The batch's children grouped by parent, with their coefficients component-major (cached per batch)."""
+        key = ("grouping", id(batch))
+        if key not in self._columns:
+            parents = list(dict.fromkeys(batch.parents))
+            which = np.array([parents.index(p) for p in batch.parents])
+            order = np.argsort(which, kind="stable")
+            counts = np.bincount(which, minlength=len(parents))
+            ends = np.cumsum(counts)
+            Wv = self.columns(batch)[:, order]                                       # (F, B, 3)
+            Wt = np.ascontiguousarray(np.transpose(Wv, (2, 1, 0)).reshape(-1, Wv.shape[0]))   # (3B, F)
+            self._columns[key] = (batch, _Grouping(parents, list(zip(ends - counts, ends)), order, Wt))
+        return self._columns[key][1]
+
     def evaluate(self, L: np.ndarray) -> "_PolyFrames":
         """Modelled frames for free samples, evaluated lazily (see _PolyFrames).
 
@@ -206,6 +221,21 @@ class ArcModel:
                 "fit_errors": self.errors}
 
 
+@dataclass
+class _Grouping:
+    """A relation batch's children grouped by parent (see :meth:`ArcModel.grouping`).
+
+    ``parents`` the K distinct parents; ``segments`` [(start, stop)] of each one's children
+    in ``order`` (indices into the batch); ``Wt`` (3 B, F) the children's translation
+    coefficients, component-major, in that order.
+    """
+
+    parents: list[str]
+    segments: list[tuple[int, int]]
+    order: np.ndarray
+    Wt: np.ndarray
+
+
 class _PolyFrames:
     """Modelled class-L frames for one sample array, looked up like exact frames.
 
@@ -218,9 +248,12 @@ class _PolyFrames:
     per-sample rotation it saves, so the plain product is used instead.
     """
 
-    # below this many samples per individual the rotation is applied per sample instead
-    # (measured: 200 individuals x 16 samples 1.3 ms vs 5.7 ms folded; equal near 64)
+    # the rotation is folded into per-individual coefficients only with many samples per
+    # individual and few individuals (the final estimate: 1 x 1024); else it is applied
+    # per parent after the product (measured at 1000 contacts, degree 3: 100 x 16 samples
+    # 144 vs 281 ms, 100 x 64: 538 vs 2031 ms folded)
     FOLD_MIN_SAMPLES = 48
+    FOLD_MAX_INDIVIDUALS_SHARE = 8
 
     def __init__(self, arc: ArcModel, Phi: np.ndarray, lead: tuple[int, ...]) -> None:
         self.arc = arc
@@ -264,22 +297,52 @@ class _PolyFrames:
         """Compute the closing pose (t, R) of a relation batch; fused when the batch allows it."""
         if not self.arc.fusable(batch):
             return model._relative(batch, store, lookup)
+        Pl, N = self.lead if len(self.lead) == 2 else (1,) + tuple(self.lead)
+        if N >= self.FOLD_MIN_SAMPLES and Pl * self.FOLD_MAX_INDIVIDUALS_SHARE <= N:
+            return self._folded(model, batch, store, Pl, N), None
+        return self._grouped(model, batch, store, Pl, N), None
+
+    def _grouped(self, model: Model, batch: _Batch, store: dict, Pl: int, N: int) -> np.ndarray:
+        """Closing translations (B, Pl, N, 3): one product for every sample, then a rotation per parent.
+
+        The children of a batch (probe tips) have few distinct parents (the part's faces):
+        the tips' translations come out of one product ``W^T Phi^T`` laid out
+        component-major (3, B, Pl, N), with the children grouped by parent, so each
+        parent's rotation into its frame is nine whole-array multiply-adds on contiguous
+        blocks; the result is returned as a (B, Pl, N, 3) view of that layout, whose
+        components (what the laws read) are contiguous.
+        """
+        g = self.arc.grouping(batch)
+        Ru, tu = model._lookup_exact(store)(g.parents, True)            # (K, P', 1, 3, 3), (K, P', 1, 3)
+        Ru, tu = Ru[:, :, 0], tu[:, :, 0]
+        B = len(batch.children)
+        Y = (g.Wt @ self.Phi.T).reshape(3, B, Pl, N)                      # rows in grouped order
+        P = max(Pl, Ru.shape[1])                                         # shared samples, many parents' poses
+        out = np.empty((3, B, P, N))
+        for k, (s, e) in enumerate(g.segments):
+            off = np.moveaxis(tu[k], -1, 0)[:, None, :, None]               # (3, 1, P', 1)
+            d = Y[:, s:e]
+            if P == Pl:
+                d -= off
+            else:
+                d = d - off
+            R = Ru[k][..., None]                                          # (P', 3, 3, 1): R[:, j, i] (P', 1)
+            rows = g.order[s:e]
+            for i in range(3):
+                o = d[0] * R[:, 0, i]
+                o += d[1] * R[:, 1, i]
+                o += d[2] * R[:, 2, i]
+                out[i, rows] = o
+        return np.moveaxis(out, 0, -1)
+
+    def _folded(self, model: Model, batch: _Batch, store: dict, Pl: int, N: int) -> np.ndarray:
+        """Closing translations (B, Pl, N, 3) with each individual's rotation folded into its coefficients."""
         Ru, tu = model._lookup_exact(store)(batch.parents, True)        # (B, P', 1, 3, 3), (B, P', 1, 3)
         B = len(batch.children)
         Ru, tu = Ru[:, :, 0], tu[:, :, 0]                                # (B, P', 3, 3), (B, P', 3)
         Wv = self.arc.columns(batch)                                     # (F, B, 3)
-        Pl, N = self.lead if len(self.lead) == 2 else (1,) + tuple(self.lead)
         Pw = Ru.shape[1]
         F = self.Phi.shape[1]
-        if N < self.FOLD_MIN_SAMPLES:
-            # few samples per individual (GA generations): one product for every sample,
-            # then a per-sample rotation into the face frame, is cheaper than folding
-            # the rotation into per-individual coefficients
-            Y = (self.Phi @ Wv.reshape(F, -1)).reshape(Pl, N, B, 3)
-            d = np.moveaxis(Y, 2, 0) - tu[:, :, None, :]                           # (B, P, N, 3)
-            # d @ Ru written out: a broadcast matmul of (1, 3) x (3, 3) items is several times slower
-            Rb = Ru[:, :, None]
-            return d[..., 0, None] * Rb[..., 0, :] + d[..., 1, None] * Rb[..., 1, :] + d[..., 2, None] * Rb[..., 2, :], None
         # W'[p, f, b, i] = sum_j Wv[f, b, j] Ru[b, p, j, i]; offset folded into the constant feature
         Wp = np.matmul(np.swapaxes(Wv, 0, 1)[:, None], Ru)                # (B, P', F, 3)
         off = (tu[..., None, :] @ Ru)[..., 0, :]                         # (B, P', 3): Ru^T tu
@@ -287,5 +350,4 @@ class _PolyFrames:
         Wp = np.ascontiguousarray(np.transpose(Wp, (1, 2, 0, 3)))         # (P', F, B, 3)
         Phi = self.Phi.reshape(Pl, N, F)
         out = np.matmul(Phi, Wp.reshape(Pw, F, B * 3))                   # (P, N, 3B)
-        t = np.moveaxis(out.reshape(out.shape[:2] + (B, 3)), 2, 0)       # (B, P, N, 3)
-        return t, None
+        return np.moveaxis(out.reshape(out.shape[:2] + (B, 3)), 2, 0)    # (B, P, N, 3)
