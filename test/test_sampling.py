@@ -50,8 +50,9 @@ def _log_gauss(th, m, S):
     return -0.5 * np.sum(d @ np.linalg.inv(S) * d, axis=1)
 
 
-@pytest.mark.parametrize("linear", [True, False])
-def test_slice_samples_match_a_closed_form_truncated_gaussian(linear):
+@pytest.mark.parametrize("linear, window", [(True, 1.0), (False, 1.0), (False, 0.15), (False, -1.0)])
+def test_slice_samples_match_a_closed_form_truncated_gaussian(linear, window):
+    """Linear constraints or hard zeros; the whole ellipse, a narrow fixed bracket or the adapted one."""
     tg = _truncated_target()
     C = 400                                   # independent chains: last states are ~iid draws
 
@@ -63,7 +64,8 @@ def test_slice_samples_match_a_closed_form_truncated_gaussian(linear):
     x0 = np.tile(tg["start"], (C, 1))
     # the reference is the untruncated Gaussian, whose mean lies outside the feasible region
     out = elliptical_slice(log_density, x0, tg["m"], np.linalg.cholesky(tg["S"]), np.random.default_rng(5),
-                           n_iter=30, burn=30, A=tg["A"] if linear else None, b=tg["b"] if linear else None)
+                           n_iter=30, burn=30, A=tg["A"] if linear else None, b=tg["b"] if linear else None,
+                           window=window)
     draws = out.samples[-1]
     n = len(draws)
     mean_se = np.sqrt(np.diag(tg["cov"]) / n)
@@ -93,6 +95,38 @@ def _contact_like_posterior(theta, rng, n_obs=40, sigma=0.3):
     S = np.linalg.inv(prec)
     m = S @ (Aobs.T @ y / sigma ** 2)
     return m, S, -Aobs, y                                    # truncation: y - a.theta >= 0
+
+
+def test_adapted_bracket_is_narrower_and_needs_fewer_evaluations():
+    """A narrow slice (a tight Gaussian likelihood under a wide reference): fewer shrinkages with the adapted bracket."""
+    d, C = 2, 200
+    S_ref = np.eye(d)
+    m_like, s_like = np.array([0.3, -0.2]), 0.05
+
+    def log_density(th):
+        return -0.5 * np.sum((th - m_like) ** 2, axis=1) / s_like ** 2 - 0.5 * np.sum(th ** 2, axis=1)
+    x0 = np.tile(m_like, (C, 1))
+    runs = [elliptical_slice(log_density, x0, np.zeros(d), np.linalg.cholesky(S_ref), np.random.default_rng(3),
+                             n_iter=40, burn=20, window=w) for w in (1.0, -1.0)]
+    assert runs[1].window < 0.3 and runs[0].window == 1.0
+    assert runs[1].evaluations < 0.75 * runs[0].evaluations
+    # the product of the two Gaussians: mean and std in closed form, within 3 s.e. of the adapted run
+    prec = 1.0 / s_like ** 2 + 1.0
+    mean, sd = m_like / s_like ** 2 / prec, 1.0 / np.sqrt(prec)
+    draws = runs[1].samples.reshape(-1, d)
+    se = sd / np.sqrt(np.min(runs[1].ess))
+    assert np.all(np.abs(draws.mean(axis=0) - mean) < 3 * se)
+    assert np.all(np.abs(draws.std(axis=0) - sd) < 3 * sd * np.sqrt(0.5 / np.min(runs[1].ess)) + 1e-3)
+
+
+def test_sampling_goes_on_until_the_target_ess():
+    d, C = 2, 8
+    out = elliptical_slice(lambda th: -0.5 * np.sum(th ** 2, axis=1), np.zeros((C, d)), np.zeros(d),
+                           2.0 * np.eye(d), np.random.default_rng(4), n_iter=10, burn=5, min_ess=300, max_iter=200)
+    assert len(out.samples) > 10 and (np.min(out.ess) >= 300 or len(out.samples) == 200)
+    short = elliptical_slice(lambda th: -0.5 * np.sum(th ** 2, axis=1), np.zeros((C, d)), np.zeros(d),
+                             2.0 * np.eye(d), np.random.default_rng(4), n_iter=10, burn=5)
+    assert len(short.samples) == 10
 
 
 def test_simulation_based_calibration_of_the_linear_slice_sampler():

@@ -365,7 +365,8 @@ def _law_lower(law: Distribution) -> np.ndarray:
 
 
 def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs: ArrayLike, rng: np.random.Generator,
-                    chains: int = 64, n_iter: int = 60, burn: int = 30, inflate: float = 1.2) -> PosteriorSample:
+                    chains: int = 64, n_iter: int = 60, burn: int = 30, inflate: float = 1.2, window: float = 1.0,
+                    min_ess: float = 0.0, max_iter: Optional[int] = None) -> PosteriorSample:
     """Joint posterior samples of (X, L) by elliptical slice sampling; returns a :class:`PosteriorSample`.
 
     The target is the exact joint density ``p(X) p(L) prod_i p(O_i | X, L)`` at T = 0 (the
@@ -415,7 +416,8 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     A[:dx, :dx] = np.eye(dx)
     A[dx:, :dx] = -np.eye(dx)
     b = np.concatenate([-lows, highs])
-    sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b, moves=moves)
+    sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b, moves=moves,
+                          window=window, min_ess=min_ess, max_iter=max_iter, ess_coords=np.arange(dx))
     Xs = sc.samples[:, :, :dx].reshape(-1, dx)
     ps = PosteriorSample(Xs, np.zeros(len(Xs)), 1)
     ps.ess = float(np.min(sc.ess[:dx]))

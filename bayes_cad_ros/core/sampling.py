@@ -29,6 +29,8 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 TWO_PI = 2.0 * math.pi
+#: the adapted angle bracket (window "auto"): this many times the median accepted share of the burn-in
+WINDOW_FACTOR = 4.0
 
 LogDensity = Callable[[np.ndarray], np.ndarray]
 Move = Callable[[np.ndarray, np.ndarray, np.random.Generator], tuple[np.ndarray, np.ndarray, int]]
@@ -104,6 +106,8 @@ class SliceChains:
     stuck : int
         Chain-iterations whose bracket shrank ``max_shrink`` times without an acceptance
         (the chain then stays put; a high count means a poor reference).
+    window : float
+        The angle bracket's width used for the kept iterations (share of the feasible measure).
     ess : (d,) array
         Effective sample size of each coordinate over all chains (:func:`effective_sample_size`).
     """
@@ -113,12 +117,14 @@ class SliceChains:
     evaluations: int
     stuck: int
     ess: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    window: float = 1.0
 
 
 def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, chol: np.ndarray,
                      rng: np.random.Generator, n_iter: int, burn: int = 0, A: Optional[np.ndarray] = None,
                      b: Optional[np.ndarray] = None, max_shrink: int = 40,
-                     moves: Sequence[Move] = ()) -> SliceChains:
+                     moves: Sequence[Move] = (), window: float = 1.0, min_ess: float = 0.0,
+                     max_iter: Optional[int] = None, ess_coords: Optional[np.ndarray] = None) -> SliceChains:
     """Run C elliptical slice chains on ``log_density`` with reference ``N(mean, chol chol^T)``.
 
     Parameters
@@ -143,6 +149,17 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
         Further target-invariant moves run after each slice step,
         ``move(x (C, d), log_density (C,), rng) -> (x, log_density, evaluations)``
         (e.g. :class:`ShearMove` along a curved ridge).
+    window : float
+        Width of the angle bracket as a share of the ellipse's feasible measure (1: the whole
+        ellipse, the standard sampler).  A bracket of fixed width placed uniformly at random
+        around the current state, then shrunk, is a valid slice sampler for any width (Neal
+        2003, section 4); a narrower one needs fewer shrinkages when the slice is narrow.
+        ``"auto"`` (a negative value): the whole ellipse during burn-in, then four times the
+        median accepted share of the burn-in (frozen for the kept iterations).
+    min_ess, max_iter, ess_coords : float, int, index array
+        After ``n_iter`` kept iterations, go on in blocks of ``n_iter // 2`` while the smallest
+        effective sample size over ``ess_coords`` (default all) is below ``min_ess``, up to
+        ``max_iter`` kept iterations in all.
 
     Returns
     -------
@@ -159,30 +176,61 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
         raise ValueError("elliptical_slice: every starting state must have a finite log density")
     A = None if A is None else np.asarray(A, dtype=float)
     c = None if A is None else np.asarray(b, dtype=float) + A @ mean
-    out = np.empty((n_iter, C, d))
-    out_lp = np.empty((n_iter, C))
-    evals, stuck = C, 0
-    for it in range(burn + n_iter):
-        n_ev, n_stuck = _slice_step(x, ll, log_density, ref, mean, chol, rng, A, c, max_shrink)
-        evals += n_ev
-        stuck += n_stuck
-        lp = ll + ref(x)
-        for move in moves:
-            x, lp, n = move(x, lp, rng)
-            evals += n
-        ll = lp - ref(x)
-        if it >= burn:
-            out[it - burn] = x
-            out_lp[it - burn] = lp
-    return SliceChains(out, out_lp, evals, stuck, effective_sample_size(out))
+    run = _Run(log_density, ref, mean, chol, rng, A, c, max_shrink, moves, C)
+    w = 1.0 if window < 0 else float(window)
+    shares: list[np.ndarray] = []
+    for _ in range(burn):
+        x, ll, lp, share = run.iterate(x, ll, w)
+        shares.append(share)
+    if window < 0:
+        acc = np.concatenate(shares) if shares else np.zeros(0)
+        acc = acc[np.isfinite(acc)]
+        w = float(np.clip(WINDOW_FACTOR * np.median(acc), 0.02, 1.0)) if len(acc) else 1.0
+    out, out_lp = [], []
+    cols = slice(None) if ess_coords is None else ess_coords
+    limit = max(n_iter, max_iter or n_iter)
+    ess = np.zeros(d)
+    while True:
+        block = n_iter if not out else max(1, n_iter // 2)
+        for _ in range(min(block, limit - len(out))):
+            x, ll, lp, _ = run.iterate(x, ll, w)
+            out.append(x.copy())
+            out_lp.append(lp.copy())
+        ess = effective_sample_size(np.array(out))
+        if len(out) >= limit or np.min(ess[cols]) >= min_ess:
+            break
+    return SliceChains(np.array(out), np.array(out_lp), run.evals, run.stuck, ess, w)
+
+
+class _Run:
+    """State shared by the iterations of :func:`elliptical_slice` (evaluation and stuck counts)."""
+
+    def __init__(self, log_density: LogDensity, ref: LogDensity, mean: np.ndarray, chol: np.ndarray,
+                 rng: np.random.Generator, A: Optional[np.ndarray], c: Optional[np.ndarray], max_shrink: int,
+                 moves: Sequence[Move], C: int) -> None:
+        self.args = (log_density, ref, mean, chol, rng, A, c, max_shrink)
+        self.ref, self.rng, self.moves = ref, rng, moves
+        self.evals, self.stuck = C, 0
+
+    def iterate(self, x: np.ndarray, ll: np.ndarray, window: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One slice step and the moves; returns (x, ll, log density, accepted bracket shares)."""
+        n_ev, n_stuck, share = _slice_step(x, ll, *self.args, window=window)
+        self.evals += n_ev
+        self.stuck += n_stuck
+        lp = ll + self.ref(x)
+        for move in self.moves:
+            x, lp, n = move(x, lp, self.rng)
+            self.evals += n
+        return x, lp - self.ref(x), lp, share
 
 
 def _slice_step(x: np.ndarray, ll: np.ndarray, log_density: LogDensity, ref: LogDensity, mean: np.ndarray,
                 chol: np.ndarray, rng: np.random.Generator, A: Optional[np.ndarray], c: Optional[np.ndarray],
-                max_shrink: int) -> tuple[int, int]:
+                max_shrink: int, window: float = 1.0) -> tuple[int, int, np.ndarray]:
     """One elliptical slice update of every chain, in place on x (C, d) and ll (C,).
 
-    Returns (evaluations, chains left where they were after ``max_shrink`` shrinkages).
+    Returns (evaluations, chains left where they were after ``max_shrink`` shrinkages, the
+    accepted positions |s| as shares of each ellipse's feasible measure (nan: stuck)).
     """
     C, d = x.shape
     nu = rng.standard_normal((C, d)) @ chol.T
@@ -194,8 +242,16 @@ def _slice_step(x: np.ndarray, ll: np.ndarray, log_density: LogDensity, ref: Log
     else:
         ends, lengths = feasible_arcs(f, nu, A, c)
     total = lengths.sum(axis=1)
-    s = rng.random(C) * total
-    lo, hi = s - total, s.copy()
+    if window >= 1.0:
+        s = rng.random(C) * total
+        lo, hi = s - total, s.copy()
+    else:
+        # a bracket of width window x total placed uniformly around the current state (0)
+        width = window * total
+        lo = -rng.random(C) * width
+        hi = lo + width
+        s = lo + rng.random(C) * width
+    share = np.full(C, np.nan)
     todo = np.arange(C)
     evals = 0
     for _ in range(max_shrink):
@@ -204,7 +260,11 @@ def _slice_step(x: np.ndarray, ll: np.ndarray, log_density: LogDensity, ref: Log
         ll_c = log_density(cand) - ref(cand)
         evals += len(todo)
         ok = np.isfinite(ll_c) & (ll_c > log_y[todo])
-        x[todo[ok]], ll[todo[ok]] = cand[ok], ll_c[ok]
+        acc = todo[ok]
+        x[acc], ll[acc] = cand[ok], ll_c[ok]
+        # position on the ellipse (|s| or total - |s|, the shorter way round) as a share of it
+        a = np.abs(s[acc]) / total[acc]
+        share[acc] = np.minimum(a, 1.0 - a) if window >= 1.0 else a
         rej = todo[~ok]
         neg = s[rej] < 0.0
         lo[rej[neg]] = s[rej[neg]]
@@ -213,7 +273,7 @@ def _slice_step(x: np.ndarray, ll: np.ndarray, log_density: LogDensity, ref: Log
         todo = rej
         if len(todo) == 0:
             break
-    return evals, len(todo)
+    return evals, len(todo), share
 
 
 def effective_sample_size(chains: np.ndarray) -> np.ndarray:
