@@ -283,6 +283,8 @@ def _add_bench_parser(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--engine-scaling", default="10,100,1000,3000", help="--engine: contact counts ('' to skip)")
     b.add_argument("--ab", default="", help="--engine: a checkout of another commit, timed alternately with this one")
     b.add_argument("--ab-rounds", type=int, default=3)
+    b.add_argument("--ab-engine", type=int, default=0, help="--engine --ab: rounds of a many-contact solve timed "
+                   "alternately with the other checkout (wall and CPU)")
     b.add_argument("--suggest", action="store_true", help="only the where-to-touch-next sections (issue 14): box "
                    "closed loop, floors, self-calibration touches to 0.2 mm, time per suggestion")
     b.add_argument("--suggest-arms", type=int, default=10, help="--suggest: simulated arms per section")

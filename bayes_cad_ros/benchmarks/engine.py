@@ -7,6 +7,8 @@
   error in reported standard deviations, 95 % interval coverage, the position std, time;
 * scaling (one session per count, each in a child process for its peak RSS);
 * ``bayes-cad check`` start-up (median wall time of repeated runs);
+* with ``--ab PATH --ab-engine R``: one many-contact session solved alternately by this code
+  and PATH's, R rounds, wall and CPU time;
 * with ``--ab PATH`` (a checkout of another commit, e.g. the base): the paper calibration,
   the two-arm IK and the check start-up timed alternately with this code and PATH's in
   child processes, round after round: on a machine shared with other jobs only
@@ -54,6 +56,18 @@ print(json.dumps(times))
 """
 
 
+_SESSION_TIMING = """
+import json, pickle, sys, time
+from bayes_cad_ros.core.solver import SolverOptions, solve
+from bayes_cad_ros.problems import calibration as cal
+with open(sys.argv[1], "rb") as f:
+    contacts = pickle.load(f)
+cpu = time.process_time()
+res = solve(cal.build_graph(contacts), SolverOptions(seed=int(sys.argv[2])), problem="paper_calibration")
+print(json.dumps([res.solve_seconds, time.process_time() - cpu]))
+"""
+
+
 def _here() -> str:
     return os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -93,11 +107,14 @@ def session_row(n_contacts: int, seed: int) -> dict:
     t = time.perf_counter()
     contacts, _ = cal.random_session(rng, n_contacts)
     t_gen = time.perf_counter() - t
+    cpu = time.process_time()
     res, _ = solve_calibration(contacts, seed=seed)
+    cpu = time.process_time() - cpu
     z = (res.x - TRUTH) / np.where(res.std > 0, res.std, np.inf)
     inside = (res.ci95[:, 0] <= TRUTH) & (TRUTH <= res.ci95[:, 1])
     d = res.diagnostics
-    return {"contacts": n_contacts, "seed": seed, "solve_seconds": res.solve_seconds, "generate_seconds": t_gen,
+    return {"contacts": n_contacts, "seed": seed, "solve_seconds": res.solve_seconds, "cpu_seconds": cpu,
+            "generate_seconds": t_gen,
             "z": z.tolist(), "inside": inside.tolist(), "std": (res.std * SCALE).tolist(),
             "err": ((res.x - TRUTH) * SCALE).tolist(), "sampler": d.get("posterior_sampler"),
             "posterior_ess": d.get("posterior_ess"), "stages": d.get("stage_seconds"),
@@ -124,13 +141,14 @@ def print_sessions(n_sessions: int, n_contacts: int, seed0: int = 2000) -> list:
     from ..problems import calibration as cal
     print(f"E1. {n_sessions} sessions x {n_contacts} contacts, joint zeros drawn from their prior "
           f"(seeds {seed0}..{seed0 + n_sessions - 1})")
-    print(f"   {'seed':>6}{'solve s':>9}  {'error / reported std (' + ' '.join(cal.NAMES) + ')':<44}"
+    print(f"   {'seed':>6}{'solve s':>9}{'CPU s':>7}  {'error / reported std (' + ' '.join(cal.NAMES) + ')':<44}"
           f"{'in 95%':>7}{'std x mm':>9}{'post ESS':>9}  sampler")
     rows = []
     for s in range(n_sessions):
         r = session_row(n_contacts, seed0 + s)
         rows.append(r)
-        print(f"   {r['seed']:>6}{r['solve_seconds']:>9.2f}  {' '.join(f'{v:+5.2f}' for v in r['z']):<44}"
+        print(f"   {r['seed']:>6}{r['solve_seconds']:>9.2f}{r['cpu_seconds']:>7.1f}  "
+              f"{' '.join(f'{v:+5.2f}' for v in r['z']):<44}"
               f"{sum(r['inside']):>5}/6{r['std'][0]:>9.2f}{r['posterior_ess'] or 0:>9.0f}  {r['sampler']}")
     Z = np.abs(np.array([r["z"] for r in rows]))
     inside = np.array([r["inside"] for r in rows])
@@ -138,7 +156,8 @@ def print_sessions(n_sessions: int, n_contacts: int, seed0: int = 2000) -> list:
     print(f"   max |error| / std {Z.max():.2f} (within 3 std: {np.mean(Z <= 3) * 100:.1f} % of parameters; "
           f"target all); 95 % intervals hold the truth for {inside.mean() * 100:.1f} % (target >= 90 %); "
           f"position std x median {np.median([r['std'][0] for r in rows]):.2f} mm (target ~3-4); "
-          f"solve median {statistics.median(times):.1f} s, max {max(times):.1f} s (target <= 20, goal 5)")
+          f"solve median {statistics.median(times):.1f} s, max {max(times):.1f} s (target <= 20, goal 5), "
+          f"CPU median {statistics.median([r['cpu_seconds'] for r in rows]):.1f} s")
     return rows
 
 
@@ -185,6 +204,35 @@ def print_ab(base: Optional[str], rounds: int, runs: int = 5) -> None:
               f"`bayes-cad check` {statistics.median(g['check']):.3f} s wall (target <= 0.5)")
 
 
+def print_session_ab(base: str, rounds: int, n_contacts: int = 1000, seed: int = 2000) -> None:
+    """Many-contact solves of one session timed alternately with this code and ``base`` (wall and CPU).
+
+    The session is generated once here (its generator is not what is timed) and handed to
+    both sides' child processes; on a loaded host the CPU time compares them best.
+    """
+    import pickle
+    import tempfile
+    from ..problems import calibration as cal
+    contacts, _ = cal.random_session(np.random.default_rng(seed), n_contacts)
+    sides = [("this", _here()), ("base", os.path.abspath(base))]
+    got: dict = {name: [] for name, _ in sides}
+    print(f"E4. {n_contacts}-contact solve A/B, interleaved ({rounds} rounds, session seed {seed}, solver seed {seed})")
+    with tempfile.NamedTemporaryFile(suffix=".pkl") as f:
+        pickle.dump(contacts, f)
+        f.flush()
+        for r in range(rounds):
+            line = []
+            for name, path in sides:
+                wall, cpu = _run_child(_SESSION_TIMING, [f.name, seed], path)
+                got[name].append((wall, cpu))
+                line.append(f"{name}: {wall:.1f} s wall, {cpu:.1f} s CPU")
+            print(f"   round {r + 1} (load {os.getloadavg()[0]:.1f}): " + "; ".join(line))
+    for name, _ in sides:
+        w = statistics.median([v[0] for v in got[name]])
+        c = statistics.median([v[1] for v in got[name]])
+        print(f"   {name:<5} median: {w:.1f} s wall, {c:.1f} s CPU per solve (target <= 20 s, goal 5)")
+
+
 def main(args: Any) -> None:
     """``bayes-cad bench --engine``: the engine sections (see the module docstring)."""
     from .common import host_reference_ms
@@ -195,6 +243,9 @@ def main(args: Any) -> None:
     counts = [int(c) for c in (args.engine_scaling or "").split(",") if c]
     if counts:
         print_scaling(counts)
+        print()
+    if args.ab and getattr(args, "ab_engine", 0):
+        print_session_ab(args.ab, args.ab_engine, args.engine_contacts)
         print()
     print_ab(args.ab or None, max(1, args.ab_rounds))
     print(f"engine sections done (host reference workload {host_reference_ms():.1f} ms)\n")

@@ -186,7 +186,7 @@ class ArcModel:
         return self._columns[key][1]
 
     def grouping(self, batch: _Batch) -> "_Grouping":
-        """The batch's children grouped by parent, with their coefficients component-major (cached per batch)."""
+        """Group the batch's children by parent, with their coefficients component-major (cached per batch)."""
         key = ("grouping", id(batch))
         if key not in self._columns:
             parents = list(dict.fromkeys(batch.parents))
@@ -303,7 +303,7 @@ class _PolyFrames:
         return self._grouped(model, batch, store, Pl, N), None
 
     def _grouped(self, model: Model, batch: _Batch, store: dict, Pl: int, N: int) -> np.ndarray:
-        """Closing translations (B, Pl, N, 3): one product for every sample, then a rotation per parent.
+        """Compute the closing translations (B, Pl, N, 3): one product for every sample, then a rotation per parent.
 
         The children of a batch (probe tips) have few distinct parents (the part's faces):
         the tips' translations come out of one product ``W^T Phi^T`` laid out
@@ -336,7 +336,7 @@ class _PolyFrames:
         return np.moveaxis(out, 0, -1)
 
     def _folded(self, model: Model, batch: _Batch, store: dict, Pl: int, N: int) -> np.ndarray:
-        """Closing translations (B, Pl, N, 3) with each individual's rotation folded into its coefficients."""
+        """Compute the closing translations (B, Pl, N, 3), each individual's rotation folded into its coefficients."""
         Ru, tu = model._lookup_exact(store)(batch.parents, True)        # (B, P', 1, 3, 3), (B, P', 1, 3)
         B = len(batch.children)
         Ru, tu = Ru[:, :, 0], tu[:, :, 0]                                # (B, P', 3, 3), (B, P', 3)

@@ -383,6 +383,8 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     lows, highs : (dx,) arrays
     rng : numpy.random.Generator
     chains, n_iter, burn : int
+    window, min_ess, max_iter
+        As :func:`~.sampling.elliptical_slice` (the ESS over the unknowns).
 
     Returns
     -------
@@ -411,11 +413,7 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     chol = np.linalg.cholesky(S) * inflate
     moves = ridge_moves(objective, log_density, m, S, lows, highs)
     x0 = _feasible_starts(log_density, m, np.linalg.cholesky(S), x, objective, rng, chains, moves)
-    d = len(m)
-    A = np.zeros((2 * dx, d))
-    A[:dx, :dx] = np.eye(dx)
-    A[dx:, :dx] = -np.eye(dx)
-    b = np.concatenate([-lows, highs])
+    A, b = _box_constraints(lows, highs, len(m))
     sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b, moves=moves,
                           window=window, min_ess=min_ess, max_iter=max_iter, ess_coords=np.arange(dx))
     Xs = sc.samples[:, :, :dx].reshape(-1, dx)
@@ -425,6 +423,15 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     ps.reference = (m, S)
     ps.ridge_acceptance = [mv.accepted / max(mv.proposed, 1) for mv in moves]
     return ps
+
+
+def _box_constraints(lows: np.ndarray, highs: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
+    """Write the search box of the first ``len(lows)`` coordinates as ``A theta + b >= 0``: (2 dx, d), (2 dx,)."""
+    dx = len(lows)
+    A = np.zeros((2 * dx, d))
+    A[:dx, :dx] = np.eye(dx)
+    A[dx:, :dx] = -np.eye(dx)
+    return A, np.concatenate([-lows, highs])
 
 
 def ridge_moves(objective: Objective, log_density: LogDensity, m: np.ndarray, S: np.ndarray, lows: ArrayLike,

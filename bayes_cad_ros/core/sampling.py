@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
@@ -151,11 +151,9 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
         (e.g. :class:`ShearMove` along a curved ridge).
     window : float
         Width of the angle bracket as a share of the ellipse's feasible measure (1: the whole
-        ellipse, the standard sampler).  A bracket of fixed width placed uniformly at random
-        around the current state, then shrunk, is a valid slice sampler for any width (Neal
-        2003, section 4); a narrower one needs fewer shrinkages when the slice is narrow.
-        ``"auto"`` (a negative value): the whole ellipse during burn-in, then four times the
-        median accepted share of the burn-in (frozen for the kept iterations).
+        ellipse).  A fixed-width bracket placed uniformly at random around the state, then
+        shrunk, is a valid slice sampler for any width (Neal 2003, section 4).  Negative: the
+        whole ellipse in the burn-in, then ``WINDOW_FACTOR`` x its median accepted share.
     min_ess, max_iter, ess_coords : float, int, index array
         After ``n_iter`` kept iterations, go on in blocks of ``n_iter // 2`` while the smallest
         effective sample size over ``ess_coords`` (default all) is below ``min_ess``, up to
@@ -177,29 +175,10 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
     A = None if A is None else np.asarray(A, dtype=float)
     c = None if A is None else np.asarray(b, dtype=float) + A @ mean
     run = _Run(log_density, ref, mean, chol, rng, A, c, max_shrink, moves, C)
-    w = 1.0 if window < 0 else float(window)
-    shares: list[np.ndarray] = []
-    for _ in range(burn):
-        x, ll, lp, share = run.iterate(x, ll, w)
-        shares.append(share)
-    if window < 0:
-        acc = np.concatenate(shares) if shares else np.zeros(0)
-        acc = acc[np.isfinite(acc)]
-        w = float(np.clip(WINDOW_FACTOR * np.median(acc), 0.02, 1.0)) if len(acc) else 1.0
-    out, out_lp = [], []
-    cols = slice(None) if ess_coords is None else ess_coords
-    limit = max(n_iter, max_iter or n_iter)
-    ess = np.zeros(d)
-    while True:
-        block = n_iter if not out else max(1, n_iter // 2)
-        for _ in range(min(block, limit - len(out))):
-            x, ll, lp, _ = run.iterate(x, ll, w)
-            out.append(x.copy())
-            out_lp.append(lp.copy())
-        ess = effective_sample_size(np.array(out))
-        if len(out) >= limit or np.min(ess[cols]) >= min_ess:
-            break
-    return SliceChains(np.array(out), np.array(out_lp), run.evals, run.stuck, ess, w)
+    x, ll, w = run.burn_in(x, ll, burn, window)
+    out, out_lp = run.sample(x, ll, w, n_iter, max(n_iter, max_iter or n_iter), min_ess,
+                             slice(None) if ess_coords is None else ess_coords)
+    return SliceChains(out, out_lp, run.evals, run.stuck, effective_sample_size(out), w)
 
 
 class _Run:
@@ -211,6 +190,33 @@ class _Run:
         self.args = (log_density, ref, mean, chol, rng, A, c, max_shrink)
         self.ref, self.rng, self.moves = ref, rng, moves
         self.evals, self.stuck = C, 0
+
+    def burn_in(self, x: np.ndarray, ll: np.ndarray, burn: int, window: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """Burn-in iterations; returns the state and the bracket width for the kept ones (adapted if ``window < 0``)."""
+        w = 1.0 if window < 0 else float(window)
+        shares: list[np.ndarray] = []
+        for _ in range(burn):
+            x, ll, _, share = self.iterate(x, ll, w)
+            shares.append(share)
+        if window < 0:
+            acc = np.concatenate(shares) if shares else np.zeros(0)
+            acc = acc[np.isfinite(acc)]
+            w = float(np.clip(WINDOW_FACTOR * np.median(acc), 0.02, 1.0)) if len(acc) else 1.0
+        return x, ll, w
+
+    def sample(self, x: np.ndarray, ll: np.ndarray, window: float, n_iter: int, limit: int, min_ess: float,
+               cols: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Kept iterations: ``n_iter``, then blocks of ``n_iter // 2`` while the ESS over ``cols`` < ``min_ess``."""
+        out: list[np.ndarray] = []
+        out_lp: list[np.ndarray] = []
+        while True:
+            block = n_iter if not out else max(1, n_iter // 2)
+            for _ in range(min(block, limit - len(out))):
+                x, ll, lp, _ = self.iterate(x, ll, window)
+                out.append(x.copy())
+                out_lp.append(lp.copy())
+            if len(out) >= limit or np.min(effective_sample_size(np.array(out))[cols]) >= min_ess:
+                return np.array(out), np.array(out_lp)
 
     def iterate(self, x: np.ndarray, ll: np.ndarray, window: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """One slice step and the moves; returns (x, ll, log density, accepted bracket shares)."""
