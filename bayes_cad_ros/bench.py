@@ -274,7 +274,8 @@ def main(args):
     contacts = load_contacts_yaml(find("msg_examples/paper_contacts.yaml"))
     print(f"bayes_cad_ros benchmark  (machine: {os.cpu_count()} cores, python {sys.version.split()[0]}; "
           f"host reference workload {host_reference_ms():.1f} ms: compare it when comparing times)\n")
-    print_example(args.runs, contacts)
+    if args.runs:                               # --runs 0: the other sections only
+        print_example(args.runs, contacts)
     if args.scaling:
         print_scaling([int(c) for c in args.scaling.split(",") if c])
     if args.ik:
