@@ -129,6 +129,27 @@ def test_sampling_goes_on_until_the_target_ess():
     assert len(short.samples) == 10
 
 
+def test_regression_moves_keep_a_truncated_target():
+    """Slice steps plus the straight regression moves: the closed-form truncated Gaussian's mean and covariance."""
+    from bayes_cad_ros.core.posterior import regression_moves
+    tg = _truncated_target()
+    C = 400
+
+    def log_density(th):
+        lp = _log_gauss(th, tg["m"], tg["S"])
+        return np.where(np.all(th @ tg["A"].T + tg["b"] >= 0, axis=1), lp, -np.inf)
+    moves = regression_moves(log_density, tg["m"], tg["S"], 3)
+    out = elliptical_slice(log_density, np.tile(tg["start"], (C, 1)), tg["m"], np.linalg.cholesky(tg["S"]),
+                           np.random.default_rng(6), n_iter=30, burn=30, moves=moves, window=-1.0)
+    draws = out.samples[-1]
+    mean_se = np.sqrt(np.diag(tg["cov"]) / C)
+    assert np.all(np.abs(draws.mean(axis=0) - tg["mean"]) < 3 * mean_se), (draws.mean(axis=0), tg["mean"])
+    dc = draws - draws.mean(axis=0)
+    cov_se = (dc[:, :, None] * dc[:, None, :]).std(axis=0, ddof=1) / np.sqrt(C)
+    assert np.all(np.abs(np.cov(draws.T) - tg["cov"]) < 3 * cov_se + 1e-12)
+    assert all(0 < mv.accepted < mv.proposed for mv in moves)
+
+
 def test_simulation_based_calibration_of_the_linear_slice_sampler():
     # Talts et al. (2018): with truths drawn from the prior, the rank of each truth among
     # posterior draws is uniform if the sampler is exact.

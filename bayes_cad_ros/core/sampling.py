@@ -31,6 +31,8 @@ import numpy as np
 TWO_PI = 2.0 * math.pi
 #: the adapted angle bracket (window "auto"): this many times the median accepted share of the burn-in
 WINDOW_FACTOR = 4.0
+#: moves accepting less than this share of their proposals in the burn-in are not run afterwards
+MIN_MOVE_ACCEPTANCE = 0.2
 
 LogDensity = Callable[[np.ndarray], np.ndarray]
 Move = Callable[[np.ndarray, np.ndarray, np.random.Generator], tuple[np.ndarray, np.ndarray, int]]
@@ -148,7 +150,7 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
     moves : sequence of callables
         Further target-invariant moves run after each slice step,
         ``move(x (C, d), log_density (C,), rng) -> (x, log_density, evaluations)``
-        (e.g. :class:`ShearMove` along a curved ridge).
+        (e.g. :class:`ShearMove`); those accepting < ``MIN_MOVE_ACCEPTANCE`` in the burn-in are dropped.
     window : float
         Width of the angle bracket as a share of the ellipse's feasible measure (1: the whole
         ellipse).  A fixed-width bracket placed uniformly at random around the state, then
@@ -181,6 +183,12 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
     return SliceChains(out, out_lp, run.evals, run.stuck, effective_sample_size(out), w)
 
 
+def _acceptance(move: Move) -> float:
+    """Return the acceptance rate so far of a move that counts them (others: 1)."""
+    proposed = getattr(move, "proposed", 0)
+    return float(getattr(move, "accepted", 0)) / proposed if proposed else 1.0
+
+
 class _Run:
     """State shared by the iterations of :func:`elliptical_slice` (evaluation and stuck counts)."""
 
@@ -202,6 +210,10 @@ class _Run:
             acc = np.concatenate(shares) if shares else np.zeros(0)
             acc = acc[np.isfinite(acc)]
             w = float(np.clip(WINDOW_FACTOR * np.median(acc), 0.02, 1.0)) if len(acc) else 1.0
+        if burn and self.moves:
+            # moves that accepted almost nothing in the burn-in cost an evaluation each without
+            # mixing: dropped for the kept iterations (a choice made before them, then fixed)
+            self.moves = [mv for mv in self.moves if _acceptance(mv) >= MIN_MOVE_ACCEPTANCE]
         return x, ll, w
 
     def sample(self, x: np.ndarray, ll: np.ndarray, window: float, n_iter: int, limit: int, min_ess: float,
