@@ -364,8 +364,13 @@ def _law_lower(law: Distribution) -> np.ndarray:
     return np.asarray(law.lower, dtype=float) if isinstance(law, HalfGaussian) else np.asarray(-np.inf)
 
 
+#: relation links from which the slice posterior adds regression moves and adapts its bracket
+MANY_FACETS = 200
+
+
 def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs: ArrayLike, rng: np.random.Generator,
-                    chains: int = 64, n_iter: int = 60, burn: int = 30, inflate: float = 1.2, window: float = -1.0,
+                    chains: int = 64, n_iter: int = 60, burn: int = 30, inflate: float = 1.2,
+                    window: Optional[float] = None,
                     min_ess: float = 0.0, max_iter: Optional[int] = None) -> PosteriorSample:
     """Joint posterior samples of (X, L) by elliptical slice sampling; returns a :class:`PosteriorSample`.
 
@@ -384,7 +389,7 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     rng : numpy.random.Generator
     chains, n_iter, burn : int
     window, min_ess, max_iter
-        As :func:`~.sampling.elliptical_slice` (the ESS over the unknowns).
+        As :func:`~.sampling.elliptical_slice`; window None: see :func:`_moves_and_window`.
 
     Returns
     -------
@@ -411,7 +416,7 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
 
     m, S = joint_reference(objective, x, lows, highs)
     chol = np.linalg.cholesky(S) * inflate
-    moves = ridge_moves(objective, log_density, m, S, lows, highs) + regression_moves(log_density, m, S, dx)
+    moves, window = _moves_and_window(objective, log_density, m, S, lows, highs, window)
     x0 = _feasible_starts(log_density, m, np.linalg.cholesky(S), x, objective, rng, chains, moves)
     A, b = _box_constraints(lows, highs, len(m))
     sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b, moves=moves,
@@ -423,6 +428,20 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     ps.reference = (m, S)
     ps.ridge_acceptance = [mv.accepted / max(mv.proposed, 1) for mv in moves]
     return ps
+
+
+def _moves_and_window(objective: Objective, log_density: LogDensity, m: np.ndarray, S: np.ndarray, lows: np.ndarray,
+                      highs: np.ndarray, window: Optional[float]) -> tuple[list[ShearMove], float]:
+    """Ridge moves, plus regression moves and an adapted bracket with ``MANY_FACETS`` relation links or more.
+
+    Measured at 1000 contacts; with fewer (e.g. the 40-contact self-calibration) the
+    sampler is the one they were tuned with: the whole ellipse and the ridge moves only.
+    """
+    many = objective.model.n_cycles() >= MANY_FACETS
+    moves = ridge_moves(objective, log_density, m, S, lows, highs)
+    if many:
+        moves += regression_moves(log_density, m, S, objective.model.dx)
+    return moves, (window if window is not None else (-1.0 if many else 1.0))
 
 
 def regression_moves(log_density: LogDensity, m: np.ndarray, S: np.ndarray, dx: int,
