@@ -364,8 +364,14 @@ def _law_lower(law: Distribution) -> np.ndarray:
     return np.asarray(law.lower, dtype=float) if isinstance(law, HalfGaussian) else np.asarray(-np.inf)
 
 
+#: relation links from which the slice posterior adds regression moves and adapts its bracket
+MANY_FACETS = 200
+
+
 def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs: ArrayLike, rng: np.random.Generator,
-                    chains: int = 64, n_iter: int = 60, burn: int = 30, inflate: float = 1.2) -> PosteriorSample:
+                    chains: int = 64, n_iter: int = 60, burn: int = 30, inflate: float = 1.2,
+                    window: Optional[float] = None,
+                    min_ess: float = 0.0, max_iter: Optional[int] = None) -> PosteriorSample:
     """Joint posterior samples of (X, L) by elliptical slice sampling; returns a :class:`PosteriorSample`.
 
     The target is the exact joint density ``p(X) p(L) prod_i p(O_i | X, L)`` at T = 0 (the
@@ -382,6 +388,8 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     lows, highs : (dx,) arrays
     rng : numpy.random.Generator
     chains, n_iter, burn : int
+    window, min_ess, max_iter
+        As :func:`~.sampling.elliptical_slice`; window None: see :func:`_moves_and_window`.
 
     Returns
     -------
@@ -408,14 +416,11 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
 
     m, S = joint_reference(objective, x, lows, highs)
     chol = np.linalg.cholesky(S) * inflate
-    moves = ridge_moves(objective, log_density, m, S, lows, highs)
+    moves, window = _moves_and_window(objective, log_density, m, S, lows, highs, window)
     x0 = _feasible_starts(log_density, m, np.linalg.cholesky(S), x, objective, rng, chains, moves)
-    d = len(m)
-    A = np.zeros((2 * dx, d))
-    A[:dx, :dx] = np.eye(dx)
-    A[dx:, :dx] = -np.eye(dx)
-    b = np.concatenate([-lows, highs])
-    sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b, moves=moves)
+    A, b = _box_constraints(lows, highs, len(m))
+    sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b, moves=moves,
+                          window=window, min_ess=min_ess, max_iter=max_iter, ess_coords=np.arange(dx))
     Xs = sc.samples[:, :, :dx].reshape(-1, dx)
     ps = PosteriorSample(Xs, np.zeros(len(Xs)), 1)
     ps.ess = float(np.min(sc.ess[:dx]))
@@ -423,6 +428,49 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     ps.reference = (m, S)
     ps.ridge_acceptance = [mv.accepted / max(mv.proposed, 1) for mv in moves]
     return ps
+
+
+def _moves_and_window(objective: Objective, log_density: LogDensity, m: np.ndarray, S: np.ndarray, lows: np.ndarray,
+                      highs: np.ndarray, window: Optional[float]) -> tuple[list[ShearMove], float]:
+    """Ridge moves, plus regression moves and an adapted bracket with ``MANY_FACETS`` relation links or more.
+
+    Measured at 1000 contacts; with fewer (e.g. the 40-contact self-calibration) the
+    sampler is the one they were tuned with: the whole ellipse and the ridge moves only.
+    """
+    many = objective.model.n_cycles() >= MANY_FACETS
+    moves = ridge_moves(objective, log_density, m, S, lows, highs)
+    if many:
+        moves += regression_moves(log_density, m, S, objective.model.dx)
+    return moves, (window if window is not None else (-1.0 if many else 1.0))
+
+
+def regression_moves(log_density: LogDensity, m: np.ndarray, S: np.ndarray, dx: int,
+                     step: float = 1.0) -> list[ShearMove]:
+    """Metropolis moves of each unknown with the rest along their regression on it: one per unknown.
+
+    Moving unknown ``j`` by ``tau`` reference std and every other coordinate by its
+    reference regression on ``j`` (direction ``S e_j / sqrt(S_jj)``) follows the ridges the
+    reference's correlations describe; slice ellipses cross such a thin, facet-bounded ridge
+    and move slowly along it (measured at 1000 contacts: the box size sx, correlated -0.92
+    with the wrist zero, drifted ~0.01 std per iteration; with these moves its ESS doubled
+    and its spread grew by a third).  A straight move (a shear with no curve) is symmetric,
+    so the Metropolis acceptance keeps the target invariant.
+    """
+    from .sampling import ShearMove
+    zero = np.zeros((1, len(m)))
+
+    def flat(t: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(zero, (len(t), len(m)))
+    return [ShearMove(log_density, m, S[:, j] / np.sqrt(S[j, j]), flat, step) for j in range(dx) if S[j, j] > 0]
+
+
+def _box_constraints(lows: np.ndarray, highs: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
+    """Write the search box of the first ``len(lows)`` coordinates as ``A theta + b >= 0``: (2 dx, d), (2 dx,)."""
+    dx = len(lows)
+    A = np.zeros((2 * dx, d))
+    A[:dx, :dx] = np.eye(dx)
+    A[dx:, :dx] = -np.eye(dx)
+    return A, np.concatenate([-lows, highs])
 
 
 def ridge_moves(objective: Objective, log_density: LogDensity, m: np.ndarray, S: np.ndarray, lows: ArrayLike,
