@@ -29,6 +29,15 @@ if TYPE_CHECKING:
 Objective = Callable[[np.ndarray, float], Any]
 Fix = Callable[[np.ndarray], np.ndarray]
 
+#: stop after this many successive iterations that found nothing better than the centre.  All
+#: evaluations share one sample set, so such an iteration is not noise: on that set neither the
+#: model's maximiser nor any design point beats the centre.  Measured on the two-arm IK (12 seeds,
+#: judged on one 4096-sample set): 3 -> 2 cut the iterations per start from 6.2 to 3.9 on average,
+#: 8 % fewer objective evaluations per solve, mean log posterior -12.42 vs -12.45, every MAP still
+#: beats the 20 nominal IK solutions; the paper calibration never reaches this stop (its answers are
+#: identical).  A third stale iteration improved seed 9 only, by less than the estimator's s.e.
+STALE_STOP = 2
+
 
 def quadratic_mode(X: np.ndarray, logG: np.ndarray, center: np.ndarray, cov: np.ndarray, lows: np.ndarray,
                    highs: np.ndarray) -> Optional[np.ndarray]:
@@ -151,8 +160,10 @@ def refine(objective: Objective, x0: ArrayLike, scale: ArrayLike, lows: np.ndarr
         return RefineResult(x, float(est.log_value[0]), float(est.log_se[0]), np.diag(np.asarray(scale) ** 2 * 1e-6),
                             0, 1, [float(est.log_value[0])])
     n_quad = (k + 1) * (k + 2) // 2
-    # three points per quadratic term in low dimension; two in high dimension
-    n_points = n_points or max((3 if k <= 8 else 2) * n_quad, 40)
+    # three points per quadratic term in low dimension; two in high dimension and on a task
+    # manifold (every point there costs a repair as well; two-arm IK, 12 seeds: 72 instead of 108
+    # points per iteration, log posterior not worse on average, -12.37 vs -12.42 with STALE_STOP = 2)
+    n_points = n_points or max((3 if k <= 8 and repair is None else 2) * n_quad, 40)
     su = np.sqrt(np.maximum(np.diag(basis.T @ np.diag(np.asarray(scale, dtype=float) ** 2) @ basis), 1e-24))
     est = objective(x[None], 0.0)
     st = _RefineState(x=x, fx=float(est.log_value[0]), sx=float(est.log_se[0]), basis=basis, C=np.diag(su ** 2),
@@ -253,4 +264,4 @@ def _refine_iteration(st: _RefineState, objective: Objective, fix: Fix, repair: 
         st.basis = new @ (Uo @ Vt)
     st.history.append(st.fx)
     st.stale = st.stale + 1 if st.fx <= f_old else 0
-    return bool(st.small >= 2 or st.stale >= 3 or converged)
+    return bool(st.small >= 2 or st.stale >= STALE_STOP or converged)

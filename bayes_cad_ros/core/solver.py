@@ -355,6 +355,12 @@ class Solver:
             # compare the refined points on one fresh sample set
             self.objective.resample(self.opt.n_final)
             v = self.objective(np.stack([r.x for r in results]), 0.0).log_value
+            # reported per start (GA value and s.e., refined, compared): on the two-arm IK the two starts'
+            # GA values differ by less than one s.e. in 11 of 12 seeds and either can win the comparison,
+            # so a rule skipping a start far below the best would not fire there (measured, not adopted)
+            self._refine_info = {"ga": [[float(ga.val[i]), float(ga.se[i])] for i in starts],
+                                 "refined": [[float(r.log_value), float(r.log_se)] for r in results],
+                                 "compared": [float(a) for a in v], "evaluations": [int(r.evaluations) for r in results]}
             results = [results[int(np.argmax(v))]] + [r for k, r in enumerate(results) if k != int(np.argmax(v))]
         self._refined = results[0]
         self._refine_starts = len(results)
@@ -503,6 +509,7 @@ class Solver:
             "ga_best_log": float(self.ga.best()[1]) if self.ga.val is not None else None,
             "refine_iterations": int(r.iterations), "refine_history": [float(v) for v in r.history],
             "refine_starts": int(self._refine_starts),
+            "refine_start_values": getattr(self, "_refine_info", None),
             "stage_seconds": {k: round(v, 3) for k, v in self._stage_seconds.items()},
             "ga_stop": self._ga_stop if self.ga.phase != "done" else "schedule complete",
             **{k: v for k, v in obj.diagnostics().items() if k == "arc_model"},
