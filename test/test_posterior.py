@@ -168,3 +168,30 @@ def test_refinement_stops_once_its_concave_fit_promises_less_than_tol():
     res = refine(obj, c + 0.01, np.full(3, 0.01), -np.ones(3), np.ones(3), rng, iterations=12)
     np.testing.assert_allclose(res.x, c, atol=1e-6)
     assert res.iterations == 2, res.history              # the rule on actual gains alone needs a third
+
+
+class SpikedQuadratic(QuadraticObjective):
+    """A smooth peak plus one lucky evaluation: the start's value on the sample set beats every other point."""
+
+    def __init__(self, c, H, x0):
+        super().__init__(c, H, 0.0, None)
+        self.x0 = np.asarray(x0)
+
+    def __call__(self, X, T=0.0):
+        X = np.atleast_2d(X)
+        d = X - self.c
+        v = -0.5 * np.sum(d @ self.H * d, axis=1)
+        v[np.all(X == self.x0, axis=1)] = 1.0
+        return LogEstimate(v, np.zeros(len(X)), np.full(len(X), 100.0), 100, "test")
+
+
+def test_refinement_stops_after_two_iterations_that_find_nothing_better_than_the_centre():
+    """On one sample set an iteration that beats neither the centre nor any design point is not noise: two end it."""
+    rng = np.random.default_rng(4)
+    c = np.array([0.02, -0.01])
+    x0 = c + 0.02
+    res = refine(SpikedQuadratic(c, np.diag([1e4, 1e4]), x0), x0, np.full(2, 0.01), -np.ones(2), np.ones(2), rng,
+                 iterations=12)
+    np.testing.assert_array_equal(res.x, x0)
+    assert res.iterations == 2, res.history
+    assert res.history == [1.0, 1.0, 1.0]
