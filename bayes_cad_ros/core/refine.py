@@ -38,6 +38,12 @@ Fix = Callable[[np.ndarray], np.ndarray]
 #: identical).  A third stale iteration improved seed 9 only, by less than the estimator's s.e.
 STALE_STOP = 2
 
+#: design points per quadratic term when the search runs on a task manifold (three off it in low
+#: dimension): every point there costs a repair too.  Two-arm IK, 12 seeds with STALE_STOP = 2:
+#: 72 instead of 108 points per iteration, mean log posterior -12.37 vs -12.42 (not worse), every
+#: MAP beats the 20 nominal IK solutions with tz std <= half their median
+MANIFOLD_POINTS = 2
+
 
 def quadratic_mode(X: np.ndarray, logG: np.ndarray, center: np.ndarray, cov: np.ndarray, lows: np.ndarray,
                    highs: np.ndarray) -> Optional[np.ndarray]:
@@ -160,10 +166,8 @@ def refine(objective: Objective, x0: ArrayLike, scale: ArrayLike, lows: np.ndarr
         return RefineResult(x, float(est.log_value[0]), float(est.log_se[0]), np.diag(np.asarray(scale) ** 2 * 1e-6),
                             0, 1, [float(est.log_value[0])])
     n_quad = (k + 1) * (k + 2) // 2
-    # three points per quadratic term in low dimension; two in high dimension and on a task
-    # manifold (every point there costs a repair as well; two-arm IK, 12 seeds: 72 instead of 108
-    # points per iteration, log posterior not worse on average, -12.37 vs -12.42 with STALE_STOP = 2)
-    n_points = n_points or max((3 if k <= 8 and repair is None else 2) * n_quad, 40)
+    # three points per quadratic term in low dimension; two in high dimension and on a manifold (MANIFOLD_POINTS)
+    n_points = n_points or max((MANIFOLD_POINTS if repair is not None else 3 if k <= 8 else 2) * n_quad, 40)
     su = np.sqrt(np.maximum(np.diag(basis.T @ np.diag(np.asarray(scale, dtype=float) ** 2) @ basis), 1e-24))
     est = objective(x[None], 0.0)
     st = _RefineState(x=x, fx=float(est.log_value[0]), sx=float(est.log_se[0]), basis=basis, C=np.diag(su ** 2),
