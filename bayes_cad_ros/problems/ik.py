@@ -307,7 +307,7 @@ def precision_report(graph: KinematicGraph, result: SolveResult, task: str, arms
         ``nominal_task``, ``task_miss`` (each parameter's distance from its law, in the
         law's scale: :func:`task_misses`), ``infeasible`` (why the task is not met, or None:
         :func:`infeasibility`), ``arms`` (see :func:`arm_metrics`, plus
-        ``tz_variance_share``) and ``precision_draws``.
+        ``tz_variance_share``), ``precision_draws`` and ``share_draws`` (the draws behind the shares).
     """
     lk = next(k for k in graph.compile().closing if k.name == task)
     assert lk.parent is not None and lk.child is not None             # an attached link
@@ -320,13 +320,21 @@ def precision_report(graph: KinematicGraph, result: SolveResult, task: str, arms
                              "arms": arm_metrics(arms, result.x, result.names, model, task), "precision_draws": n}
     if len(arms) > 1 and "tz" in prec:
         var = {}
+        # the shares are a breakdown, not the reported precision: a quarter of the draws gives each
+        # share to ~3 % of the variance (s.e. sqrt(2 / m)) and cuts the report's cost in half (measured
+        # 0.13 -> ~0.07 s CPU per two-arm solve, 10-15 % of that solve)
+        extra["share_draws"] = m = max(n // SHARE_DRAWS_DIVISOR, 1000)
         for r in arms:
-            pred = predicted_precision(model, task, result.x, np.random.default_rng(seed + 1), n, only=set(r.zero_vars))
+            pred = predicted_precision(model, task, result.x, np.random.default_rng(seed + 1), m, only=set(r.zero_vars))
             var[r.name] = pred["tz"]["std"] ** 2
         tot = sum(var.values())
         for r in arms:
             extra["arms"][r.name]["tz_variance_share"] = float(var[r.name] / tot) if tot > 0 else float("nan")
     return prec, extra
+
+
+#: the per-arm tz variance shares of :func:`precision_report` use ``n // SHARE_DRAWS_DIVISOR`` draws
+SHARE_DRAWS_DIVISOR = 4
 
 
 # ---------------------------------------------------------------------- nominal IK baseline
