@@ -197,6 +197,7 @@ def test_laplace_reweighting_reuses_proposals_across_temperatures(paper_graph, t
     model = Model(paper_graph)
     X = truth + np.random.default_rng(4).normal(0, [0.004, 0.004, 0.01, 0.002, 0.002, 0.002], (10, 6))
     obj = Objective(model, np.random.default_rng(11), n_samples=16, sampler="laplace")
+    obj.REUSE_PROPOSALS = True                      # off by default (see Objective.REUSE_PROPOSALS)
     ref = Objective(model, np.random.default_rng(11), n_samples=16, sampler="laplace")   # the same sample set
     lw_built, poses, corr = ref._laplace_fresh(X, 3.0)
     np.testing.assert_array_equal(obj._log_weights(X, 3.0, "laplace"), lw_built)
@@ -217,12 +218,24 @@ def test_reused_proposal_estimates_agree_with_fresh_ones_within_their_errors():
     model = linear_gaussian_model()
     X = np.concatenate([XS, XS + 0.01])
     reuse = Objective(model, np.random.default_rng(1), n_samples=4000, sampler="laplace")
+    reuse.REUSE_PROPOSALS = True
     reuse(X, 1.0)
     a = reuse(X, 0.5)
     assert reuse._lap_cache is not None and len(reuse._lap_cache.keys) == len(X)
     b = Objective(model, np.random.default_rng(2), n_samples=4000, sampler="laplace")(X, 0.5)
     z = (a.log_value - b.log_value) / np.hypot(a.log_se, b.log_se)
     assert np.all(np.abs(z) < 3.0), z
+
+
+def test_by_default_every_temperature_builds_fresh_proposals(paper_graph, truth):
+    """Proposal re-use is off by default (it made the GA's answers worse): T = 1.5 after T = 3 is a fresh proposal."""
+    model = Model(paper_graph)
+    X = truth + np.random.default_rng(4).normal(0, [0.004, 0.004, 0.01, 0.002, 0.002, 0.002], (10, 6))
+    obj = Objective(model, np.random.default_rng(11), n_samples=16, sampler="laplace")
+    ref = Objective(model, np.random.default_rng(11), n_samples=16, sampler="laplace")
+    obj._log_weights(X, 3.0, "laplace")
+    np.testing.assert_array_equal(obj._log_weights(X, 1.5, "laplace"), ref._laplace_fresh(X, 1.5)[0])
+    assert obj._lap_cache is None
 
 
 def test_pose_cache_keeps_the_keys_of_duplicate_rows():

@@ -430,7 +430,7 @@ class Objective:
             return np.broadcast_to(m.log_integrand(X, L, T), (X.shape[0], 1))
         if mode == "prior":
             return np.broadcast_to(m.log_terms(X, self._prior_poses(X), T), (X.shape[0], self.N))
-        if T > 0:
+        if T > 0 and self.REUSE_PROPOSALS:
             return self._reweighted(X, T)
         return self._laplace_fresh(X, T)[0]
 
@@ -446,6 +446,13 @@ class Objective:
                  else m.closing_poses(kw["store"], kw.get("lookup")))
         corr = m.log_prior_l(L) - self._log_q(L, mu, C)
         return m.log_terms(X, poses, T) + corr, poses, corr
+
+    #: re-use the GA survivors' proposals across temperatures (:meth:`_reweighted`).  Off: it made
+    #: the GA's selection noisier and the answers worse although each estimate stays unbiased —
+    #: 100-contact sessions (``bench.coverage_sessions``), mean MAP position error 4.26 vs 3.99 mm
+    #: (40 sessions, seed 7) and 4.27 vs 3.94 mm (20 sessions, seed 0), 95 % coverage 87.9 vs
+    #: 89.2 % and 93.3 vs 94.2 %; it saved ~10 % of a paper calibration solve
+    REUSE_PROPOSALS = False
 
     #: a cached proposal is reused at a new T while its ESS there stays above this share of its ESS when built
     REUSE_ESS = 0.5
