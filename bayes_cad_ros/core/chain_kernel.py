@@ -30,16 +30,8 @@ CONST, FIXED_LINK, REVOLUTE, GENERAL = 0, 1, 2, 3
 
 def available() -> bool:
     """Whether the compiled kernel can be used (as :func:`.kernels.available`)."""
-    if "ok" not in _STATE:
-        from . import kernels
-        ok = kernels.available()
-        if ok:
-            try:
-                _STATE["fn"] = _build()
-            except ImportError:
-                ok = False
-        _STATE["ok"] = ok
-    return bool(_STATE["ok"])
+    from . import kernels
+    return kernels.build_once(_STATE, "fn", _build, kernels.available())
 
 
 def closing_twists(tab: Any, X: np.ndarray) -> Optional[tuple[np.ndarray, np.ndarray]]:

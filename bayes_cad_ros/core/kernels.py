@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from typing import Any, Optional
 
 import numpy as np
@@ -27,17 +28,26 @@ _STATE: dict = {}
 GAUSS, HALF = 0, 1
 
 
-def available() -> bool:
-    """Whether the compiled kernels can be used (numba importable, ``BAYES_CAD_JIT`` not 0)."""
-    if "ok" not in _STATE:
-        ok = os.environ.get("BAYES_CAD_JIT", "1") != "0"
+def build_once(state: dict, key: str, build: Callable[[], Any], enabled: bool) -> bool:
+    """Build a compiled kernel into ``state[key]`` on the first call; whether it can be used.
+
+    Shared by this module and :mod:`.chain_kernel`: not ``enabled`` or numba missing
+    (ImportError) means the numpy path, decided once per process.
+    """
+    if "ok" not in state:
+        ok = enabled
         if ok:
             try:
-                _STATE["ep"] = _build()
+                state[key] = build()
             except ImportError:
                 ok = False
-        _STATE["ok"] = ok
-    return bool(_STATE["ok"])
+        state["ok"] = ok
+    return bool(state["ok"])
+
+
+def available() -> bool:
+    """Whether the compiled kernels can be used (numba importable, ``BAYES_CAD_JIT`` not 0)."""
+    return build_once(_STATE, "ep", _build, os.environ.get("BAYES_CAD_JIT", "1") != "0")
 
 
 def warm() -> float:
