@@ -4,11 +4,18 @@
 #   ./dev.sh test    the whole test suite
 #   ./dev.sh bench   the benchmark tables (long)
 # Each creates or reuses the virtual environment (.venv, or $BAYES_CAD_VENV), installs the
-# pinned requirements when requirements.lock changed, and reinstalls this package.
+# pinned requirements when requirements.lock changed, and reinstalls this package when its files changed.
 set -euo pipefail
 cd "$(dirname "$0")"
 VENV="${BAYES_CAD_VENV:-.venv}"
 PY="${PYTHON:-python3}"
+
+package_hash() {
+  # every file the package install takes (setup.py: the package, config, msg_examples, launch, resource)
+  find bayes_cad_ros config msg_examples launch resource setup.py setup.cfg pyproject.toml package.xml LICENSE \
+       -type f -not -path '*/__pycache__/*' -not -name '*.pyc' -print0 2>/dev/null \
+    | sort -z | xargs -0 sha256sum | sha256sum | cut -c1-16
+}
 
 ensure_venv() {
   if [ ! -x "$VENV/bin/python" ]; then
@@ -53,8 +60,14 @@ ensure_venv() {
       echo "warning: tf2_msgs not built: the node will not publish /tf_static" >&2
     fi
   fi
-  # non-editable: `pip install -e` would not install data files (config, msg_examples)
-  "$VENV/bin/python" -m pip install -q --no-deps --force-reinstall . >/dev/null
+  # non-editable: `pip install -e` would not install data files (config, msg_examples).
+  # Reinstalled only when what it installs changed: a reinstall rewrites every file, and numba's
+  # on-disk cache of the compiled kernels is keyed on the files' times (~10 s to compile again)
+  local pkg_stamp="$VENV/.package-$(package_hash)"
+  if [ ! -f "$pkg_stamp" ] || ! "$VENV/bin/python" -c "import bayes_cad_ros" 2>/dev/null; then
+    "$VENV/bin/python" -m pip install -q --no-deps --force-reinstall . >/dev/null
+    rm -f "$VENV"/.package-*; touch "$pkg_stamp"
+  fi
   export AMENT_PREFIX_PATH="$(cd "$VENV" && pwd)${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 }
 
