@@ -160,3 +160,36 @@ def test_dual_lm_step_equals_the_normal_equations():
     ref = -np.linalg.solve(JtJ + lam[:, None, None] * (D[:, :, None] * np.eye(4)),
                            np.swapaxes(Jt, 1, 2) @ rt[..., None])[..., 0]
     np.testing.assert_allclose(_lm_step(Jt, rt, lam), ref, rtol=1e-9, atol=1e-12)
+
+
+def calibration_model():
+    from bayes_cad_ros.problems import calibration as cal
+    return Model(cal.build_graph(cal.paper_contacts()))
+
+
+@pytest.mark.skipif(not chain_kernel.available(), reason="numba not installed or BAYES_CAD_JIT=0")
+@pytest.mark.parametrize("build", [two_arm_model, lambda: mixed_arm_model(reverse_holder=True),
+                                   lambda: mixed_arm_model(unknown_tilt=True), calibration_model],
+                         ids=["two-arm", "reverse-link", "unknown-tilt", "calibration"])
+def test_compiled_frames_equal_the_numpy_path(build):
+    """The objective's frames (classes X and XL) by the compiled tree kernel and group by group."""
+    model = build()
+    rng = np.random.default_rng(4)
+    X = random_unknowns(model, 6, rng)
+    shared = model.sample_l(rng, 5)[None]                                    # (1, N, dl)
+    own = np.stack([model.sample_l(rng, 5) for _ in range(6)])               # (P, N, dl)
+    for L in (shared, own):
+        model.jit = False
+        ref = model.frames(X, L)
+        model.jit = True
+        got = model.frames(X, L)
+        assert set(got) == set(ref)
+        for gid, arr in ref.items():
+            assert got[gid].shape == arr.shape, gid
+            np.testing.assert_allclose(got[gid], arr, rtol=0, atol=1e-12)
+        # the relations read them alike (the objective's closing poses)
+        for (t0, R0), (t1, R1) in zip(model.closing_poses(ref), model.closing_poses(got)):
+            np.testing.assert_allclose(t1, t0, rtol=0, atol=1e-12)
+            if R0 is not None:
+                np.testing.assert_allclose(R1, R0, rtol=0, atol=1e-12)
+    assert model.frame_table().out_l.size + model.frame_table().out_x.size > 0

@@ -59,9 +59,47 @@ def closing_twists(tab: Any, X: np.ndarray) -> Optional[tuple[np.ndarray, np.nda
     NR = len(tab.lu)
     O = np.empty((NR, P, 4, 4))
     Xi = np.empty((NR, P, 6, dx))
-    _STATE["fn"](X, tab.par, tab.kind, tab.Tc, tab.c6, tab.A6, tab.rev, tab.post, tab.jf, tab.jp, tab.jrot,
+    _STATE["fn"][0](X, tab.par, tab.kind, tab.Tc, tab.c6, tab.A6, tab.rev, tab.post, tab.jf, tab.jp, tab.jrot,
                  tab.jcol, tab.G, tab.lu, tab.lv, tab.S, O, Xi)
     return O, Xi
+
+
+def tree_frames(tab: Any, X: np.ndarray, L: np.ndarray, E: np.ndarray) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """Compute the frames that depend on the unknowns for a population and its free samples.
+
+    The objective's frame tree (:meth:`.model.Model.frames`) in one compiled loop per
+    individual and sample instead of ~10 numpy calls per tree depth on (B, P, N, 4, 4)
+    arrays.  Frames of class X (the unknowns only) are computed once per individual.
+
+    Parameters
+    ----------
+    tab : FrameTable
+        :meth:`.model.Model.frame_table`.
+    X : (P, dx) array
+    L : (Pl, N, dl) array
+        ``Pl`` is 1 or P.
+    E : (ne, Pe, Ne, 4, 4) array
+        Poses of the parents outside the table (fixed or free-only frames); ``Pe`` is 1 or
+        ``Pl``, ``Ne`` is 1 or N.
+
+    Returns
+    -------
+    OX : (KX, P, 4, 4) array
+        The table's output frames of class X.
+    OL : (KL, P, N, 4, 4) array
+        Its output frames of class XL.  None when the kernel is off.
+    """
+    if not available():
+        return None
+    X = np.ascontiguousarray(X, dtype=float)
+    L = np.ascontiguousarray(L, dtype=float)
+    E = np.ascontiguousarray(E, dtype=float)
+    P, N = X.shape[0], L.shape[1]
+    OX = np.empty((len(tab.out_x), P, 4, 4))
+    OL = np.empty((len(tab.out_l), P, N, 4, 4))
+    _STATE["fn"][1](X, L, E, tab.par, tab.kind, tab.Tc, tab.c6, tab.ax, tab.al, tab.post, tab.rev, tab.nx,
+                    tab.out_x, tab.out_l, OX, OL)
+    return OX, OL
 
 
 # ---------------------------------------------------------------------- per-item helpers (plain Python)
@@ -192,10 +230,75 @@ def _closing_all(X: np.ndarray, par: np.ndarray, kind: np.ndarray, Tc: np.ndarra
             _twists(T, lv[ell], jf, jp, jrot, jcol, G, S[ell], Xi[ell, p], lin, ang)
 
 
+def _frame(f: int, x: np.ndarray, lv: np.ndarray, parent: np.ndarray, kind: np.ndarray, Tc: np.ndarray,
+           c6: np.ndarray, ax: np.ndarray, al: np.ndarray, post: np.ndarray, rev: np.ndarray, out: np.ndarray,
+           p: np.ndarray, M: np.ndarray) -> None:
+    """Pose of table frame f, ``parent @ link(x, l)``, into out (4, 4); p (6,) and M (3, 4, 4) scratch."""
+    k = kind[f]
+    if k == FIXED_LINK:
+        _mul4(parent, Tc[f], out)
+        return
+    if k == REVOLUTE:
+        th = c6[f, 5]
+        for j in range(x.shape[0]):
+            th += ax[f, 5, j] * x[j]
+        for j in range(lv.shape[0]):
+            th += al[f, 5, j] * lv[j]
+        c, s = math.cos(th), math.sin(th)
+        A = M[0]
+        for i in range(3):
+            A[i, 0] = Tc[f, i, 0] * c + Tc[f, i, 1] * s
+            A[i, 1] = Tc[f, i, 1] * c - Tc[f, i, 0] * s
+            A[i, 2] = Tc[f, i, 2]
+            A[i, 3] = Tc[f, i, 3]
+        _mul4(parent, A, out)
+        return
+    for i in range(6):
+        acc = c6[f, i]
+        for j in range(x.shape[0]):
+            acc += ax[f, i, j] * x[j]
+        for j in range(lv.shape[0]):
+            acc += al[f, i, j] * lv[j]
+        p[i] = acc
+    _link_matrix(p, post[f], rev[f], M[0], M[1], M[2])
+    _mul4(parent, M[0], out)
+
+
+def _frames_all(X: np.ndarray, L: np.ndarray, E: np.ndarray, par: np.ndarray, kind: np.ndarray, Tc: np.ndarray,
+                c6: np.ndarray, ax: np.ndarray, al: np.ndarray, post: np.ndarray, rev: np.ndarray, nx: int,
+                out_x: np.ndarray, out_l: np.ndarray, OX: np.ndarray, OL: np.ndarray) -> None:
+    """Loop of :func:`tree_frames`: frames ``< nx`` once per individual, the others per sample.
+
+    ``par[f] >= 0``: a table frame (computed before f); ``par[f] < 0``: external parent ``-1 - par[f]`` of E.
+    """
+    P, N, nf = X.shape[0], L.shape[1], par.shape[0]
+    Pl, Pe, Ne = L.shape[0], E.shape[1], E.shape[2]
+    T = np.empty((nf, 4, 4))
+    p6, M = np.empty(6), np.empty((3, 4, 4))
+    l0 = np.zeros(L.shape[2])
+    for p in range(P):
+        x = X[p]
+        lp = p if Pl > 1 else 0
+        pe = min(lp, Pe - 1)
+        for f in range(nx):
+            parent = T[par[f]] if par[f] >= 0 else E[-1 - par[f], pe, 0]
+            _frame(f, x, l0, parent, kind, Tc, c6, ax, al, post, rev, T[f], p6, M)
+        for k in range(out_x.shape[0]):
+            OX[k, p] = T[out_x[k]]
+        for n in range(N):
+            lv = L[lp, n]
+            ne = n if Ne > 1 else 0
+            for f in range(nx, nf):
+                parent = T[par[f]] if par[f] >= 0 else E[-1 - par[f], pe, ne]
+                _frame(f, x, lv, parent, kind, Tc, c6, ax, al, post, rev, T[f], p6, M)
+            for k in range(out_l.shape[0]):
+                OL[k, p, n] = T[out_l[k]]
+
+
 def _build() -> Any:
-    """Compile (or load from numba's on-disk cache) the kernel, callees first; returns its entry point."""
+    """Compile (or load from numba's on-disk cache) the kernels, callees first; returns their entry points."""
     import numba
     glb = globals()
-    for name in ("_mul4", "_link_matrix", "_tree", "_closing", "_twists", "_closing_all"):
+    for name in ("_mul4", "_link_matrix", "_tree", "_closing", "_twists", "_closing_all", "_frame", "_frames_all"):
         glb[name] = numba.njit(cache=True, nogil=True)(glb[name])
-    return glb["_closing_all"]
+    return glb["_closing_all"], glb["_frames_all"]

@@ -227,6 +227,63 @@ class ChainTable:
             self.kind[k] = GENERAL
 
 
+class FrameTable:
+    """The frames of classes X and XL (those depending on the unknowns) flattened for :mod:`.chain_kernel`.
+
+    Frames of class X first, then XL, each parents first; frame ``f`` is
+    ``parent @ link`` with the link ``mat(c6 + ax @ x + al @ l) @ post`` (inverted for a
+    reverse link), a revolute ``[R_xy Rz(theta), t]`` (``Tc``) or a constant matrix
+    (``Tc``).  ``par[f] < 0`` names an external parent (a fixed or free-only frame) by
+    ``ext[-1 - par[f]] = (group id, index)``.  Output slots: ``out_x`` / ``out_l`` list
+    the frames of the groups kept after an evaluation (:meth:`Model._kept_arrays`),
+    ``groups`` their ``(gid, class, first slot)``.
+    """
+
+    def __init__(self, model: Model) -> None:
+        from .chain_kernel import FIXED_LINK, GENERAL, REVOLUTE
+        groups = [g for g in model.groups if g.cls in (X_CLS, XL_CLS)]
+        items = [(g, i) for cls in (X_CLS, XL_CLS) for g in groups if g.cls == cls for i in range(len(g.frames))]
+        index = {g.frames[i]: k for k, (g, i) in enumerate(items)}
+        n, dx, dl = len(items), model.dx, model.dl
+        self.nx = sum(1 for g, _ in items if g.cls == X_CLS)
+        self.par = np.zeros(n, dtype=np.int64)
+        self.kind = np.full(n, GENERAL, dtype=np.int64)
+        self.Tc = np.tile(np.eye(4), (n, 1, 1))
+        self.c6, self.ax, self.al = np.zeros((n, 6)), np.zeros((n, 6, dx)), np.zeros((n, 6, dl))
+        self.post = np.tile(np.eye(4), (n, 1, 1))
+        self.rev = np.zeros(n, dtype=np.bool_)
+        self.ext: list[tuple[Any, int]] = []
+        for k, (g, i) in enumerate(items):
+            parent = model.structure.tree_parent[g.frames[i]]
+            if parent in index:
+                self.par[k] = index[parent]
+            else:
+                if model.loc[parent] not in self.ext:
+                    self.ext.append(model.loc[parent])
+                self.par[k] = -1 - self.ext.index(model.loc[parent])
+            B = len(g.frames)
+            self.c6[k] = g.amap.const.reshape(B, 6)[i]
+            self.ax[k] = g.amap.ax.reshape(B, 6, dx)[i]
+            self.al[k] = g.amap.al.reshape(B, 6, dl)[i]
+            self.rev[k] = g.reverse[i]
+            if g.post is not None:
+                self.post[k] = g.post[i]
+            plain = not self.rev[k] and np.allclose(self.post[k], np.eye(4))
+            if not self.ax[k].any() and not self.al[k].any():
+                M = mat(self.c6[k]) @ self.post[k]
+                self.kind[k], self.Tc[k] = FIXED_LINK, invert(M) if self.rev[k] else M
+            elif plain and not self.ax[k, :5].any() and not self.al[k, :5].any():
+                self.kind[k], self.Tc[k] = REVOLUTE, mat(np.r_[self.c6[k, :5], 0.0])
+        kept = [g for cls in (X_CLS, XL_CLS) for g in groups if g.cls == cls and g.gid in model.keep]
+        self.groups: list[tuple[int, int, int]] = []
+        slots: dict[int, list[int]] = {X_CLS: [], XL_CLS: []}
+        for g in kept:
+            self.groups.append((g.gid, g.cls, len(slots[g.cls])))
+            slots[g.cls].extend(index[f] for f in g.frames)
+        self.out_x = np.array(slots[X_CLS], dtype=np.int64)
+        self.out_l = np.array(slots[XL_CLS], dtype=np.int64)
+
+
 class Model:
     """Batched evaluator of one compiled :class:`KinematicGraph`."""
 
@@ -442,8 +499,47 @@ class Model:
             Group id -> (B, P or Pl or 1, N or 1, 4, 4) poses in the root frame (``Pl`` is 1 or P).
         """
         store = free_store if free_store is not None else self.eval_free_frames(L)
+        return self._eval_x_frames(store, X, L)
+
+    def _eval_x_frames(self, store: dict, X: Optional[np.ndarray], L: np.ndarray) -> dict:
+        """Add the frames of classes X and XL to ``store`` (compiled with ``jit``, else group by group)."""
+        if self.jit and X is not None:
+            fast = self._frames_jit(store, X, L)
+            if fast is not None:
+                return fast
         groups = [g for g in self.groups if g.cls in (X_CLS, XL_CLS)]
         return self._eval_groups(groups, store, X, L)
+
+    def frame_table(self) -> FrameTable:
+        """Return (built once) the table of :func:`.chain_kernel.tree_frames`."""
+        tab = self._plans.get("frame_table")
+        if tab is None:
+            tab = self._plans["frame_table"] = FrameTable(self)
+        return cast(FrameTable, tab)
+
+    def _frames_jit(self, store: dict, X: np.ndarray, L: np.ndarray) -> Optional[dict]:
+        """:meth:`_eval_x_frames` by the compiled kernel: the same kept arrays, to round-off; None when it is off."""
+        from . import chain_kernel
+        tab = self.frame_table()
+        if X.ndim != 2 or L.ndim != 3 or L.shape[0] not in (1, X.shape[0]):
+            return None
+        if tab.ext:
+            parts = [store[gid][i] for gid, i in tab.ext]                        # (Pe, Ne, 4, 4) each
+            shape = np.broadcast_shapes(*(q.shape for q in parts))
+            E = np.stack([np.broadcast_to(q, shape) for q in parts])
+            if E.shape[1] not in (1, L.shape[0]) or E.shape[2] not in (1, L.shape[1]):
+                return None
+        else:
+            E = np.zeros((0, 1, 1, 4, 4))
+        got = chain_kernel.tree_frames(tab, X, L, E)
+        if got is None:
+            return None
+        OX, OL = got
+        out = dict(store)
+        for gid, cls, start in tab.groups:
+            B = len(self.groups[gid].frames)
+            out[gid] = OX[start:start + B, :, None] if cls == X_CLS else OL[start:start + B]
+        return out
 
     def frames_modelled(self, X: np.ndarray, L: np.ndarray, poly: Any) -> dict:
         """Like :meth:`frames`, with class-L frames taken from an arc model (``poly``)."""
@@ -461,8 +557,7 @@ class Model:
                 for k, f in enumerate(f for f in src.frames if f in poly.full_index):
                     arr[src.frames.index(f)] = full[k]
                 store[gid] = arr
-        groups = [g for g in self.groups if g.cls in (X_CLS, XL_CLS)]
-        return self._eval_groups(groups, store, X, L)
+        return self._eval_x_frames(store, X, L)
 
     def lookup_modelled(self, store: dict, poly: Any) -> Callable:
         """Relation-endpoint lookup that reads class-L frames from ``poly``."""
