@@ -98,7 +98,7 @@ def tree_frames(tab: Any, X: np.ndarray, L: np.ndarray, E: np.ndarray) -> Option
     OX = np.empty((len(tab.out_x), P, 4, 4))
     OL = np.empty((len(tab.out_l), P, N, 4, 4))
     _STATE["fn"][1](X, L, E, tab.par, tab.kind, tab.Tc, tab.c6, tab.ax, tab.al, tab.post, tab.rev, tab.nx,
-                    tab.out_x, tab.out_l, OX, OL)
+                    tab.lptr, tab.lidx, tab.lval, tab.out_x, tab.out_l, OX, OL)
     return OX, OL
 
 
@@ -230,29 +230,9 @@ def _closing_all(X: np.ndarray, par: np.ndarray, kind: np.ndarray, Tc: np.ndarra
             _twists(T, lv[ell], jf, jp, jrot, jcol, G, S[ell], Xi[ell, p], lin, ang)
 
 
-def _frame(f: int, x: np.ndarray, lv: np.ndarray, parent: np.ndarray, kind: np.ndarray, Tc: np.ndarray,
-           c6: np.ndarray, ax: np.ndarray, al: np.ndarray, post: np.ndarray, rev: np.ndarray, out: np.ndarray,
-           p: np.ndarray, M: np.ndarray) -> None:
-    """Pose of table frame f, ``parent @ link(x, l)``, into out (4, 4); p (6,) and M (3, 4, 4) scratch."""
-    k = kind[f]
-    if k == FIXED_LINK:
-        _mul4(parent, Tc[f], out)
-        return
-    if k == REVOLUTE:
-        th = c6[f, 5]
-        for j in range(x.shape[0]):
-            th += ax[f, 5, j] * x[j]
-        for j in range(lv.shape[0]):
-            th += al[f, 5, j] * lv[j]
-        c, s = math.cos(th), math.sin(th)
-        A = M[0]
-        for i in range(3):
-            A[i, 0] = Tc[f, i, 0] * c + Tc[f, i, 1] * s
-            A[i, 1] = Tc[f, i, 1] * c - Tc[f, i, 0] * s
-            A[i, 2] = Tc[f, i, 2]
-            A[i, 3] = Tc[f, i, 3]
-        _mul4(parent, A, out)
-        return
+def _general(f: int, x: np.ndarray, lv: np.ndarray, pr: np.ndarray, c6: np.ndarray, ax: np.ndarray,
+             al: np.ndarray, post: np.ndarray, rev: np.ndarray, out: np.ndarray, p: np.ndarray, M: np.ndarray) -> None:
+    """A general link: ``pr @ mat(c6 + ax x + al l) @ post`` (inverted link when rev) into out (4, 4)."""
     for i in range(6):
         acc = c6[f, i]
         for j in range(x.shape[0]):
@@ -261,36 +241,76 @@ def _frame(f: int, x: np.ndarray, lv: np.ndarray, parent: np.ndarray, kind: np.n
             acc += al[f, i, j] * lv[j]
         p[i] = acc
     _link_matrix(p, post[f], rev[f], M[0], M[1], M[2])
-    _mul4(parent, M[0], out)
+    _mul4(pr, M[0], out)
+
+
+def _rigid(f: int, pr: np.ndarray, Tc: np.ndarray, c: float, s: float, out: np.ndarray) -> None:
+    """``pr @ [A Rz, t]`` into out (4, 4), A and t from Tc[f], ``Rz`` of (cos, sin) = (c, s) (c = 1, s = 0: Tc[f])."""
+    for i in range(3):
+        p0, p1, p2 = pr[i, 0], pr[i, 1], pr[i, 2]
+        a0 = p0 * Tc[f, 0, 0] + p1 * Tc[f, 1, 0] + p2 * Tc[f, 2, 0]
+        a1 = p0 * Tc[f, 0, 1] + p1 * Tc[f, 1, 1] + p2 * Tc[f, 2, 1]
+        out[i, 0] = a0 * c + a1 * s
+        out[i, 1] = a1 * c - a0 * s
+        out[i, 2] = p0 * Tc[f, 0, 2] + p1 * Tc[f, 1, 2] + p2 * Tc[f, 2, 2]
+        out[i, 3] = p0 * Tc[f, 0, 3] + p1 * Tc[f, 1, 3] + p2 * Tc[f, 2, 3] + pr[i, 3]
+    out[3, 0], out[3, 1], out[3, 2], out[3, 3] = 0.0, 0.0, 0.0, 1.0
 
 
 def _frames_all(X: np.ndarray, L: np.ndarray, E: np.ndarray, par: np.ndarray, kind: np.ndarray, Tc: np.ndarray,
                 c6: np.ndarray, ax: np.ndarray, al: np.ndarray, post: np.ndarray, rev: np.ndarray, nx: int,
-                out_x: np.ndarray, out_l: np.ndarray, OX: np.ndarray, OL: np.ndarray) -> None:
+                lptr: np.ndarray, lidx: np.ndarray, lval: np.ndarray, out_x: np.ndarray, out_l: np.ndarray,
+                OX: np.ndarray, OL: np.ndarray) -> None:
     """Loop of :func:`tree_frames`: frames ``< nx`` once per individual, the others per sample.
 
-    ``par[f] >= 0``: a table frame (computed before f); ``par[f] < 0``: external parent ``-1 - par[f]`` of E.
+    ``par[f] >= 0``: a table frame (computed before f); ``par[f] < 0``: external parent
+    ``-1 - par[f]`` of E.  A revolute angle is ``th_x + sum lval[k] l[lidx[k]]`` over
+    ``k in [lptr[f], lptr[f + 1])`` (its X part once per individual; the free part sparse:
+    one joint zero per joint).
     """
     P, N, nf = X.shape[0], L.shape[1], par.shape[0]
     Pl, Pe, Ne = L.shape[0], E.shape[1], E.shape[2]
     T = np.empty((nf, 4, 4))
+    thx = np.empty(nf)
     p6, M = np.empty(6), np.empty((3, 4, 4))
     l0 = np.zeros(L.shape[2])
     for p in range(P):
         x = X[p]
         lp = p if Pl > 1 else 0
-        pe = min(lp, Pe - 1)
+        pe = lp if Pe > 1 else 0
+        for f in range(nf):
+            th = c6[f, 5]
+            for j in range(x.shape[0]):
+                th += ax[f, 5, j] * x[j]
+            thx[f] = th
         for f in range(nx):
-            parent = T[par[f]] if par[f] >= 0 else E[-1 - par[f], pe, 0]
-            _frame(f, x, l0, parent, kind, Tc, c6, ax, al, post, rev, T[f], p6, M)
+            q = par[f]
+            pr = T[q] if q >= 0 else E[-1 - q, pe, 0]
+            k = kind[f]
+            if k == REVOLUTE:
+                _rigid(f, pr, Tc, math.cos(thx[f]), math.sin(thx[f]), T[f])
+            elif k == FIXED_LINK:
+                _rigid(f, pr, Tc, 1.0, 0.0, T[f])
+            else:
+                _general(f, x, l0, pr, c6, ax, al, post, rev, T[f], p6, M)
         for k in range(out_x.shape[0]):
             OX[k, p] = T[out_x[k]]
         for n in range(N):
             lv = L[lp, n]
             ne = n if Ne > 1 else 0
             for f in range(nx, nf):
-                parent = T[par[f]] if par[f] >= 0 else E[-1 - par[f], pe, ne]
-                _frame(f, x, lv, parent, kind, Tc, c6, ax, al, post, rev, T[f], p6, M)
+                q = par[f]
+                pr = T[q] if q >= 0 else E[-1 - q, pe, ne]
+                k = kind[f]
+                if k == REVOLUTE:
+                    th = thx[f]
+                    for m in range(lptr[f], lptr[f + 1]):
+                        th += lval[m] * lv[lidx[m]]
+                    _rigid(f, pr, Tc, math.cos(th), math.sin(th), T[f])
+                elif k == FIXED_LINK:
+                    _rigid(f, pr, Tc, 1.0, 0.0, T[f])
+                else:
+                    _general(f, x, lv, pr, c6, ax, al, post, rev, T[f], p6, M)
             for k in range(out_l.shape[0]):
                 OL[k, p, n] = T[out_l[k]]
 
@@ -299,6 +319,6 @@ def _build() -> Any:
     """Compile (or load from numba's on-disk cache) the kernels, callees first; returns their entry points."""
     import numba
     glb = globals()
-    for name in ("_mul4", "_link_matrix", "_tree", "_closing", "_twists", "_closing_all", "_frame", "_frames_all"):
+    for name in ("_mul4", "_link_matrix", "_tree", "_closing", "_twists", "_closing_all", "_general", "_rigid", "_frames_all"):
         glb[name] = numba.njit(cache=True, nogil=True)(glb[name])
     return glb["_closing_all"], glb["_frames_all"]

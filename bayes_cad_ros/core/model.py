@@ -274,6 +274,11 @@ class FrameTable:
                 self.kind[k], self.Tc[k] = FIXED_LINK, invert(M) if self.rev[k] else M
             elif plain and not self.ax[k, :5].any() and not self.al[k, :5].any():
                 self.kind[k], self.Tc[k] = REVOLUTE, mat(np.r_[self.c6[k, :5], 0.0])
+        # the free part of each revolute angle, sparse (CSR over frames): one joint zero per joint
+        nz = [np.flatnonzero(self.al[k, 5]) if self.kind[k] == REVOLUTE else np.zeros(0, dtype=int) for k in range(n)]
+        self.lptr = np.concatenate([[0], np.cumsum([len(z) for z in nz])]).astype(np.int64)
+        self.lidx = np.concatenate([np.zeros(0, dtype=int)] + nz).astype(np.int64)
+        self.lval = np.concatenate([np.zeros(0)] + [self.al[k, 5, z] for k, z in enumerate(nz)])
         kept = [g for cls in (X_CLS, XL_CLS) for g in groups if g.cls == cls and g.gid in model.keep]
         self.groups: list[tuple[int, int, int]] = []
         slots: dict[int, list[int]] = {X_CLS: [], XL_CLS: []}
