@@ -21,10 +21,19 @@ if TYPE_CHECKING:
     from .model import Model
 
 
+#: Levenberg-Marquardt iterations per repair.  From the GA's children most individuals that
+#: reach the manifold do so within a few iterations and the rest (arms that cannot meet from
+#: there) keep the active set large to the end, so the cost is ~ linear in this number.
+#: Two-arm IK, seeds 0-9 (GA alpha 0.7, n_refine 64, judged on one 4096-sample set): 6 instead
+#: of 8 gave mean log posterior -12.50 vs -12.60 (min -12.79 vs -12.90; every MAP beats the 20
+#: nominal IK solutions) for ~10 % less CPU per solve; 4 and 5 were not better (-12.64, -12.63)
+ITERATIONS = 6
+
+
 class NominalRepair:
     """Batched Levenberg-Marquardt projection onto the nominal task manifold."""
 
-    def __init__(self, model: Model, iterations: int = 8, fd_step: float = 1e-6, tol: float = 1e-8) -> None:
+    def __init__(self, model: Model, iterations: int = ITERATIONS, fd_step: float = 1e-6, tol: float = 1e-8) -> None:
         self.model = model
         self.iterations = int(iterations)
         self.h = float(fd_step)

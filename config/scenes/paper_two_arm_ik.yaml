@@ -80,3 +80,12 @@ problem:
 
 solver:
   seed: 0
+  # schedule for this scene (measured over seeds 0-9 against the defaults, each MAP judged on one
+  # 4096-sample set): annealing alpha 0.7 (5 fewer
+  # generations), 64 samples per point in the refinement and one refinement start (the second
+  # start's basin won by 0.1-0.2 log units in half the seeds, inside the MC noise of the
+  # comparison); every MAP still beats the 20 nominal IK solutions, tz std <= half their median
+  n_refine: 64
+  refine_starts: 1
+  ga:
+    alpha: 0.7
