@@ -1,4 +1,4 @@
-"""Compiled closing poses and their twist Jacobians for the nominal repair (numba).
+"""Compiled frame trees: the objective's frames, and closing poses with their twist Jacobians for the repair (numba).
 
 Measured first (cProfile, two-arm IK): the nominal repair (:mod:`.repair`) is half of a
 solve; each Levenberg-Marquardt iteration evaluates the frame tree at the nominal free
@@ -9,6 +9,10 @@ frames of the tree, the closing pose ``O = inv(T_u) T_v`` of every relation link
 body twist of ``O`` per unit of each unknown.  The relation's own part (residuals as a
 function of the closing pose) stays in numpy.  Reference: ``Model.repair_jacobian`` with
 ``jit`` off; ``test/test_repair.py`` checks the two agree.
+
+:func:`tree_frames` evaluates the frames that depend on the unknowns for a whole population
+and its free samples (the objective's (B, P, N, 4, 4) frames, :meth:`.model.Model.frames`):
+two-arm IK, measured on one solve's calls, 3x faster than the group-by-group numpy path.
 
 Gated like :mod:`.kernels` (numba imported on first use, ``BAYES_CAD_JIT=0`` turns it
 off, compiled once and cached on disk).
@@ -60,7 +64,7 @@ def closing_twists(tab: Any, X: np.ndarray) -> Optional[tuple[np.ndarray, np.nda
     O = np.empty((NR, P, 4, 4))
     Xi = np.empty((NR, P, 6, dx))
     _STATE["fn"][0](X, tab.par, tab.kind, tab.Tc, tab.c6, tab.A6, tab.rev, tab.post, tab.jf, tab.jp, tab.jrot,
-                 tab.jcol, tab.G, tab.lu, tab.lv, tab.S, O, Xi)
+                    tab.jcol, tab.G, tab.lu, tab.lv, tab.S, O, Xi)
     return O, Xi
 
 
@@ -232,7 +236,7 @@ def _closing_all(X: np.ndarray, par: np.ndarray, kind: np.ndarray, Tc: np.ndarra
 
 def _general(f: int, x: np.ndarray, lv: np.ndarray, pr: np.ndarray, c6: np.ndarray, ax: np.ndarray,
              al: np.ndarray, post: np.ndarray, rev: np.ndarray, out: np.ndarray, p: np.ndarray, M: np.ndarray) -> None:
-    """A general link: ``pr @ mat(c6 + ax x + al l) @ post`` (inverted link when rev) into out (4, 4)."""
+    """Compose a general link: ``pr @ mat(c6 + ax x + al l) @ post`` (inverted link when rev) into out (4, 4)."""
     for i in range(6):
         acc = c6[f, i]
         for j in range(x.shape[0]):
@@ -319,6 +323,7 @@ def _build() -> Any:
     """Compile (or load from numba's on-disk cache) the kernels, callees first; returns their entry points."""
     import numba
     glb = globals()
-    for name in ("_mul4", "_link_matrix", "_tree", "_closing", "_twists", "_closing_all", "_general", "_rigid", "_frames_all"):
+    for name in ("_mul4", "_link_matrix", "_tree", "_closing", "_twists", "_closing_all", "_general", "_rigid",
+                 "_frames_all"):
         glb[name] = numba.njit(cache=True, nogil=True)(glb[name])
     return glb["_closing_all"], glb["_frames_all"]

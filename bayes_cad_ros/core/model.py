@@ -240,7 +240,7 @@ class FrameTable:
     """
 
     def __init__(self, model: Model) -> None:
-        from .chain_kernel import FIXED_LINK, GENERAL, REVOLUTE
+        from .chain_kernel import GENERAL
         groups = [g for g in model.groups if g.cls in (X_CLS, XL_CLS)]
         items = [(g, i) for cls in (X_CLS, XL_CLS) for g in groups if g.cls == cls for i in range(len(g.frames))]
         index = {g.frames[i]: k for k, (g, i) in enumerate(items)}
@@ -261,24 +261,38 @@ class FrameTable:
                 if model.loc[parent] not in self.ext:
                     self.ext.append(model.loc[parent])
                 self.par[k] = -1 - self.ext.index(model.loc[parent])
-            B = len(g.frames)
-            self.c6[k] = g.amap.const.reshape(B, 6)[i]
-            self.ax[k] = g.amap.ax.reshape(B, 6, dx)[i]
-            self.al[k] = g.amap.al.reshape(B, 6, dl)[i]
-            self.rev[k] = g.reverse[i]
-            if g.post is not None:
-                self.post[k] = g.post[i]
-            plain = not self.rev[k] and np.allclose(self.post[k], np.eye(4))
-            if not self.ax[k].any() and not self.al[k].any():
-                M = mat(self.c6[k]) @ self.post[k]
-                self.kind[k], self.Tc[k] = FIXED_LINK, invert(M) if self.rev[k] else M
-            elif plain and not self.ax[k, :5].any() and not self.al[k, :5].any():
-                self.kind[k], self.Tc[k] = REVOLUTE, mat(np.r_[self.c6[k, :5], 0.0])
-        # the free part of each revolute angle, sparse (CSR over frames): one joint zero per joint
-        nz = [np.flatnonzero(self.al[k, 5]) if self.kind[k] == REVOLUTE else np.zeros(0, dtype=int) for k in range(n)]
+            self._link(k, g, i)
+        self._sparse_angles()
+        self._outputs(model, groups, index)
+
+    def _link(self, k: int, g: _Group, i: int) -> None:
+        """Set frame k's link from frame i of group g: its affine pose, post-transform and kind."""
+        from .chain_kernel import FIXED_LINK, REVOLUTE
+        B, dx, dl = len(g.frames), self.ax.shape[2], self.al.shape[2]
+        self.c6[k] = g.amap.const.reshape(B, 6)[i]
+        self.ax[k] = g.amap.ax.reshape(B, 6, dx)[i]
+        self.al[k] = g.amap.al.reshape(B, 6, dl)[i]
+        self.rev[k] = g.reverse[i]
+        if g.post is not None:
+            self.post[k] = g.post[i]
+        plain = not self.rev[k] and np.allclose(self.post[k], np.eye(4))
+        if not self.ax[k].any() and not self.al[k].any():
+            M = mat(self.c6[k]) @ self.post[k]
+            self.kind[k], self.Tc[k] = FIXED_LINK, invert(M) if self.rev[k] else M
+        elif plain and not self.ax[k, :5].any() and not self.al[k, :5].any():
+            self.kind[k], self.Tc[k] = REVOLUTE, mat(np.r_[self.c6[k, :5], 0.0])
+
+    def _sparse_angles(self) -> None:
+        """Store the free part of each revolute angle sparse (CSR over frames): one joint zero per joint."""
+        from .chain_kernel import REVOLUTE
+        nz = [np.flatnonzero(self.al[k, 5]) if self.kind[k] == REVOLUTE else np.zeros(0, dtype=int)
+              for k in range(len(self.par))]
         self.lptr = np.concatenate([[0], np.cumsum([len(z) for z in nz])]).astype(np.int64)
         self.lidx = np.concatenate([np.zeros(0, dtype=int)] + nz).astype(np.int64)
         self.lval = np.concatenate([np.zeros(0)] + [self.al[k, 5, z] for k, z in enumerate(nz)])
+
+    def _outputs(self, model: Model, groups: list[_Group], index: dict[str, int]) -> None:
+        """Assign the output slots: the frames of the kept groups, group by group, per class."""
         kept = [g for cls in (X_CLS, XL_CLS) for g in groups if g.cls == cls and g.gid in model.keep]
         self.groups: list[tuple[int, int, int]] = []
         slots: dict[int, list[int]] = {X_CLS: [], XL_CLS: []}
