@@ -21,12 +21,12 @@ if TYPE_CHECKING:
     from .model import Model
 
 
-#: Levenberg-Marquardt iterations per repair.  From the GA's children most individuals that
-#: reach the manifold do so within a few iterations and the rest (arms that cannot meet from
-#: there) keep the active set large to the end, so the cost is ~ linear in this number.
+#: Levenberg-Marquardt iterations per repair.  The active set stays large to the end (from
+#: uniform random two-arm starts 9 % are within one law scale after 8 iterations, 18 % after
+#: 30; in the GA 69 % of repaired individuals end above tol), so the cost is ~ linear in this.
 #: Two-arm IK, seeds 0-9 (GA alpha 0.7, n_refine 64, judged on one 4096-sample set): 6 instead
 #: of 8 gave mean log posterior -12.50 vs -12.60 (min -12.79 vs -12.90; every MAP beats the 20
-#: nominal IK solutions) for ~10 % less CPU per solve; 4 and 5 were not better (-12.64, -12.63)
+#: nominal IK solutions), CPU median 0.49 vs 0.55 s per solve; 4 and 5 were not better (-12.64, -12.63)
 ITERATIONS = 6
 
 

@@ -80,11 +80,12 @@ problem:
 
 solver:
   seed: 0
-  # schedule for this scene (measured over seeds 0-9 against the defaults, each MAP judged on one
-  # 4096-sample set): annealing alpha 0.7 (5 fewer
-  # generations), 64 samples per point in the refinement and one refinement start (the second
-  # start's basin won by 0.1-0.2 log units in half the seeds, inside the MC noise of the
-  # comparison); every MAP still beats the 20 nominal IK solutions, tz std <= half their median
+  # schedule for this scene, measured against the defaults over seeds 0-19 (each MAP judged on one
+  # 4096-sample set): annealing alpha 0.7 (13.3 instead of 17.5 GA generations), 64 samples per
+  # point in the refinement, one refinement start (the second start's basin won by 0.05-0.22 log
+  # units in 5 of seeds 0-9); mean log posterior -12.55 vs -12.59 (min -13.05 vs -13.74), every
+  # MAP beats the best of the 20 nominal IK solutions (-13.98) with tz std <= half their median;
+  # alpha 0.6 / 0.65, n_max 32, t_start 1.5 / 2 were worse (mean -13.05 / -12.81 / -12.75 / -12.74 / -12.70)
   n_refine: 64
   refine_starts: 1
   ga:
