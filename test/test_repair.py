@@ -162,15 +162,23 @@ def test_dual_lm_step_equals_the_normal_equations():
     np.testing.assert_allclose(_lm_step(Jt, rt, lam), ref, rtol=1e-9, atol=1e-12)
 
 
+def two_arm_model_reading_the_cube():
+    """The two-arm model with a frame inside the flange -> cube -> face run of constant links read out."""
+    from bayes_cad_ros.scene.loader import load_scene
+    scene = load_scene(os.path.join(REPO, "config", "scenes", "paper_two_arm_ik.yaml"))
+    return Model(scene.graph(), extra_frames=["left_cube", "right/flange"])
+
+
 def calibration_model():
     from bayes_cad_ros.problems import calibration as cal
     return Model(cal.build_graph(cal.paper_contacts()))
 
 
 @pytest.mark.skipif(not chain_kernel.available(), reason="numba not installed or BAYES_CAD_JIT=0")
-@pytest.mark.parametrize("build", [two_arm_model, lambda: mixed_arm_model(reverse_holder=True),
+@pytest.mark.parametrize("build", [two_arm_model, two_arm_model_reading_the_cube,
+                                   lambda: mixed_arm_model(reverse_holder=True),
                                    lambda: mixed_arm_model(unknown_tilt=True), calibration_model],
-                         ids=["two-arm", "reverse-link", "unknown-tilt", "calibration"])
+                         ids=["two-arm", "two-arm-cube-read", "reverse-link", "unknown-tilt", "calibration"])
 def test_compiled_frames_equal_the_numpy_path(build):
     """The objective's frames (classes X and XL) by the compiled tree kernel and group by group."""
     model = build()
@@ -192,4 +200,7 @@ def test_compiled_frames_equal_the_numpy_path(build):
             np.testing.assert_allclose(t1, t0, rtol=0, atol=1e-12)
             if R0 is not None:
                 np.testing.assert_allclose(R1, R0, rtol=0, atol=1e-12)
-    assert model.frame_table().out_l.size + model.frame_table().out_x.size > 0
+    tab = model.frame_table()
+    assert tab.out_l.size + tab.out_x.size > 0
+    # every output frame is computed (a folded run of constant links still yields the frames read)
+    assert set(tab.out_l.tolist()) | set(tab.out_x.tolist()) <= set(tab.todo.tolist())

@@ -102,7 +102,7 @@ def tree_frames(tab: Any, X: np.ndarray, L: np.ndarray, E: np.ndarray) -> Option
     OX = np.empty((len(tab.out_x), P, 4, 4))
     OL = np.empty((len(tab.out_l), P, N, 4, 4))
     _STATE["fn"][1](X, L, E, tab.par, tab.kind, tab.Tc, tab.c6, tab.ax, tab.al, tab.post, tab.rev, tab.nx,
-                    tab.lptr, tab.lidx, tab.lval, tab.out_x, tab.out_l, OX, OL)
+                    tab.lptr, tab.lidx, tab.lval, tab.todo, tab.out_x, tab.out_l, OX, OL)
     return OX, OL
 
 
@@ -263,14 +263,15 @@ def _rigid(f: int, pr: np.ndarray, Tc: np.ndarray, c: float, s: float, out: np.n
 
 def _frames_all(X: np.ndarray, L: np.ndarray, E: np.ndarray, par: np.ndarray, kind: np.ndarray, Tc: np.ndarray,
                 c6: np.ndarray, ax: np.ndarray, al: np.ndarray, post: np.ndarray, rev: np.ndarray, nx: int,
-                lptr: np.ndarray, lidx: np.ndarray, lval: np.ndarray, out_x: np.ndarray, out_l: np.ndarray,
+                lptr: np.ndarray, lidx: np.ndarray, lval: np.ndarray, todo: np.ndarray, out_x: np.ndarray,
+                out_l: np.ndarray,
                 OX: np.ndarray, OL: np.ndarray) -> None:
-    """Loop of :func:`tree_frames`: frames ``< nx`` once per individual, the others per sample.
+    """Loop of :func:`tree_frames`: ``todo[:nx]`` once per individual, the others per sample.
 
     ``par[f] >= 0``: a table frame (computed before f); ``par[f] < 0``: external parent
     ``-1 - par[f]`` of E.  A revolute angle is ``th_x + sum lval[k] l[lidx[k]]`` over
     ``k in [lptr[f], lptr[f + 1])`` (its X part once per individual; the free part sparse:
-    one joint zero per joint).
+    one joint zero per joint).  Only the frames ``todo`` are computed (the first ``nx`` of them of class X).
     """
     P, N, nf = X.shape[0], L.shape[1], par.shape[0]
     Pl, Pe, Ne = L.shape[0], E.shape[1], E.shape[2]
@@ -287,7 +288,8 @@ def _frames_all(X: np.ndarray, L: np.ndarray, E: np.ndarray, par: np.ndarray, ki
             for j in range(x.shape[0]):
                 th += ax[f, 5, j] * x[j]
             thx[f] = th
-        for f in range(nx):
+        for t in range(nx):
+            f = todo[t]
             q = par[f]
             pr = T[q] if q >= 0 else E[-1 - q, pe, 0]
             k = kind[f]
@@ -302,7 +304,8 @@ def _frames_all(X: np.ndarray, L: np.ndarray, E: np.ndarray, par: np.ndarray, ki
         for n in range(N):
             lv = L[lp, n]
             ne = n if Ne > 1 else 0
-            for f in range(nx, nf):
+            for t in range(nx, todo.shape[0]):
+                f = todo[t]
                 q = par[f]
                 pr = T[q] if q >= 0 else E[-1 - q, pe, ne]
                 k = kind[f]

@@ -236,7 +236,8 @@ class FrameTable:
     (``Tc``).  ``par[f] < 0`` names an external parent (a fixed or free-only frame) by
     ``ext[-1 - par[f]] = (group id, index)``.  Output slots: ``out_x`` / ``out_l`` list
     the frames of the groups kept after an evaluation (:meth:`Model._kept_arrays`),
-    ``groups`` their ``(gid, class, first slot)``.
+    ``groups`` their ``(gid, class, first slot)``.  ``todo``: the frames computed (runs of
+    constant links folded, see :meth:`_collapse_fixed`), the first ``nx`` of class X.
     """
 
     def __init__(self, model: Model) -> None:
@@ -264,6 +265,7 @@ class FrameTable:
             self._link(k, g, i)
         self._sparse_angles()
         self._outputs(model, groups, index)
+        self._collapse_fixed()
 
     def _link(self, k: int, g: _Group, i: int) -> None:
         """Set frame k's link from frame i of group g: its affine pose, post-transform and kind."""
@@ -290,6 +292,28 @@ class FrameTable:
         self.lptr = np.concatenate([[0], np.cumsum([len(z) for z in nz])]).astype(np.int64)
         self.lidx = np.concatenate([np.zeros(0, dtype=int)] + nz).astype(np.int64)
         self.lval = np.concatenate([np.zeros(0)] + [self.al[k, 5, z] for k, z in enumerate(nz)])
+
+    def _collapse_fixed(self) -> None:
+        """Fold runs of constant links into one (flange -> cube -> face: one product instead of three).
+
+        A constant link below another constant link takes the product of both and the
+        grandparent; frames then read by no output or other frame are left out of ``todo``.
+        """
+        from .chain_kernel import FIXED_LINK
+        for k in range(len(self.par)):
+            q = self.par[k]
+            if self.kind[k] == FIXED_LINK and q >= 0 and self.kind[q] == FIXED_LINK:
+                self.Tc[k] = self.Tc[q] @ self.Tc[k]
+                self.par[k] = self.par[q]
+        used = np.zeros(len(self.par), dtype=np.bool_)
+        used[self.out_x] = True
+        used[self.out_l] = True
+        for k in range(len(self.par) - 1, -1, -1):          # children after parents: one backward pass
+            if used[k] and self.par[k] >= 0:
+                used[self.par[k]] = True
+        # the frames to compute, in order (class X first): nx counts those of class X among them
+        self.todo = np.flatnonzero(used).astype(np.int64)
+        self.nx = int(np.sum(self.todo < self.nx))
 
     def _outputs(self, model: Model, groups: list[_Group], index: dict[str, int]) -> None:
         """Assign the output slots: the frames of the kept groups, group by group, per class."""
