@@ -1,4 +1,4 @@
-"""Compiled closing poses and their twist Jacobians for the nominal repair (numba).
+"""Compiled frame trees: the objective's frames, and closing poses with their twist Jacobians for the repair (numba).
 
 Measured first (cProfile, two-arm IK): the nominal repair (:mod:`.repair`) is half of a
 solve; each Levenberg-Marquardt iteration evaluates the frame tree at the nominal free
@@ -9,6 +9,10 @@ frames of the tree, the closing pose ``O = inv(T_u) T_v`` of every relation link
 body twist of ``O`` per unit of each unknown.  The relation's own part (residuals as a
 function of the closing pose) stays in numpy.  Reference: ``Model.repair_jacobian`` with
 ``jit`` off; ``test/test_repair.py`` checks the two agree.
+
+:func:`tree_frames` evaluates the frames that depend on the unknowns for a whole population
+and its free samples (the objective's (B, P, N, 4, 4) frames, :meth:`.model.Model.frames`):
+two-arm IK, measured on one solve's calls, 3x faster than the group-by-group numpy path.
 
 Gated like :mod:`.kernels` (numba imported on first use, ``BAYES_CAD_JIT=0`` turns it
 off, compiled once and cached on disk).
@@ -59,9 +63,47 @@ def closing_twists(tab: Any, X: np.ndarray) -> Optional[tuple[np.ndarray, np.nda
     NR = len(tab.lu)
     O = np.empty((NR, P, 4, 4))
     Xi = np.empty((NR, P, 6, dx))
-    _STATE["fn"](X, tab.par, tab.kind, tab.Tc, tab.c6, tab.A6, tab.rev, tab.post, tab.jf, tab.jp, tab.jrot,
-                 tab.jcol, tab.G, tab.lu, tab.lv, tab.S, O, Xi)
+    _STATE["fn"][0](X, tab.par, tab.kind, tab.Tc, tab.c6, tab.A6, tab.rev, tab.post, tab.jf, tab.jp, tab.jrot,
+                    tab.jcol, tab.G, tab.lu, tab.lv, tab.S, O, Xi)
     return O, Xi
+
+
+def tree_frames(tab: Any, X: np.ndarray, L: np.ndarray, E: np.ndarray) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """Compute the frames that depend on the unknowns for a population and its free samples.
+
+    The objective's frame tree (:meth:`.model.Model.frames`) in one compiled loop per
+    individual and sample instead of ~10 numpy calls per tree depth on (B, P, N, 4, 4)
+    arrays.  Frames of class X (the unknowns only) are computed once per individual.
+
+    Parameters
+    ----------
+    tab : FrameTable
+        :meth:`.model.Model.frame_table`.
+    X : (P, dx) array
+    L : (Pl, N, dl) array
+        ``Pl`` is 1 or P.
+    E : (ne, Pe, Ne, 4, 4) array
+        Poses of the parents outside the table (fixed or free-only frames); ``Pe`` is 1 or
+        ``Pl``, ``Ne`` is 1 or N.
+
+    Returns
+    -------
+    OX : (KX, P, 4, 4) array
+        The table's output frames of class X.
+    OL : (KL, P, N, 4, 4) array
+        Its output frames of class XL.  None when the kernel is off.
+    """
+    if not available():
+        return None
+    X = np.ascontiguousarray(X, dtype=float)
+    L = np.ascontiguousarray(L, dtype=float)
+    E = np.ascontiguousarray(E, dtype=float)
+    P, N = X.shape[0], L.shape[1]
+    OX = np.empty((len(tab.out_x), P, 4, 4))
+    OL = np.empty((len(tab.out_l), P, N, 4, 4))
+    _STATE["fn"][1](X, L, E, tab.par, tab.kind, tab.Tc, tab.c6, tab.ax, tab.al, tab.post, tab.rev, tab.nx,
+                    tab.lptr, tab.lidx, tab.lval, tab.todo, tab.out_x, tab.out_l, OX, OL)
+    return OX, OL
 
 
 # ---------------------------------------------------------------------- per-item helpers (plain Python)
@@ -192,10 +234,99 @@ def _closing_all(X: np.ndarray, par: np.ndarray, kind: np.ndarray, Tc: np.ndarra
             _twists(T, lv[ell], jf, jp, jrot, jcol, G, S[ell], Xi[ell, p], lin, ang)
 
 
+def _general(f: int, x: np.ndarray, lv: np.ndarray, pr: np.ndarray, c6: np.ndarray, ax: np.ndarray,
+             al: np.ndarray, post: np.ndarray, rev: np.ndarray, out: np.ndarray, p: np.ndarray, M: np.ndarray) -> None:
+    """Compose a general link: ``pr @ mat(c6 + ax x + al l) @ post`` (inverted link when rev) into out (4, 4)."""
+    for i in range(6):
+        acc = c6[f, i]
+        for j in range(x.shape[0]):
+            acc += ax[f, i, j] * x[j]
+        for j in range(lv.shape[0]):
+            acc += al[f, i, j] * lv[j]
+        p[i] = acc
+    _link_matrix(p, post[f], rev[f], M[0], M[1], M[2])
+    _mul4(pr, M[0], out)
+
+
+def _rigid(f: int, pr: np.ndarray, Tc: np.ndarray, c: float, s: float, out: np.ndarray) -> None:
+    """``pr @ [A Rz, t]`` into out (4, 4), A and t from Tc[f], ``Rz`` of (cos, sin) = (c, s) (c = 1, s = 0: Tc[f])."""
+    for i in range(3):
+        p0, p1, p2 = pr[i, 0], pr[i, 1], pr[i, 2]
+        a0 = p0 * Tc[f, 0, 0] + p1 * Tc[f, 1, 0] + p2 * Tc[f, 2, 0]
+        a1 = p0 * Tc[f, 0, 1] + p1 * Tc[f, 1, 1] + p2 * Tc[f, 2, 1]
+        out[i, 0] = a0 * c + a1 * s
+        out[i, 1] = a1 * c - a0 * s
+        out[i, 2] = p0 * Tc[f, 0, 2] + p1 * Tc[f, 1, 2] + p2 * Tc[f, 2, 2]
+        out[i, 3] = p0 * Tc[f, 0, 3] + p1 * Tc[f, 1, 3] + p2 * Tc[f, 2, 3] + pr[i, 3]
+    out[3, 0], out[3, 1], out[3, 2], out[3, 3] = 0.0, 0.0, 0.0, 1.0
+
+
+def _frames_all(X: np.ndarray, L: np.ndarray, E: np.ndarray, par: np.ndarray, kind: np.ndarray, Tc: np.ndarray,
+                c6: np.ndarray, ax: np.ndarray, al: np.ndarray, post: np.ndarray, rev: np.ndarray, nx: int,
+                lptr: np.ndarray, lidx: np.ndarray, lval: np.ndarray, todo: np.ndarray, out_x: np.ndarray,
+                out_l: np.ndarray,
+                OX: np.ndarray, OL: np.ndarray) -> None:
+    """Loop of :func:`tree_frames`: ``todo[:nx]`` once per individual, the others per sample.
+
+    ``par[f] >= 0``: a table frame (computed before f); ``par[f] < 0``: external parent
+    ``-1 - par[f]`` of E.  A revolute angle is ``th_x + sum lval[k] l[lidx[k]]`` over
+    ``k in [lptr[f], lptr[f + 1])`` (its X part once per individual; the free part sparse:
+    one joint zero per joint).  Only the frames ``todo`` are computed (the first ``nx`` of them of class X).
+    """
+    P, N, nf = X.shape[0], L.shape[1], par.shape[0]
+    Pl, Pe, Ne = L.shape[0], E.shape[1], E.shape[2]
+    T = np.empty((nf, 4, 4))
+    thx = np.empty(nf)
+    p6, M = np.empty(6), np.empty((3, 4, 4))
+    l0 = np.zeros(L.shape[2])
+    for p in range(P):
+        x = X[p]
+        lp = p if Pl > 1 else 0
+        pe = lp if Pe > 1 else 0
+        for f in range(nf):
+            th = c6[f, 5]
+            for j in range(x.shape[0]):
+                th += ax[f, 5, j] * x[j]
+            thx[f] = th
+        for t in range(nx):
+            f = todo[t]
+            q = par[f]
+            pr = T[q] if q >= 0 else E[-1 - q, pe, 0]
+            k = kind[f]
+            if k == REVOLUTE:
+                _rigid(f, pr, Tc, math.cos(thx[f]), math.sin(thx[f]), T[f])
+            elif k == FIXED_LINK:
+                _rigid(f, pr, Tc, 1.0, 0.0, T[f])
+            else:
+                _general(f, x, l0, pr, c6, ax, al, post, rev, T[f], p6, M)
+        for k in range(out_x.shape[0]):
+            OX[k, p] = T[out_x[k]]
+        for n in range(N):
+            lv = L[lp, n]
+            ne = n if Ne > 1 else 0
+            for t in range(nx, todo.shape[0]):
+                f = todo[t]
+                q = par[f]
+                pr = T[q] if q >= 0 else E[-1 - q, pe, ne]
+                k = kind[f]
+                if k == REVOLUTE:
+                    th = thx[f]
+                    for m in range(lptr[f], lptr[f + 1]):
+                        th += lval[m] * lv[lidx[m]]
+                    _rigid(f, pr, Tc, math.cos(th), math.sin(th), T[f])
+                elif k == FIXED_LINK:
+                    _rigid(f, pr, Tc, 1.0, 0.0, T[f])
+                else:
+                    _general(f, x, lv, pr, c6, ax, al, post, rev, T[f], p6, M)
+            for k in range(out_l.shape[0]):
+                OL[k, p, n] = T[out_l[k]]
+
+
 def _build() -> Any:
-    """Compile (or load from numba's on-disk cache) the kernel, callees first; returns its entry point."""
+    """Compile (or load from numba's on-disk cache) the kernels, callees first; returns their entry points."""
     import numba
     glb = globals()
-    for name in ("_mul4", "_link_matrix", "_tree", "_closing", "_twists", "_closing_all"):
+    for name in ("_mul4", "_link_matrix", "_tree", "_closing", "_twists", "_closing_all", "_general", "_rigid",
+                 "_frames_all"):
         glb[name] = numba.njit(cache=True, nogil=True)(glb[name])
-    return glb["_closing_all"]
+    return glb["_closing_all"], glb["_frames_all"]
