@@ -204,3 +204,19 @@ def test_compiled_frames_equal_the_numpy_path(build):
     assert tab.out_l.size + tab.out_x.size > 0
     # every output frame is computed (a folded run of constant links still yields the frames read)
     assert set(tab.out_l.tolist()) | set(tab.out_x.tolist()) <= set(tab.todo.tolist())
+
+
+@pytest.mark.skipif(not chain_kernel.available(), reason="numba not installed or BAYES_CAD_JIT=0")
+def test_warm_compiles_the_specialisations_the_two_arm_model_uses():
+    """``chain_kernel.warm`` on its own small arm leaves nothing for a real model's calls to compile."""
+    chain_kernel.warm()
+    kernels = (chain_kernel._closing_all, chain_kernel._frames_all)
+    before = [len(k.signatures) for k in kernels]
+    assert before == [1, 1]
+    model = two_arm_model()
+    model.jit = True
+    X = random_unknowns(model, 4, np.random.default_rng(5))
+    L0 = model.l_moments()[0][None, None, :]
+    model.frames(X, model.sample_l(np.random.default_rng(6), 3)[None])
+    assert model.repair_jacobian(X, L0) is not None
+    assert [len(k.signatures) for k in kernels] == before
