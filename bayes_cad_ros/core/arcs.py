@@ -12,6 +12,7 @@ reported; when it exceeds the tolerance at the highest degree tried, the model i
 used and the objective evaluates chains exactly.
 """
 
+import functools
 import itertools
 from dataclasses import dataclass
 from math import comb
@@ -22,17 +23,24 @@ import numpy as np
 from .model import L_CLS, Model, _Batch
 
 
-def _monomial_index(d: int, degree: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """For each degree k >= 2: (index into the degree k-1 block, variable index)."""
+@functools.lru_cache(maxsize=64)
+def _monomial_index(d: int, degree: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """For each degree k >= 2: (index into the degree k-1 block, variable index).
+
+    Cached (a solve asks for the same few plans hundreds of times; building one was ~5 %
+    of a 10-contact evaluation); the arrays are read only.
+    """
     blocks: list[list[tuple[int, ...]]] = [[(i,) for i in range(d)]]
     plans = []
     for _ in range(2, degree + 1):
         prev = blocks[-1]
         pos = {m: i for i, m in enumerate(prev)}
         nxt = list(itertools.combinations_with_replacement(range(d), len(prev[0]) + 1))
-        plans.append((np.array([pos[m[:-1]] for m in nxt]), np.array([m[-1] for m in nxt])))
+        a, b = np.array([pos[m[:-1]] for m in nxt]), np.array([m[-1] for m in nxt])
+        a.flags.writeable = b.flags.writeable = False
+        plans.append((a, b))
         blocks.append(nxt)
-    return plans
+    return tuple(plans)
 
 
 def monomials(u: np.ndarray, degree: int) -> np.ndarray:
@@ -53,13 +61,18 @@ def monomials(u: np.ndarray, degree: int) -> np.ndarray:
     (M, C(d + degree, degree)) array
     """
     M, d = u.shape
-    ut = np.ascontiguousarray(u.T)
-    out = [np.ones((1, M)), ut]
-    block = ut
+    out = np.empty((comb(d + degree, degree), M))
+    out[0] = 1.0
+    if degree == 0:
+        return out.T
+    out[1:1 + d] = u.T
+    ut = out[1:1 + d]
+    a, b = 1, 1 + d                      # rows of the previous block; written in place, no concatenation
     for prev_idx, var_idx in _monomial_index(d, degree):
-        block = block[prev_idx] * ut[var_idx]
-        out.append(block)
-    return np.concatenate(out[:degree + 1], axis=0).T
+        n = len(prev_idx)
+        np.multiply(out[a:b][prev_idx], ut[var_idx], out=out[b:b + n])
+        a, b = b, b + n
+    return out.T
 
 
 class ArcModel:
