@@ -209,7 +209,10 @@ class ArcModel:
             ends = np.cumsum(counts)
             Wv = self.columns(batch)[:, order]                                       # (F, B, 3)
             Wt = np.ascontiguousarray(np.transpose(Wv, (2, 1, 0)).reshape(-1, Wv.shape[0]))   # (3B, F)
-            self._columns[key] = (batch, _Grouping(parents, list(zip(ends - counts, ends)), order, Wt))
+            inverse = np.argsort(order, kind="stable")
+            self._columns[key] = (batch, _Grouping(parents, list(zip(ends - counts, ends)), order, Wt,
+                                                   np.repeat(np.arange(len(parents)), counts), inverse,
+                                                   bool(np.array_equal(order, np.arange(len(order))))))
         return self._columns[key][1]
 
     def evaluate(self, L: np.ndarray) -> "_PolyFrames":
@@ -240,13 +243,18 @@ class _Grouping:
 
     ``parents`` the K distinct parents; ``segments`` [(start, stop)] of each one's children
     in ``order`` (indices into the batch); ``Wt`` (3 B, F) the children's translation
-    coefficients, component-major, in that order.
+    coefficients, component-major, in that order; ``parent_of`` (B,) each grouped child's
+    parent (index into ``parents``); ``inverse`` the permutation back to the batch order
+    (``identity`` when ``order`` is already that order).
     """
 
     parents: list[str]
     segments: list[tuple[int, int]]
     order: np.ndarray
     Wt: np.ndarray
+    parent_of: np.ndarray
+    inverse: np.ndarray
+    identity: bool
 
 
 class _PolyFrames:
@@ -316,36 +324,30 @@ class _PolyFrames:
         return self._grouped(model, batch, store, Pl, N), None
 
     def _grouped(self, model: Model, batch: _Batch, store: dict, Pl: int, N: int) -> np.ndarray:
-        """Compute the closing translations (B, Pl, N, 3): one product for every sample, then a rotation per parent.
+        """Compute the closing translations (B, Pl, N, 3): one product for every sample, then each child's parent rotation.
 
-        The children of a batch (probe tips) have few distinct parents (the part's faces):
-        the tips' translations come out of one product ``W^T Phi^T`` laid out
-        component-major (3, B, Pl, N), with the children grouped by parent, so each
-        parent's rotation into its frame is nine whole-array multiply-adds on contiguous
-        blocks; the result is returned as a (B, Pl, N, 3) view of that layout, whose
-        components (what the laws read) are contiguous.
+        The tips' translations come out of one product ``W^T Phi^T`` laid out
+        component-major (3, B, Pl, N), with the children grouped by parent; each child's
+        parent pose is gathered along the batch axis, so the rotation into the parent frame
+        is nine whole-batch multiply-adds (not nine per parent: the arrays are small in the
+        GA, where the per-call cost dominated); the result is returned as a (B, Pl, N, 3)
+        view of that layout, whose components (what the laws read) are contiguous.
         """
         g = self.arc.grouping(batch)
         Ru, tu = model._lookup_exact(store)(g.parents, True)            # (K, P', 1, 3, 3), (K, P', 1, 3)
-        Ru, tu = Ru[:, :, 0], tu[:, :, 0]
+        Rb, tb = Ru[g.parent_of, :, 0], tu[g.parent_of, :, 0]           # (B, P', 3, 3), (B, P', 3) grouped order
         B = len(batch.children)
         Y = (g.Wt @ self.Phi.T).reshape(3, B, Pl, N)                      # rows in grouped order
-        P = max(Pl, Ru.shape[1])                                         # shared samples, many parents' poses
-        out = np.empty((3, B, P, N))
-        for k, (s, e) in enumerate(g.segments):
-            off = np.moveaxis(tu[k], -1, 0)[:, None, :, None]               # (3, 1, P', 1)
-            d = Y[:, s:e]
-            if P == Pl:
-                d -= off
-            else:
-                d = d - off
-            R = Ru[k][..., None]                                          # (P', 3, 3, 1): R[:, j, i] (P', 1)
-            rows = g.order[s:e]
-            for i in range(3):
-                o = d[0] * R[:, 0, i]
-                o += d[1] * R[:, 1, i]
-                o += d[2] * R[:, 2, i]
-                out[i, rows] = o
+        d = Y - np.moveaxis(tb, -1, 0)[..., None]                        # (3, B, P, N)
+        R = np.moveaxis(Rb, (2, 3), (0, 1))[..., None]                   # (3, 3, B, P', 1): R[j, i]
+        out = np.empty((3,) + d.shape[1:])
+        for i in range(3):
+            o = out[i]
+            np.multiply(d[0], R[0, i], out=o)
+            o += d[1] * R[1, i]
+            o += d[2] * R[2, i]
+        if not g.identity:
+            out = out[:, g.inverse]                                      # back to the batch's child order
         return np.moveaxis(out, 0, -1)
 
     def _folded(self, model: Model, batch: _Batch, store: dict, Pl: int, N: int) -> np.ndarray:
