@@ -228,8 +228,23 @@ class ArcModel:
             Looked up like exact frames: translations (B, Pl, N, 3), rotations (B, Pl, N, 3, 3).
         """
         assert self.degree is not None, "evaluate a fitted model only"
-        Phi = monomials(((L - self.center) / self.scale).reshape(-1, self.model.dl), self.degree)
-        return _PolyFrames(self, Phi, L.shape[:-1])
+        u = ((L - self.center) / self.scale).reshape(-1, self.model.dl)
+        return _PolyFrames(self, u, L.shape[:-1])
+
+    def plan(self) -> tuple[np.ndarray, np.ndarray]:
+        """The monomial plan flattened for the compiled kernel: feature ``1 + d + r`` = feature ``src[r]`` x ``u[var[r]]``."""
+        key = "plan"
+        if key not in self._columns:
+            assert self.degree is not None, "the plan of a fitted model only"
+            d = self.model.dl
+            src, var = [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int64)]
+            start, size = 1, d                            # the previous block (first: the degree-1 columns)
+            for prev_idx, var_idx in _monomial_index(d, self.degree):
+                src.append(start + prev_idx)
+                var.append(var_idx)
+                start, size = start + size, len(prev_idx)
+            self._columns[key] = (None, (np.concatenate(src).astype(np.int64), np.concatenate(var).astype(np.int64)))
+        return self._columns[key][1]
 
     def report(self) -> dict:
         """Report what was fitted and how well (for the result's diagnostics)."""
@@ -276,13 +291,25 @@ class _PolyFrames:
     FOLD_MIN_SAMPLES = 48
     FOLD_MAX_INDIVIDUALS_SHARE = 8
 
-    def __init__(self, arc: ArcModel, Phi: np.ndarray, lead: tuple[int, ...]) -> None:
+    def __init__(self, arc: ArcModel, u: np.ndarray, lead: tuple[int, ...]) -> None:
         self.arc = arc
-        self.Phi = Phi
+        self.u = u
+        self._Phi: Optional[np.ndarray] = None
         self.lead = lead
         self.full_index = {f: i for i, f in enumerate(arc.full)}
         self._t: Optional[np.ndarray] = None
         self._R: Optional[np.ndarray] = None
+
+    @property
+    def Phi(self) -> np.ndarray:
+        """Monomial features (M, F) of the standardised samples ``u`` (M, d), computed on first use.
+
+        The compiled closing-pose kernel reads ``u`` itself, so a GA evaluation never builds them.
+        """
+        if self._Phi is None:
+            assert self.arc.degree is not None, "evaluate a fitted model only"
+            self._Phi = monomials(self.u, self.arc.degree)
+        return self._Phi
 
     def _all(self) -> tuple[np.ndarray, Optional[np.ndarray]]:
         if self._t is None:
@@ -319,9 +346,31 @@ class _PolyFrames:
         if not self.arc.fusable(batch):
             return model._relative(batch, store, lookup)
         Pl, N = self.lead if len(self.lead) == 2 else (1,) + tuple(self.lead)
+        if getattr(model, "jit", False) and self._Phi is None:
+            fast = self._compiled(model, batch, store, Pl, N)
+            if fast is not None:
+                return fast, None
         if N >= self.FOLD_MIN_SAMPLES and Pl * self.FOLD_MAX_INDIVIDUALS_SHARE <= N:
             return self._folded(model, batch, store, Pl, N), None
         return self._grouped(model, batch, store, Pl, N), None
+
+    def _compiled(self, model: Model, batch: _Batch, store: dict, Pl: int, N: int) -> Optional[np.ndarray]:
+        """Closing translations (B, Pl, N, 3) from the fused compiled kernel (None when it is off).
+
+        Agrees with :meth:`_grouped` to round-off (the products are summed in another order).
+        """
+        from .kernels import poly_closing
+        g = self.arc.grouping(batch)
+        key = ("compiled", id(batch))
+        if key not in self.arc._columns:
+            Wv = self.arc.columns(batch)                                  # (F, B, 3), batch order
+            parent_of = np.empty(len(batch.children), dtype=np.int64)
+            parent_of[g.order] = g.parent_of
+            self.arc._columns[key] = (batch, (np.ascontiguousarray(Wv.reshape(Wv.shape[0], -1)), parent_of))
+        W, parent_of = self.arc._columns[key][1]
+        Ru, tu = model._lookup_exact(store)(g.parents, True)            # (K, P', 1, 3, 3), (K, P', 1, 3)
+        src, var = self.arc.plan()
+        return poly_closing(self.u, src, var, W, parent_of, Ru[:, :, 0], tu[:, :, 0], (Pl, N))
 
     def _grouped(self, model: Model, batch: _Batch, store: dict, Pl: int, N: int) -> np.ndarray:
         """Compute the closing translations (B, Pl, N, 3): one product for every sample, then each child's parent rotation.

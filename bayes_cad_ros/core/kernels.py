@@ -188,6 +188,74 @@ def _compose_rz_all(parents: np.ndarray, R_xy: np.ndarray, t: np.ndarray, theta:
                 o[3, 3] = 1.0
 
 
+def poly_closing(u: np.ndarray, src: np.ndarray, var: np.ndarray, W: np.ndarray, parent_of: np.ndarray,
+                 R: np.ndarray, t: np.ndarray, lead: tuple[int, int]) -> Optional[np.ndarray]:
+    """Compiled closing translations of modelled children in their parents' frames (arc model, fused).
+
+    The reference is :meth:`.arcs._PolyFrames._grouped`: ``R_k^T (Phi(u) W_b - t_k)`` per child
+    ``b`` with parent ``k``.  Here each sample's monomials stay in a small buffer (the
+    (M, F) feature matrix and the (3, B, P, N) intermediates are never written), which is
+    where the numpy path spends its time (memory traffic, not arithmetic).
+
+    Parameters
+    ----------
+    u : (Pl * N, d) array
+        Standardised free samples.
+    src, var : (F - 1 - d,) int64 arrays
+        Monomial plan: feature ``1 + d + r`` is feature ``src[r]`` times ``u[var[r]]``.
+    W : (F, 3 B) array
+        Translation coefficients, children in batch order, components innermost.
+    parent_of : (B,) int64 array
+        Each child's parent (index into R, t).
+    R, t : (K, P', 3, 3), (K, P', 3) arrays
+        Parent poses (``P'`` is 1 or P).
+    lead : (Pl, N)
+
+    Returns
+    -------
+    (B, P, N, 3) array (a view of a component-major (3, B, P, N) array), or None when the kernels are off.
+    """
+    if not available():
+        return None
+    Pl, N = lead
+    P = max(Pl, R.shape[1])
+    out = np.empty((3, len(parent_of), P, N))
+    _STATE["poly"](np.ascontiguousarray(u, dtype=float), src, var, np.ascontiguousarray(W, dtype=float), parent_of,
+                   np.ascontiguousarray(R, dtype=float), np.ascontiguousarray(t, dtype=float), Pl, N, out)
+    return np.moveaxis(out, 0, -1)
+
+
+def _poly_closing_all(u: np.ndarray, src: np.ndarray, var: np.ndarray, W: np.ndarray, parent_of: np.ndarray,
+                      R: np.ndarray, t: np.ndarray, Pl: int, N: int, out: np.ndarray) -> None:
+    """Loop of :func:`poly_closing`: blocks of samples (monomials, one BLAS product, rotations) kept in cache."""
+    F, d, M = W.shape[0], u.shape[1], u.shape[0]
+    B, P = out.shape[1], out.shape[2]
+    BS = 128                                     # samples per block: (BS, F) features stay in L2
+    phi = np.empty((BS, F))
+    for m0 in range(0, M, BS):
+        nb = min(BS, M - m0)
+        for k in range(nb):
+            row = phi[k]
+            row[0] = 1.0
+            for j in range(d):
+                row[1 + j] = u[m0 + k, j]
+            for r in range(src.shape[0]):
+                row[1 + d + r] = row[src[r]] * row[1 + var[r]]
+        y = np.dot(phi[:nb], W)                  # (nb, 3 B): the same BLAS product as the numpy path
+        for k in range(nb):
+            m = m0 + k
+            pl, n = m // N, m % N
+            for p in range(P) if Pl == 1 else range(pl, pl + 1):
+                q = p if R.shape[1] > 1 else 0
+                for b in range(B):
+                    c = parent_of[b]
+                    d0 = y[k, 3 * b] - t[c, q, 0]
+                    d1 = y[k, 3 * b + 1] - t[c, q, 1]
+                    d2 = y[k, 3 * b + 2] - t[c, q, 2]
+                    for i in range(3):
+                        out[i, b, p, n] = d0 * R[c, q, 0, i] + d1 * R[c, q, 1, i] + d2 * R[c, q, 2, i]
+
+
 # ---------------------------------------------------------------------- scalar math (plain Python)
 def erfcx(x: float) -> float:
     """Scaled complementary error function ``exp(x^2) erfc(x)`` (asymptotic series for x > 25)."""
@@ -394,7 +462,8 @@ def _build() -> Any:
     glb = globals()
     for name in ("erfcx", "log_ndtr", "_piece", "half_gauss_tilted", "_site_precision", "_cholesky",
                  "_cholesky_inverse", "_posterior", "_site_update", "_moved_little", "_ep_individual", "_ep_all",
-                 "_compose_rz_all"):
+                 "_compose_rz_all", "_poly_closing_all"):
         glb[name] = numba.njit(cache=True, nogil=True)(glb[name])
     _STATE["rz"] = glb["_compose_rz_all"]
+    _STATE["poly"] = glb["_poly_closing_all"]
     return glb["_ep_all"]
