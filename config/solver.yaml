@@ -23,7 +23,7 @@ solver:
   slice_burn: 20
   time_budget: 0.0         # seconds for the GA (0: no limit); the GA stops early when exceeded
   ga_settle: true          # stop annealing once T < 1 and the GA's best settled (over-determined problems; refinement converges)
-  jit: auto                # compiled kernels (numba): auto (IK chains or >= 50 relations) | on | off
+  jit: auto                # compiled kernels (numba): auto (IK chains or >= 10 relations) | on | off
   blas_threads: 1          # BLAS threads during a solve (0: the library's default); 1 is faster on small shared machines
   ga:
     population: 100        # paper 4.2.1

@@ -62,3 +62,10 @@ def test_objective_with_compiled_kernels_equals_the_numpy_one(paper_graph, truth
         model.jit = jit
         out.append(Objective(model, np.random.default_rng(4), n_samples=64, sampler="laplace", jit=jit)(X, T).log_value)
     np.testing.assert_allclose(out[1], out[0], rtol=0, atol=1e-8)
+
+
+def test_paper_calibration_uses_the_compiled_kernels_when_available(paper_graph):
+    """``jit: auto`` compiles the 10-contact calibration (JIT_MIN_RELATIONS); ``off`` keeps numpy."""
+    from bayes_cad_ros.core.solver import Solver, SolverOptions
+    assert Solver(paper_graph, SolverOptions(seed=0)).objective.jit == kernels.available()
+    assert not Solver(paper_graph, SolverOptions(seed=0, jit="off")).objective.jit

@@ -171,7 +171,7 @@ class Solver:
         self._best_seen: Optional[np.ndarray] = None
         self._settle_seen: Optional[np.ndarray] = None
 
-    JIT_MIN_RELATIONS = 50
+    JIT_MIN_RELATIONS = 10
     GALLOP_MIN_RELATIONS = 200
 
     def _use_jit(self) -> bool:
@@ -179,11 +179,15 @@ class Solver:
 
         ``auto``: when the unknowns drive revolute chains (IK: the chain kernel saves
         1-1.5 s of a 3 s two-arm solve, measured) or the problem has at least
-        ``JIT_MIN_RELATIONS`` relation links.  Loading numba and the cached kernels costs
-        ~1 s once per process (0.5 s import + 0.5 s cache load), which a 10-contact
-        calibration (EP ~0.1-0.3 s) does not recover.  The choice depends on the problem
-        only, never on what the process has loaded: the compiled and numpy paths agree to
-        round-off, not bit for bit, and the node's worker must reproduce the CLI exactly.
+        ``JIT_MIN_RELATIONS`` relation links.  With the fused arc-model closing poses
+        (:func:`.kernels.poly_closing`) beside the EP kernel, the paper's 10-contact
+        calibration takes 0.77 of the numpy path's CPU time per solve (interleaved runs,
+        5 seeds, identical answers to round-off).  Loading numba and the cached kernels
+        costs ~0.4 s CPU (~1 s wall on the loaded VM) once per process: the node's
+        worker loads them when it is ready (:func:`.kernels.warm`); the first solve of any
+        other process pays it (a one-shot CLI solve is slower, a session of solves faster).  The choice depends on the problem only, never
+        on what the process has loaded: the compiled and numpy paths agree to round-off,
+        not bit for bit, and the node's worker must reproduce the CLI exactly.
         """
         if self.opt.jit == "off":
             return False
