@@ -104,6 +104,7 @@ class ArcModel:
         self.frames, self.full = self._needed(model)
         self.index = {f: i for i, f in enumerate(self.frames)}
         self._columns: dict[Any, tuple[_Batch, Any]] = {}
+        self._plan: Optional[tuple[np.ndarray, np.ndarray]] = None
         self.degree: Optional[int] = None
         self.errors: dict[int, dict[str, float]] = {}
         self.W: Optional[np.ndarray] = None
@@ -232,9 +233,8 @@ class ArcModel:
         return _PolyFrames(self, u, L.shape[:-1])
 
     def plan(self) -> tuple[np.ndarray, np.ndarray]:
-        """The monomial plan flattened for the compiled kernel: feature ``1 + d + r`` = feature ``src[r]`` x ``u[var[r]]``."""
-        key = "plan"
-        if key not in self._columns:
+        """Return the flat monomial plan of the compiled kernel: feature ``1 + d + r`` = ``src[r]`` x ``u[var[r]]``."""
+        if self._plan is None:
             assert self.degree is not None, "the plan of a fitted model only"
             d = self.model.dl
             src, var = [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int64)]
@@ -243,8 +243,8 @@ class ArcModel:
                 src.append(start + prev_idx)
                 var.append(var_idx)
                 start, size = start + size, len(prev_idx)
-            self._columns[key] = (None, (np.concatenate(src).astype(np.int64), np.concatenate(var).astype(np.int64)))
-        return self._columns[key][1]
+            self._plan = (np.concatenate(src).astype(np.int64), np.concatenate(var).astype(np.int64))
+        return self._plan
 
     def report(self) -> dict:
         """Report what was fitted and how well (for the result's diagnostics)."""
@@ -355,7 +355,7 @@ class _PolyFrames:
         return self._grouped(model, batch, store, Pl, N), None
 
     def _compiled(self, model: Model, batch: _Batch, store: dict, Pl: int, N: int) -> Optional[np.ndarray]:
-        """Closing translations (B, Pl, N, 3) from the fused compiled kernel (None when it is off).
+        """Compute the closing translations (B, Pl, N, 3) with the fused compiled kernel (None when it is off).
 
         Agrees with :meth:`_grouped` to round-off (the products are summed in another order).
         """

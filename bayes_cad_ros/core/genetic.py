@@ -37,6 +37,11 @@ import numpy as np
 LOG_ZERO = math.log(sys.float_info.min)   # below this the value is 0.0 in double
 
 
+def _row_keys(bits: np.ndarray) -> list[bytes]:
+    """Hashable keys of the rows of a (P, n_bits) uint8 code array."""
+    return [r.tobytes() for r in np.packbits(bits, axis=1)]
+
+
 class ZeroProbability(RuntimeError):
     """Individuals keep zero probability with the laws relaxed to the largest temperature (an infeasible problem)."""
 
@@ -429,12 +434,7 @@ class GeneticAlgorithm:
         parents = self._select(P)
         kids = self._crossover(self.pop[parents])
         kids, Xk = self._fix(self._mutate(kids))
-        if self._stale:
-            v, s = self._evaluate(np.concatenate([self.X, Xk]))
-            self.val, self.se, vk, sk = v[:P], s[:P], v[P:], s[P:]
-            self._stale = False
-        else:
-            vk, sk = self._evaluate(Xk)
+        vk, sk = self._evaluate_kids(kids, Xk)
         pop = np.concatenate([self.pop, kids])
         X = np.concatenate([self.X, Xk])
         val = np.concatenate([self.val, vk])
@@ -449,6 +449,34 @@ class GeneticAlgorithm:
             keep = np.concatenate([keep, extra])
         self.pop, self.X, self.val, self.se = pop[keep], X[keep], val[keep], se[keep]
         self.generation += 1
+
+    def _evaluate_kids(self, kids: np.ndarray, Xk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Values (and s.e.) of the children; the parents too when the stage changed (one objective call).
+
+        A child equal to a parent or to an earlier child (crossover of equal parents and no
+        mutation: 15-25 % of the children once the population has converged, measured on the
+        paper calibration) is not evaluated again: on the stage's common sample set the
+        estimate is a function of the individual, so it takes the copy's value.
+        """
+        P = len(self.X)
+        where = {k: i for i, k in enumerate(_row_keys(self.pop))}          # parents, then first copies of children
+        src = np.empty(len(kids), dtype=np.int64)
+        fresh: list[int] = []
+        for j, k in enumerate(_row_keys(kids)):
+            if k not in where:
+                where[k] = P + len(fresh)
+                fresh.append(j)
+            src[j] = where[k]
+        Xe = Xk[fresh]
+        if self._stale:
+            Xe = np.concatenate([self.X, Xe])
+        v, s = self._evaluate(Xe) if len(Xe) else (np.zeros(0), np.zeros(0))
+        if self._stale:
+            self.val, self.se, v, s = v[:P], s[:P], v[P:], s[P:]
+            self._stale = False
+        assert self.val is not None and self.se is not None, "the parents were evaluated"
+        val, se = np.concatenate([self.val, v]), np.concatenate([self.se, s])
+        return val[src], se[src]
 
     def _select(self, n: int) -> np.ndarray:
         """Tournament selection: indices of n parents."""

@@ -185,9 +185,10 @@ class Solver:
         5 seeds, identical answers to round-off).  Loading numba and the cached kernels
         costs ~0.4 s CPU (~1 s wall on the loaded VM) once per process: the node's
         worker loads them when it is ready (:func:`.kernels.warm`); the first solve of any
-        other process pays it (a one-shot CLI solve is slower, a session of solves faster).  The choice depends on the problem only, never
-        on what the process has loaded: the compiled and numpy paths agree to round-off,
-        not bit for bit, and the node's worker must reproduce the CLI exactly.
+        other process pays it (a one-shot CLI solve is slower, a session of solves faster).
+        The choice depends on the problem only, never on what the process has loaded: the
+        compiled and numpy paths agree to round-off, not bit for bit, and the node's worker
+        must reproduce the CLI exactly.
         """
         if self.opt.jit == "off":
             return False
