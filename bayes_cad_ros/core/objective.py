@@ -444,7 +444,8 @@ class Objective:
         poly = kw.pop("poly", None)
         poses = ([poly.relative(m, b, kw["store"], kw.get("lookup")) for b in m.batches] if poly is not None
                  else m.closing_poses(kw["store"], kw.get("lookup")))
-        corr = m.log_prior_l(L) - self._log_q(L, mu, C)
+        lp = m.log_prior_l(L)
+        corr = lp - self._log_q(L, mu, C, lp)
         return m.log_terms(X, poses, T) + corr, poses, corr
 
     #: re-use the GA survivors' proposals across temperatures (:meth:`_reweighted`).  Off: it made
@@ -505,11 +506,13 @@ class Objective:
     def _integrand(self, X: np.ndarray, L: np.ndarray, T: float) -> np.ndarray:
         return self.model.log_integrand(X, L, T, **self._frames_kw(X, L))
 
-    def _log_q(self, L: np.ndarray, mu: np.ndarray, C: np.ndarray) -> np.ndarray:
+    def _log_q(self, L: np.ndarray, mu: np.ndarray, C: np.ndarray,
+               log_prior: Optional[np.ndarray] = None) -> np.ndarray:
         """Log density of the defensive mixture proposal at L (P, N, dl).
 
         The first ``n_lap`` samples are ``mu + C z`` with the stored standard normals z,
-        so only the defensive (prior) samples need a triangular solve.
+        so only the defensive (prior) samples need a triangular solve.  ``log_prior``: the
+        prior's log density at L (P, N), when the caller has it.
         """
         dl = L.shape[-1]
         logdet = np.sum(np.log(np.diagonal(C, axis1=-2, axis2=-1)), axis=-1)[:, None]
@@ -521,7 +524,8 @@ class Objective:
         z = np.linalg.solve(C, np.swapaxes(d, -1, -2))                 # (P, dl, n_def)
         lq = np.concatenate([lq_lap, -0.5 * np.sum(z * z, axis=-2) + const], axis=1)
         f = self.n_def / self.N
-        return np.logaddexp(math.log1p(-f) + lq, math.log(f) + self.model.log_prior_l(L))
+        lp = self.model.log_prior_l(L) if log_prior is None else log_prior
+        return np.logaddexp(math.log1p(-f) + lq, math.log(f) + lp)
 
     def _stencil_features(self, X: np.ndarray, steps: np.ndarray, T: float) -> tuple:
         """Proposal features on the stencil around the prior mean, shared by all individuals."""
