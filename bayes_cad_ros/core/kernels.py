@@ -62,6 +62,9 @@ def warm() -> float:
         law = [(0, 1, HalfGaussian.stack([HalfGaussian(1.0)]))]
         ep_sweeps(np.ones((1, 1, 1)), np.zeros((1, 1)), law, 0.0, np.ones((1, 1)), np.zeros((1, 1)),
                   np.ones(1), np.zeros(1), 1)
+        none = np.zeros(0, dtype=np.int64)
+        poly_closing(np.zeros((1, 1)), none, none, np.zeros((2, 3)), np.zeros(1, dtype=np.int64),
+                     np.eye(3)[None, None], np.zeros((1, 1, 3)), (1, 1))
     return time.perf_counter() - t
 
 
