@@ -12,6 +12,7 @@ reported; when it exceeds the tolerance at the highest degree tried, the model i
 used and the objective evaluates chains exactly.
 """
 
+import functools
 import itertools
 from dataclasses import dataclass
 from math import comb
@@ -22,17 +23,24 @@ import numpy as np
 from .model import L_CLS, Model, _Batch
 
 
-def _monomial_index(d: int, degree: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """For each degree k >= 2: (index into the degree k-1 block, variable index)."""
+@functools.lru_cache(maxsize=64)
+def _monomial_index(d: int, degree: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """For each degree k >= 2: (index into the degree k-1 block, variable index).
+
+    Cached (a solve asks for the same few plans hundreds of times; building one was ~5 %
+    of a 10-contact evaluation); the arrays are read only.
+    """
     blocks: list[list[tuple[int, ...]]] = [[(i,) for i in range(d)]]
     plans = []
     for _ in range(2, degree + 1):
         prev = blocks[-1]
         pos = {m: i for i, m in enumerate(prev)}
         nxt = list(itertools.combinations_with_replacement(range(d), len(prev[0]) + 1))
-        plans.append((np.array([pos[m[:-1]] for m in nxt]), np.array([m[-1] for m in nxt])))
+        a, b = np.array([pos[m[:-1]] for m in nxt]), np.array([m[-1] for m in nxt])
+        a.flags.writeable = b.flags.writeable = False
+        plans.append((a, b))
         blocks.append(nxt)
-    return plans
+    return tuple(plans)
 
 
 def monomials(u: np.ndarray, degree: int) -> np.ndarray:
@@ -53,13 +61,18 @@ def monomials(u: np.ndarray, degree: int) -> np.ndarray:
     (M, C(d + degree, degree)) array
     """
     M, d = u.shape
-    ut = np.ascontiguousarray(u.T)
-    out = [np.ones((1, M)), ut]
-    block = ut
+    out = np.empty((comb(d + degree, degree), M))
+    out[0] = 1.0
+    if degree == 0:
+        return out.T
+    out[1:1 + d] = u.T
+    ut = out[1:1 + d]
+    a, b = 1, 1 + d                      # rows of the previous block; written in place, no concatenation
     for prev_idx, var_idx in _monomial_index(d, degree):
-        block = block[prev_idx] * ut[var_idx]
-        out.append(block)
-    return np.concatenate(out[:degree + 1], axis=0).T
+        n = len(prev_idx)
+        np.multiply(out[a:b][prev_idx], ut[var_idx], out=out[b:b + n])
+        a, b = b, b + n
+    return out.T
 
 
 class ArcModel:
@@ -91,6 +104,7 @@ class ArcModel:
         self.frames, self.full = self._needed(model)
         self.index = {f: i for i, f in enumerate(self.frames)}
         self._columns: dict[Any, tuple[_Batch, Any]] = {}
+        self._plan: Optional[tuple[np.ndarray, np.ndarray]] = None
         self.degree: Optional[int] = None
         self.errors: dict[int, dict[str, float]] = {}
         self.W: Optional[np.ndarray] = None
@@ -196,7 +210,10 @@ class ArcModel:
             ends = np.cumsum(counts)
             Wv = self.columns(batch)[:, order]                                       # (F, B, 3)
             Wt = np.ascontiguousarray(np.transpose(Wv, (2, 1, 0)).reshape(-1, Wv.shape[0]))   # (3B, F)
-            self._columns[key] = (batch, _Grouping(parents, list(zip(ends - counts, ends)), order, Wt))
+            inverse = np.argsort(order, kind="stable")
+            self._columns[key] = (batch, _Grouping(parents, list(zip(ends - counts, ends)), order, Wt,
+                                                   np.repeat(np.arange(len(parents)), counts), inverse,
+                                                   bool(np.array_equal(order, np.arange(len(order))))))
         return self._columns[key][1]
 
     def evaluate(self, L: np.ndarray) -> "_PolyFrames":
@@ -212,8 +229,22 @@ class ArcModel:
             Looked up like exact frames: translations (B, Pl, N, 3), rotations (B, Pl, N, 3, 3).
         """
         assert self.degree is not None, "evaluate a fitted model only"
-        Phi = monomials(((L - self.center) / self.scale).reshape(-1, self.model.dl), self.degree)
-        return _PolyFrames(self, Phi, L.shape[:-1])
+        u = ((L - self.center) / self.scale).reshape(-1, self.model.dl)
+        return _PolyFrames(self, u, L.shape[:-1])
+
+    def plan(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return the flat monomial plan of the compiled kernel: feature ``1 + d + r`` = ``src[r]`` x ``u[var[r]]``."""
+        if self._plan is None:
+            assert self.degree is not None, "the plan of a fitted model only"
+            d = self.model.dl
+            src, var = [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int64)]
+            start, size = 1, d                            # the previous block (first: the degree-1 columns)
+            for prev_idx, var_idx in _monomial_index(d, self.degree):
+                src.append(start + prev_idx)
+                var.append(var_idx)
+                start, size = start + size, len(prev_idx)
+            self._plan = (np.concatenate(src).astype(np.int64), np.concatenate(var).astype(np.int64))
+        return self._plan
 
     def report(self) -> dict:
         """Report what was fitted and how well (for the result's diagnostics)."""
@@ -227,13 +258,18 @@ class _Grouping:
 
     ``parents`` the K distinct parents; ``segments`` [(start, stop)] of each one's children
     in ``order`` (indices into the batch); ``Wt`` (3 B, F) the children's translation
-    coefficients, component-major, in that order.
+    coefficients, component-major, in that order; ``parent_of`` (B,) each grouped child's
+    parent (index into ``parents``); ``inverse`` the permutation back to the batch order
+    (``identity`` when ``order`` is already that order).
     """
 
     parents: list[str]
     segments: list[tuple[int, int]]
     order: np.ndarray
     Wt: np.ndarray
+    parent_of: np.ndarray
+    inverse: np.ndarray
+    identity: bool
 
 
 class _PolyFrames:
@@ -255,13 +291,25 @@ class _PolyFrames:
     FOLD_MIN_SAMPLES = 48
     FOLD_MAX_INDIVIDUALS_SHARE = 8
 
-    def __init__(self, arc: ArcModel, Phi: np.ndarray, lead: tuple[int, ...]) -> None:
+    def __init__(self, arc: ArcModel, u: np.ndarray, lead: tuple[int, ...]) -> None:
         self.arc = arc
-        self.Phi = Phi
+        self.u = u
+        self._Phi: Optional[np.ndarray] = None
         self.lead = lead
         self.full_index = {f: i for i, f in enumerate(arc.full)}
         self._t: Optional[np.ndarray] = None
         self._R: Optional[np.ndarray] = None
+
+    @property
+    def Phi(self) -> np.ndarray:
+        """Monomial features (M, F) of the standardised samples ``u`` (M, d), computed on first use.
+
+        The compiled closing-pose kernel reads ``u`` itself, so a GA evaluation never builds them.
+        """
+        if self._Phi is None:
+            assert self.arc.degree is not None, "evaluate a fitted model only"
+            self._Phi = monomials(self.u, self.arc.degree)
+        return self._Phi
 
     def _all(self) -> tuple[np.ndarray, Optional[np.ndarray]]:
         if self._t is None:
@@ -298,41 +346,57 @@ class _PolyFrames:
         if not self.arc.fusable(batch):
             return model._relative(batch, store, lookup)
         Pl, N = self.lead if len(self.lead) == 2 else (1,) + tuple(self.lead)
+        if getattr(model, "jit", False) and self._Phi is None:
+            fast = self._compiled(model, batch, store, Pl, N)
+            if fast is not None:
+                return fast, None
         if N >= self.FOLD_MIN_SAMPLES and Pl * self.FOLD_MAX_INDIVIDUALS_SHARE <= N:
             return self._folded(model, batch, store, Pl, N), None
         return self._grouped(model, batch, store, Pl, N), None
 
-    def _grouped(self, model: Model, batch: _Batch, store: dict, Pl: int, N: int) -> np.ndarray:
-        """Compute the closing translations (B, Pl, N, 3): one product for every sample, then a rotation per parent.
+    def _compiled(self, model: Model, batch: _Batch, store: dict, Pl: int, N: int) -> Optional[np.ndarray]:
+        """Compute the closing translations (B, Pl, N, 3) with the fused compiled kernel (None when it is off).
 
-        The children of a batch (probe tips) have few distinct parents (the part's faces):
-        the tips' translations come out of one product ``W^T Phi^T`` laid out
-        component-major (3, B, Pl, N), with the children grouped by parent, so each
-        parent's rotation into its frame is nine whole-array multiply-adds on contiguous
-        blocks; the result is returned as a (B, Pl, N, 3) view of that layout, whose
-        components (what the laws read) are contiguous.
+        Agrees with :meth:`_grouped` to round-off (the products are summed in another order).
+        """
+        from .kernels import poly_closing
+        g = self.arc.grouping(batch)
+        key = ("compiled", id(batch))
+        if key not in self.arc._columns:
+            Wv = self.arc.columns(batch)                                  # (F, B, 3), batch order
+            parent_of = np.empty(len(batch.children), dtype=np.int64)
+            parent_of[g.order] = g.parent_of
+            self.arc._columns[key] = (batch, (np.ascontiguousarray(Wv.reshape(Wv.shape[0], -1)), parent_of))
+        W, parent_of = self.arc._columns[key][1]
+        Ru, tu = model._lookup_exact(store)(g.parents, True)            # (K, P', 1, 3, 3), (K, P', 1, 3)
+        src, var = self.arc.plan()
+        return poly_closing(self.u, src, var, W, parent_of, Ru[:, :, 0], tu[:, :, 0], (Pl, N))
+
+    def _grouped(self, model: Model, batch: _Batch, store: dict, Pl: int, N: int) -> np.ndarray:
+        """Compute the closing translations (B, Pl, N, 3): one product for every sample, then each child's parent rotation.
+
+        The tips' translations come out of one product ``W^T Phi^T`` laid out
+        component-major (3, B, Pl, N), with the children grouped by parent; each child's
+        parent pose is gathered along the batch axis, so the rotation into the parent frame
+        is nine whole-batch multiply-adds (not nine per parent: the arrays are small in the
+        GA, where the per-call cost dominated); the result is returned as a (B, Pl, N, 3)
+        view of that layout, whose components (what the laws read) are contiguous.
         """
         g = self.arc.grouping(batch)
         Ru, tu = model._lookup_exact(store)(g.parents, True)            # (K, P', 1, 3, 3), (K, P', 1, 3)
-        Ru, tu = Ru[:, :, 0], tu[:, :, 0]
+        Rb, tb = Ru[g.parent_of, :, 0], tu[g.parent_of, :, 0]           # (B, P', 3, 3), (B, P', 3) grouped order
         B = len(batch.children)
         Y = (g.Wt @ self.Phi.T).reshape(3, B, Pl, N)                      # rows in grouped order
-        P = max(Pl, Ru.shape[1])                                         # shared samples, many parents' poses
-        out = np.empty((3, B, P, N))
-        for k, (s, e) in enumerate(g.segments):
-            off = np.moveaxis(tu[k], -1, 0)[:, None, :, None]               # (3, 1, P', 1)
-            d = Y[:, s:e]
-            if P == Pl:
-                d -= off
-            else:
-                d = d - off
-            R = Ru[k][..., None]                                          # (P', 3, 3, 1): R[:, j, i] (P', 1)
-            rows = g.order[s:e]
-            for i in range(3):
-                o = d[0] * R[:, 0, i]
-                o += d[1] * R[:, 1, i]
-                o += d[2] * R[:, 2, i]
-                out[i, rows] = o
+        d = Y - np.moveaxis(tb, -1, 0)[..., None]                        # (3, B, P, N)
+        R = np.moveaxis(Rb, (2, 3), (0, 1))[..., None]                   # (3, 3, B, P', 1): R[j, i]
+        out = np.empty((3,) + d.shape[1:])
+        for i in range(3):
+            o = out[i]
+            np.multiply(d[0], R[0, i], out=o)
+            o += d[1] * R[1, i]
+            o += d[2] * R[2, i]
+        if not g.identity:
+            out = out[:, g.inverse]                                      # back to the batch's child order
         return np.moveaxis(out, 0, -1)
 
     def _folded(self, model: Model, batch: _Batch, store: dict, Pl: int, N: int) -> np.ndarray:
