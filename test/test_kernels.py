@@ -77,3 +77,26 @@ def test_calibration_objective_with_kernels_equals_numpy(paper_graph, truth):
     out = [Objective(Model(paper_graph), np.random.default_rng(4), n_samples=64, sampler="laplace", jit=jit)(X).log_value
            for jit in (False, True)]
     np.testing.assert_allclose(out[1], out[0], rtol=1e-9, atol=1e-7)
+
+
+def _signatures():
+    """Compiled specialisations of every numba dispatcher of the kernel modules."""
+    from bayes_cad_ros.core import chain_kernel
+    return {f"{mod.__name__}.{name}": len(f.signatures) for mod in (kernels, chain_kernel)
+            for name, f in vars(mod).items() if hasattr(f, "signatures")}
+
+
+def test_warm_leaves_nothing_for_the_calibration_or_the_ik_to_compile(paper_graph, repo_root):
+    """After ``kernels.warm()`` (the worker and dev.sh call it) no solve compiles or loads a kernel."""
+    import os
+    from dataclasses import replace
+
+    from bayes_cad_ros.core.solver import SolverOptions, solve
+    from bayes_cad_ros.scene.loader import load_scene
+    kernels.warm()
+    before = _signatures()
+    assert before["bayes_cad_ros.core.kernels._poly_closing_all"] >= 1
+    solve(paper_graph, SolverOptions(seed=0, jit="on", posterior="off"), problem="paper_calibration")
+    scene = load_scene(os.path.join(repo_root, "config", "scenes", "paper_two_arm_ik.yaml"))
+    solve(scene.graph(), replace(scene.solver, seed=0, jit="on", posterior="off"), problem=scene.name)
+    assert _signatures() == before

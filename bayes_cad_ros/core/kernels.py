@@ -51,9 +51,10 @@ def available() -> bool:
 
 
 def warm() -> float:
-    """Import numba and load (or compile) the kernels now; returns the seconds it took.
+    """Import numba and load (or compile) the kernels now, the chain kernels too; returns the seconds it took.
 
-    For long-lived processes (the node's worker, the bench) so that no solve pays it.
+    For long-lived processes (the node's worker, the bench) and installs (``dev.sh``) so
+    that no solve pays it.
     """
     import time
     t = time.perf_counter()
@@ -65,6 +66,12 @@ def warm() -> float:
         none = np.zeros(0, dtype=np.int64)
         poly_closing(np.zeros((1, 1)), none, none, np.zeros((2, 3)), np.zeros(1, dtype=np.int64),
                      np.eye(3)[None, None], np.zeros((1, 1, 3)), (1, 1))
+        for writeable in (True, False):        # the frame store hands out read-only parents too
+            parents = np.tile(np.eye(4), (1, 1, 1, 1, 1))
+            parents.flags.writeable = writeable
+            compose_rz(parents, np.eye(3)[None], np.zeros((1, 3)), np.zeros((1, 1, 1)))
+        from . import chain_kernel
+        chain_kernel.warm()
     return time.perf_counter() - t
 
 
