@@ -60,9 +60,9 @@ def _serve(scene_file: str, conn: Connection, cancel: Any, parent: int) -> None:
 
 
 def _warm_kernels() -> None:
-    """Load numba and the compiled EP kernel now, once per worker, not in the first solve that uses them.
+    """Load numba and the compiled kernels now, once per worker, not in the first solve that uses them.
 
-    ~1 s from numba's on-disk cache (the very first compile after an install ~6 s); the node
+    ~1 s from numba's on-disk cache (compiled by ``dev.sh`` at install, else ~10-25 s here); the node
     is already answering meanwhile, a solve sent at once waits for it.
     """
     try:
