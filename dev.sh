@@ -67,7 +67,7 @@ ensure_venv() {
   if [ ! -f "$pkg_stamp" ] || ! "$VENV/bin/python" -c "import bayes_cad_ros" 2>/dev/null; then
     "$VENV/bin/python" -m pip install -q --no-deps --force-reinstall . >/dev/null
     # compile the numba kernels into their on-disk cache now, not in the first solve that uses them
-    "$VENV/bin/python" -c "from bayes_cad_ros.core import kernels; print(f'kernels compiled in {kernels.warm():.0f} s (once per install)')" \
+    "$VENV/bin/python" -c "from bayes_cad_ros.core import warmup; print(f'kernels compiled in {warmup.warm():.0f} s (once per install)')" \
       || echo "warning: the compiled kernels did not build; the solver uses its numpy path" >&2
     rm -f "$VENV"/.package-*; touch "$pkg_stamp"
   fi

@@ -87,13 +87,14 @@ def _signatures():
 
 
 def test_warm_leaves_nothing_for_the_calibration_or_the_ik_to_compile(paper_graph, repo_root):
-    """After ``kernels.warm()`` (the worker and dev.sh call it) no solve compiles or loads a kernel."""
+    """After ``warmup.warm()`` (the worker and dev.sh call it) no solve compiles or loads a kernel."""
     import os
     from dataclasses import replace
 
     from bayes_cad_ros.core.solver import SolverOptions, solve
+    from bayes_cad_ros.core import warmup
     from bayes_cad_ros.scene.loader import load_scene
-    kernels.warm()
+    warmup.warm()
     before = _signatures()
     assert before["bayes_cad_ros.core.kernels._poly_closing_all"] >= 1
     solve(paper_graph, SolverOptions(seed=0, jit="on", posterior="off"), problem="paper_calibration")

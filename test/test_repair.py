@@ -208,8 +208,9 @@ def test_compiled_frames_equal_the_numpy_path(build):
 
 @pytest.mark.skipif(not chain_kernel.available(), reason="numba not installed or BAYES_CAD_JIT=0")
 def test_warm_compiles_the_specialisations_the_two_arm_model_uses():
-    """``chain_kernel.warm`` on its own small arm leaves nothing for a real model's calls to compile."""
-    chain_kernel.warm()
+    """``warmup.warm`` on its own small arm leaves nothing for a real model's calls to compile."""
+    from bayes_cad_ros.core import warmup
+    warmup.warm()
     kernels = (chain_kernel._closing_all, chain_kernel._frames_all)
     before = [len(k.signatures) for k in kernels]
     assert before == [1, 1]

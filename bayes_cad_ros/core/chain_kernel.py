@@ -38,38 +38,6 @@ def available() -> bool:
     return kernels.build_once(_STATE, "fn", _build, kernels.available())
 
 
-def warm() -> None:
-    """Load (or compile) both kernels now, on a small revolute arm whose tool face lies on a fixed face.
-
-    Every model's frame table has the same array types, so this is the one specialisation
-    the solves use: long-lived processes and installs call it (through :func:`.kernels.warm`)
-    so that no solve pays the load (~0.5 s) or, after the sources changed, the compile (~15 s).
-    """
-    if not available():
-        return
-    from .distributions import Gaussian, Uniform
-    from .geometry import Face
-    from .graph import KinematicGraph, Link
-    from .model import Model
-    from .robots import REVOLUTE, ChainJoint, SerialChain
-    joints = [ChainJoint(f"j{i}", REVOLUTE, origin=(0.1, 0, 0.2, 0.5 * i, 0, 0), zero_prior=Gaussian(0.0, 0.01))
-              for i in range(2)]
-    g = KinematicGraph("world")
-    q = [g.add_unknown(f"q{i}", Uniform(-2.0, 2.0), unit="rad") for i in range(2)]
-    tool = SerialChain("arm", joints, tool=(0, 0, 0.1, 0, 0, 0)).add_to_graph(g, "a", q, zero_vars=None)
-    base, probe = Face.rectangle("base", 0.1, 0.1), Face.rectangle("probe", 0.02, 0.02)
-    g.attach("world", base, Link("world/base", pose={"tx": 0.3, "tz": 0.2}))
-    g.attach(tool, probe, Link("tool/probe", pose={"ry": math.pi}))
-    g.attach(base, probe, Link("contact", laws={"tz": Gaussian(0.0, 1e-3), "rx": Gaussian(0.0, 0.01),
-                                                "ry": Gaussian(0.0, 0.01)}))
-    model = Model(g)
-    model.jit = True
-    X = np.full((2, model.dx), 0.1)
-    L0 = model.l_moments()[0][None, None, :]
-    model.frames(X, np.repeat(L0, 2, axis=1))
-    model.repair_jacobian(X, L0)
-
-
 def closing_twists(tab: Any, X: np.ndarray) -> Optional[tuple[np.ndarray, np.ndarray]]:
     """Compute the closing poses of the relation links and their body-twist Jacobians, per individual.
 

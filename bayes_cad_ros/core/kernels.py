@@ -51,10 +51,10 @@ def available() -> bool:
 
 
 def warm() -> float:
-    """Import numba and load (or compile) the kernels now, the chain kernels too; returns the seconds it took.
+    """Import numba and load (or compile) this module's kernels now; returns the seconds it took.
 
-    For long-lived processes (the node's worker, the bench) and installs (``dev.sh``) so
-    that no solve pays it.
+    Through :func:`.warmup.warm` (with the chain kernels) for long-lived processes (the
+    node's worker) and installs (``dev.sh``) so that no solve pays it.
     """
     import time
     t = time.perf_counter()
@@ -70,8 +70,6 @@ def warm() -> float:
             parents = np.tile(np.eye(4), (1, 1, 1, 1, 1))
             parents.flags.writeable = writeable
             compose_rz(parents, np.eye(3)[None], np.zeros((1, 3)), np.zeros((1, 1, 1)))
-        from . import chain_kernel
-        chain_kernel.warm()
     return time.perf_counter() - t
 
 

@@ -184,7 +184,7 @@ class Solver:
         calibration takes 0.77 of the numpy path's CPU time per solve (interleaved runs,
         5 seeds, identical answers to round-off).  Loading numba and the cached kernels
         costs ~0.4 s CPU (~1 s wall on the loaded VM) once per process: the node's
-        worker loads them when it is ready (:func:`.kernels.warm`); the first solve of any
+        worker loads them when it is ready (:func:`.warmup.warm`); the first solve of any
         other process pays it (a one-shot CLI solve is slower, a session of solves faster).
         The choice depends on the problem only, never on what the process has loaded: the
         compiled and numpy paths agree to round-off, not bit for bit, and the node's worker

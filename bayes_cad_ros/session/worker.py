@@ -66,8 +66,8 @@ def _warm_kernels() -> None:
     is already answering meanwhile, a solve sent at once waits for it.
     """
     try:
-        from ..core import kernels
-        kernels.warm()
+        from ..core import warmup
+        warmup.warm()
     except Exception:       # not the worker's to report: a solve that needs the kernels says what failed
         pass
 
