@@ -289,9 +289,29 @@ class HalfGaussian(Distribution):
     def log_kernel(self, x: FloatOrArray, T: float = 0.0) -> FloatOrArray:
         """Relaxed one-sided kernel, continuous at the edge."""
         s = _bc(self.sigma, x)
-        d = x - _bc(self.lower, x)
+        d = np.subtract(x, _bc(self.lower, x))
         s_pos = s * (1.0 + T)
         norm = math.log(2.0) - np.log(s_pos) - _LOG_SQRT_2PI
+        if np.ndim(d) == 0:
+            return self._log_kernel_plain(d, s, s_pos, norm, T)
+        # in place on the fresh d (~300 calls on 10^5 elements per paper calibration solve);
+        # bit for bit the plain formula: above the edge its tail term is -0.0, below it the
+        # Gaussian term is, and (-d)^2 = d^2
+        if T <= 0.0:
+            z = np.divide(d, s_pos)
+            u = np.multiply(0.5, z)
+            u *= z
+            return np.where(d >= 0.0, np.subtract(norm, u, out=u), -np.inf)
+        z = np.divide(d, np.where(d >= 0.0, s_pos, s * T))
+        z *= z
+        z *= -0.5
+        z += norm
+        return z
+
+    @staticmethod
+    def _log_kernel_plain(d: FloatOrArray, s: FloatOrArray, s_pos: FloatOrArray, norm: FloatOrArray,
+                          T: float) -> FloatOrArray:
+        """:meth:`log_kernel` at ``d = x - lower``, as written (the reference of the in-place version)."""
         if T <= 0.0:
             z = d / s_pos
             return np.where(d >= 0.0, norm - 0.5 * z * z, -np.inf)

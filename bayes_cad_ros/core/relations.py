@@ -89,14 +89,29 @@ def _rectangle_log(x: np.ndarray, y: np.ndarray, half: np.ndarray, scale: ArrayL
     Same value as :func:`_polygon_log` on the four edges (opposite edges cannot both be
     violated), with two tests instead of four.
     """
-    dx = np.abs(x) - half[..., 0]
-    dy = np.abs(y) - half[..., 1]
+    # in place on the fresh |x|, |y| (x, y are strided views of (..., 3) poses): the plain
+    # formula's operations in its order, bit for bit, with a third of the full-size passes
+    # and allocations (~300 calls on 10^5 elements per paper calibration solve)
+    dx = _into(np.subtract, np.abs(x), half[..., 0])
+    dy = _into(np.subtract, np.abs(y), half[..., 1])
     if T <= 0.0:
         return np.where((dx <= 0.0) & (dy <= 0.0), 0.0, -np.inf)
-    dx = np.maximum(dx, 0.0)
-    dy = np.maximum(dy, 0.0)
-    w = np.asarray(scale, dtype=float).reshape((-1,) + (1,) * (np.ndim(dx) - 1)) * T
-    return -0.5 * (dx * dx + dy * dy) / (w * w)
+    np.maximum(dx, 0.0, out=dx)
+    np.maximum(dy, 0.0, out=dy)
+    dx *= dx
+    dy *= dy
+    s = _into(np.add, dx, dy)
+    s *= -0.5
+    w = np.asarray(scale, dtype=float).reshape((-1,) + (1,) * (np.ndim(s) - 1)) * T
+    s /= w * w
+    return s
+
+
+def _into(op: np.ufunc, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``op(a, b)``, written into ``a`` (a temporary of the caller's) when the result has its shape."""
+    if np.broadcast_shapes(a.shape, np.shape(b)) == a.shape:
+        return op(a, b, out=a)
+    return op(a, b)
 
 
 def _in_face_log(face: Face, t: np.ndarray, geom: np.ndarray, scale: ArrayLike, T: float) -> np.ndarray:

@@ -1,0 +1,69 @@
+"""The in-place log kernels (rectangle inequality, half-Gaussian) equal their plain formulas bit for bit."""
+
+import math
+
+import numpy as np
+import pytest
+
+from bayes_cad_ros.core import distributions as D
+from bayes_cad_ros.core.relations import _rectangle_log
+
+
+def _plain_rectangle(x, y, half, scale, T):
+    dx = np.abs(x) - half[..., 0]
+    dy = np.abs(y) - half[..., 1]
+    if T <= 0.0:
+        return np.where((dx <= 0.0) & (dy <= 0.0), 0.0, -np.inf)
+    dx = np.maximum(dx, 0.0)
+    dy = np.maximum(dy, 0.0)
+    w = np.asarray(scale, dtype=float).reshape((-1,) + (1,) * (np.ndim(dx) - 1)) * T
+    return -0.5 * (dx * dx + dy * dy) / (w * w)
+
+
+#: pose shapes (B, P, N) with half sizes (B, P', 1, 2): per individual, and broadcast both ways
+SHAPES = [((10, 6, 16), (10, 6, 1, 2)), ((10, 1, 16), (10, 7, 1, 2)), ((10, 5, 4), (10, 1, 1, 2))]
+
+
+def _poses(rng, shape):
+    t = rng.normal(size=shape + (3,)) * 0.1
+    t[0, 0, :4, 0] = [np.nan, np.inf, -0.0, 0.0]
+    t[1, 0, :2, 2] = [np.nan, -0.0]
+    return t
+
+
+@pytest.mark.parametrize("T", [0.0, 0.5, 3.0])
+@pytest.mark.parametrize("shape,half_shape", SHAPES)
+def test_rectangle_log_is_the_plain_formula(T, shape, half_shape):
+    rng = np.random.default_rng(3)
+    t = _poses(rng, shape)
+    half = np.abs(rng.normal(size=half_shape)) * 0.1
+    scale = np.abs(rng.normal(size=10)) + 0.01
+    got = _rectangle_log(t[..., 0], t[..., 1], half, scale, T)
+    want = _plain_rectangle(t[..., 0], t[..., 1], half, scale, T)
+    assert got.shape == want.shape
+    assert np.array_equal(got, want, equal_nan=True)
+    assert np.any(got < 0.0) and np.any(got == 0.0)          # both sides of the edges are exercised
+
+
+@pytest.mark.parametrize("T", [0.0, 0.5, 3.0])
+@pytest.mark.parametrize("shape", [s for s, _ in SHAPES])
+def test_half_gaussian_log_kernel_is_the_plain_formula(T, shape):
+    rng = np.random.default_rng(4)
+    x = _poses(rng, shape)[..., 2]
+    law = D.HalfGaussian.stack([D.HalfGaussian(abs(rng.normal()) + 0.1, rng.normal() * 0.01) for _ in range(10)])
+    s = D._bc(law.sigma, x)
+    d = x - D._bc(law.lower, x)
+    s_pos = s * (1.0 + T)
+    norm = math.log(2.0) - np.log(s_pos) - D._LOG_SQRT_2PI
+    got = law.log_kernel(x, T)
+    want = D.HalfGaussian._log_kernel_plain(d, s, s_pos, norm, T)
+    assert got.shape == want.shape
+    assert np.array_equal(got, want, equal_nan=True)
+    assert np.any(d < 0.0) and np.any(d > 0.0)
+
+
+def test_half_gaussian_scalar_is_the_density():
+    law = D.HalfGaussian(0.5, 0.1)
+    z = (0.4 - 0.1) / 0.5
+    assert law.log_kernel(0.4) == pytest.approx(math.log(2.0) - math.log(0.5) - 0.5 * math.log(2 * math.pi) - 0.5 * z * z)
+    assert law.log_kernel(0.0) == -np.inf
