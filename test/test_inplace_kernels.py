@@ -67,3 +67,18 @@ def test_half_gaussian_scalar_is_the_density():
     z = (0.4 - 0.1) / 0.5
     assert law.log_kernel(0.4) == pytest.approx(math.log(2.0) - math.log(0.5) - 0.5 * math.log(2 * math.pi) - 0.5 * z * z)
     assert law.log_kernel(0.0) == -np.inf
+
+
+@pytest.mark.parametrize("P,N", [(5, 16), (5, 4), (1, 7), (5, 1)])
+def test_rotate_back_matches_the_written_out_rotation(P, N):
+    from bayes_cad_ros.core.model import _rotate_back, _rotate_back_plain
+    from scipy.spatial.transform import Rotation
+    rng = np.random.default_rng(5)
+    Ru = Rotation.random(10 * P, random_state=6).as_matrix().reshape(10, P, 1, 3, 3)
+    d = rng.normal(size=(10, P, N, 3))
+    got = _rotate_back(d, Ru)
+    want = _rotate_back_plain(d, Ru)
+    assert got.shape == want.shape == (10, P, N, 3)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
+    # Ru^T d: rotating back by Ru recovers d
+    np.testing.assert_allclose(np.einsum("...ij,...j->...i", Ru, got), d, atol=1e-13)
