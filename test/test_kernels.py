@@ -100,3 +100,21 @@ def test_warm_leaves_nothing_for_the_calibration_or_the_ik_to_compile(paper_grap
     scene = load_scene(os.path.join(repo_root, "config", "scenes", "paper_two_arm_ik.yaml"))
     solve(scene.graph(), replace(scene.solver, seed=0, jit="on", posterior="off"), problem=scene.name)
     assert _signatures() == before
+
+
+def test_ep_sweeps_covariance_is_the_inverse_precision():
+    # with_sigma: the kernel's Cholesky-based covariance is Lam^-1, NaN where EP failed
+    rng = np.random.default_rng(11)
+    P, F, d = 6, 5, 3
+    J = rng.normal(size=(P, F, d))
+    r = rng.normal(0, 1e-3, (P, F))
+    laws = [(0, F, HalfGaussian.stack([HalfGaussian(5e-4 * (1 + k)) for k in range(F)]))]
+    tau = np.full((P, F), 1 / 5e-4 ** 2)
+    nu = np.zeros((P, F))
+    lam0, m0 = np.full(d, 1e4), np.zeros(d)
+    mu, Lam, tau2, nu2, Sig = kernels.ep_sweeps(J, r, laws, 0.5, tau, nu, lam0, m0, 5, with_sigma=True)
+    plain = kernels.ep_sweeps(J, r, laws, 0.5, tau, nu, lam0, m0, 5)
+    for a, b in zip(plain, (mu, Lam, tau2, nu2)):
+        np.testing.assert_array_equal(a, b)
+    assert np.all(np.isfinite(mu))
+    np.testing.assert_allclose(Sig, np.linalg.inv(Lam), rtol=1e-9, atol=0)

@@ -115,7 +115,8 @@ def site_arrays(laws: list, F: int, T: float) -> Optional[tuple]:
 
 
 def ep_sweeps(J: np.ndarray, r: np.ndarray, laws: list, T: float, tau: np.ndarray, nu: np.ndarray,
-              lam0: np.ndarray, m0: np.ndarray, iters: int, damping: float = 0.8) -> Optional[tuple]:
+              lam0: np.ndarray, m0: np.ndarray, iters: int, damping: float = 0.8,
+              with_sigma: bool = False) -> Optional[tuple]:
     """Compiled :func:`~.objective.expectation_propagation`; None when a law is not supported.
 
     Parameters
@@ -125,10 +126,13 @@ def ep_sweeps(J: np.ndarray, r: np.ndarray, laws: list, T: float, tau: np.ndarra
     laws, T, iters, damping
         As the reference.
     lam0, m0 : (d,) arrays
+    with_sigma : bool
+        Also return the covariances ``Lam^-1`` (P, d, d), which the sweeps compute anyway
+        (from the Cholesky factor; NaN for an individual whose precision is not positive definite).
 
     Returns
     -------
-    (mu (P, d), Lam (P, d, d), tau (P, F), nu (P, F)) arrays, or None
+    (mu (P, d), Lam (P, d, d), tau (P, F), nu (P, F)[, Sigma (P, d, d)]) arrays, or None
     """
     if not available():
         return None
@@ -142,9 +146,10 @@ def ep_sweeps(J: np.ndarray, r: np.ndarray, laws: list, T: float, tau: np.ndarra
     nu = np.array(nu, dtype=float, copy=True, order="C")
     mu = np.empty((J.shape[0], J.shape[2]))
     Lam = np.empty((J.shape[0], J.shape[2], J.shape[2]))
+    Sig = np.empty_like(Lam)
     _STATE["ep"](J, r, kind, a, b, float(T), tau, nu, np.asarray(lam0, dtype=float), np.asarray(m0, dtype=float),
-                 int(iters), float(damping), mu, Lam)
-    return mu, Lam, tau, nu
+                 int(iters), float(damping), mu, Lam, Sig)
+    return (mu, Lam, tau, nu, Sig) if with_sigma else (mu, Lam, tau, nu)
 
 
 def compose_rz(parents: np.ndarray, R_xy: np.ndarray, t: np.ndarray, theta: np.ndarray) -> Optional[np.ndarray]:
@@ -423,10 +428,9 @@ def _moved_little(mu: np.ndarray, mu_old: np.ndarray, Sig: np.ndarray) -> bool:
 
 def _ep_individual(Jp: np.ndarray, rp: np.ndarray, kind: np.ndarray, a: np.ndarray, b: np.ndarray, T: float,
                    taup: np.ndarray, nup: np.ndarray, lam0: np.ndarray, m0: np.ndarray, iters: int, damping: float,
-                   mu: np.ndarray, Lam: np.ndarray) -> None:
-    """EP sweeps of one individual, in place (the reference's per-individual semantics)."""
+                   mu: np.ndarray, Lam: np.ndarray, Sig: np.ndarray) -> None:
+    """EP sweeps of one individual, in place (the reference's per-individual semantics); Sig: Lam's inverse."""
     F, d = Jp.shape
-    Sig = np.empty((d, d))
     eta = np.empty(d)
     Lc = np.zeros((d, d))
     mu_old = np.empty(d)
@@ -452,14 +456,15 @@ def _ep_individual(Jp: np.ndarray, rp: np.ndarray, kind: np.ndarray, a: np.ndarr
             ok = _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc)
     if not ok:
         mu[:] = math.nan
+        Sig[:, :] = math.nan
 
 
 def _ep_all(J: np.ndarray, r: np.ndarray, kind: np.ndarray, a: np.ndarray, b: np.ndarray, T: float, tau: np.ndarray,
             nu: np.ndarray, lam0: np.ndarray, m0: np.ndarray, iters: int, damping: float, mu: np.ndarray,
-            Lam: np.ndarray) -> None:
+            Lam: np.ndarray, Sig: np.ndarray) -> None:
     """EP of every individual (the compiled entry point)."""
     for p in range(J.shape[0]):
-        _ep_individual(J[p], r[p], kind, a, b, T, tau[p], nu[p], lam0, m0, iters, damping, mu[p], Lam[p])
+        _ep_individual(J[p], r[p], kind, a, b, T, tau[p], nu[p], lam0, m0, iters, damping, mu[p], Lam[p], Sig[p])
 
 
 def _build() -> Any:

@@ -651,10 +651,13 @@ class Objective:
         """
         if self.jit:
             from . import kernels
-            out = kernels.ep_sweeps(J, r, laws, T, tau, nu, lam0, self.m0, iters, self.ep_damping)
+            out = kernels.ep_sweeps(J, r, laws, T, tau, nu, lam0, self.m0, iters, self.ep_damping, with_sigma=True)
             if out is not None:
-                mu, Lam, tau, nu = out
-                return mu, Lam, _safe_inv(Lam), tau, nu
+                # the kernel's covariance comes from its Cholesky factor (no batched inverse
+                # here; NaN where the precision is not positive definite: such an individual's
+                # mean is NaN too and its proposal falls back to the prior)
+                mu, Lam, tau, nu, Sigma = out
+                return mu, Lam, Sigma, tau, nu
         return _ep_sweeps(J, r, laws, T, tau, nu, lam0, self.m0, iters, self.ep_damping, Sigma0)
 
     # ------------------------------------------------------------------ adaptation
