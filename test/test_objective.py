@@ -255,3 +255,25 @@ def test_pose_cache_keeps_the_keys_of_duplicate_rows():
         assert miss.size == 0                      # every row just put is found ...
         assert cache.t is not None
         np.testing.assert_array_equal(cache.t[0][0, slots, 0, 0], X[:, 0])   # ... with its own poses
+
+
+def test_cached_stencil_features_equal_fresh_ones(paper_graph):
+    """Stencil features kept per individual equal freshly computed ones (hits, misses, evictions, both law selections)."""
+    model = Model(paper_graph)
+    rng = np.random.default_rng(6)
+    obj = Objective(model, rng, n_samples=16, sampler="laplace")
+    lo = np.array([v.bounds[0] for v in model.x_vars])
+    hi = np.array([v.bounds[1] for v in model.x_vars])
+    X = rng.uniform(lo, hi, (12, model.dx))
+    h = obj.fd_step * np.sqrt(obj.var0)
+    steps = np.concatenate([np.zeros((1, model.dl)), np.diag(h)])
+    obj.STENCIL_ROWS = 16                          # force evictions below
+    for T, Xt in ((3.0, X), (1.0, np.concatenate([X[::3], rng.uniform(lo, hi, (9, model.dx)), X[1:2]])),
+                  (0.0, X[::-1]), (0.5, X)):
+        got, laws = obj._stencil_features(Xt, steps, T)
+        want, want_laws = obj._stencil_fresh(Xt, T)
+        assert got.shape == (len(Xt),) + want.shape[1:]
+        np.testing.assert_array_equal(got, np.broadcast_to(want, got.shape))
+        assert [(a, b) for a, b, _ in laws] == [(a, b) for a, b, _ in want_laws]
+    assert all(len(rows) <= 2 * obj.STENCIL_ROWS for rows in obj._stencil_rows.values())
+    assert any(len(rows) > 1 for rows in obj._stencil_rows.values())

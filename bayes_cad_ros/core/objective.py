@@ -321,6 +321,7 @@ class Objective:
         self.jit = bool(jit)
         self.arc: Optional[ArcModel] = None
         self._stencil_store: Optional[dict] = None
+        self._stencil_rows: dict = {}
         self.evaluations = 0
         self.draws = 0
         self.m0: np.ndarray
@@ -527,14 +528,48 @@ class Objective:
         lp = self.model.log_prior_l(L) if log_prior is None else log_prior
         return np.logaddexp(math.log1p(-f) + lq, math.log(f) + lp)
 
+    #: individuals whose stencil features are kept (per law selection); the oldest half goes beyond
+    STENCIL_ROWS = 4096
+
     def _stencil_features(self, X: np.ndarray, steps: np.ndarray, T: float) -> tuple:
-        """Proposal features on the stencil around the prior mean, shared by all individuals."""
+        """Proposal features on the stencil around the prior mean (shared by all individuals): (P, S, F), laws.
+
+        The features depend on X only (T picks which laws inform the proposal), and the GA
+        re-evaluates its survivors at every new T (~40 % of the rows of a paper calibration):
+        they are kept per individual and law selection, and computed for new rows only.
+        """
         m = self.model
         if self._stencil_store is None:
             self._stencil_L = (self.m0 + steps)[None]
             self._stencil_store = m.eval_free_frames(self._stencil_L)
+        sel = self._law_selection(T)
+        rows = self._stencil_rows.setdefault(sel, {})
+        keys = [x.tobytes() for x in X]
+        miss = [i for i, k in enumerate(keys) if k not in rows]
+        if miss:
+            feats, laws = self._stencil_fresh(X[miss], T)
+            if feats is None:
+                return None, None
+            rows["laws"] = laws
+            if len(rows) > self.STENCIL_ROWS:
+                for k in list(rows)[1:len(rows) // 2]:      # oldest first ("laws" stays)
+                    del rows[k]
+            feats = np.broadcast_to(feats, (len(miss),) + feats.shape[1:])
+            for i, f in zip(miss, feats):
+                rows[keys[i]] = f
+        if "laws" not in rows:
+            return None, None
+        return np.stack([rows[k] for k in keys]), rows["laws"]
+
+    def _stencil_fresh(self, X: np.ndarray, T: float) -> tuple:
+        """:meth:`_stencil_features` computed (the reference of the cached version)."""
+        m = self.model
         store = m.frames(X, self._stencil_L, self._stencil_store)
         return m.gauss_features(X, self._stencil_L, T, store=store)
+
+    def _law_selection(self, T: float) -> tuple:
+        """Which closing laws inform the proposal at T (every relation's ``batch_gauss`` picks by ``gaussian_approx``)."""
+        return tuple(law.gaussian_approx(T) is None for b in self.model.batches if not b.tree for law in b.laws)
 
     def _gauss(self, X: np.ndarray, L: np.ndarray, T: float) -> tuple:
         kw = self._frames_kw(X, L)
