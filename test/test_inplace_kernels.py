@@ -82,3 +82,39 @@ def test_rotate_back_matches_the_written_out_rotation(P, N):
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
     # Ru^T d: rotating back by Ru recovers d
     np.testing.assert_allclose(np.einsum("...ij,...j->...i", Ru, got), d, atol=1e-13)
+
+
+@pytest.mark.parametrize("T", [0.0, 0.5, 3.0])
+@pytest.mark.parametrize("shape,half_shape", SHAPES)
+@pytest.mark.parametrize("strided", [False, True])
+def test_compiled_contact_sum_equals_the_numpy_terms(T, shape, half_shape, strided):
+    """The fused point-on-rectangle + half-Gaussian kernel equals batch_log_terms summed over the batch."""
+    from bayes_cad_ros.core import kernels
+    from bayes_cad_ros.core.geometry import Face
+    from bayes_cad_ros.core.relations import PointOnFace
+    assert kernels.available()
+    rng = np.random.default_rng(7)
+    t = _poses(rng, shape)
+    half = np.abs(rng.normal(size=half_shape)) * 0.1 + 0.05
+    law = D.HalfGaussian.stack([D.HalfGaussian(abs(rng.normal()) * 0.05 + 0.01, rng.normal() * 0.01)
+                                for _ in range(10)])
+    # most samples feasible (inside every rectangle, above every contact's edge), some not
+    feasible = rng.uniform(size=t.shape[1:3]) < 0.7
+    t[..., :2] = np.where(feasible[None, ..., None], 0.04 * np.tanh(t[..., :2]), t[..., :2])
+    t[..., 2] = np.where(feasible[None], law.lower[:, None, None] + np.abs(t[..., 2]), t[..., 2])
+    if strided:                          # the arc kernel's component-major layout
+        t = np.moveaxis(np.ascontiguousarray(np.moveaxis(t, -1, 0)), 0, -1)
+    scale = np.abs(rng.normal(size=10)) + 0.01
+    face = Face.rectangle("f", 0.1, 0.05)
+    rel = PointOnFace(face, D.HalfGaussian(0.5))
+    assert face.half_sizes is not None
+    want = rel.batch_log_terms(t, None, half, [law], scale, T).sum(axis=0)
+    got = rel.batch_log_sum(t, None, half, [law], scale, T, jit=True)
+    assert got.shape == want.shape
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_array_equal(np.isneginf(got), np.isneginf(want))
+    ok = np.isfinite(want)
+    assert ok.sum() > 0 and (T > 0 or (~ok).sum() > 0)
+    np.testing.assert_allclose(got[ok], want[ok], rtol=1e-14, atol=0)
+    assert rel.batch_log_sum(t, None, half, [law], scale, T) is not got
+    np.testing.assert_array_equal(rel.batch_log_sum(t, None, half, [law], scale, T), want)

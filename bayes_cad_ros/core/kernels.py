@@ -271,6 +271,82 @@ def _poly_closing_all(u: np.ndarray, src: np.ndarray, var: np.ndarray, W: np.nda
                         out[i, b, p, n] = d0 * R[c, q, 0, i] + d1 * R[c, q, 1, i] + d2 * R[c, q, 2, i]
 
 
+def rect_half_gauss_sum(t: np.ndarray, half: np.ndarray, scale: np.ndarray, law: Any,
+                        T: float) -> Optional[np.ndarray]:
+    """Compiled sum over B point-on-rectangle contacts of ``log HalfGaussian(tz) + log in-rectangle(tx, ty)``.
+
+    The reference is :meth:`.relations.PointOnFace.batch_log_terms` (its rectangle path,
+    a half-Gaussian law) summed over the batch axis: one pass over the poses instead of
+    ~15 full-size numpy passes; the same IEEE operations per element (the normalisers are
+    computed by numpy), so equal to the reference bit for bit or to round-off.
+
+    Parameters
+    ----------
+    t : (B, P', N', 3) array
+        Closing translations (any strides).
+    half : (B, P'', N'', 2) array
+        Half sizes of the rectangles.
+    scale : (B,) array
+        Inequality length scales.
+    law : stacked HalfGaussian
+        Per-contact ``sigma`` and ``lower`` (B,) or scalars.
+    T : float
+
+    Returns
+    -------
+    (P, N) array (the broadcast of P', P'' and N', N''), or None when the kernels are off
+    or the arrays are not 4-D.
+    """
+    if not available() or t.ndim != 4 or half.ndim != 4 or t.shape[-1] != 3 or half.shape[-1] != 2:
+        return None
+    B = t.shape[0]
+    if half.shape[0] != B:
+        return None
+    # the signature takes writeable arrays: read-only ones (cached views) are copied
+    arrs = [a if a.flags.writeable else a.copy() for a in (np.asarray(t, dtype=np.float64),
+                                                         np.asarray(half, dtype=np.float64))]
+    vec = [np.array(np.broadcast_to(np.asarray(v, dtype=np.float64), (B,))) for v in (scale, law.sigma, law.lower)]
+    sigma = vec[1]
+    s_pos = sigma * (1.0 + T)
+    norm = math.log(2.0) - np.log(s_pos) - 0.5 * math.log(2.0 * math.pi)   # as HalfGaussian.log_kernel
+    P = max(t.shape[1], half.shape[1])
+    N = max(t.shape[2], half.shape[2])
+    out = np.empty((P, N))
+    _STATE["rect_hg"](arrs[0], arrs[1], vec[0], vec[1], vec[2], s_pos, norm, float(T), out)
+    return out
+
+
+def _rect_hg_sum(t: np.ndarray, half: np.ndarray, scale: np.ndarray, sigma: np.ndarray, lower: np.ndarray,
+                 s_pos: np.ndarray, norm: np.ndarray, T: float, out: np.ndarray) -> None:
+    """Loop of :func:`rect_half_gauss_sum` (element formulas in the numpy reference's operation order)."""
+    B, P, N = t.shape[0], out.shape[0], out.shape[1]
+    for p in range(P):
+        pt = p if t.shape[1] > 1 else 0
+        ph = p if half.shape[1] > 1 else 0
+        for n in range(N):
+            nt = n if t.shape[2] > 1 else 0
+            nh = n if half.shape[2] > 1 else 0
+            acc = 0.0
+            for b in range(B):
+                dx = abs(t[b, pt, nt, 0]) - half[b, ph, nh, 0]
+                dy = abs(t[b, pt, nt, 1]) - half[b, ph, nh, 1]
+                d = t[b, pt, nt, 2] - lower[b]
+                if T <= 0.0:
+                    z = d / s_pos[b]
+                    hg = norm[b] - 0.5 * z * z if d >= 0.0 else -math.inf
+                    rect = 0.0 if (dx <= 0.0 and dy <= 0.0) else -math.inf
+                else:
+                    # np.maximum(x, 0) propagates NaN: so do these
+                    dx = dx if (dx > 0.0 or dx != dx) else 0.0
+                    dy = dy if (dy > 0.0 or dy != dy) else 0.0
+                    w = scale[b] * T
+                    rect = -0.5 * (dx * dx + dy * dy) / (w * w)
+                    z = d / (s_pos[b] if d >= 0.0 else sigma[b] * T)
+                    hg = z * z * -0.5 + norm[b]
+                acc += hg + rect
+            out[p, n] = acc
+
+
 # ---------------------------------------------------------------------- scalar math (plain Python)
 def erfcx(x: float) -> float:
     """Scaled complementary error function ``exp(x^2) erfc(x)`` (asymptotic series for x > 25)."""
@@ -481,4 +557,9 @@ def _build() -> Any:
         glb[name] = numba.njit(cache=True, nogil=True)(glb[name])
     _STATE["rz"] = glb["_compose_rz_all"]
     _STATE["poly"] = glb["_poly_closing_all"]
+    # one eager signature for any strides (the poses come as views of several layouts),
+    # compiled (or loaded) here, so no solve ever compiles it
+    sig = "void(f8[:, :, :, :], f8[:, :, :, :], f8[:], f8[:], f8[:], f8[:], f8[:], f8, f8[:, :])"
+    glb["_rect_hg_sum"] = numba.njit(sig, cache=True, nogil=True)(glb["_rect_hg_sum"])
+    _STATE["rect_hg"] = glb["_rect_hg_sum"]
     return glb["_ep_all"]

@@ -741,8 +741,7 @@ class Model:
         total: Any = 0.0
         for b, (t, R) in zip(self.batches, poses):
             geom = b.geometry(X) if X is not None else b.geometry(np.zeros((1, self.dx)))
-            terms = b.rep.batch_log_terms(t, R, geom, b.laws, b.scale, T, tree=b.tree)
-            total = total + terms.sum(axis=0)
+            total = total + b.rep.batch_log_sum(t, R, geom, b.laws, b.scale, T, tree=b.tree, jit=self.jit)
         return total
 
     def gauss_features(self, X: np.ndarray, L: np.ndarray, T: float, free_store: Optional[dict] = None,

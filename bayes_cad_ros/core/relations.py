@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, Mapping, Optional, Sequence, cast
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .distributions import Distribution, FloatOrArray, Inequality, Uniform
+from .distributions import Distribution, FloatOrArray, HalfGaussian, Inequality, Uniform
 from .expressions import Expr
 from .poses import PARAMS, euler_from_matrix, wrap_angle
 
@@ -189,6 +189,14 @@ class Relation:
         (B, ...) array
         """
         raise NotImplementedError
+
+    def batch_log_sum(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                      scale: np.ndarray, T: float, tree: bool = False, jit: bool = False) -> FloatOrArray:
+        """:meth:`batch_log_terms` summed over the batch axis: (...) array.
+
+        ``jit``: a relation may use a compiled kernel (:mod:`.kernels`) that fuses the terms and the sum.
+        """
+        return self.batch_log_terms(t, R, geom, laws, scale, T, tree=tree).sum(axis=0)
 
     def batch_gauss(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
                     T: float) -> GaussFeatures:
@@ -369,6 +377,16 @@ class PointOnFace(Relation):
         if tree:
             return ineq
         return laws[0].log_kernel(t[..., 2], T) + ineq
+
+    def batch_log_sum(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                      scale: np.ndarray, T: float, tree: bool = False, jit: bool = False) -> FloatOrArray:
+        """Summed over the batch; rectangles with half-Gaussian laws (the paper's contacts) fused when ``jit``."""
+        if jit and not tree and self.face.half_sizes is not None and isinstance(laws[0], HalfGaussian):
+            from .kernels import rect_half_gauss_sum
+            fast = rect_half_gauss_sum(t, geom, scale, laws[0], T)
+            if fast is not None:
+                return fast
+        return super().batch_log_sum(t, R, geom, laws, scale, T, tree=tree)
 
     def batch_gauss(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
                     T: float) -> GaussFeatures:
