@@ -318,16 +318,23 @@ def rect_half_gauss_sum(t: np.ndarray, half: np.ndarray, scale: np.ndarray, law:
 
 def _rect_hg_sum(t: np.ndarray, half: np.ndarray, scale: np.ndarray, sigma: np.ndarray, lower: np.ndarray,
                  s_pos: np.ndarray, norm: np.ndarray, T: float, out: np.ndarray) -> None:
-    """Loop of :func:`rect_half_gauss_sum` (element formulas in the numpy reference's operation order)."""
+    """Loop of :func:`rect_half_gauss_sum` (element formulas in the numpy reference's operation order).
+
+    Contacts outermost (``out`` accumulates them in order, as numpy's sum over the batch
+    axis), samples innermost: the poses are read along their sample stride.
+    """
     B, P, N = t.shape[0], out.shape[0], out.shape[1]
-    for p in range(P):
-        pt = p if t.shape[1] > 1 else 0
-        ph = p if half.shape[1] > 1 else 0
-        for n in range(N):
-            nt = n if t.shape[2] > 1 else 0
-            nh = n if half.shape[2] > 1 else 0
-            acc = 0.0
-            for b in range(B):
+    out[:, :] = 0.0
+    for b in range(B):
+        w = scale[b] * T
+        ww = w * w
+        s_neg = sigma[b] * T
+        for p in range(P):
+            pt = p if t.shape[1] > 1 else 0
+            ph = p if half.shape[1] > 1 else 0
+            for n in range(N):
+                nt = n if t.shape[2] > 1 else 0
+                nh = n if half.shape[2] > 1 else 0
                 dx = abs(t[b, pt, nt, 0]) - half[b, ph, nh, 0]
                 dy = abs(t[b, pt, nt, 1]) - half[b, ph, nh, 1]
                 d = t[b, pt, nt, 2] - lower[b]
@@ -339,12 +346,10 @@ def _rect_hg_sum(t: np.ndarray, half: np.ndarray, scale: np.ndarray, sigma: np.n
                     # np.maximum(x, 0) propagates NaN: so do these
                     dx = dx if (dx > 0.0 or dx != dx) else 0.0
                     dy = dy if (dy > 0.0 or dy != dy) else 0.0
-                    w = scale[b] * T
-                    rect = -0.5 * (dx * dx + dy * dy) / (w * w)
-                    z = d / (s_pos[b] if d >= 0.0 else sigma[b] * T)
+                    rect = -0.5 * (dx * dx + dy * dy) / ww
+                    z = d / (s_pos[b] if d >= 0.0 else s_neg)
                     hg = z * z * -0.5 + norm[b]
-                acc += hg + rect
-            out[p, n] = acc
+                out[p, n] += hg + rect
 
 
 # ---------------------------------------------------------------------- scalar math (plain Python)
