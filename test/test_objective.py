@@ -267,7 +267,7 @@ def test_cached_stencil_features_equal_fresh_ones(paper_graph):
     X = rng.uniform(lo, hi, (12, model.dx))
     h = obj.fd_step * np.sqrt(obj.var0)
     steps = np.concatenate([np.zeros((1, model.dl)), np.diag(h)])
-    obj.STENCIL_ROWS = 16                          # force evictions below
+    obj.STENCIL_ROWS = 8                           # force evictions below (fewer rows than one call asks for)
     for T, Xt in ((3.0, X), (1.0, np.concatenate([X[::3], rng.uniform(lo, hi, (9, model.dx)), X[1:2]])),
                   (0.0, X[::-1]), (0.5, X)):
         got, laws = obj._stencil_features(Xt, steps, T)
@@ -275,5 +275,5 @@ def test_cached_stencil_features_equal_fresh_ones(paper_graph):
         assert got.shape == (len(Xt),) + want.shape[1:]
         np.testing.assert_array_equal(got, np.broadcast_to(want, got.shape))
         assert [(a, b) for a, b, _ in laws] == [(a, b) for a, b, _ in want_laws]
-    assert all(len(rows) <= 2 * obj.STENCIL_ROWS for rows in obj._stencil_rows.values())
+    assert all(len(rows) <= 1 + obj.STENCIL_ROWS for rows in obj._stencil_rows.values())
     assert any(len(rows) > 1 for rows in obj._stencil_rows.values())

@@ -528,7 +528,8 @@ class Objective:
         lp = self.model.log_prior_l(L) if log_prior is None else log_prior
         return np.logaddexp(math.log1p(-f) + lq, math.log(f) + lp)
 
-    #: individuals whose stencil features are kept (per law selection); the oldest half goes beyond
+    #: individuals whose stencil features are kept (per law selection), at most; the oldest half
+    #: goes beyond it or beyond ``8 budget`` stored values (as the pose caches)
     STENCIL_ROWS = 4096
 
     def _stencil_features(self, X: np.ndarray, steps: np.ndarray, T: float) -> tuple:
@@ -546,20 +547,21 @@ class Objective:
         rows = self._stencil_rows.setdefault(sel, {})
         keys = [x.tobytes() for x in X]
         miss = [i for i, k in enumerate(keys) if k not in rows]
-        if miss:
-            feats, laws = self._stencil_fresh(X[miss], T)
-            if feats is None:
-                return None, None
-            rows["laws"] = laws
-            if len(rows) > self.STENCIL_ROWS:
-                for k in list(rows)[1:len(rows) // 2]:      # oldest first ("laws" stays)
-                    del rows[k]
-            feats = np.broadcast_to(feats, (len(miss),) + feats.shape[1:])
-            for i, f in zip(miss, feats):
-                rows[keys[i]] = f
-        if "laws" not in rows:
+        if not miss:
+            return np.stack([rows[k] for k in keys]), rows["laws"]
+        feats, laws = self._stencil_fresh(X[miss], T)
+        if feats is None:
             return None, None
-        return np.stack([rows[k] for k in keys]), rows["laws"]
+        rows["laws"] = laws
+        feats = np.broadcast_to(feats, (len(miss),) + feats.shape[1:])
+        for i, f in zip(miss, feats):
+            rows[keys[i]] = f
+        out = np.stack([rows[k] for k in keys])
+        cap = max(1, min(self.STENCIL_ROWS, 8 * self.budget // max(1, int(np.prod(feats.shape[1:])))))
+        if len(rows) > cap + 1:                                 # down to half the cap, oldest first
+            for k in list(rows)[1:len(rows) - cap // 2]:        # ("laws", the first key, stays)
+                del rows[k]
+        return out, laws
 
     def _stencil_fresh(self, X: np.ndarray, T: float) -> tuple:
         """:meth:`_stencil_features` computed (the reference of the cached version)."""
