@@ -109,7 +109,7 @@ def test_compiled_contact_sum_equals_the_numpy_terms(T, shape, half_shape, strid
     rel = PointOnFace(face, D.HalfGaussian(0.5))
     assert face.half_sizes is not None
     want = rel.batch_log_terms(t, None, half, [law], scale, T).sum(axis=0)
-    got = rel.batch_log_sum(t, None, half, [law], scale, T, jit=True)
+    got = rel.batch_log_sum(t, None, half, [law], scale, T, kernels=kernels)
     assert got.shape == want.shape
     np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
     np.testing.assert_array_equal(np.isneginf(got), np.isneginf(want))

@@ -303,8 +303,8 @@ def rect_half_gauss_sum(t: np.ndarray, half: np.ndarray, scale: np.ndarray, law:
     if half.shape[0] != B:
         return None
     # the signature takes writeable arrays: read-only ones (cached views) are copied
-    arrs = [a if a.flags.writeable else a.copy() for a in (np.asarray(t, dtype=np.float64),
-                                                         np.asarray(half, dtype=np.float64))]
+    arrs = [a if a.flags.writeable else a.copy()
+            for a in (np.asarray(t, dtype=np.float64), np.asarray(half, dtype=np.float64))]
     vec = [np.array(np.broadcast_to(np.asarray(v, dtype=np.float64), (B,))) for v in (scale, law.sigma, law.lower)]
     sigma = vec[1]
     s_pos = sigma * (1.0 + T)

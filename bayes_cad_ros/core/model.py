@@ -327,7 +327,6 @@ class FrameTable:
         self.out_l = np.array(slots[XL_CLS], dtype=np.int64)
 
 
-
 #: samples per parent frame from which :func:`_rotate_back` uses one matrix product per parent
 ROTATE_MATMUL_MIN = 4
 
@@ -348,6 +347,7 @@ def _rotate_back(d: np.ndarray, Ru: np.ndarray) -> np.ndarray:
 def _rotate_back_plain(d: np.ndarray, Ru: np.ndarray) -> np.ndarray:
     """:func:`_rotate_back` written out per component (its reference)."""
     return d[..., 0, None] * Ru[..., 0, :] + d[..., 1, None] * Ru[..., 1, :] + d[..., 2, None] * Ru[..., 2, :]
+
 
 class Model:
     """Batched evaluator of one compiled :class:`KinematicGraph`."""
@@ -739,9 +739,12 @@ class Model:
         (P or 1, N) array
         """
         total: Any = 0.0
+        fused: Any = None
+        if self.jit:
+            from . import kernels as fused            # handed to the relations (which import no kernel module)
         for b, (t, R) in zip(self.batches, poses):
             geom = b.geometry(X) if X is not None else b.geometry(np.zeros((1, self.dx)))
-            total = total + b.rep.batch_log_sum(t, R, geom, b.laws, b.scale, T, tree=b.tree, jit=self.jit)
+            total = total + b.rep.batch_log_sum(t, R, geom, b.laws, b.scale, T, tree=b.tree, kernels=fused)
         return total
 
     def gauss_features(self, X: np.ndarray, L: np.ndarray, T: float, free_store: Optional[dict] = None,

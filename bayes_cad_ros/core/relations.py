@@ -191,12 +191,13 @@ class Relation:
         raise NotImplementedError
 
     def batch_log_sum(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
-                      scale: np.ndarray, T: float, tree: bool = False, jit: bool = False) -> FloatOrArray:
-        """:meth:`batch_log_terms` summed over the batch axis: (...) array.
+                      scale: np.ndarray, T: float, tree: bool = False, kernels: Any = None) -> FloatOrArray:
+        """Sum :meth:`batch_log_terms` over the batch axis: (...) array.
 
-        ``jit``: a relation may use a compiled kernel (:mod:`.kernels`) that fuses the terms and the sum.
+        ``kernels``: the :mod:`.kernels` module when compiled kernels are on (passed in: this
+        module imports none); a relation may use one that fuses its terms and the sum.
         """
-        return self.batch_log_terms(t, R, geom, laws, scale, T, tree=tree).sum(axis=0)
+        return np.asarray(self.batch_log_terms(t, R, geom, laws, scale, T, tree=tree)).sum(axis=0)
 
     def batch_gauss(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
                     T: float) -> GaussFeatures:
@@ -379,11 +380,10 @@ class PointOnFace(Relation):
         return laws[0].log_kernel(t[..., 2], T) + ineq
 
     def batch_log_sum(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
-                      scale: np.ndarray, T: float, tree: bool = False, jit: bool = False) -> FloatOrArray:
-        """Summed over the batch; rectangles with half-Gaussian laws (the paper's contacts) fused when ``jit``."""
-        if jit and not tree and self.face.half_sizes is not None and isinstance(laws[0], HalfGaussian):
-            from .kernels import rect_half_gauss_sum
-            fast = rect_half_gauss_sum(t, geom, scale, laws[0], T)
+                      scale: np.ndarray, T: float, tree: bool = False, kernels: Any = None) -> FloatOrArray:
+        """Sum the terms over the batch; rectangles with half-Gaussian laws (the paper's contacts) fused with ``kernels``."""
+        if kernels is not None and not tree and self.face.half_sizes is not None and isinstance(laws[0], HalfGaussian):
+            fast = kernels.rect_half_gauss_sum(t, geom, scale, laws[0], T)
             if fast is not None:
                 return fast
         return super().batch_log_sum(t, R, geom, laws, scale, T, tree=tree)
