@@ -113,7 +113,8 @@ def site_arrays(laws: list, F: int, T: float) -> Optional[tuple]:
 
 
 def ep_sweeps(J: np.ndarray, r: np.ndarray, laws: list, T: float, tau: np.ndarray, nu: np.ndarray,
-              lam0: np.ndarray, m0: np.ndarray, iters: int, damping: float = 0.8) -> Optional[tuple]:
+              lam0: np.ndarray, m0: np.ndarray, iters: int, damping: float = 0.8,
+              with_sigma: bool = False) -> Optional[tuple]:
     """Compiled :func:`~.objective.expectation_propagation`; None when a law is not supported.
 
     Parameters
@@ -123,10 +124,13 @@ def ep_sweeps(J: np.ndarray, r: np.ndarray, laws: list, T: float, tau: np.ndarra
     laws, T, iters, damping
         As the reference.
     lam0, m0 : (d,) arrays
+    with_sigma : bool
+        Also return the covariances ``Lam^-1`` (P, d, d), which the sweeps compute anyway
+        (from the Cholesky factor; NaN for an individual whose precision is not positive definite).
 
     Returns
     -------
-    (mu (P, d), Lam (P, d, d), tau (P, F), nu (P, F)) arrays, or None
+    (mu (P, d), Lam (P, d, d), tau (P, F), nu (P, F)[, Sigma (P, d, d)]) arrays, or None
     """
     if not available():
         return None
@@ -140,9 +144,10 @@ def ep_sweeps(J: np.ndarray, r: np.ndarray, laws: list, T: float, tau: np.ndarra
     nu = np.array(nu, dtype=float, copy=True, order="C")
     mu = np.empty((J.shape[0], J.shape[2]))
     Lam = np.empty((J.shape[0], J.shape[2], J.shape[2]))
+    Sig = np.empty_like(Lam)
     _STATE["ep"](J, r, kind, a, b, float(T), tau, nu, np.asarray(lam0, dtype=float), np.asarray(m0, dtype=float),
-                 int(iters), float(damping), mu, Lam)
-    return mu, Lam, tau, nu
+                 int(iters), float(damping), mu, Lam, Sig)
+    return (mu, Lam, tau, nu, Sig) if with_sigma else (mu, Lam, tau, nu)
 
 
 def compose_rz(parents: np.ndarray, R_xy: np.ndarray, t: np.ndarray, theta: np.ndarray) -> Optional[np.ndarray]:
@@ -262,6 +267,87 @@ def _poly_closing_all(u: np.ndarray, src: np.ndarray, var: np.ndarray, W: np.nda
                     d2 = y[k, 3 * b + 2] - t[c, q, 2]
                     for i in range(3):
                         out[i, b, p, n] = d0 * R[c, q, 0, i] + d1 * R[c, q, 1, i] + d2 * R[c, q, 2, i]
+
+
+def rect_half_gauss_sum(t: np.ndarray, half: np.ndarray, scale: np.ndarray, law: Any,
+                        T: float) -> Optional[np.ndarray]:
+    """Compiled sum over B point-on-rectangle contacts of ``log HalfGaussian(tz) + log in-rectangle(tx, ty)``.
+
+    The reference is :meth:`.relations.PointOnFace.batch_log_terms` (its rectangle path,
+    a half-Gaussian law) summed over the batch axis: one pass over the poses instead of
+    ~15 full-size numpy passes; the same IEEE operations per element (the normalisers are
+    computed by numpy), so equal to the reference bit for bit or to round-off.
+
+    Parameters
+    ----------
+    t : (B, P', N', 3) array
+        Closing translations (any strides).
+    half : (B, P'', N'', 2) array
+        Half sizes of the rectangles.
+    scale : (B,) array
+        Inequality length scales.
+    law : stacked HalfGaussian
+        Per-contact ``sigma`` and ``lower`` (B,) or scalars.
+    T : float
+
+    Returns
+    -------
+    (P, N) array (the broadcast of P', P'' and N', N''), or None when the kernels are off
+    or the arrays are not 4-D.
+    """
+    if not available() or t.ndim != 4 or half.ndim != 4 or t.shape[-1] != 3 or half.shape[-1] != 2:
+        return None
+    B = t.shape[0]
+    if half.shape[0] != B:
+        return None
+    # the signature takes writeable arrays: read-only ones (cached views) are copied
+    arrs = [a if a.flags.writeable else a.copy()
+            for a in (np.asarray(t, dtype=np.float64), np.asarray(half, dtype=np.float64))]
+    vec = [np.array(np.broadcast_to(np.asarray(v, dtype=np.float64), (B,))) for v in (scale, law.sigma, law.lower)]
+    sigma = vec[1]
+    s_pos = sigma * (1.0 + T)
+    norm = math.log(2.0) - np.log(s_pos) - 0.5 * math.log(2.0 * math.pi)   # as HalfGaussian.log_kernel
+    P = max(t.shape[1], half.shape[1])
+    N = max(t.shape[2], half.shape[2])
+    out = np.empty((P, N))
+    _STATE["rect_hg"](arrs[0], arrs[1], vec[0], vec[1], vec[2], s_pos, norm, float(T), out)
+    return out
+
+
+def _rect_hg_sum(t: np.ndarray, half: np.ndarray, scale: np.ndarray, sigma: np.ndarray, lower: np.ndarray,
+                 s_pos: np.ndarray, norm: np.ndarray, T: float, out: np.ndarray) -> None:
+    """Loop of :func:`rect_half_gauss_sum` (element formulas in the numpy reference's operation order).
+
+    Contacts outermost (``out`` accumulates them in order, as numpy's sum over the batch
+    axis), samples innermost: the poses are read along their sample stride.
+    """
+    B, P, N = t.shape[0], out.shape[0], out.shape[1]
+    out[:, :] = 0.0
+    for b in range(B):
+        w = scale[b] * T
+        ww = w * w
+        s_neg = sigma[b] * T
+        for p in range(P):
+            pt = p if t.shape[1] > 1 else 0
+            ph = p if half.shape[1] > 1 else 0
+            for n in range(N):
+                nt = n if t.shape[2] > 1 else 0
+                nh = n if half.shape[2] > 1 else 0
+                dx = abs(t[b, pt, nt, 0]) - half[b, ph, nh, 0]
+                dy = abs(t[b, pt, nt, 1]) - half[b, ph, nh, 1]
+                d = t[b, pt, nt, 2] - lower[b]
+                if T <= 0.0:
+                    z = d / s_pos[b]
+                    hg = norm[b] - 0.5 * z * z if d >= 0.0 else -math.inf
+                    rect = 0.0 if (dx <= 0.0 and dy <= 0.0) else -math.inf
+                else:
+                    # np.maximum(x, 0) propagates NaN: so do these
+                    dx = dx if (dx > 0.0 or dx != dx) else 0.0
+                    dy = dy if (dy > 0.0 or dy != dy) else 0.0
+                    rect = -0.5 * (dx * dx + dy * dy) / ww
+                    z = d / (s_pos[b] if d >= 0.0 else s_neg)
+                    hg = z * z * -0.5 + norm[b]
+                out[p, n] += hg + rect
 
 
 # ---------------------------------------------------------------------- scalar math (plain Python)
@@ -421,10 +507,9 @@ def _moved_little(mu: np.ndarray, mu_old: np.ndarray, Sig: np.ndarray) -> bool:
 
 def _ep_individual(Jp: np.ndarray, rp: np.ndarray, kind: np.ndarray, a: np.ndarray, b: np.ndarray, T: float,
                    taup: np.ndarray, nup: np.ndarray, lam0: np.ndarray, m0: np.ndarray, iters: int, damping: float,
-                   mu: np.ndarray, Lam: np.ndarray) -> None:
-    """EP sweeps of one individual, in place (the reference's per-individual semantics)."""
+                   mu: np.ndarray, Lam: np.ndarray, Sig: np.ndarray) -> None:
+    """EP sweeps of one individual, in place (the reference's per-individual semantics); Sig: Lam's inverse."""
     F, d = Jp.shape
-    Sig = np.empty((d, d))
     eta = np.empty(d)
     Lc = np.zeros((d, d))
     mu_old = np.empty(d)
@@ -450,14 +535,15 @@ def _ep_individual(Jp: np.ndarray, rp: np.ndarray, kind: np.ndarray, a: np.ndarr
             ok = _posterior(Jp, rp, taup, nup, lam0, m0, mu, Lam, Sig, eta, Lc)
     if not ok:
         mu[:] = math.nan
+        Sig[:, :] = math.nan
 
 
 def _ep_all(J: np.ndarray, r: np.ndarray, kind: np.ndarray, a: np.ndarray, b: np.ndarray, T: float, tau: np.ndarray,
             nu: np.ndarray, lam0: np.ndarray, m0: np.ndarray, iters: int, damping: float, mu: np.ndarray,
-            Lam: np.ndarray) -> None:
+            Lam: np.ndarray, Sig: np.ndarray) -> None:
     """EP of every individual (the compiled entry point)."""
     for p in range(J.shape[0]):
-        _ep_individual(J[p], r[p], kind, a, b, T, tau[p], nu[p], lam0, m0, iters, damping, mu[p], Lam[p])
+        _ep_individual(J[p], r[p], kind, a, b, T, tau[p], nu[p], lam0, m0, iters, damping, mu[p], Lam[p], Sig[p])
 
 
 def _build() -> Any:
@@ -474,4 +560,9 @@ def _build() -> Any:
         glb[name] = numba.njit(cache=True, nogil=True)(glb[name])
     _STATE["rz"] = glb["_compose_rz_all"]
     _STATE["poly"] = glb["_poly_closing_all"]
+    # one eager signature for any strides (the poses come as views of several layouts),
+    # compiled (or loaded) here, so no solve ever compiles it
+    sig = "void(f8[:, :, :, :], f8[:, :, :, :], f8[:], f8[:], f8[:], f8[:], f8[:], f8, f8[:, :])"
+    glb["_rect_hg_sum"] = numba.njit(sig, cache=True, nogil=True)(glb["_rect_hg_sum"])
+    _STATE["rect_hg"] = glb["_rect_hg_sum"]
     return glb["_ep_all"]

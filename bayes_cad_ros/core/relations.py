@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, Mapping, Optional, Sequence, cast
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .distributions import Distribution, FloatOrArray, Inequality, Uniform
+from .distributions import Distribution, FloatOrArray, HalfGaussian, Inequality, Uniform
 from .expressions import Expr
 from .poses import PARAMS, euler_from_matrix, wrap_angle
 
@@ -89,14 +89,29 @@ def _rectangle_log(x: np.ndarray, y: np.ndarray, half: np.ndarray, scale: ArrayL
     Same value as :func:`_polygon_log` on the four edges (opposite edges cannot both be
     violated), with two tests instead of four.
     """
-    dx = np.abs(x) - half[..., 0]
-    dy = np.abs(y) - half[..., 1]
+    # in place on the fresh |x|, |y| (x, y are strided views of (..., 3) poses): the plain
+    # formula's operations in its order, bit for bit, with a third of the full-size passes
+    # and allocations (~300 calls on 10^5 elements per paper calibration solve)
+    dx = _into(np.subtract, np.abs(x), half[..., 0])
+    dy = _into(np.subtract, np.abs(y), half[..., 1])
     if T <= 0.0:
         return np.where((dx <= 0.0) & (dy <= 0.0), 0.0, -np.inf)
-    dx = np.maximum(dx, 0.0)
-    dy = np.maximum(dy, 0.0)
-    w = np.asarray(scale, dtype=float).reshape((-1,) + (1,) * (np.ndim(dx) - 1)) * T
-    return -0.5 * (dx * dx + dy * dy) / (w * w)
+    np.maximum(dx, 0.0, out=dx)
+    np.maximum(dy, 0.0, out=dy)
+    dx *= dx
+    dy *= dy
+    s = _into(np.add, dx, dy)
+    s *= -0.5
+    w = np.asarray(scale, dtype=float).reshape((-1,) + (1,) * (np.ndim(s) - 1)) * T
+    s /= w * w
+    return s
+
+
+def _into(op: np.ufunc, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``op(a, b)``, written into ``a`` (a temporary of the caller's) when the result has its shape."""
+    if np.broadcast_shapes(a.shape, np.shape(b)) == a.shape:
+        return op(a, b, out=a)
+    return op(a, b)
 
 
 def _in_face_log(face: Face, t: np.ndarray, geom: np.ndarray, scale: ArrayLike, T: float) -> np.ndarray:
@@ -174,6 +189,15 @@ class Relation:
         (B, ...) array
         """
         raise NotImplementedError
+
+    def batch_log_sum(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                      scale: np.ndarray, T: float, tree: bool = False, kernels: Any = None) -> FloatOrArray:
+        """Sum :meth:`batch_log_terms` over the batch axis: (...) array.
+
+        ``kernels``: the :mod:`.kernels` module when compiled kernels are on (passed in: this
+        module imports none); a relation may use one that fuses its terms and the sum.
+        """
+        return np.asarray(self.batch_log_terms(t, R, geom, laws, scale, T, tree=tree)).sum(axis=0)
 
     def batch_gauss(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
                     T: float) -> GaussFeatures:
@@ -354,6 +378,15 @@ class PointOnFace(Relation):
         if tree:
             return ineq
         return laws[0].log_kernel(t[..., 2], T) + ineq
+
+    def batch_log_sum(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
+                      scale: np.ndarray, T: float, tree: bool = False, kernels: Any = None) -> FloatOrArray:
+        """Sum the terms over the batch; rectangles with half-Gaussian laws (the paper's contacts) fused with ``kernels``."""
+        if kernels is not None and not tree and self.face.half_sizes is not None and isinstance(laws[0], HalfGaussian):
+            fast = kernels.rect_half_gauss_sum(t, geom, scale, laws[0], T)
+            if fast is not None:
+                return fast
+        return super().batch_log_sum(t, R, geom, laws, scale, T, tree=tree)
 
     def batch_gauss(self, t: np.ndarray, R: Optional[np.ndarray], geom: np.ndarray, laws: Sequence[Distribution],
                     T: float) -> GaussFeatures:
