@@ -195,3 +195,40 @@ def test_refinement_stops_after_two_iterations_that_find_nothing_better_than_the
     np.testing.assert_array_equal(res.x, x0)
     assert res.iterations == 2, res.history
     assert res.history == [1.0, 1.0, 1.0]
+
+
+def test_slice_starts_are_reference_draws_at_full_scale_when_a_few_batches_find_enough():
+    # a target cut by a narrow slab in x0 (8 % of reference draws feasible) and free in x1..x3:
+    # short chains keep their starting spread in slowly mixing directions, so the starts must
+    # spread like the reference there (before: draws at half and quarter scale, spread ~0.7)
+    from bayes_cad_ros.core.posterior import _feasible_starts
+
+    def log_density(th):
+        return np.where(np.abs(th[:, 0]) <= 0.1, -0.5 * np.sum(th * th, axis=1), -np.inf)
+    x0 = _feasible_starts(log_density, np.zeros(4), np.eye(4), np.zeros(4), None, np.random.default_rng(3), 48)
+    assert x0.shape == (48, 4) and np.all(np.abs(x0[:, 0]) <= 0.1)
+    free = x0[:, 1:].ravel()                      # 144 draws of N(0, 1): s.e. of their std ~0.06
+    assert 0.85 < free.std() < 1.15
+
+
+def test_many_facet_slice_posterior_has_a_regression_move_per_coordinate(monkeypatch):
+    # the free variables' regression moves too (measured at 1000 contacts: without them the
+    # wrist-roll zero's samples were 0.74x as wide as a long random-walk reference)
+    from bayes_cad_ros.core import posterior as post
+
+    class FakeModel:
+        dx = 2
+
+        def n_cycles(self):
+            return post.MANY_FACETS
+
+    class FakeObjective:
+        model = FakeModel()
+
+    monkeypatch.setattr(post, "ridge_moves", lambda *a, **k: [])
+    S = np.diag([1.0, 2.0, 3.0, 4.0, 5.0])
+    moves, window = post._moves_and_window(FakeObjective(), lambda th: np.zeros(len(th)), np.zeros(5), S,
+                                           np.full(2, -1.0), np.ones(2), None)
+    assert window < 0 and len(moves) == 5
+    dirs = np.array([mv.direction for mv in moves])
+    assert np.allclose(dirs, np.diag(np.sqrt(np.diag(S))))

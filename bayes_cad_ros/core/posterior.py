@@ -440,15 +440,18 @@ def _moves_and_window(objective: Objective, log_density: LogDensity, m: np.ndarr
     many = objective.model.n_cycles() >= MANY_FACETS
     moves = ridge_moves(objective, log_density, m, S, lows, highs)
     if many:
-        moves += regression_moves(log_density, m, S, objective.model.dx)
+        # one per coordinate, the free variables' too: with the unknowns' only, the wrist-roll
+        # zero's slice samples spread 0.74x as wide as a long random-walk Metropolis reference
+        # at 1000 contacts (median over 20 sessions; its error up to 3.3 reported std)
+        moves += regression_moves(log_density, m, S, len(m))
     return moves, (window if window is not None else (-1.0 if many else 1.0))
 
 
 def regression_moves(log_density: LogDensity, m: np.ndarray, S: np.ndarray, dx: int,
                      step: float = 1.0) -> list[ShearMove]:
-    """Metropolis moves of each unknown with the rest along their regression on it: one per unknown.
+    """Metropolis moves of each of the first ``dx`` coordinates with the rest along their regression on it.
 
-    Moving unknown ``j`` by ``tau`` reference std and every other coordinate by its
+    Moving coordinate ``j`` by ``tau`` reference std and every other coordinate by its
     reference regression on ``j`` (direction ``S e_j / sqrt(S_jj)``) follows the ridges the
     reference's correlations describe; slice ellipses cross such a thin, facet-bounded ridge
     and move slowly along it (measured at 1000 contacts: the box size sx, correlated -0.92
@@ -542,25 +545,39 @@ def _conditional_x(objective: Objective, m: np.ndarray, S: np.ndarray, v_l: np.n
     return Xc
 
 
+def _on_ridges(cand: np.ndarray, moves: Sequence[ShearMove]) -> np.ndarray:
+    """Move reference draws (n, d) onto the ridge curves of ``moves`` (their curvature only)."""
+    for mv in moves:
+        # the reference already holds each ridge's linear part: add its curvature only
+        t = (cand - mv.origin) @ mv.unit
+        one = np.ones_like(t)
+        slope = 0.5 * (mv.curve(one) - mv.curve(-one))
+        cand = cand + mv.curve(t) - mv.curve(0 * t) - t[:, None] * slope
+    return cand
+
+
+#: batches of ``4 x chains`` full-scale reference draws tried for starting states before shrinking
+FULL_SCALE_BATCHES = 6
+
+
 def _feasible_starts(log_density: LogDensity, m: np.ndarray, chol: np.ndarray, x: np.ndarray, objective: Objective,
                      rng: np.random.Generator, chains: int, moves: Sequence[ShearMove] = (), tries: int = 4) -> np.ndarray:
     """Return starting states with finite density, spread along the ridges.
 
-    Reference draws moved onto the ridge curves (:func:`ridge_moves`), then plain
-    reference draws, else the objective's proposal for L at ``x``.
+    Reference draws at full scale (up to ``FULL_SCALE_BATCHES`` batches), moved onto the
+    ridge curves (:func:`ridge_moves`); then draws at a shrinking scale; else the
+    objective's proposal for L at ``x``.  Short chains keep much of their starting spread
+    in the directions they mix slowly: starts drawn at half scale (the first batch at
+    1000 contacts is ~5 % feasible) left the slice samples 0.5-0.75x as wide as the
+    posterior there.
     """
     d = len(m)
     good = np.zeros((0, d))
-    for k in range(tries):
-        # the reference mean is inside every facet (see _inside); draws around it at a
-        # shrinking scale, moved along the ridges
-        cand = m + (0.5 ** k) * rng.standard_normal((4 * chains, d)) @ chol.T
-        for mv in moves:
-            # the reference already holds each ridge's linear part: add its curvature only
-            t = (cand - mv.origin) @ mv.unit
-            one = np.ones_like(t)
-            slope = 0.5 * (mv.curve(one) - mv.curve(-one))
-            cand = cand + mv.curve(t) - mv.curve(0 * t) - t[:, None] * slope
+    # the reference mean is inside every facet (see _inside): draws around it, at full
+    # scale first, then at a shrinking one
+    scales = [1.0] * FULL_SCALE_BATCHES + [0.5 ** k for k in range(1, tries)]
+    for scale in scales:
+        cand = _on_ridges(m + scale * rng.standard_normal((4 * chains, d)) @ chol.T, moves)
         good = np.concatenate([good, cand[np.isfinite(log_density(cand))]])
         if len(good) >= chains:
             return good[:chains]
