@@ -64,10 +64,11 @@ ensure_venv() {
   # Reinstalled only when what it installs changed: a reinstall rewrites every file, and numba's
   # on-disk cache of the compiled kernels is keyed on the files' times (~10 s to compile again)
   local pkg_stamp="$VENV/.package-$(package_hash)"
-  if [ ! -f "$pkg_stamp" ] || ! "$VENV/bin/python" -c "import bayes_cad_ros" 2>/dev/null; then
+  if [ ! -f "$pkg_stamp" ] || ! "$VENV/bin/python" -P -c "import bayes_cad_ros" 2>/dev/null; then
     "$VENV/bin/python" -m pip install -q --no-deps --force-reinstall . >/dev/null
-    # compile the numba kernels into their on-disk cache now, not in the first solve that uses them
-    "$VENV/bin/python" -c "from bayes_cad_ros.core import warmup; print(f'kernels compiled in {warmup.warm():.0f} s (once per install)')" \
+    # compile the installed copy's numba kernels into their on-disk cache now, not in the first solve
+    # that uses them (-P: import the installed package, not this source tree)
+    "$VENV/bin/python" -P -c "from bayes_cad_ros.core import warmup; print(f'kernels compiled in {warmup.warm():.0f} s (once per install)')" \
       || echo "warning: the compiled kernels did not build; the solver uses its numpy path" >&2
     rm -f "$VENV"/.package-*; touch "$pkg_stamp"
   fi
