@@ -35,16 +35,9 @@ needs_numba = pytest.mark.skipif(not kernels.available(), reason="numba not inst
 
 @needs_numba
 @pytest.mark.parametrize("pl, n", [(3, 1), (3, 16), (1, 64), (3, 130)])
-def test_compiled_closing_poses_equal_the_grouped_ones(paper_graph, truth, pl, n):
+def test_compiled_closing_poses_equal_the_grouped_ones(fused_closing, pl, n):
     """Same products and sums as the numpy path (one BLAS product per block): equal to round-off."""
-    model = Model(paper_graph)
-    arc = ArcModel(model, np.random.default_rng(0))
-    rng = np.random.default_rng(3)
-    X = truth + rng.normal(0, 0.002, (3, 6))
-    L = rng.normal(0, 0.01, (pl, n, 6))
-    poly = arc.evaluate(L)
-    store = model.frames_modelled(X, L, poly)
-    b = next(b for b in model.batches if arc.fusable(b))
+    poly, model, b, store = fused_closing(pl, n)
     fast = poly._compiled(model, b, store, pl, n)
     grouped = poly._grouped(model, b, store, pl, n)
     assert fast.shape == grouped.shape == (len(b.children), 3, n, 3)

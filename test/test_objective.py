@@ -143,16 +143,9 @@ def test_modelled_closing_poses_match_exact_chains(paper_graph, truth, n):
 
 
 @pytest.mark.parametrize("pl, n", [(3, 1), (3, 16), (1, 64), (1, 1)])
-def test_grouped_and_folded_closing_poses_agree(paper_graph, truth, pl, n):
+def test_grouped_and_folded_closing_poses_agree(fused_closing, pl, n):
     """The two fused paths (rotation per parent after the product, or folded into coefficients) agree."""
-    model = Model(paper_graph)
-    arc = ArcModel(model, np.random.default_rng(0))
-    rng = np.random.default_rng(3)
-    X = truth + rng.normal(0, 0.002, (3, 6))
-    L = rng.normal(0, 0.01, (pl, n, 6))
-    poly = arc.evaluate(L)
-    store = model.frames_modelled(X, L, poly)
-    b = next(b for b in model.batches if arc.fusable(b))
+    poly, model, b, store = fused_closing(pl, n)
     grouped = poly._grouped(model, b, store, pl, n)
     folded = poly._folded(model, b, store, pl, n)
     assert grouped.shape == folded.shape == (len(b.children), 3, n, 3)
