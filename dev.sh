@@ -11,8 +11,10 @@ VENV="${BAYES_CAD_VENV:-.venv}"
 PY="${PYTHON:-python3}"
 
 package_hash() {
-  # every file the package install takes (setup.py: the package, config, msg_examples, launch, resource)
+  # every file the package install takes (setup.py: the package, config, msg_examples, launch, resource),
+  # and the pinned requirements: a new numba invalidates the kernels' cache (warmed after the install)
   find bayes_cad_ros config msg_examples launch resource setup.py setup.cfg pyproject.toml package.xml LICENSE \
+       requirements.lock \
        -type f -not -path '*/__pycache__/*' -not -name '*.pyc' -print0 2>/dev/null \
     | sort -z | xargs -0 sha256sum | sha256sum | cut -c1-16
 }
@@ -64,13 +66,16 @@ ensure_venv() {
   # Reinstalled only when what it installs changed: a reinstall rewrites every file, and numba's
   # on-disk cache of the compiled kernels is keyed on the files' times (~10 s to compile again)
   local pkg_stamp="$VENV/.package-$(package_hash)"
-  if [ ! -f "$pkg_stamp" ] || ! "$VENV/bin/python" -P -c "import bayes_cad_ros" 2>/dev/null; then
+  if [ ! -f "$pkg_stamp" ] || ! "$VENV/bin/python" -I -c "import bayes_cad_ros" 2>/dev/null; then
     "$VENV/bin/python" -m pip install -q --no-deps --force-reinstall . >/dev/null
     # compile the installed copy's numba kernels into their on-disk cache now, not in the first solve
-    # that uses them (-P: import the installed package, not this source tree)
-    "$VENV/bin/python" -P -c "from bayes_cad_ros.core import warmup; print(f'kernels compiled in {warmup.warm():.0f} s (once per install)')" \
-      || echo "warning: the compiled kernels did not build; the solver uses its numpy path" >&2
-    rm -f "$VENV"/.package-*; touch "$pkg_stamp"
+    # that uses them (-I: import the installed package, not this source tree or $PYTHONPATH's)
+    rm -f "$VENV"/.package-*
+    if "$VENV/bin/python" -I -c "from bayes_cad_ros.core import warmup; print(f'kernels compiled in {warmup.warm():.0f} s (once per install)')"; then
+      touch "$pkg_stamp"
+    else                          # no stamp: the next run installs and tries again
+      echo "warning: the compiled kernels did not build; the first solve that uses them compiles them" >&2
+    fi
   fi
   export AMENT_PREFIX_PATH="$(cd "$VENV" && pwd)${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 }

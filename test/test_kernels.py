@@ -79,28 +79,43 @@ def test_calibration_objective_with_kernels_equals_numpy(paper_graph, truth):
     np.testing.assert_allclose(out[1], out[0], rtol=1e-9, atol=1e-7)
 
 
-def _signatures():
-    """Compiled specialisations of every numba dispatcher of the kernel modules."""
-    from bayes_cad_ros.core import chain_kernel
+_WARM_THEN_SOLVE = """
+import json, os, sys
+from dataclasses import replace
+from bayes_cad_ros.core import chain_kernel, kernels, warmup
+from bayes_cad_ros.core.solver import SolverOptions, solve
+from bayes_cad_ros.problems import calibration as cal
+from bayes_cad_ros.scene.loader import load_scene
+
+def signatures():
     return {f"{mod.__name__}.{name}": len(f.signatures) for mod in (kernels, chain_kernel)
             for name, f in vars(mod).items() if hasattr(f, "signatures")}
 
+warmup.warm()
+before = signatures()
+solve(cal.build_graph(cal.paper_contacts()), SolverOptions(seed=0, jit="on", posterior="off"),
+      problem="paper_calibration")
+scene = load_scene(os.path.join(sys.argv[1], "config", "scenes", "paper_two_arm_ik.yaml"))
+solve(scene.graph(), replace(scene.solver, seed=0, jit="on", posterior="off"), problem=scene.name)
+print(json.dumps([before, signatures()]))
+"""
 
-def test_warm_leaves_nothing_for_the_calibration_or_the_ik_to_compile(paper_graph, repo_root):
-    """After ``warmup.warm()`` (the worker and dev.sh call it) no solve compiles or loads a kernel."""
-    import os
-    from dataclasses import replace
 
-    from bayes_cad_ros.core.solver import SolverOptions, solve
-    from bayes_cad_ros.core import warmup
-    from bayes_cad_ros.scene.loader import load_scene
-    warmup.warm()
-    before = _signatures()
-    assert before["bayes_cad_ros.core.kernels._poly_closing_all"] >= 1
-    solve(paper_graph, SolverOptions(seed=0, jit="on", posterior="off"), problem="paper_calibration")
-    scene = load_scene(os.path.join(repo_root, "config", "scenes", "paper_two_arm_ik.yaml"))
-    solve(scene.graph(), replace(scene.solver, seed=0, jit="on", posterior="off"), problem=scene.name)
-    assert _signatures() == before
+def test_warm_leaves_nothing_for_the_calibration_or_the_ik_to_compile(repo_root):
+    """After ``warmup.warm()`` (the worker and dev.sh call it) no solve compiles or loads a kernel.
+
+    In a fresh process: in this one, earlier tests have compiled whatever they called.
+    """
+    import json
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", _WARM_THEN_SOLVE, repo_root], cwd=repo_root, capture_output=True,
+                         text=True, timeout=300, check=True)
+    before, after = json.loads(out.stdout.strip().splitlines()[-1])
+    for entry in ("kernels._poly_closing_all", "kernels._ep_all", "kernels._compose_rz_all",
+                  "chain_kernel._frames_all", "chain_kernel._closing_all"):
+        assert before[f"bayes_cad_ros.core.{entry}"] >= 1, entry
+    assert after == before
 
 
 def test_ep_sweeps_covariance_is_the_inverse_precision():

@@ -453,7 +453,9 @@ class Objective:
     #: the GA's selection noisier and the answers worse although each estimate stays unbiased —
     #: 100-contact sessions (``bench.coverage_sessions``), mean MAP position error 4.26 vs 3.99 mm
     #: (40 sessions, seed 7) and 4.27 vs 3.94 mm (20 sessions, seed 0), 95 % coverage 87.9 vs
-    #: 89.2 % and 93.3 vs 94.2 %; it saved ~10 % of a paper calibration solve
+    #: 89.2 % and 93.3 vs 94.2 %; it saved ~10 % of a paper calibration solve.  With it on, an
+    #: estimate also depends on the proposal cache's state, and the GA's copying of a parent's
+    #: value to an equal child (``GeneticAlgorithm._evaluate_kids``) is no longer exact
     REUSE_PROPOSALS = False
 
     #: a cached proposal is reused at a new T while its ESS there stays above this share of its ESS when built
