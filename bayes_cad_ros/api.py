@@ -26,8 +26,8 @@ from .core.model import Model
 from .core.result import SolveResult
 from .core.solver import SolverOptions, solve
 from .errors import BayesCadError
-from .io.bag import read_contacts
-from .problems.contacts import Contact, ContactFileError, Rejected, load_contacts_yaml, screen_contacts
+from .io.contacts import load_contacts  # noqa: F401  (the API's contact reader; the CLI imports it from there)
+from .problems.contacts import Contact, Rejected, screen_contacts
 from .problems.design import DesignOptions, DesignResult
 from .problems.display import SceneGeometry
 from .problems.estimates import frame_estimate, frame_poses_at
@@ -35,7 +35,6 @@ from .problems.ik import Arm, precision_report
 from .problems.candidates import CandidateOptions
 from .problems.self_calibration import VOLUME, add_reports, report_document
 from .problems.suggest import SuggestResult, TcpErrorTarget, TouchProblem, TouchSetup, suggest
-from .safe_input import read_file
 from .scene.design import DesignScene, load_design_scene
 from .scene.scene import GraphBuilder, Scene
 from .scene.specs import RobotSpec, SuggestSpec
@@ -341,30 +340,6 @@ def write_calibration(scene: Scene, out: SceneResult, path: str) -> tuple[bool, 
     except (BayesCadError, OSError) as exc:
         return False, f"calibrated URDF not written: {exc}"
     return True, f"calibrated URDF written to {written[0]} (values and std in {written[1]})"
-
-
-def load_contacts(path: str) -> list[Contact]:
-    """Read contacts from a YAML list of contact messages or an MCAP bag (a file or a directory).
-
-    Parameters
-    ----------
-    path : str
-        An MCAP file (by its magic bytes or ``.mcap`` name), a directory of them, or YAML.
-
-    Returns
-    -------
-    list of Contact
-        In file order (a bag: the node's accepted contacts when it recorded them).
-
-    Raises
-    ------
-    ContactFileError, BagError
-        The file cannot be read or holds no contacts.
-    """
-    if os.path.isdir(path) or path.endswith(".mcap"):
-        return read_contacts(path)
-    head = read_file(path, 0, ContactFileError, head=8)      # a regular file: never blocks on a FIFO
-    return read_contacts(path) if head.startswith(b"\x89MCAP") else load_contacts_yaml(path)
 
 
 def arms(scene: Scene, builder: GraphBuilder | None = None) -> list[Arm]:

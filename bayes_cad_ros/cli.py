@@ -22,8 +22,6 @@ import sys
 from dataclasses import replace
 from typing import Any, Callable, TextIO
 
-from .core.genetic import ZeroProbability
-from .core.graph import GraphError
 from .errors import BayesCadError
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_NOT_GOOD, EXIT_INTERRUPTED = 0, 2, 3, 130
@@ -66,14 +64,15 @@ def _seed(text: str) -> int:
 
 
 def _scene_and_contacts(args: argparse.Namespace) -> tuple[Any, list]:
-    from .api import load_contacts
+    # only what loading and validating need: `check` imports no solver, bag reader or design problem it does not use
+    from .io.contacts import load_contacts
     from .problems.contacts import ContactError, screen_contacts
-    from .scene.design import is_design_file
     from .scene.loader import load_scene
     from .scene.schema import SceneError
     try:
         scene = load_scene(args.scene)
     except SceneError:
+        from .scene.design import is_design_file
         if is_design_file(args.scene):       # a design scene: `design` reads it
             raise CliError(f"{args.scene}: a workcell design scene (problem.kind: design): run `bayes-cad design "
                            f"{args.scene}`") from None
@@ -586,6 +585,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _engine_error(module: str, name: str) -> tuple[type[BaseException], ...]:
+    """Return the engine's exception class ``module.name`` to catch, or nothing if ``module`` was never imported.
+
+    An exception of a class whose module this process never imported cannot have been raised, so the handlers of
+    :func:`main` name the engine's exceptions without importing the engine (``check`` needs no GA).
+    """
+    mod = sys.modules.get(module)
+    return (getattr(mod, name),) if mod is not None else ()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     parser = build_parser()
@@ -595,11 +604,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except ZeroProbability as exc:
+    except _engine_error("bayes_cad_ros.core.genetic", "ZeroProbability") as exc:
         # a valid scene whose task nothing in its search box can meet: the answer is "infeasible", not a bug
         print(f"bayes-cad: the answer is not good: {exc}", file=sys.stderr)
         return EXIT_NOT_GOOD
-    except (BayesCadError, GraphError, OSError) as exc:
+    except (BayesCadError, OSError) + _engine_error("bayes_cad_ros.core.graph", "GraphError") as exc:
         # the input's fault (a scene, contacts, a bag, a result, a file named here): one line
         print(f"bayes-cad: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

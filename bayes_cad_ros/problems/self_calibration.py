@@ -30,8 +30,6 @@ from ..core.distributions import Distribution, Gaussian
 from ..core.expressions import Expr
 from ..core.geometry import Cylinder, Entity, Face, Sphere, Vertex
 from ..core.graph import KinematicGraph, Link
-from ..core.identifiability import identifiability
-from ..core.model import Model
 from ..core.result import SolveResult
 from ..core.poses import PARAMS
 from ..core.robots import RX90_DH, SerialChain
@@ -229,6 +227,8 @@ def add_reports(res: SolveResult, graph: KinematicGraph, arm: SerialChain, tcp_g
     its prior).  The TCP map is :func:`tcp_error_map` of ``arm`` over ``volume``.
     Returns ``res``.
     """
+    from ..core.identifiability import identifiability      # lazy: loading a scene (`bayes-cad check`) needs no Model
+    from ..core.model import Model
     report = identifiability(Model(graph), res.x, posterior_cov=res.cov)
     res["identifiability"] = report
     for w in report["weak_directions"]:

@@ -26,7 +26,6 @@ from ..core.robots import ChainJoint, SerialChain, fold_tool
 from ..safe_input import InputError, read_text
 from .schema import Node, ParseContext
 from .specs import ConstraintSpec, RobotSpec, UnknownSpec, UrdfSourceSpec
-from .urdf import MAX_URDF_BYTES, UrdfError, chain_from_urdf, read_urdf
 
 ROBOT_KEYS = {"dh", "urdf", "offsets", "base", "tool", "joint_zero", "joint_zeros", "limits", "joints", "joint_prior",
               "tool_frame"}
@@ -94,6 +93,7 @@ def _urdf_xml(un: Node, base_dir: str) -> str:
                        got="both" if un.has("path") else "neither")
     if un.has("xml"):
         return un.get("xml").string()
+    from .urdf import MAX_URDF_BYTES           # lazy, as below: a DH-only scene (`bayes-cad check`) needs no URDF importer
     p = un.get("path").string()
     full = p if os.path.isabs(p) else os.path.join(base_dir, p)
     try:        # a regular file, size capped: never a device or a FIFO (safe_input)
@@ -104,6 +104,7 @@ def _urdf_xml(un: Node, base_dir: str) -> str:
 
 def _urdf_ends(xml: str, base_link: str | None, tip_link: str | None) -> tuple[str, str]:
     """Return the chain's end links, defaults resolved as the importer resolves them (root; the one leaf)."""
+    from .urdf import read_urdf
     model = read_urdf(xml)
     roots, leaves = model.roots, model.leaves
     return base_link or (roots[0] if len(roots) == 1 else ""), tip_link or (leaves[0] if len(leaves) == 1 else "")
@@ -133,6 +134,7 @@ def _offsets(n: Node, variables: Collection[str]) -> dict[str, Expr]:
 def _urdf_chain(name: str, n: Node, base_dir: str, zeros: dict[str, D.Distribution],
                 default_zero: D.Distribution | None, limits: dict[str, tuple[float, float]], base: list[float],
                 tool: list[Expr], variables: Collection[str]) -> tuple[SerialChain, UrdfSourceSpec]:
+    from .urdf import UrdfError, chain_from_urdf
     un = n.get("urdf")
     xml = _urdf_xml(un, base_dir)
     links = {k: un.get(k).string() if un.has(k) else None for k in ("base_link", "tip_link")}
