@@ -27,12 +27,13 @@ def test_check_prints_the_complexity(paths):
     assert "cycles                      10" in out.stdout and "inequality_constraints      40" in out.stdout
 
 
-# what `check` must not import: the solver's stages, the compiled kernels, the MCAP reader, the design and
-# suggestion problems, the API facade, scipy, numba, ROS (issue 10: `check` answers in well under 0.5 s)
+# what `check` must not import: the solver's stages, the compiled kernels, the MCAP reader, the URDF importer, the
+# design and suggestion problems, the API facade, numpy.random (it draws nothing), scipy, numba, ROS (issue 10)
 NOT_FOR_CHECK = ("bayes_cad_ros.api", "bayes_cad_ros.core.model", "bayes_cad_ros.core.objective",
                  "bayes_cad_ros.core.posterior", "bayes_cad_ros.core.refine", "bayes_cad_ros.core.kernels",
                  "bayes_cad_ros.io.bag", "bayes_cad_ros.problems.design", "bayes_cad_ros.problems.suggest",
-                 "bayes_cad_ros.scene.design", "bayes_cad_ros.scene.urdf", "scipy", "numba", "rclpy", "mcap", "rosbags")
+                 "bayes_cad_ros.scene.design", "bayes_cad_ros.scene.urdf", "numpy.random", "scipy", "numba", "rclpy",
+                 "mcap", "rosbags")
 
 
 @pytest.mark.parametrize("contacts", [False, True])

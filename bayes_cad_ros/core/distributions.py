@@ -19,6 +19,8 @@ interval width, ``sigma``, or a constraint scale).  The paper writes the interva
 ``b - a < 1``); our form is unit-free and still tends to the hard edge as ``T -> 0``.
 """
 
+from __future__ import annotations      # the rng: np.random.Generator hints: `bayes-cad check` needs no numpy.random
+
 import math
 from typing import Any, Callable, Iterable, Mapping, Optional, Union, cast
 

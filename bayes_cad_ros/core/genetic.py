@@ -27,6 +27,8 @@ re-evaluated before the next selection.
 tells when the schedule is over.  All randomness comes from ``rng``.
 """
 
+from __future__ import annotations      # the rng: np.random.Generator hints: `bayes-cad check` needs no numpy.random
+
 import math
 import sys
 from dataclasses import asdict, dataclass
