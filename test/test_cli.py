@@ -27,32 +27,6 @@ def test_check_prints_the_complexity(paths):
     assert "cycles                      10" in out.stdout and "inequality_constraints      40" in out.stdout
 
 
-# what `check` must not import: the solver's stages, the compiled kernels, the MCAP reader, the URDF importer, the
-# design and suggestion problems, the API facade, numpy.random (it draws nothing), scipy, numba, ROS (issue 10)
-NOT_FOR_CHECK = ("bayes_cad_ros.api", "bayes_cad_ros.core.model", "bayes_cad_ros.core.objective",
-                 "bayes_cad_ros.core.posterior", "bayes_cad_ros.core.refine", "bayes_cad_ros.core.kernels",
-                 "bayes_cad_ros.io.bag", "bayes_cad_ros.problems.design", "bayes_cad_ros.problems.suggest",
-                 "bayes_cad_ros.scene.design", "bayes_cad_ros.scene.urdf", "numpy.random", "scipy", "numba", "rclpy",
-                 "mcap", "rosbags")
-
-
-@pytest.mark.parametrize("contacts", [False, True])
-def test_check_imports_only_what_validation_needs(paths, contacts):
-    # a fresh interpreter: in the suite's process earlier tests have imported everything
-    args = ["check", paths["scene"]] + (["--contacts", paths["contacts"]] if contacts else [])
-    code = ("import sys; from bayes_cad_ros import cli; status = cli.main(sys.argv[1:]); "
-            "print('MODULES', *sorted(sys.modules)); sys.exit(status)")
-    out = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, env=source_env(),
-                         timeout=300)
-    assert out.returncode == 0, out.stderr
-    assert f"contacts: {10 if contacts else 0} (joints" in out.stdout
-    loaded = set(out.stdout.split("MODULES", 1)[1].split())
-    # it did load and validate the scene (the test is not vacuous)...
-    assert {"numpy", "bayes_cad_ros.scene.loader", "bayes_cad_ros.core.graph", "bayes_cad_ros.problems.contacts"} <= loaded
-    # ...and nothing that only solving, bags, URDF robots or design need
-    assert not {m for m in loaded if m in NOT_FOR_CHECK or m.startswith(tuple(f"{n}." for n in NOT_FOR_CHECK))}
-
-
 def test_solve_from_yaml_and_from_mcap_agree_and_write_the_json(paths, tmp_path):
     bag = tmp_path / "contacts.mcap"
     write_contacts(str(bag), load_contacts_yaml(paths["contacts"]))
@@ -202,12 +176,28 @@ def test_a_failed_calibration_exits_3(paths, tmp_path):
     assert "Traceback" not in out.stderr
 
 
-def test_check_imports_no_scipy(paths):
-    """`bayes-cad check` stays a cold start: scipy (0.2-0.3 s of imports) is loaded only where a solve uses it."""
-    code = ("import sys; from bayes_cad_ros.cli import main; rc = main(['check', sys.argv[1], '--contacts', sys.argv[2]]); "
-            "print(sorted({m.split('.')[0] + '.' + m.split('.')[1] for m in sys.modules if m.startswith('scipy.')})); "
-            "sys.exit(rc)")
-    out = subprocess.run([sys.executable, "-c", code, paths["scene"], paths["contacts"]], capture_output=True, text=True,
-                         env=source_env(), timeout=120)
+# what `check` must not import: the solver's stages, the compiled kernels, the MCAP reader, the URDF importer, the
+# design and suggestion problems, the API facade, numpy.random (it draws nothing), scipy (0.2-0.3 s of imports),
+# numba, ROS: `bayes-cad check` stays a cold start (issue 10)
+NOT_FOR_CHECK = ("bayes_cad_ros.api", "bayes_cad_ros.core.model", "bayes_cad_ros.core.objective",
+                 "bayes_cad_ros.core.posterior", "bayes_cad_ros.core.refine", "bayes_cad_ros.core.kernels",
+                 "bayes_cad_ros.io.bag", "bayes_cad_ros.problems.design", "bayes_cad_ros.problems.suggest",
+                 "bayes_cad_ros.scene.design", "bayes_cad_ros.scene.urdf", "numpy.random", "scipy", "numba", "rclpy",
+                 "mcap", "rosbags")
+
+
+@pytest.mark.parametrize("contacts", [False, True])
+def test_check_imports_only_what_validation_needs(paths, contacts):
+    # a fresh interpreter: in the suite's process earlier tests have imported everything
+    args = ["check", paths["scene"]] + (["--contacts", paths["contacts"]] if contacts else [])
+    code = ("import sys; from bayes_cad_ros import cli; status = cli.main(sys.argv[1:]); "
+            "print('MODULES', *sorted(sys.modules)); sys.exit(status)")
+    out = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, env=source_env(),
+                         timeout=300)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout.splitlines()[-1]
+    assert f"contacts: {10 if contacts else 0} (joints" in out.stdout
+    loaded = set(out.stdout.split("MODULES", 1)[1].split())
+    # it did load and validate the scene (the test is not vacuous)...
+    assert {"numpy", "bayes_cad_ros.scene.loader", "bayes_cad_ros.core.graph", "bayes_cad_ros.problems.contacts"} <= loaded
+    # ...and nothing that only solving, bags, URDF robots or design need
+    assert not {m for m in loaded if m in NOT_FOR_CHECK or m.startswith(tuple(f"{n}." for n in NOT_FOR_CHECK))}
