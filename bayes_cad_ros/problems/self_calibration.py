@@ -35,6 +35,7 @@ from ..core.poses import PARAMS
 from ..core.robots import RX90_DH, SerialChain
 from ..core.solver import SolverOptions, solve
 from .contacts import Contact
+from .touch import TOUCH_LAWS, contact_laws, touch_law_name  # noqa: F401  (TOUCH_LAWS, touch_law_name: re-exported)
 
 ZERO_NAMES = tuple(f"zero_j{i}" for i in range(1, 7))
 TOOL_NAMES = ("tool_tx", "tool_ty", "tool_tz")
@@ -55,9 +56,6 @@ CENTRE_SIGMA = 5e-5
 CONTACT_SIGMA = 5e-5
 VOLUME = ((0.40, 0.75), (-0.40, 0.35), (0.10, 0.55))
 LIMIT = math.radians(170.0)
-# the relation a touch of the probe tip on an artefact takes, by entity type: the law's name
-# (point-on-face: distance along the normal; point-on-sphere / point-on-cylinder: radial distance)
-TOUCH_LAWS: dict[type, str] = {Face: "tz", Sphere: "distance", Cylinder: "distance"}
 # the keys a self-calibration adds to the result document
 REPORT_KEYS = ("identifiability", "tcp_error_map")
 
@@ -128,19 +126,6 @@ def add_cylinder(graph: KinematicGraph, name: str, pose: Union[Mapping[str, Valu
     pose = dict(pose) if isinstance(pose, dict) else dict(zip(PARAMS, pose))
     graph.attach(parent or graph.root, cyl, Link(f"{name}/place", pose=pose))
     return cyl
-
-
-def touch_law_name(artefact: Entity) -> str:
-    """Return the name of the law a touch on ``artefact`` takes (``tz`` or ``distance``); ValueError otherwise."""
-    for kind, law in TOUCH_LAWS.items():
-        if isinstance(artefact, kind):
-            return law
-    raise ValueError(f"artefact {artefact.name!r}: a touch needs a face, sphere or cylinder, got a {artefact.kind}")
-
-
-def contact_laws(artefact: Entity, law: Distribution) -> dict[str, Distribution]:
-    """Return the relation laws of a touch on ``artefact``: distance along the normal, or radial distance."""
-    return {touch_law_name(artefact): law}
 
 
 def add_contact(graph: KinematicGraph, arm: SerialChain, artefacts: Mapping[str, Entity], contact: Contact, index: int,

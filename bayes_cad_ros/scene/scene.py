@@ -14,7 +14,7 @@ from ..core.graph import KinematicGraph, Link
 from ..core.poses import PARAMS
 from ..core.solver import SolverOptions
 from ..problems.contacts import Contact, ContactValidator, screen_contacts
-from ..problems.self_calibration import add_contact, touch_law_name
+from ..problems.touch import touch_law_name
 from .specs import (ConstraintSpec, FreeSpec, HeaderSpec, LinkSpec, MeasurementSpec, ProblemSpec, RobotSpec,
                     SuggestSpec, UnknownSpec)
 
@@ -170,6 +170,7 @@ class GraphBuilder:
         int
             The contact's index ``k``: its frames are ``<prefix>k/...``.
         """
+        from ..problems.self_calibration import add_contact      # lazy: a scene without contacts (`check`) needs none
         m = self.scene.measurements
         if m is None:
             raise ValueError(f"{self.scene.file}: the scene declares no measurements")

@@ -17,7 +17,7 @@ Extending the format:
 * a new entity type (a plane): one entry in :data:`ENTITY_KINDS`;
 * a new measurement kind: one entry in :data:`MEASUREMENT_KINDS`; a new kind of touched
   artefact (faces, spheres and cylinders are): one entry in
-  :data:`~bayes_cad_ros.problems.self_calibration.TOUCH_LAWS` (the entity type and the law
+  :data:`~bayes_cad_ros.problems.touch.TOUCH_LAWS` (the entity type and the law
   its relation with a probe tip takes), which :data:`PROBE_TARGETS` follows.
 """
 
@@ -32,7 +32,7 @@ from ..core.poses import PARAMS
 from ..core.solver import SolverOptions
 from .robots import parse_robots
 from .schema import Node, ParseContext, SceneError, check_solver_options
-from ..problems.self_calibration import TOUCH_LAWS
+from ..problems.touch import TOUCH_LAWS
 from .specs import (ConstraintSpec, FreeSpec, HeaderSpec, LinkSpec, MeasurementSpec, ProblemSpec, SuggestSpec,
                     TcpMapSpec, UnknownSpec)
 
@@ -242,7 +242,7 @@ def parse_constraints(node: Node, ctx: ParseContext) -> tuple[ConstraintSpec, ..
 
 # ---------------------------------------------------------------------- measurements
 # entity types a probe tip may touch, with the law names of that relation's contact link
-# (problems.self_calibration.TOUCH_LAWS: the relation each contact link takes)
+# (problems.touch.TOUCH_LAWS: the relation each contact link takes)
 PROBE_TARGETS: dict[type, frozenset[str]] = {kind: frozenset({law}) for kind, law in TOUCH_LAWS.items()}
 LAW_MEANING = {"tz": "distance along a face normal", "distance": "radial distance to a sphere or cylinder"}
 
