@@ -104,6 +104,26 @@ def test_a_bug_keeps_its_traceback_and_asks_to_be_reported(monkeypatch, capsys, 
     assert out.returncode == 2 and "non-negative integer" in out.stderr and "Traceback" not in out.stderr
 
 
+def test_the_engines_errors_keep_their_exit_status(monkeypatch, capsys, paths):
+    """main names GraphError and ZeroProbability without importing the engine; once it is imported they are caught."""
+    from bayes_cad_ros import cli
+    from bayes_cad_ros.core.genetic import ZeroProbability
+    from bayes_cad_ros.core.graph import GraphError
+    cases = ((GraphError("link 'a': unknown pose parameter 'tw'"), 2,
+              "bayes-cad: error: link 'a': unknown pose parameter 'tw'"),
+             (ZeroProbability("zero probability at every temperature"), 3,
+              "bayes-cad: the answer is not good: zero probability at every temperature"))
+    for exc, status, line in cases:
+        def raise_it(args, exc=exc):
+            raise exc
+        monkeypatch.setattr(cli, "cmd_check", raise_it)
+        assert cli.main(["check", paths["scene"]]) == status
+        assert capsys.readouterr().err == line + "\n"
+    # a module never imported cannot have raised its exception: nothing to catch
+    assert cli._engine_error("bayes_cad_ros.core.genetic", "ZeroProbability") == (ZeroProbability,)
+    assert cli._engine_error("bayes_cad_ros.no_such_module", "Error") == ()
+
+
 def test_shipped_files_come_from_the_package_not_the_working_directory(monkeypatch, tmp_path):
     from bayes_cad_ros.resources import find
     stray = tmp_path / "msg_examples"
