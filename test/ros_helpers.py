@@ -19,7 +19,8 @@ def isolated_env(domain):
     env["ROS_DOMAIN_ID"] = str(domain)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_LOCALHOST_ONLY", None)
-    # UDP only: a node killed with SIGKILL leaves no Fast DDS shared-memory segments behind
+    # asks for UDP only, but with LOCALHOST discovery rmw_fastrtps sets up its own transports (UDPv4 on 127.0.0.1
+    # and shared memory) and this does not apply: node and client both map /dev/shm/fastrtps_* (measured)
     env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
     env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
     env["PYTHONUNBUFFERED"] = "1"
@@ -202,10 +203,14 @@ class Client:
             time.sleep(0.01)
         return fut.result()
 
-    def subscribe(self, msg_type, topic, latched=True):
-        """Collect messages of a topic into a list."""
+    def subscribe(self, msg_type, topic, latched=True, depth=10):
+        """Collect messages of a topic into a list.
+
+        ``depth``: the reader's history (keep last) when not latched; a burst of more messages than that,
+        arriving faster than this client's executor takes them, loses the oldest.
+        """
         box = []
-        qos = self.qos_latched if latched else 10
+        qos = self.qos_latched if latched else depth
         self.node.create_subscription(msg_type, topic, box.append, qos)
         return box
 

@@ -24,7 +24,7 @@ pytestmark = pytest.mark.ros
 
 ENV = isolated_env(pick_domain(offset=2))
 NS = "/cell"
-NODE = f"{NS}/bayes_cad_node"
+FUZZ_NS = "/fuzz"
 NAMES = ["j1", "j2", "j3", "j4", "j5", "j6"]
 SCENE = os.path.join(ROOT, "config", "scenes", "paper_calibration.yaml")
 
@@ -132,26 +132,72 @@ def fuzz_payloads(rng, n, huge=False):
     return out
 
 
-def test_fuzzed_payloads_never_stop_the_node_and_every_one_is_counted(cell, paper_contacts):
+@pytest.fixture()
+def fuzz_cell(ros, tmp_path):
+    """A node of its own, reliable on both inputs, with a fresh client (its writers' histories start empty).
+
+    Reliable ``joint_states`` (the node's default is best effort): DDS drops best-effort samples while
+    the receiving node is descheduled (measured with the node SIGSTOPped during the 1400-message burst:
+    0.3 s lost none, 0.5 s ~185 of 700, 1 s 200-450; the subscription's ``message_lost`` event reported
+    none of them), so only a reliable topic lets the test demand that every payload sent is counted.
+    Its own namespace: the shared ``/cell`` node may be running.
+    """
+    proc = NodeProcess(ENV, str(tmp_path), {"recording_path": str(tmp_path / "fuzz.mcap"), "seed": 0,
+                                            "pending_timeout": 3.0, "joint_states_reliability": "reliable"},
+                       name="fuzz", namespace=FUZZ_NS)
+    client = Client(namespace=FUZZ_NS)
+    try:
+        assert client.wait_for_services(20), proc.log()
+        assert client.wait_for_subscribers(client.pub_contacts, timeout=20)
+        assert client.wait_for_subscribers(client.pub_joints, timeout=20)
+        yield proc, client, tmp_path
+    finally:
+        client.close()
+        assert proc.stop() == 0, proc.log()[-3000:]
+
+
+def _stall(pid, after, seconds):
+    """SIGSTOP a process ``after`` s from now for ``seconds`` (a node descheduled on a loaded host); returns the thread."""
+    def run():
+        time.sleep(after)
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            time.sleep(seconds)
+        finally:
+            os.kill(pid, signal.SIGCONT)
+    th = threading.Thread(target=run)
+    th.start()
+    return th
+
+
+def test_fuzzed_payloads_never_stop_the_node_and_every_one_is_counted(fuzz_cell, paper_contacts):
     from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.duration import Duration
     from sensor_msgs.msg import JointState
     from bayes_cad_ros.io.bag import ACCEPTED_TOPIC, iter_raw
     from bayes_cad_ros.ros.conversions import sec_to_stamp
-    proc, client, d = cell
+    from bayes_cad_ros.ros.node import CONTACT_QOS, JOINT_STATE_DEPTH
+    proc, client, d = fuzz_cell
+    node = f"{FUZZ_NS}/bayes_cad_node"
     diag = client.subscribe(DiagnosticArray, "/diagnostics", latched=False)
-    acks = client.subscribe(JointState, f"{NODE}/accepted_contacts", latched=False)
+    acks = client.subscribe(JointState, f"{node}/accepted_contacts", latched=False, depth=1000)   # they come in bursts
     rng = np.random.default_rng(15)
     bad_c, bad_j = fuzz_payloads(rng, 700, huge=True), fuzz_payloads(rng, 700)
     # an empty payload never reaches the node (Fast DDS drops it on a best-effort topic and stalls the sending
     # writer's own reliable stream): sent by another publisher, it must not disturb the valid contacts
-    attacker = client.node.create_publisher(JointState, f"{NS}/contacts", 10)
+    attacker = client.node.create_publisher(JointState, f"{FUZZ_NS}/contacts", 10)
     assert client.wait_for_subscribers(attacker, timeout=20)
     attacker.publish(b"")
     valid = [type(c)(c.face, c.joint_names, c.positions + 1e-6 * (i + 1), 3000.0 + i)
              for i, c in enumerate(paper_contacts * 3)]
+    n_valid = len(valid) + 1 + 1
+    # by construction nothing is dropped while the node is stopped: every message of a writer stays in its
+    # history (depth 1000) until the node has acknowledged it, and fits in the node's reader history
+    n_c, n_j = len(bad_c) + n_valid, len(bad_j) + 3
+    assert max(n_c, n_j) <= 1000 and n_c <= CONTACT_QOS.depth and n_j <= JOINT_STATE_DEPTH
     top = contact_msg(paper_contacts[4])
     top.header.stamp.sec, top.header.stamp.nanosec = 2147483647, 999999999      # the largest ROS time
-    st0 = status(client)
+    stall = _stall(proc.proc.pid, 0.2, 1.0)        # the node stopped for 1 s in the middle of the burst
     for k in range(max(len(bad_c), len(bad_j))):
         for pub, bad in ((client.pub_contacts, bad_c), (client.pub_joints, bad_j)):
             if k < len(bad):
@@ -159,6 +205,7 @@ def test_fuzzed_payloads_never_stop_the_node_and_every_one_is_counted(cell, pape
         if k % 23 == 0 and valid:
             client.pub_contacts.publish(contact_msg(valid.pop()))
         time.sleep(0.001)
+    stall.join()
     client.pub_contacts.publish(top)
     # a joint state from the far future, then a contact that takes its readings from joint_states
     now = time.time()
@@ -167,28 +214,34 @@ def test_fuzzed_payloads_never_stop_the_node_and_every_one_is_counted(cell, pape
     m = contact_msg(type(paper_contacts[7])(paper_contacts[7].face, [], np.zeros(0), now), with_readings=False)
     client.pub_contacts.publish(m)
     client.pub_joints.publish(joint_msg(NAMES, paper_contacts[7].positions, now + 0.006))
-    n_valid = 30 + 1 + 1
+    # DDS has delivered every payload into the node's reader: from here on, a shortfall is the node's
+    for pub in (client.pub_contacts, client.pub_joints):
+        assert pub.wait_for_all_acked(Duration(seconds=30)), f"{pub.topic_name}: not acknowledged in 30 s"
 
-    def settled():
+    def counts():
         st = status(client)
-        return (st["contacts_rejected"].get("malformed", 0) - st0["contacts_rejected"].get("malformed", 0) == len(bad_c)
-                and st["joint_states_rejected"].get("malformed", 0) == len(bad_j)
-                and st["contacts_accepted_total"] - st0["contacts_accepted_total"] == n_valid)
-    assert client.wait_for(settled, 60, period=0.5), (status(client), proc.log()[-3000:])
+        return {"contacts malformed": st["contacts_rejected"].get("malformed", 0),
+                "joint_states malformed": st["joint_states_rejected"].get("malformed", 0),
+                "contacts accepted": st["contacts_accepted_total"], "taken": st["ingest"]["taken"],
+                "pending": st["ingest"]["pending"]}
+    want = {"contacts malformed": len(bad_c), "joint_states malformed": len(bad_j), "contacts accepted": n_valid,
+            "taken": {"contacts": n_c, "joint_states": n_j}, "pending": 0}
+    assert client.wait_for(lambda: counts() == want, 60, period=0.5), (counts(), want, proc.log()[-3000:])
     st = status(client)
     assert st["joint_states_rejected"]["future_stamp"] == 1 and proc.proc.poll() is None
-    assert client.wait_for(lambda: len(acks) == n_valid, 20)
+    assert client.wait_for(lambda: len(acks) == n_valid, 20), len(acks)
     stamps = {(a.header.stamp.sec, a.header.stamp.nanosec) for a in acks}
     assert (2147483647, 999999999) in stamps and (sec_to_stamp(now).sec, sec_to_stamp(now).nanosec) in stamps
     # every acknowledged contact is in the (live) recording; every malformed payload is recorded as rejected
     recorded, rejected = [], 0
-    for _, channel, message in iter_raw(str(d / "cell.mcap"), tolerate_truncation=True):
+    for _, channel, message in iter_raw(str(d / "fuzz.mcap"), tolerate_truncation=True):
         if channel.topic == ACCEPTED_TOPIC:
             recorded.append(message)
         elif channel.topic == "/bayes_cad/rejected" and b"malformed" in message.data:
             rejected += 1
     assert len(recorded) == st["contacts_accepted_total"] and rejected == len(bad_c) + len(bad_j)   # flushed by the last ack
-    assert client.wait_for(lambda: any(kv.key == "rejected.malformed" and int(kv.value) >= len(bad_c)
+    assert client.wait_for(lambda: any(s.name.startswith(node) and kv.key == "rejected.malformed"
+                                       and int(kv.value) == len(bad_c)
                                        for a in diag for s in a.status for kv in s.values), 10)
     assert "Traceback" not in proc.log() and client.call("status").success
 
