@@ -59,6 +59,36 @@ def ros():
         yield rclpy
 
 
+def test_contacts_dds_acknowledged_are_kept_until_the_node_takes_them(ros):
+    """The contacts QoS, on a reader nobody takes from while 1500 contacts arrive (the executor stalled)."""
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from bayes_cad_ros.ros.node import CONTACT_QOS
+    tag = f"{os.getpid()}_{time.monotonic_ns() % 100000}"
+    reader, writer = ros.create_node(f"contacts_reader_{tag}"), ros.create_node(f"contacts_writer_{tag}")
+    try:
+        got = []
+        reader.create_subscription(JointState, f"qos_probe_{tag}", lambda m: got.append(m.header.stamp.sec), CONTACT_QOS)
+        qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+        pub = writer.create_publisher(JointState, f"qos_probe_{tag}", qos)
+        end = time.time() + 20
+        while pub.get_subscription_count() < 1 and time.time() < end:
+            time.sleep(0.02)
+        for k in range(1500):
+            m = JointState()
+            m.header.stamp.sec = k
+            pub.publish(m)
+        assert pub.wait_for_all_acked(Duration(seconds=20))        # DDS has acknowledged every one
+        end = time.time() + 20
+        while len(got) < 1500 and time.time() < end:                # only now does the node take them
+            ros.spin_once(reader, timeout_sec=0.05)
+        assert got == list(range(1500)), (len(got), got[:1])
+    finally:
+        reader.destroy_node()
+        writer.destroy_node()
+
+
 @pytest.fixture(scope="module")
 def cell(ros, tmp_path_factory):
     d = tmp_path_factory.mktemp("cell")
@@ -173,6 +203,7 @@ def _stall(pid, after, seconds):
 def test_fuzzed_payloads_never_stop_the_node_and_every_one_is_counted(fuzz_cell, paper_contacts):
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.duration import Duration
+    from rclpy.qos import HistoryPolicy
     from sensor_msgs.msg import JointState
     from bayes_cad_ros.io.bag import ACCEPTED_TOPIC, iter_raw
     from bayes_cad_ros.ros.conversions import sec_to_stamp
@@ -194,7 +225,7 @@ def test_fuzzed_payloads_never_stop_the_node_and_every_one_is_counted(fuzz_cell,
     # by construction nothing is dropped while the node is stopped: every message of a writer stays in its
     # history (depth 1000) until the node has acknowledged it, and fits in the node's reader history
     n_c, n_j = len(bad_c) + n_valid, len(bad_j) + 3
-    assert max(n_c, n_j) <= 1000 and n_c <= CONTACT_QOS.depth and n_j <= JOINT_STATE_DEPTH
+    assert max(n_c, n_j) <= 1000 and CONTACT_QOS.history == HistoryPolicy.KEEP_ALL and n_j <= JOINT_STATE_DEPTH
     top = contact_msg(paper_contacts[4])
     top.header.stamp.sec, top.header.stamp.nanosec = 2147483647, 999999999      # the largest ROS time
     stall = _stall(proc.proc.pid, 0.2, 1.0)        # the node stopped for 1 s in the middle of the burst

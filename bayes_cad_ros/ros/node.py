@@ -52,9 +52,13 @@ from .ingest import IngestQueue
 
 LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE,
                      history=HistoryPolicy.KEEP_LAST)
-# contacts: every one must arrive (reliable); joint_states: best effort matches sensor-data publishers as well as
-# reliable ones, with a depth for 5 s at 1 kHz if the executor stalls (measured: README "Joint-state rate")
-CONTACT_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# contacts: every one must arrive (reliable), and keep-all: a keep-last reader acknowledges a sample, then discards
+# it when more than `depth` wait untaken (measured: 1500 sent while the reader was not taken from, all
+# acknowledged, 1000 kept); a keep-all reader stops acknowledging at its resource limit (Fast DDS: 5000 samples)
+# and the writer keeps and re-sends the rest (measured: 7000 sent, all taken).  joint_states: best effort matches
+# sensor-data publishers as well as reliable ones, with a depth for 5 s at 1 kHz if the executor stalls
+# (measured: README "Joint-state rate")
+CONTACT_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 JOINT_STATE_DEPTH = 5000
 RELIABILITY = {"best_effort": ReliabilityPolicy.BEST_EFFORT, "reliable": ReliabilityPolicy.RELIABLE}
 GHOST_MODES = ("all", "cycle")
