@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bayes_cad_ros.core import kernels
-from bayes_cad_ros.core.arcs import ArcModel, monomials
+from bayes_cad_ros.core.arcs import ArcModel, flat_plan, monomials
 from bayes_cad_ros.core.model import Model
 from bayes_cad_ros.core.objective import Objective
 
@@ -23,7 +23,7 @@ def test_flat_plan_rebuilds_the_monomials(paper_graph):
     """The kernel's plan (feature 1 + d + r = feature src[r] x u[var[r]]) gives monomials() exactly."""
     arc = ArcModel(Model(paper_graph), np.random.default_rng(0))
     src, var = arc.plan()
-    u = np.random.default_rng(1).standard_normal((5, arc.model.dl))
+    u = np.random.default_rng(1).standard_normal((5, arc.d))
     phi = np.concatenate([np.ones((5, 1)), u, np.zeros((5, len(src)))], axis=1)
     for r, (s, v) in enumerate(zip(src, var)):
         phi[:, 1 + u.shape[1] + r] = phi[:, s] * u[:, v]
@@ -31,6 +31,30 @@ def test_flat_plan_rebuilds_the_monomials(paper_graph):
 
 
 needs_numba = pytest.mark.skipif(not kernels.available(), reason="numba not installed or BAYES_CAD_JIT=0")
+
+
+@needs_numba
+@pytest.mark.parametrize("pl, n, pr", [(1, 5, 1), (1, 130, 4), (4, 40, 4), (3, 50, 1), (2, 300, 2)])
+def test_compiled_closing_kernel_equals_its_formula(pl, n, pr):
+    """``R_k^T (Phi(u) W_b - t_k)`` for shared and per-individual samples and parents, blocks cut mid-individual."""
+    rng = np.random.default_rng(pl * n + pr)
+    d, B, K = 5, 7, 3
+    src, var = flat_plan(d, 3)
+    u = rng.standard_normal((pl * n, d))
+    W = rng.standard_normal((len(src) + 1 + d, 3 * B))
+    parent_of = rng.integers(0, K, B)
+    R = np.linalg.qr(rng.standard_normal((K, pr, 3, 3)))[0]
+    t = rng.standard_normal((K, pr, 3))
+    out = kernels.poly_closing(u, src, var, np.ascontiguousarray(W.T), parent_of, R, t, (pl, n))
+    P = max(pl, pr)
+    y = (monomials(u, 3) @ W).reshape(pl, n, B, 3)
+    ref = np.empty((B, P, n, 3))
+    for b, c in enumerate(parent_of):
+        for p in range(P):
+            q = p if pr > 1 else 0
+            ref[b, p] = (y[p if pl > 1 else 0, :, b] - t[c, q]) @ R[c, q]
+    assert out.shape == ref.shape
+    np.testing.assert_allclose(out, ref, rtol=0, atol=1e-12)
 
 
 @needs_numba
@@ -62,3 +86,60 @@ def test_paper_calibration_uses_the_compiled_kernels_when_available(paper_graph)
     from bayes_cad_ros.core.solver import Solver, SolverOptions
     assert Solver(paper_graph, SolverOptions(seed=0)).objective.jit == kernels.available()
     assert not Solver(paper_graph, SolverOptions(seed=0, jit="off")).objective.jit
+
+
+def test_a_free_variable_no_modelled_entry_reads_is_left_out(paper_graph):
+    """The paper's probe tip lies on joint 6's axis: its zero moves no tip, the cubic has 56 monomials, not 84.
+
+    Left out, the model still matches exact chains on fresh points where that zero varies
+    over three prior standard deviations, and the full six-variable model to the fit tolerance.
+    """
+    model = Model(paper_graph)
+    arc = ArcModel(model, np.random.default_rng(0))
+    full = ArcModel(model, np.random.default_rng(0), reduce=False)
+    assert model.l_names[5] == "j6_zero" and arc.active.tolist() == [0, 1, 2, 3, 4]
+    assert arc.ok and arc.degree == full.degree == 3 and arc.W.shape[0] == 56 and full.W.shape[0] == 84
+    assert arc.report()["variables"] == 5
+    L = arc.center + arc.scale * np.random.default_rng(1).normal(0, 1.5, (1, 300, 6))
+    L[..., 5] = 3 * arc.scale[5] * np.random.default_rng(2).choice([-1.0, 1.0], 300)
+    exact = model._gather(model._gather_plan(arc.frames, model.loc), model.eval_free_frames(L), len(arc.frames))
+    t = arc.evaluate(L).get(arc.frames, False)[1]
+    assert np.max(np.abs(t - exact[..., :3, 3])) < 2e-6
+    assert np.max(np.abs(t - full.evaluate(L).get(arc.frames, False)[1])) < 2e-6
+
+
+def _paper_arm_model(tool_tx=0.0, ball_on_tip=False):
+    """Return the paper's model with the probe tip ``tool_tx`` off joint 6's axis, or one tip's rotation read.
+
+    ``ball_on_tip``: a point at an unknown offset along contact 0's tip x axis touches the
+    top face, so the arc model needs that tip's rotation (a ``full`` frame), which joint 6's zero turns.
+    """
+    from bayes_cad_ros.core.distributions import Gaussian, HalfGaussian
+    from bayes_cad_ros.core.geometry import Vertex
+    from bayes_cad_ros.core.graph import KinematicGraph, Link
+    from bayes_cad_ros.core.robots import rx90
+    from bayes_cad_ros.problems import calibration as cal
+    from bayes_cad_ros.problems.contacts import load_contacts_yaml
+    from bayes_cad_ros.resources import find
+    arm = rx90("arm", base=cal.ARM_BASE, tool=(tool_tx, 0, cal.PROBE_LENGTH, 0, 0, 0), zero_sigma=cal.ZERO_SIGMA)
+    g = KinematicGraph("world")
+    faces = cal.add_box(g)
+    zeros = arm.declare_zeros(g)
+    g.attach("world", "arm/base", Link("arm/base", pose=dict(zip(("tx", "ty", "tz", "rx", "ry", "rz"), arm.base))))
+    for k, c in enumerate(load_contacts_yaml(find("msg_examples/paper_contacts.yaml"))):
+        cal.add_contact(g, faces, arm, zeros, c, k)
+    if ball_on_tip:
+        ball = Vertex("c0/ball")
+        g.attach("c0/tip", ball, Link("c0/ball_on_tip", pose={"tx": g.add_unknown("ball_x", Gaussian(0.0, 1e-3))}))
+        g.attach(faces["top"], ball, Link("c0/ball_contact", laws={"tz": HalfGaussian(5e-4)}))
+    return Model(g)
+
+
+@pytest.mark.parametrize("tool_tx, ball_on_tip", [(1e-6, False), (0.0, True)])
+def test_a_free_variable_some_modelled_entry_reads_is_kept(tool_tx, ball_on_tip):
+    """Joint 6's zero is kept when it moves a tip by ~4e-8 m only (1 um off its axis), or turns a needed rotation."""
+    model = _paper_arm_model(tool_tx, ball_on_tip)
+    arc = ArcModel(model, np.random.default_rng(0))
+    assert bool(arc.full) == ball_on_tip
+    assert arc.active.tolist() == list(range(6)) and arc.d == model.dl == 6
+    assert _paper_arm_model().dl == 6 and ArcModel(_paper_arm_model(), np.random.default_rng(0)).d == 5

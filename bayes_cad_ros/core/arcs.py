@@ -9,7 +9,8 @@ by a least-squares polynomial in the standardised free variables ``u = (L - m) /
 over a region wider than the prior (``u ~ N(0, spread^2)``).  Evaluating it is one
 matrix product for the whole population.  The fit error on fresh points is measured and
 reported; when it exceeds the tolerance at the highest degree tried, the model is not
-used and the objective evaluates chains exactly.
+used and the objective evaluates chains exactly.  Free variables that no modelled entry
+depends on (measured at fit time) are left out of the polynomial.
 """
 
 import functools
@@ -41,6 +42,24 @@ def _monomial_index(d: int, degree: int) -> tuple[tuple[np.ndarray, np.ndarray],
         plans.append((a, b))
         blocks.append(nxt)
     return tuple(plans)
+
+
+def flat_plan(d: int, degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Return the monomial plan of the compiled kernel: feature ``1 + d + r`` = ``src[r]`` x ``u[var[r]]``.
+
+    Feature indices as :func:`monomials` orders its columns (0: the constant, 1..d: u).
+
+    Returns
+    -------
+    src, var : (C(d + degree, degree) - 1 - d,) int64 arrays
+    """
+    src, var = [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int64)]
+    start, size = 1, d                            # the previous block (first: the degree-1 columns)
+    for prev_idx, var_idx in _monomial_index(d, degree):
+        src.append(start + prev_idx)
+        var.append(var_idx)
+        start, size = start + size, len(prev_idx)
+    return np.concatenate(src).astype(np.int64), np.concatenate(var).astype(np.int64)
 
 
 def monomials(u: np.ndarray, degree: int) -> np.ndarray:
@@ -92,10 +111,22 @@ class ArcModel:
         Degrees with more monomials than this are not tried.
     chunk_elements : int
         Bounds the frame arrays of one exact evaluation of the fit samples.
+    reduce : bool
+        Fit in the free variables the modelled entries depend on only (``active``, found
+        by :meth:`_active_variables`); False: in all of them.
     """
 
+    #: a free variable is left out of the polynomial when changing it over the fit region moves
+    #: no modelled entry by more than this share of ``tol`` (2e-12 m at the default: round-off of
+    #: metre-scale chains is ~1e-15, any physical dependence far above; e.g. the paper's probe tip
+    #: on joint 6's axis, whose zero no modelled translation reads: 56 monomials, not 84)
+    INACTIVE_SHARE = 1e-6
+    #: fit samples re-evaluated per variable by that dependence test
+    DEPENDENCE_SAMPLES = 64
+
     def __init__(self, model: Model, rng: np.random.Generator, degrees: Sequence[int] = (2, 3), tol: float = 2e-6,
-                 spread: float = 1.5, max_features: int = 400, chunk_elements: int = 2_000_000) -> None:
+                 spread: float = 1.5, max_features: int = 400, chunk_elements: int = 2_000_000,
+                 reduce: bool = True) -> None:
         self.model = model
         m0, var0 = model.l_moments()
         self.center = m0
@@ -108,6 +139,7 @@ class ArcModel:
         self.degree: Optional[int] = None
         self.errors: dict[int, dict[str, float]] = {}
         self.W: Optional[np.ndarray] = None
+        self.active = np.arange(model.dl)
         if not self.frames or model.dl == 0:
             self.ok = True
             self.degree = 0
@@ -115,12 +147,32 @@ class ArcModel:
         self.chunk_elements = chunk_elements
         Lfit, Yfit = self._exact_samples(rng, 1200)
         Lval, Yval = self._exact_samples(rng, 400)
+        if reduce:
+            self.active = self._active_variables(Lfit, Yfit, self.INACTIVE_SHARE * tol)
+        self._fit(Lfit, Yfit, Lval, Yval, degrees, tol, max_features)
+        self.ok = self.W is not None
+
+    @property
+    def d(self) -> int:
+        """Number of free variables the polynomial reads (``active``)."""
+        return len(self.active)
+
+    def standardised(self, L: np.ndarray) -> np.ndarray:
+        """Return the polynomial's variables ``u`` (..., d) of free samples L (..., dl): the active ones, standardised."""
+        if self.d == self.model.dl:
+            return (L - self.center) / self.scale
+        a = self.active
+        return (L[..., a] - self.center[a]) / self.scale[a]
+
+    def _fit(self, Lfit: np.ndarray, Yfit: np.ndarray, Lval: np.ndarray, Yval: np.ndarray, degrees: Sequence[int],
+             tol: float, max_features: int) -> None:
+        """Keep the first degree whose error on the validation samples (every variable varying) is within tol."""
         for deg in degrees:
-            if comb(model.dl + deg, deg) > max_features:
+            if comb(self.d + deg, deg) > max_features:
                 break
-            Phi = monomials((Lfit - self.center) / self.scale, deg)
+            Phi = monomials(self.standardised(Lfit), deg)
             W, *_ = np.linalg.lstsq(Phi, Yfit, rcond=None)
-            pred = monomials((Lval - self.center) / self.scale, deg) @ W
+            pred = monomials(self.standardised(Lval), deg) @ W
             err = np.abs(pred - Yval)
             nt = 3 * len(self.frames)
             self.errors[deg] = {"translation_m": float(err[:, :nt].max()),
@@ -128,7 +180,26 @@ class ArcModel:
             if self.errors[deg]["translation_m"] <= tol and self.errors[deg]["rotation"] <= tol:
                 self.W, self.degree = W, deg
                 break
-        self.ok = self.W is not None
+
+    def _active_variables(self, L: np.ndarray, Y: np.ndarray, threshold: float) -> np.ndarray:
+        """Return the free variables (indices) some modelled entry depends on.
+
+        Each variable in turn takes other fit samples' values (the first
+        ``DEPENDENCE_SAMPLES`` samples, its column rolled by one: the same region), the
+        others unchanged; it is kept when any modelled entry (translations, and the
+        rotations of frames flagged ``full``) moves by more than ``threshold``.  Draws no
+        random numbers.  A variable left out wrongly would show in the validation error
+        (every variable varies there), which decides whether the model is used.
+        """
+        n = min(self.DEPENDENCE_SAMPLES, len(L))
+        dl = self.model.dl
+        Lp = np.repeat(L[None, :n], dl, axis=0)                     # (dl, n, dl)
+        for j in range(dl):
+            Lp[j, :, j] = np.roll(L[:n, j], 1)
+        moved = np.abs(self._exact(Lp.reshape(dl * n, dl)).reshape(dl, n, -1) - Y[None, :n]).max(axis=(1, 2))
+        active = np.flatnonzero(moved > threshold)
+        # frames that read no free variable at all are not class L: keep the plain model then
+        return active if active.size else np.arange(dl)
 
     @staticmethod
     def _needed(model: Model) -> tuple[list[str], list[str]]:
@@ -167,13 +238,17 @@ class ArcModel:
         for j, v in enumerate(self.model.l_vars):
             lo, hi = v.prior.support()
             L[:, j] = np.clip(L[:, j], lo, hi)
+        return L, self._exact(L)
+
+    def _exact(self, L: np.ndarray) -> np.ndarray:
+        """Exact modelled entries (n, 3 Bn + 9 Bfull) of free samples L (n, dl), in chunks."""
         step = max(1, self.chunk_elements // (16 * len(self.frames)))
         out = []
         plan = self.model._gather_plan(self.frames, self.model.loc)
-        for i in range(0, n, step):
+        for i in range(0, len(L), step):
             store = self.model.eval_free_frames(L[None, i:i + step])
             out.append(self._flatten(self.model._gather(plan, store, len(self.frames))))
-        return L, np.concatenate(out, axis=0)
+        return np.concatenate(out, axis=0)
 
     def fusable(self, batch: _Batch) -> bool:
         """Whether a batch's closing poses can be fused: modelled children, X-dependent parents (cached)."""
@@ -229,27 +304,20 @@ class ArcModel:
             Looked up like exact frames: translations (B, Pl, N, 3), rotations (B, Pl, N, 3, 3).
         """
         assert self.degree is not None, "evaluate a fitted model only"
-        u = ((L - self.center) / self.scale).reshape(-1, self.model.dl)
+        u = self.standardised(L).reshape(-1, self.d)
         return _PolyFrames(self, u, L.shape[:-1])
 
     def plan(self) -> tuple[np.ndarray, np.ndarray]:
-        """Return the flat monomial plan of the compiled kernel: feature ``1 + d + r`` = ``src[r]`` x ``u[var[r]]``."""
+        """Return the flat monomial plan of the compiled kernel (:func:`flat_plan` of the fitted degree, cached)."""
         if self._plan is None:
             assert self.degree is not None, "the plan of a fitted model only"
-            d = self.model.dl
-            src, var = [np.zeros(0, dtype=np.int64)], [np.zeros(0, dtype=np.int64)]
-            start, size = 1, d                            # the previous block (first: the degree-1 columns)
-            for prev_idx, var_idx in _monomial_index(d, self.degree):
-                src.append(start + prev_idx)
-                var.append(var_idx)
-                start, size = start + size, len(prev_idx)
-            self._plan = (np.concatenate(src).astype(np.int64), np.concatenate(var).astype(np.int64))
+            self._plan = flat_plan(self.d, self.degree)
         return self._plan
 
     def report(self) -> dict:
         """Report what was fitted and how well (for the result's diagnostics)."""
         return {"frames": len(self.frames), "degree": self.degree, "used": bool(self.ok),
-                "fit_errors": self.errors}
+                "variables": int(self.d), "fit_errors": self.errors}
 
 
 @dataclass
@@ -366,11 +434,11 @@ class _PolyFrames:
             Wv = self.arc.columns(batch)                                  # (F, B, 3), batch order
             parent_of = np.empty(len(batch.children), dtype=np.int64)
             parent_of[g.order] = g.parent_of
-            self.arc._columns[key] = (batch, (np.ascontiguousarray(Wv.reshape(Wv.shape[0], -1)), parent_of))
-        W, parent_of = self.arc._columns[key][1]
+            self.arc._columns[key] = (batch, (np.ascontiguousarray(Wv.reshape(Wv.shape[0], -1).T), parent_of))
+        Wt, parent_of = self.arc._columns[key][1]                        # (3 B, F), (B,)
         Ru, tu = model._lookup_exact(store)(g.parents, True)            # (K, P', 1, 3, 3), (K, P', 1, 3)
         src, var = self.arc.plan()
-        return poly_closing(self.u, src, var, W, parent_of, Ru[:, :, 0], tu[:, :, 0], (Pl, N))
+        return poly_closing(self.u, src, var, Wt, parent_of, Ru[:, :, 0], tu[:, :, 0], (Pl, N))
 
     def _grouped(self, model: Model, batch: _Batch, store: dict, Pl: int, N: int) -> np.ndarray:
         """Compute the closing translations (B, Pl, N, 3): one product for every sample, then each child's parent rotation.

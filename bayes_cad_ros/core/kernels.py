@@ -64,7 +64,7 @@ def warm() -> float:
         ep_sweeps(np.ones((1, 1, 1)), np.zeros((1, 1)), law, 0.0, np.ones((1, 1)), np.zeros((1, 1)),
                   np.ones(1), np.zeros(1), 1)
         none = np.zeros(0, dtype=np.int64)
-        poly_closing(np.zeros((1, 1)), none, none, np.zeros((2, 3)), np.zeros(1, dtype=np.int64),
+        poly_closing(np.zeros((1, 1)), none, none, np.zeros((3, 2)), np.zeros(1, dtype=np.int64),
                      np.eye(3)[None, None], np.zeros((1, 1, 3)), (1, 1))
         for writeable in (True, False):        # the frame store hands out read-only parents too
             parents = np.tile(np.eye(4), (1, 1, 1, 1, 1))
@@ -201,7 +201,7 @@ def _compose_rz_all(parents: np.ndarray, R_xy: np.ndarray, t: np.ndarray, theta:
                 o[3, 3] = 1.0
 
 
-def poly_closing(u: np.ndarray, src: np.ndarray, var: np.ndarray, W: np.ndarray, parent_of: np.ndarray,
+def poly_closing(u: np.ndarray, src: np.ndarray, var: np.ndarray, Wt: np.ndarray, parent_of: np.ndarray,
                  R: np.ndarray, t: np.ndarray, lead: tuple[int, int]) -> Optional[np.ndarray]:
     """Compiled closing translations of modelled children in their parents' frames (arc model, fused).
 
@@ -216,8 +216,8 @@ def poly_closing(u: np.ndarray, src: np.ndarray, var: np.ndarray, W: np.ndarray,
         Standardised free samples.
     src, var : (F - 1 - d,) int64 arrays
         Monomial plan: feature ``1 + d + r`` is feature ``src[r]`` times ``u[var[r]]``.
-    W : (F, 3 B) array
-        Translation coefficients, children in batch order, components innermost.
+    Wt : (3 B, F) array
+        Translation coefficients, transposed: row ``3 b + i`` is component i of child b (batch order).
     parent_of : (B,) int64 array
         Each child's parent (index into R, t).
     R, t : (K, P', 3, 3), (K, P', 3) arrays
@@ -233,40 +233,60 @@ def poly_closing(u: np.ndarray, src: np.ndarray, var: np.ndarray, W: np.ndarray,
     Pl, N = lead
     P = max(Pl, R.shape[1])
     out = np.empty((3, len(parent_of), P, N))
-    _STATE["poly"](np.ascontiguousarray(u, dtype=float), src, var, np.ascontiguousarray(W, dtype=float), parent_of,
+    _STATE["poly"](np.ascontiguousarray(u, dtype=float), src, var, np.ascontiguousarray(Wt, dtype=float), parent_of,
                    np.ascontiguousarray(R, dtype=float), np.ascontiguousarray(t, dtype=float), Pl, N, out)
     return np.moveaxis(out, 0, -1)
 
 
-def _poly_closing_all(u: np.ndarray, src: np.ndarray, var: np.ndarray, W: np.ndarray, parent_of: np.ndarray,
+def _poly_closing_all(u: np.ndarray, src: np.ndarray, var: np.ndarray, Wt: np.ndarray, parent_of: np.ndarray,
                       R: np.ndarray, t: np.ndarray, Pl: int, N: int, out: np.ndarray) -> None:
-    """Loop of :func:`poly_closing`: blocks of samples (monomials, one BLAS product, rotations) kept in cache."""
-    F, d, M = W.shape[0], u.shape[1], u.shape[0]
+    """Loop of :func:`poly_closing`: blocks of samples (monomials, one BLAS product, rotations) kept in cache.
+
+    Sample-minor throughout (features (F, BS), translations (3 B, BS)): the monomial
+    products and the rotations run along contiguous sample rows, and each child's output
+    row ``out[i, b, p]`` is written in sample order (sample-major, the rotations were ~60 %
+    of the kernel: 30 scattered stores per sample).
+    """
+    F, d, M = Wt.shape[1], u.shape[1], u.shape[0]
     B, P = out.shape[1], out.shape[2]
-    BS = 128                                     # samples per block: (BS, F) features stay in L2
-    phi = np.empty((BS, F))
+    BS = min(128, M)                             # samples per block: (F, BS) features stay in L2
+    phi = np.zeros((F, BS))                      # zeros: a short last block's spare columns stay finite
+    pl_of = np.empty(BS, dtype=np.int64)
+    n_of = np.empty(BS, dtype=np.int64)
+    shared = R.shape[1] == 1
     for m0 in range(0, M, BS):
         nb = min(BS, M - m0)
         for k in range(nb):
-            row = phi[k]
-            row[0] = 1.0
-            for j in range(d):
-                row[1 + j] = u[m0 + k, j]
-            for r in range(src.shape[0]):
-                row[1 + d + r] = row[src[r]] * row[1 + var[r]]
-        y = np.dot(phi[:nb], W)                  # (nb, 3 B): the same BLAS product as the numpy path
-        for k in range(nb):
-            m = m0 + k
-            pl, n = m // N, m % N
-            for p in range(P) if Pl == 1 else range(pl, pl + 1):
-                q = p if R.shape[1] > 1 else 0
-                for b in range(B):
-                    c = parent_of[b]
-                    d0 = y[k, 3 * b] - t[c, q, 0]
-                    d1 = y[k, 3 * b + 1] - t[c, q, 1]
-                    d2 = y[k, 3 * b + 2] - t[c, q, 2]
-                    for i in range(3):
-                        out[i, b, p, n] = d0 * R[c, q, 0, i] + d1 * R[c, q, 1, i] + d2 * R[c, q, 2, i]
+            phi[0, k] = 1.0
+            pl_of[k] = (m0 + k) // N
+            n_of[k] = m0 + k - pl_of[k] * N
+        for j in range(d):
+            for k in range(nb):
+                phi[1 + j, k] = u[m0 + k, j]
+        for r in range(src.shape[0]):
+            a, v, row = src[r], 1 + var[r], 1 + d + r
+            for k in range(nb):
+                phi[row, k] = phi[a, k] * phi[v, k]
+        y = np.dot(Wt, phi)                      # (3 B, BS): the same BLAS product as the numpy path
+        for b in range(B):
+            c = parent_of[b]
+            for k in range(nb):
+                if Pl == 1:                      # one sample set shared by every individual
+                    for p in range(P):
+                        _closing_point(y, b, k, R[c, 0 if shared else p], t[c, 0 if shared else p], out, p, n_of[k])
+                else:
+                    p = pl_of[k]
+                    _closing_point(y, b, k, R[c, 0 if shared else p], t[c, 0 if shared else p], out, p, n_of[k])
+
+
+def _closing_point(y: np.ndarray, b: int, k: int, R: np.ndarray, t: np.ndarray, out: np.ndarray, p: int,
+                   n: int) -> None:
+    """Write ``out[:, b, p, n] = R^T (y[3 b: 3 b + 3, k] - t)`` (one child, one sample; compiled, inlined)."""
+    d0 = y[3 * b, k] - t[0]
+    d1 = y[3 * b + 1, k] - t[1]
+    d2 = y[3 * b + 2, k] - t[2]
+    for i in range(3):
+        out[i, b, p, n] = d0 * R[0, i] + d1 * R[1, i] + d2 * R[2, i]
 
 
 def rect_half_gauss_sum(t: np.ndarray, half: np.ndarray, scale: np.ndarray, law: Any,
@@ -556,7 +576,7 @@ def _build() -> Any:
     glb = globals()
     for name in ("erfcx", "log_ndtr", "_piece", "half_gauss_tilted", "_site_precision", "_cholesky",
                  "_cholesky_inverse", "_posterior", "_site_update", "_moved_little", "_ep_individual", "_ep_all",
-                 "_compose_rz_all", "_poly_closing_all"):
+                 "_compose_rz_all", "_closing_point", "_poly_closing_all"):
         glb[name] = numba.njit(cache=True, nogil=True)(glb[name])
     _STATE["rz"] = glb["_compose_rz_all"]
     _STATE["poly"] = glb["_poly_closing_all"]
