@@ -30,6 +30,42 @@ def test_compiled_ep_equals_the_numpy_reference(T):
         np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-8 * np.max(np.abs(a)))
 
 
+@pytest.mark.parametrize("T", [0.0, 2.0])
+def test_compiled_ep_leaves_out_the_variables_no_feature_reads(paper_graph, truth, T):
+    """Zero Jacobian columns (the paper's joint-6 zero; one more set to zero here) decouple exactly.
+
+    The sweeps on the other variables, the prior factor filled in for these: the answer of
+    the EP without them (bit for bit) and of the numpy reference on all six (to round-off).
+    """
+    obj = Objective(Model(paper_graph), np.random.default_rng(0), n_samples=64, sampler="laplace", jit=True)
+    X = truth + np.random.default_rng(1).normal(0, 0.003, (12, 6))
+    h = obj.fd_step * np.sqrt(obj.var0)
+    feats, laws = obj._stencil_features(X, np.concatenate([np.zeros((1, 6)), np.diag(h)]), T)
+    J = np.swapaxes((feats[:, 1:] - feats[:, :1]) / h[None, :, None], 1, 2)
+    assert np.all(J[:, :, 5] == 0.0) and np.all(np.any(J[:, :, :5] != 0.0, axis=(0, 1)))
+    J[:, :, 2] = 0.0
+    J[3] = 0.0                                   # an individual reading nothing (failed features) changes nothing
+    r = feats[:, 0] - J @ obj.m0
+    tau, nu = obj._initial_sites(laws, T, len(X), r.shape[1])
+    lam0, m0 = 1.0 / obj.var0, obj.m0 + 1e-4 * np.arange(6)
+    mu, Lam, tau_o, nu_o, Sig = kernels.ep_sweeps(J, r, laws, T, tau, nu, lam0, m0, 20, with_sigma=True)
+    act = [0, 1, 3, 4]
+    sub = kernels.ep_sweeps(np.ascontiguousarray(J[:, :, act]), r, laws, T, tau, nu, lam0[act], m0[act], 20,
+                            with_sigma=True)
+    idx = np.ix_(range(len(X)), act, act)
+    for got, want in zip((mu[:, act], Lam[idx], tau_o, nu_o, Sig[idx]), sub):
+        np.testing.assert_array_equal(got, want)
+    v = 1.0 / np.sqrt(lam0[[2, 5]]) ** 2
+    np.testing.assert_allclose(Sig[:, [2, 5], [2, 5]], np.broadcast_to(v, (len(X), 2)), rtol=1e-15)
+    np.testing.assert_allclose(mu[:, [2, 5]], np.broadcast_to(m0[[2, 5]], (len(X), 2)), rtol=1e-15)
+    off = ~np.eye(6, dtype=bool)
+    off[np.ix_(act, act)] = False
+    assert np.all(Sig[:, off] == 0.0) and np.all(Lam[:, off] == 0.0)
+    ref = expectation_propagation(J, r, laws, T, tau, nu, lam0, m0, 20)
+    for a, b in zip(ref, (mu, Lam, tau_o, nu_o)):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-8 * np.max(np.abs(a)))
+
+
 def test_scalar_tail_functions_match_scipy():
     from scipy.special import erfcx, log_ndtr
     for x in (-30.0, -5.0, -0.3, 0.0, 2.0, 24.9, 25.1, 80.0):

@@ -271,37 +271,3 @@ def test_cached_stencil_features_equal_fresh_ones(paper_graph):
     assert all(len(rows) <= 1 + obj.STENCIL_ROWS for rows in obj._stencil_rows.values())
     assert any(len(rows) > 1 for rows in obj._stencil_rows.values())
 
-
-@pytest.mark.parametrize("jit", [False, True])
-@pytest.mark.parametrize("T", [0.0, 2.0])
-def test_ep_leaves_out_free_variables_no_feature_reads(paper_graph, truth, jit, T, monkeypatch):
-    """A free variable with a zero Jacobian column everywhere decouples: EP without it gives the full EP's answer.
-
-    The paper's joint-6 zero moves no probe tip (its stencil column is exactly zero); a
-    second zero column in the middle checks the embedding of the reduced result.
-    """
-    from bayes_cad_ros.core import kernels
-    if jit and not kernels.available():
-        pytest.skip("numba not installed or BAYES_CAD_JIT=0")
-    model = Model(paper_graph)
-    obj = Objective(model, np.random.default_rng(0), n_samples=64, sampler="laplace", jit=jit)
-    X = truth + np.random.default_rng(1).normal(0, 0.003, (12, 6))
-    h = obj.fd_step * np.sqrt(obj.var0)
-    feats, laws = obj._stencil_features(X, np.concatenate([np.zeros((1, 6)), np.diag(h)]), T)
-    J = np.swapaxes((feats[:, 1:] - feats[:, :1]) / h[None, :, None], 1, 2)
-    assert np.all(J[:, :, 5] == 0.0) and np.all(np.any(J[:, :, :5] != 0.0, axis=(0, 1)))
-    J[:, :, 2] = 0.0
-    r = feats[:, 0] - J @ obj.m0
-    tau, nu = obj._initial_sites(laws, T, len(X), r.shape[1])
-    lam0 = 1.0 / obj.var0
-    full = obj._ep_core(J, r, laws, T, tau, nu, lam0, obj.m0, 20)
-    widths = []
-    core = obj._ep_core
-    monkeypatch.setattr(obj, "_ep_core", lambda J, *a: widths.append(J.shape[2]) or core(J, *a))
-    got = obj._ep(J, r, laws, T, tau, nu, lam0, 20)
-    assert widths == [4]
-    # the compiled sweeps do the same sums without the zero terms; numpy's batched products
-    # and inverses take other paths per shape: round-off of the largest entry (tau ~ 1e10)
-    share = 1e-13 if jit else 1e-8
-    for g, f in zip(got, full):
-        np.testing.assert_allclose(g, f, rtol=0, atol=share * np.abs(f).max())

@@ -561,9 +561,67 @@ def _ep_individual(Jp: np.ndarray, rp: np.ndarray, kind: np.ndarray, a: np.ndarr
 def _ep_all(J: np.ndarray, r: np.ndarray, kind: np.ndarray, a: np.ndarray, b: np.ndarray, T: float, tau: np.ndarray,
             nu: np.ndarray, lam0: np.ndarray, m0: np.ndarray, iters: int, damping: float, mu: np.ndarray,
             Lam: np.ndarray, Sig: np.ndarray) -> None:
-    """EP of every individual (the compiled entry point)."""
+    """EP of every individual (the compiled entry point).
+
+    Free variables no feature reads (a column of J zero for every individual: the paper's
+    joint-6 zero moves no probe tip) decouple exactly, so the sweeps run on the others
+    (~12 % of the EP time there) and theirs are filled in as the full sweeps compute them:
+    the same result bit for bit (the full sweeps' terms in those columns are exact zeros).
+    """
+    P, F, d = J.shape
+    act = _read_columns(J)
+    k = act.shape[0]
+    if k == d or k == 0:
+        for p in range(P):
+            _ep_individual(J[p], r[p], kind, a, b, T, tau[p], nu[p], lam0, m0, iters, damping, mu[p], Lam[p], Sig[p])
+        return
+    Ja, mua, Lama, Siga = np.empty((F, k)), np.empty(k), np.empty((k, k)), np.empty((k, k))
+    lam0a, m0a = lam0[act], m0[act]
+    for p in range(P):
+        for f in range(F):
+            for i in range(k):
+                Ja[f, i] = J[p, f, act[i]]
+        _ep_individual(Ja, r[p], kind, a, b, T, tau[p], nu[p], lam0a, m0a, iters, damping, mua, Lama, Siga)
+        _embed_prior(act, lam0, m0, mua, Lama, Siga, mu[p], Lam[p], Sig[p])
+
+
+def _read_columns(J: np.ndarray) -> np.ndarray:
+    """Return the columns (variables) of J (P, F, d) that are not zero for every individual (NaN counts as read)."""
+    read = np.zeros(J.shape[2], dtype=np.bool_)
     for p in range(J.shape[0]):
-        _ep_individual(J[p], r[p], kind, a, b, T, tau[p], nu[p], lam0, m0, iters, damping, mu[p], Lam[p], Sig[p])
+        for f in range(J.shape[1]):
+            for i in range(J.shape[2]):
+                if J[p, f, i] != 0.0:
+                    read[i] = True
+    return np.flatnonzero(read)
+
+
+def _embed_prior(act: np.ndarray, lam0: np.ndarray, m0: np.ndarray, mua: np.ndarray, Lama: np.ndarray,
+                 Siga: np.ndarray, mu: np.ndarray, Lam: np.ndarray, Sig: np.ndarray) -> None:
+    """One individual's posterior (mu, Lam, Sig) from the active variables' and the prior factor of the others.
+
+    The others' entries as :func:`_posterior` computes them on a zero column: ``Sig_ii =
+    (1 / sqrt(lam0_i)) / sqrt(lam0_i)`` (Cholesky inverse), ``mu_i = Sig_ii lam0_i m0_i``, no
+    correlation; a failed individual (NaN mean) is NaN throughout, as the full sweeps leave it.
+    """
+    d = mu.shape[0]
+    for i in range(d):
+        s = math.sqrt(lam0[i])
+        v = 1.0 / s / s
+        mu[i] = v * (lam0[i] * m0[i])
+        for j in range(d):
+            Lam[i, j] = lam0[i] if i == j else 0.0
+            Sig[i, j] = v if i == j else 0.0
+    failed = False
+    for i in range(act.shape[0]):
+        failed = failed or math.isnan(mua[i])
+        mu[act[i]] = mua[i]
+        for j in range(act.shape[0]):
+            Lam[act[i], act[j]] = Lama[i, j]
+            Sig[act[i], act[j]] = Siga[i, j]
+    if failed:
+        mu[:] = math.nan
+        Sig[:, :] = math.nan
 
 
 def _build() -> Any:
@@ -575,7 +633,8 @@ def _build() -> Any:
     import numba
     glb = globals()
     for name in ("erfcx", "log_ndtr", "_piece", "half_gauss_tilted", "_site_precision", "_cholesky",
-                 "_cholesky_inverse", "_posterior", "_site_update", "_moved_little", "_ep_individual", "_ep_all",
+                 "_cholesky_inverse", "_posterior", "_site_update", "_moved_little", "_ep_individual", "_read_columns",
+                 "_embed_prior", "_ep_all",
                  "_compose_rz_all", "_closing_point", "_poly_closing_all"):
         glb[name] = numba.njit(cache=True, nogil=True)(glb[name])
     _STATE["rz"] = glb["_compose_rz_all"]

@@ -685,47 +685,19 @@ class Objective:
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Parallel EP on sites in the projections ``z = r + J L``; returns (mu, Lambda, Sigma, tau, nu).
 
-        Free variables no feature reads (a column of J zero for every individual: the
-        paper's joint-6 zero, which moves no probe tip) decouple exactly: their posterior
-        is the prior's Gaussian factor, uncorrelated with the rest, so EP runs on the others
-        only (the same sums, without the zero terms: ~35 % of the EP time there).
-        """
-        dl = J.shape[2]
-        act = np.flatnonzero(np.any(J != 0.0, axis=(0, 1)))
-        if act.size in (0, dl):
-            return self._ep_core(J, r, laws, T, tau, nu, lam0, self.m0, iters, Sigma0)
-        P = len(J)
-        sub = np.ix_(np.arange(P), act, act)
-        mu_a, Lam_a, Sig_a, tau, nu = self._ep_core(np.ascontiguousarray(J[:, :, act]), r, laws, T, tau, nu,
-                                                    lam0[act], self.m0[act], iters,
-                                                    None if Sigma0 is None else Sigma0[sub])
-        mu = np.broadcast_to(self.m0, (P, dl)).copy()
-        mu[:, act] = mu_a
-        Lam = np.broadcast_to(np.diag(lam0), (P, dl, dl)).copy()
-        Sigma = np.broadcast_to(np.diag(1.0 / lam0), (P, dl, dl)).copy()
-        Lam[sub], Sigma[sub] = Lam_a, Sig_a
-        # an individual whose EP failed (NaN) keeps NaN throughout: its proposal falls back to the prior
-        bad = ~(np.all(np.isfinite(Sig_a), axis=(1, 2)) & np.all(np.isfinite(mu_a), axis=1))
-        mu[bad], Sigma[bad] = np.nan, np.nan
-        return mu, Lam, Sigma, tau, nu
-
-    def _ep_core(self, J: np.ndarray, r: np.ndarray, laws: list[tuple[int, int, Any]], T: float, tau: np.ndarray,
-                 nu: np.ndarray, lam0: np.ndarray, m0: np.ndarray, iters: int, Sigma0: Optional[np.ndarray] = None
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """EP by the compiled kernel (:mod:`.kernels`) when enabled and the laws allow it, else the numpy reference.
-
-        ``Sigma0``: the inverse of the initial sites' precision, if known.
+        The compiled kernel (:mod:`.kernels`) when enabled and the laws allow it, else the
+        numpy reference.  ``Sigma0``: the inverse of the initial sites' precision, if known.
         """
         if self.jit:
             from . import kernels
-            out = kernels.ep_sweeps(J, r, laws, T, tau, nu, lam0, m0, iters, self.ep_damping, with_sigma=True)
+            out = kernels.ep_sweeps(J, r, laws, T, tau, nu, lam0, self.m0, iters, self.ep_damping, with_sigma=True)
             if out is not None:
                 # the kernel's covariance comes from its Cholesky factor (no batched inverse
                 # here; NaN where the precision is not positive definite: such an individual's
                 # mean is NaN too and its proposal falls back to the prior)
                 mu, Lam, tau, nu, Sigma = out
                 return mu, Lam, Sigma, tau, nu
-        return _ep_sweeps(J, r, laws, T, tau, nu, lam0, m0, iters, self.ep_damping, Sigma0)
+        return _ep_sweeps(J, r, laws, T, tau, nu, lam0, self.m0, iters, self.ep_damping, Sigma0)
 
     # ------------------------------------------------------------------ adaptation
     def prior_ess(self, x: np.ndarray, T: float = 0.0) -> float:
