@@ -270,4 +270,3 @@ def test_cached_stencil_features_equal_fresh_ones(paper_graph):
         assert [(a, b) for a, b, _ in laws] == [(a, b) for a, b, _ in want_laws]
     assert all(len(rows) <= 1 + obj.STENCIL_ROWS for rows in obj._stencil_rows.values())
     assert any(len(rows) > 1 for rows in obj._stencil_rows.values())
-

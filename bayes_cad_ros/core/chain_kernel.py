@@ -279,6 +279,7 @@ def _frames_all(X: np.ndarray, L: np.ndarray, E: np.ndarray, par: np.ndarray, ki
     thx = np.empty(nf)
     p6, M = np.empty(6), np.empty((3, 4, 4))
     l0 = np.zeros(0)                 # class-X frames read no free variable: their general links skip that sum
+    NS = N * min(1, todo.shape[0] - nx + out_l.shape[0])    # no loop over samples when nothing is per sample
     for p in range(P):
         x = X[p]
         lp = p if Pl > 1 else 0
@@ -301,9 +302,7 @@ def _frames_all(X: np.ndarray, L: np.ndarray, E: np.ndarray, par: np.ndarray, ki
                 _general(f, x, l0, pr, c6, ax, al, post, rev, T[f], p6, M)
         for k in range(out_x.shape[0]):
             OX[k, p] = T[out_x[k]]
-        if todo.shape[0] == nx and out_l.shape[0] == 0:
-            continue                     # nothing per sample (the paper's box and faces): no loop over N
-        for n in range(N):
+        for n in range(NS):
             lv = L[lp, n]
             ne = n if Ne > 1 else 0
             for t in range(nx, todo.shape[0]):
