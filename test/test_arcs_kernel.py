@@ -34,9 +34,9 @@ needs_numba = pytest.mark.skipif(not kernels.available(), reason="numba not inst
 
 
 @needs_numba
-@pytest.mark.parametrize("pl, n, pr", [(1, 5, 1), (1, 130, 4), (4, 40, 4), (3, 50, 1), (2, 300, 2)])
+@pytest.mark.parametrize("pl, n, pr", [(1, 5, 1), (1, 130, 4), (4, 40, 4), (3, 50, 1), (2, 300, 2), (0, 4, 0)])
 def test_compiled_closing_kernel_equals_its_formula(pl, n, pr):
-    """``R_k^T (Phi(u) W_b - t_k)`` for shared and per-individual samples and parents, blocks cut mid-individual."""
+    """``R_k^T (Phi(u) W_b - t_k)`` for shared and per-individual samples and parents, blocks cut mid-individual, none."""
     rng = np.random.default_rng(pl * n + pr)
     d, B, K = 5, 7, 3
     src, var = flat_plan(d, 3)

@@ -244,12 +244,12 @@ def _poly_closing_all(u: np.ndarray, src: np.ndarray, var: np.ndarray, Wt: np.nd
 
     Sample-minor throughout (features (F, BS), translations (3 B, BS)): the monomial
     products and the rotations run along contiguous sample rows, and each child's output
-    row ``out[i, b, p]`` is written in sample order (sample-major, the rotations were ~60 %
-    of the kernel: 30 scattered stores per sample).
+    row ``out[i, b, p]`` is written in sample order (laid out sample-major, as before,
+    the rotations were ~60 % of the kernel: 30 scattered stores per sample).
     """
     F, d, M = Wt.shape[1], u.shape[1], u.shape[0]
     B, P = out.shape[1], out.shape[2]
-    BS = min(128, M)                             # samples per block: (F, BS) features stay in L2
+    BS = max(1, min(128, M))                     # samples per block: (F, BS) features stay in L2
     phi = np.zeros((F, BS))                      # zeros: a short last block's spare columns stay finite
     pl_of = np.empty(BS, dtype=np.int64)
     n_of = np.empty(BS, dtype=np.int64)
