@@ -118,3 +118,25 @@ def test_compiled_contact_sum_equals_the_numpy_terms(T, shape, half_shape, strid
     np.testing.assert_allclose(got[ok], want[ok], rtol=1e-14, atol=0)
     assert rel.batch_log_sum(t, None, half, [law], scale, T) is not got
     np.testing.assert_array_equal(rel.batch_log_sum(t, None, half, [law], scale, T), want)
+
+
+@pytest.mark.parametrize("T", [0.0, 0.5])
+def test_compiled_contact_sum_of_a_zero_size_face_is_the_numpy_one(T):
+    """A zero face scale (a degenerate face) divides by zero at T > 0: -inf or NaN as numpy, never an exception."""
+    from bayes_cad_ros.core import kernels
+    from bayes_cad_ros.core.geometry import Face
+    from bayes_cad_ros.core.relations import PointOnFace
+    assert kernels.available()
+    rng = np.random.default_rng(3)
+    t = _poses(rng, (3, 2, 4))
+    t[0, :, :2] = 0.0                    # on the face's centre: 0 / 0 at T > 0
+    half = np.zeros((3, 1, 1, 2))
+    law = D.HalfGaussian.stack([D.HalfGaussian(0.01, -1.0) for _ in range(3)])
+    scale = np.array([0.0, 0.0, 0.02])
+    rel = PointOnFace(Face.rectangle("f", 0.1, 0.05), D.HalfGaussian(0.5))   # the sizes come as half, scale
+    with np.errstate(divide="ignore", invalid="ignore"):
+        want = rel.batch_log_terms(t, None, half, [law], scale, T).sum(axis=0)
+    got = rel.batch_log_sum(t, None, half, [law], scale, T, kernels=kernels)
+    assert T == 0 or np.isnan(want).any()
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_array_equal(got[~np.isnan(want)], want[~np.isnan(want)])

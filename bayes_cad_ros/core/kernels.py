@@ -642,6 +642,7 @@ def _build() -> Any:
     # one eager signature for any strides (the poses come as views of several layouts),
     # compiled (or loaded) here, so no solve ever compiles it
     sig = "void(f8[:, :, :, :], f8[:, :, :, :], f8[:], f8[:], f8[:], f8[:], f8[:], f8, f8[:, :])"
-    glb["_rect_hg_sum"] = numba.njit(sig, cache=True, nogil=True)(glb["_rect_hg_sum"])
+    # numpy's error model: a zero face scale at T > 0 gives -inf or NaN as the numpy path does, not ZeroDivisionError
+    glb["_rect_hg_sum"] = numba.njit(sig, cache=True, nogil=True, error_model="numpy")(glb["_rect_hg_sum"])
     _STATE["rect_hg"] = glb["_rect_hg_sum"]
     return glb["_ep_all"]
