@@ -143,3 +143,26 @@ def test_a_free_variable_some_modelled_entry_reads_is_kept(tool_tx, ball_on_tip)
     assert bool(arc.full) == ball_on_tip
     assert arc.active.tolist() == list(range(6)) and arc.d == model.dl == 6
     assert _paper_arm_model().dl == 6 and ArcModel(_paper_arm_model(), np.random.default_rng(0)).d == 5
+
+
+def test_a_variable_whose_change_gives_nan_is_kept(paper_graph):
+    """A NaN move (an entry undefined where one variable changed) counts as a dependence, not as none."""
+    arc = ArcModel(Model(paper_graph), np.random.default_rng(0))
+    L = np.random.default_rng(3).normal(0.0, 1.0, (200, 6))
+    L[:, 2] = np.abs(L[:, 0]) + np.abs(L[:, 2])                  # x2 >= x0 at every sample, not after a roll
+    arc._exact = lambda Ls: np.column_stack([Ls[:, 1], np.sqrt(Ls[:, 2] - Ls[:, 0])])
+    Y = arc._exact(L)
+    assert np.all(np.isfinite(Y))
+    with np.errstate(invalid="ignore"):                        # the stub's sqrt of a negative: NaN
+        assert arc._active_variables(L, Y, 1e-12).tolist() == [0, 1, 2]
+
+
+@needs_numba
+def test_compiled_closing_kernel_refuses_coefficients_of_another_plan():
+    """The kernel checks no bounds: coefficients that do not match the plan are an error, not a write past them."""
+    rng = np.random.default_rng(0)
+    src, var = flat_plan(5, 3)
+    R, t = np.broadcast_to(np.eye(3), (1, 1, 3, 3)), np.zeros((1, 1, 3))
+    for W in (np.zeros((6, 1 + 4 + len(flat_plan(4, 3)[0]))), np.zeros((3, 1 + 5 + len(src)))):
+        with pytest.raises(ValueError, match="poly_closing"):
+            kernels.poly_closing(rng.standard_normal((4, 5)), src, var, W, np.zeros(2, dtype=np.int64), R, t, (1, 4))

@@ -66,6 +66,46 @@ def test_compiled_ep_leaves_out_the_variables_no_feature_reads(paper_graph, trut
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-8 * np.max(np.abs(a)))
 
 
+@pytest.mark.parametrize("nan_residual", [False, True])
+def test_compiled_ep_with_zero_columns_equals_the_full_sweeps_bit_for_bit(nan_residual):
+    """Leaving zero Jacobian columns out gives what the full sweeps on every column give, bit for bit.
+
+    Compared with the compiled single-individual sweeps on the whole J (not with the
+    decoupled path itself); with a NaN residual too (NaN mean, finite covariance, as there).
+    """
+    rng = np.random.default_rng(4)
+    P, F, d = 8, 10, 6
+    J = rng.standard_normal((P, F, d)) * 0.5
+    J[:, :, [2, 5]] = 0.0
+    r = rng.standard_normal((P, F)) * 1e-3
+    if nan_residual:
+        r[3, 4] = np.nan
+    laws = [(0, F, HalfGaussian.stack([HalfGaussian(5e-4 * (1 + k)) for k in range(F)]))]
+    tau, nu = np.full((P, F), 1 / 5e-4 ** 2), np.zeros((P, F))
+    lam0, m0 = np.full(d, 1e4) * (1 + np.arange(d)), rng.normal(0, 1e-3, d)
+    got = kernels.ep_sweeps(J, r, laws, 0.5, tau, nu, lam0, m0, 20, with_sigma=True)
+    kind, a, b = kernels.site_arrays(laws, F, 0.5)
+    for p in range(P):
+        mu, Lam, Sig = np.empty(d), np.empty((d, d)), np.empty((d, d))
+        tp, nup = tau[p].copy(), nu[p].copy()
+        kernels._ep_individual(J[p], r[p], kind, a, b, 0.5, tp, nup, lam0, m0, 20, 0.8, mu, Lam, Sig)
+        for g, w in zip((got[0][p], got[1][p], got[2][p], got[3][p], got[4][p]), (mu, Lam, tp, nup, Sig)):
+            np.testing.assert_array_equal(g, w)
+    assert np.isnan(got[0][3]).all() == nan_residual and np.isfinite(got[4]).all()
+
+
+def test_compiled_ep_with_a_zero_column_of_zero_prior_precision_fails_as_the_full_sweeps():
+    """A zero column whose prior precision is zero is not decoupled (1 / 0): NaN, as the full sweeps give."""
+    rng = np.random.default_rng(5)
+    J = rng.standard_normal((3, 4, 3))
+    J[:, :, 2] = 0.0
+    laws = [(0, 4, HalfGaussian.stack([HalfGaussian(5e-4) for _ in range(4)]))]
+    tau, nu = np.full((3, 4), 1 / 5e-4 ** 2), np.zeros((3, 4))
+    mu, Lam, tau_o, nu_o, Sig = kernels.ep_sweeps(J, rng.standard_normal((3, 4)) * 1e-3, laws, 0.5, tau, nu,
+                                                  np.array([1e4, 1e4, 0.0]), np.zeros(3), 20, with_sigma=True)
+    assert np.isnan(mu).all() and np.isnan(Sig).all()
+
+
 def test_scalar_tail_functions_match_scipy():
     from scipy.special import erfcx, log_ndtr
     for x in (-30.0, -5.0, -0.3, 0.0, 2.0, 24.9, 25.1, 80.0):

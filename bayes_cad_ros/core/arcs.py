@@ -193,11 +193,16 @@ class ArcModel:
         """
         n = min(self.DEPENDENCE_SAMPLES, len(L))
         dl = self.model.dl
-        Lp = np.repeat(L[None, :n], dl, axis=0)                     # (dl, n, dl)
-        for j in range(dl):
-            Lp[j, :, j] = np.roll(L[:n, j], 1)
-        moved = np.abs(self._exact(Lp.reshape(dl * n, dl)).reshape(dl, n, -1) - Y[None, :n]).max(axis=(1, 2))
-        active = np.flatnonzero(moved > threshold)
+        moved = np.empty(dl)
+        per = max(1, len(L) // n)             # variables per exact evaluation: no more rows than the fit's own
+        for j0 in range(0, dl, per):
+            js = range(j0, min(dl, j0 + per))
+            Lp = np.repeat(L[None, :n], len(js), axis=0)            # (len(js), n, dl)
+            for k, j in enumerate(js):
+                Lp[k, :, j] = np.roll(L[:n, j], 1)
+            Yp = self._exact(Lp.reshape(-1, dl)).reshape(len(js), n, -1)
+            moved[j0:j0 + len(js)] = np.abs(Yp - Y[None, :n]).max(axis=(1, 2))
+        active = np.flatnonzero(~(moved <= threshold))              # a NaN move counts as a dependence
         # frames that read no free variable at all are not class L: keep the plain model then
         return active if active.size else np.arange(dl)
 

@@ -230,6 +230,10 @@ def poly_closing(u: np.ndarray, src: np.ndarray, var: np.ndarray, Wt: np.ndarray
     """
     if not available():
         return None
+    if Wt.shape[1] != 1 + u.shape[1] + len(src) or Wt.shape[0] != 3 * len(parent_of):
+        # the kernel does not check bounds: a plan of another model would write past its arrays
+        raise ValueError(f"poly_closing: coefficients {Wt.shape} do not match {u.shape[1]} variables, "
+                         f"{len(src)} higher monomials and {len(parent_of)} children")
     Pl, N = lead
     P = max(Pl, R.shape[1])
     out = np.empty((3, len(parent_of), P, N))
@@ -569,7 +573,7 @@ def _ep_all(J: np.ndarray, r: np.ndarray, kind: np.ndarray, a: np.ndarray, b: np
     the same result bit for bit (the full sweeps' terms in those columns are exact zeros).
     """
     P, F, d = J.shape
-    act = _read_columns(J)
+    act = _read_columns(J, lam0)
     k = act.shape[0]
     if k == d or k == 0:
         for p in range(P):
@@ -585,9 +589,15 @@ def _ep_all(J: np.ndarray, r: np.ndarray, kind: np.ndarray, a: np.ndarray, b: np
         _embed_prior(act, lam0, m0, mua, Lama, Siga, mu[p], Lam[p], Sig[p])
 
 
-def _read_columns(J: np.ndarray) -> np.ndarray:
-    """Return the columns (variables) of J (P, F, d) that are not zero for every individual (NaN counts as read)."""
+def _read_columns(J: np.ndarray, lam0: np.ndarray) -> np.ndarray:
+    """Return the columns (variables) of J (P, F, d) that are not zero for every individual (NaN counts as read).
+
+    A variable whose prior precision is not positive counts as read: the full sweeps fail on it
+    (no Cholesky factor) as they always did, where filling in its prior factor would divide by zero.
+    """
     read = np.zeros(J.shape[2], dtype=np.bool_)
+    for i in range(J.shape[2]):
+        read[i] = not lam0[i] > 0.0
     for p in range(J.shape[0]):
         for f in range(J.shape[1]):
             for i in range(J.shape[2]):
@@ -602,7 +612,9 @@ def _embed_prior(act: np.ndarray, lam0: np.ndarray, m0: np.ndarray, mua: np.ndar
 
     The others' entries as :func:`_posterior` computes them on a zero column: ``Sig_ii =
     (1 / sqrt(lam0_i)) / sqrt(lam0_i)`` (Cholesky inverse), ``mu_i = Sig_ii lam0_i m0_i``, no
-    correlation; a failed individual (NaN mean) is NaN throughout, as the full sweeps leave it.
+    correlation.  As the full sweeps leave them: a NaN in the active mean (a NaN residual)
+    makes the whole mean NaN (their zero columns times a NaN site are NaN); failed sub-sweeps
+    (a NaN covariance) make the covariance NaN too.
     """
     d = mu.shape[0]
     for i in range(d):
@@ -612,15 +624,16 @@ def _embed_prior(act: np.ndarray, lam0: np.ndarray, m0: np.ndarray, mua: np.ndar
         for j in range(d):
             Lam[i, j] = lam0[i] if i == j else 0.0
             Sig[i, j] = v if i == j else 0.0
-    failed = False
+    nan_mean = False
     for i in range(act.shape[0]):
-        failed = failed or math.isnan(mua[i])
+        nan_mean = nan_mean or math.isnan(mua[i])
         mu[act[i]] = mua[i]
         for j in range(act.shape[0]):
             Lam[act[i], act[j]] = Lama[i, j]
             Sig[act[i], act[j]] = Siga[i, j]
-    if failed:
+    if nan_mean:
         mu[:] = math.nan
+    if math.isnan(Siga[0, 0]):
         Sig[:, :] = math.nan
 
 
