@@ -83,40 +83,40 @@ def _run_child(code: str, args: list, path: Optional[str] = None) -> Any:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def _bytecode_env(path: Optional[str]) -> dict:
-    """Return the environment of a timed ``check``: ``path`` first on the path, its bytecode cached.
+def _bytecode_env(path: Optional[str], cache: str) -> dict:
+    """Return the environment of a timed ``check``: ``path`` first on the path, its bytecode cached in ``cache``.
 
     An installed package ships its bytecode; a source checkout (the A/B base) under
     ``PYTHONDONTWRITEBYTECODE=1`` (set on this host) has none and compiles every module it
     imports on every run (~0.2 s of a 0.5 s check, measured).  Both sides get a cache of
-    their own under the temporary directory (``PYTHONPYCACHEPREFIX``), filled by an untimed run.
+    their own (``PYTHONPYCACHEPREFIX``), filled by an untimed run.
     """
-    import hashlib
-    import tempfile
     env = os.environ.copy()
     if path:
         env["PYTHONPATH"] = path
     env.pop("PYTHONDONTWRITEBYTECODE", None)
-    key = hashlib.sha256(os.path.abspath(path or _here()).encode()).hexdigest()[:12]
-    env["PYTHONPYCACHEPREFIX"] = os.path.join(tempfile.gettempdir(), f"bayes-cad-bench-pycache-{key}")
+    env["PYTHONPYCACHEPREFIX"] = cache
     return env
 
 
 def check_seconds(path: Optional[str] = None, runs: int = 5) -> list:
     """Wall times (s) of ``python -m bayes_cad_ros check config/scenes/paper_calibration.yaml``.
 
-    Bytecode cached as in an installed package (:func:`_bytecode_env`); one untimed run first.
+    Bytecode cached as in an installed package (:func:`_bytecode_env`, a private temporary
+    directory per call, removed after); one untimed run first.
     """
+    import tempfile
     from ..resources import find
     scene = find("config/scenes/paper_calibration.yaml")
-    env = _bytecode_env(path)
     times = []
-    for k in range(runs + 1):
-        t = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "bayes_cad_ros", "check", scene], capture_output=True, env=env,
-                       cwd=path or None, check=True)
-        if k:
-            times.append(time.perf_counter() - t)
+    with tempfile.TemporaryDirectory(prefix="bayes-cad-bench-pycache-") as cache:
+        env = _bytecode_env(path, cache)
+        for k in range(runs + 1):
+            t = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "bayes_cad_ros", "check", scene], capture_output=True, env=env,
+                           cwd=path or None, check=True)
+            if k:
+                times.append(time.perf_counter() - t)
     return times
 
 
