@@ -191,7 +191,8 @@ def print_scaling(counts: list) -> None:
             "c(int(sys.argv[1]), 1000 + int(sys.argv[1]))")
     for k in counts:
         try:
-            r = _run_child(code, [k])
+            # this code's own tree (the bench's; `python -c` would otherwise import from the working directory)
+            r = _run_child(code, [k], _here())
         except RuntimeError as exc:
             print(f"   {k:>9}  failed: {exc}")
             continue
