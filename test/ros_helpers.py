@@ -249,6 +249,26 @@ class Client:
         self.node.destroy_node()
 
 
+@contextlib.contextmanager
+def running_node(env, log_dir, params, namespace=None, log_tail=3000, **kwargs):
+    """Start the node and a client in its namespace; yield (proc, client) once both inputs are matched.
+
+    Bounded waits (20 s) for the node's services and for it to subscribe to the client's contacts and
+    joint_states writers; the client is closed and the node stopped (exit status 0; on failure the log's
+    last ``log_tail`` characters, or all of it for None) afterwards.
+    """
+    proc = NodeProcess(env, log_dir, params, namespace=namespace, **kwargs)
+    client = Client(namespace=namespace or "")
+    try:
+        assert client.wait_for_services(20), proc.log()
+        assert client.wait_for_subscribers(client.pub_contacts, timeout=20)
+        assert client.wait_for_subscribers(client.pub_joints, timeout=20)
+        yield proc, client
+    finally:
+        client.close()
+        assert proc.stop() == 0, proc.log()[-log_tail:] if log_tail else proc.log()
+
+
 def contact_msg(contact, with_readings=True):
     """Return a JointState contact message."""
     from bayes_cad_ros.ros.conversions import sec_to_stamp

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_helpers import ros_context, Client, NodeProcess, contact_msg, isolated_env, joint_msg, pick_domain
+from ros_helpers import ros_context, Client, NodeProcess, contact_msg, isolated_env, joint_msg, pick_domain, running_node
 
 pytestmark = pytest.mark.ros
 
@@ -26,16 +26,9 @@ def ros():
 @pytest.fixture(scope="module")
 def node(ros, tmp_path_factory):
     d = tmp_path_factory.mktemp("node")
-    proc = NodeProcess(ENV, str(d), {"recording_path": str(d / "session.mcap"), "seed": 0, "pending_timeout": 2.0})
-    client = Client()
-    try:
-        assert client.wait_for_services(20), proc.log()
-        assert client.wait_for_subscribers(client.pub_contacts, timeout=20)
-        assert client.wait_for_subscribers(client.pub_joints, timeout=20)
+    with running_node(ENV, str(d), {"recording_path": str(d / "session.mcap"), "seed": 0, "pending_timeout": 2.0},
+                      log_tail=None) as (proc, client):
         yield proc, client, d
-    finally:
-        client.close()
-        assert proc.stop() == 0, proc.log()
 
 
 def status(client):

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from ros_helpers import (ROOT, Client, NodeProcess, contact_msg, isolated_env, joint_msg, pick_domain, ros_context,
-                         rss_mb)
+                         rss_mb, running_node)
 
 pytestmark = pytest.mark.ros
 
@@ -92,17 +92,9 @@ def test_contacts_dds_acknowledged_are_kept_until_the_node_takes_them(ros):
 @pytest.fixture(scope="module")
 def cell(ros, tmp_path_factory):
     d = tmp_path_factory.mktemp("cell")
-    proc = NodeProcess(ENV, str(d), {"recording_path": str(d / "cell.mcap"), "seed": 0, "pending_timeout": 3.0},
-                       name="cell", namespace=NS)
-    client = Client(namespace=NS)
-    try:
-        assert client.wait_for_services(20), proc.log()
-        assert client.wait_for_subscribers(client.pub_contacts, timeout=20)
-        assert client.wait_for_subscribers(client.pub_joints, timeout=20)
+    with running_node(ENV, str(d), {"recording_path": str(d / "cell.mcap"), "seed": 0, "pending_timeout": 3.0},
+                      name="cell", namespace=NS) as (proc, client):
         yield proc, client, d
-    finally:
-        client.close()
-        assert proc.stop() == 0, proc.log()[-3000:]
 
 
 def status(client):
@@ -172,18 +164,10 @@ def fuzz_cell(ros, tmp_path):
     none of them), so only a reliable topic lets the test demand that every payload sent is counted.
     Its own namespace: the shared ``/cell`` node may be running.
     """
-    proc = NodeProcess(ENV, str(tmp_path), {"recording_path": str(tmp_path / "fuzz.mcap"), "seed": 0,
-                                            "pending_timeout": 3.0, "joint_states_reliability": "reliable"},
-                       name="fuzz", namespace=FUZZ_NS)
-    client = Client(namespace=FUZZ_NS)
-    try:
-        assert client.wait_for_services(20), proc.log()
-        assert client.wait_for_subscribers(client.pub_contacts, timeout=20)
-        assert client.wait_for_subscribers(client.pub_joints, timeout=20)
+    with running_node(ENV, str(tmp_path), {"recording_path": str(tmp_path / "fuzz.mcap"), "seed": 0,
+                                           "pending_timeout": 3.0, "joint_states_reliability": "reliable"},
+                      name="fuzz", namespace=FUZZ_NS) as (proc, client):
         yield proc, client, tmp_path
-    finally:
-        client.close()
-        assert proc.stop() == 0, proc.log()[-3000:]
 
 
 def _stall(pid, after, seconds):
