@@ -275,12 +275,10 @@ def _poly_closing_all(u: np.ndarray, src: np.ndarray, var: np.ndarray, Wt: np.nd
         for b in range(B):
             c = parent_of[b]
             for k in range(nb):
-                if Pl == 1:                      # one sample set shared by every individual
-                    for p in range(P):
-                        _closing_point(y, b, k, R[c, 0 if shared else p], t[c, 0 if shared else p], out, p, n_of[k])
-                else:
-                    p = pl_of[k]
-                    _closing_point(y, b, k, R[c, 0 if shared else p], t[c, 0 if shared else p], out, p, n_of[k])
+                lo = 0 if Pl == 1 else pl_of[k]  # one sample set shared by every individual, else the sample's own
+                for p in range(lo, P if Pl == 1 else lo + 1):
+                    q = 0 if shared else p
+                    _closing_point(y, b, k, R[c, q], t[c, q], out, p, n_of[k])
 
 
 def _closing_point(y: np.ndarray, b: int, k: int, R: np.ndarray, t: np.ndarray, out: np.ndarray, p: int,
