@@ -327,6 +327,57 @@ class FrameTable:
         self.out_l = np.array(slots[XL_CLS], dtype=np.int64)
 
 
+class _XFrameCache:
+    """Frames of class X per individual (the kernel's ``OX`` rows), for a table without per-sample frames.
+
+    When no table frame reads a free variable and the external parents are fixed (one pose
+    each), a row of ``OX`` is a function of its individual alone (the kernel computes each
+    individual on its own), so a row met before is copied, not recomputed: the paper
+    calibration asks for the box's frames of the same individuals up to four times per
+    evaluation (the proposal's stencil, the samples' frames, the chord steps) and the GA
+    re-evaluates its survivors at each new temperature (measured: ~80 % of the rows).
+    Bit for bit the kernel's values.  At most ``MAX_ROWS`` rows; all are dropped when full
+    or when the external parents' poses change.
+    """
+
+    MAX_ROWS = 4096
+
+    def __init__(self, kx: int) -> None:
+        self.rows = np.empty((self.MAX_ROWS, kx, 4, 4))
+        self.keys: dict = {}
+        self.used = 0                              # rows[:used] are written (a duplicate's key keeps its last slot)
+        self.E: Optional[np.ndarray] = None
+
+    def frames(self, tab: FrameTable, X: np.ndarray, E: np.ndarray) -> Optional[np.ndarray]:
+        """Return OX (KX, P, 4, 4) of the individuals X (P, dx), computing the new ones only; None when the kernel is off."""
+        from . import chain_kernel
+        if self.E is None or self.E.shape != E.shape or not np.array_equal(self.E, E):
+            self.keys.clear()
+            self.used = 0
+            self.E = E.copy()
+        keys = [x.tobytes() for x in X]
+        slots = np.array([self.keys.get(k, -1) for k in keys], dtype=np.int64)
+        miss = np.flatnonzero(slots < 0)
+        out = np.empty((X.shape[0],) + self.rows.shape[1:])
+        hit = np.flatnonzero(slots >= 0)
+        out[hit] = self.rows[slots[hit]]          # before any slot is reused below
+        if miss.size:
+            got = chain_kernel.tree_frames(tab, X[miss], np.zeros((1, 1, 0)), E)
+            if got is None:
+                return None
+            out[miss] = np.moveaxis(got[0], 0, 1)
+            if self.used + miss.size > self.MAX_ROWS:
+                self.keys.clear()
+                self.used = 0
+            if miss.size <= self.MAX_ROWS:
+                new = np.arange(self.used, self.used + miss.size)
+                self.used += miss.size
+                self.rows[new] = out[miss]
+                for i, k in zip(miss, new):
+                    self.keys[keys[i]] = int(k)
+        return np.moveaxis(out, 1, 0)
+
+
 #: samples per parent frame from which :func:`_rotate_back` uses one matrix product per parent
 ROTATE_MATMUL_MIN = 4
 
@@ -596,10 +647,20 @@ class Model:
                 return None
         else:
             E = np.zeros((0, 1, 1, 4, 4))
-        got = chain_kernel.tree_frames(tab, X, L, E)
-        if got is None:
-            return None
-        OX, OL = got
+        if len(tab.todo) == tab.nx and len(tab.out_l) == 0 and E.shape[1:3] == (1, 1):
+            # nothing per sample: the frames of an individual are cached (:class:`_XFrameCache`)
+            cache = self._plans.get("x_frames")
+            if cache is None:
+                cache = self._plans["x_frames"] = _XFrameCache(len(tab.out_x))
+            OX = cache.frames(tab, X, E)
+            if OX is None:
+                return None
+            OL = np.empty((0, X.shape[0], L.shape[1], 4, 4))
+        else:
+            got = chain_kernel.tree_frames(tab, X, L, E)
+            if got is None:
+                return None
+            OX, OL = got
         out = dict(store)
         for gid, cls, start in tab.groups:
             B = len(self.groups[gid].frames)
