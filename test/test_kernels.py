@@ -210,3 +210,41 @@ def test_ep_sweeps_covariance_is_the_inverse_precision():
         np.testing.assert_array_equal(a, b)
     assert np.all(np.isfinite(mu))
     np.testing.assert_allclose(Sig, np.linalg.inv(Lam), rtol=1e-9, atol=0)
+
+
+
+def _x_frames(model, X):
+    """The class-X frames (B, P, 1, 4, 4) of every kept group, concatenated, as the objective's frames give them."""
+    model.jit = True
+    store = model.frames(X, np.zeros((1, 7, 6)))
+    return np.concatenate([store[gid] for gid, cls, _ in model.frame_table().groups])
+
+
+@pytest.mark.parametrize("collide", [False, True])
+def test_cached_x_frames_equal_the_kernel_bit_for_bit(paper_graph, truth, collide):
+    """The class-X frame cache (rows met before are copied) returns exactly the kernel's frames.
+
+    One model evaluates overlapping populations in turn (repeats, new rows, a row twice in
+    one call, a row one bit away from a cached one); a fresh model (every row through the
+    kernel) is the reference.  ``collide``: every row hashes alike, so each lookup must
+    confirm the bits (otherwise the one-bit neighbour would get its twin's frames).
+    """
+    from bayes_cad_ros.core.model import _XFrameCache
+    rng = np.random.default_rng(5)
+    A = truth + rng.normal(0, 2e-3, (30, 6))
+    B = np.concatenate([A[::3], truth + rng.normal(0, 2e-3, (8, 6)), A[:2], A[:2]])
+    C = B.copy()
+    C[0, 2] = np.nextafter(C[0, 2], 1.0)                     # one bit away: another individual
+    cached = Model(paper_graph)
+    _x_frames(cached, A[:1])
+    cache = cached._plans["x_frames"]
+    assert isinstance(cache, _XFrameCache)
+    if collide:
+        cache.mult[:] = 0
+    for X in (A, B, C, A[:1], C[::-1]):
+        got, ref = _x_frames(cached, X), _x_frames(Model(paper_graph), X)
+        assert got.shape == ref.shape == (5, len(X), 1, 4, 4)
+        assert got.tobytes() == ref.tobytes()
+    if not collide:
+        # computed once each: A, B's 8 new rows (its repeats of A hit), C's changed row
+        assert cache.used == 30 + 8 + 1

@@ -335,18 +335,32 @@ class _XFrameCache:
     individual on its own), so a row met before is copied, not recomputed: the paper
     calibration asks for the box's frames of the same individuals up to four times per
     evaluation (the proposal's stencil, the samples' frames, the chord steps) and the GA
-    re-evaluates its survivors at each new temperature (measured: ~80 % of the rows).
-    Bit for bit the kernel's values.  At most ``MAX_ROWS`` rows; all are dropped when full
-    or when the external parents' poses change.
+    re-evaluates its survivors at each new temperature (measured: ~65 % of the rows hit).
+    Rows are found by a hash of their bits and confirmed bit for bit, so the frames are the
+    kernel's exactly.  At most ``MAX_ROWS`` rows; all are dropped when full or when the
+    external parents' poses change.
     """
 
     MAX_ROWS = 4096
 
-    def __init__(self, kx: int) -> None:
+    def __init__(self, kx: int, dx: int) -> None:
         self.rows = np.empty((self.MAX_ROWS, kx, 4, 4))
+        self.bits = np.empty((self.MAX_ROWS, dx), dtype=np.uint64)
+        # odd multipliers per coordinate (a multiplicative hash of the 64-bit patterns, wrapping)
+        self.mult = (np.arange(dx, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15)) | np.uint64(1)
         self.keys: dict = {}
-        self.used = 0                              # rows[:used] are written (a duplicate's key keeps its last slot)
+        self.used = 0
         self.E: Optional[np.ndarray] = None
+
+    def _lookup(self, B: np.ndarray) -> tuple[list, np.ndarray]:
+        """Hashes of the rows of B (P, dx) uint64 and their slots (-1: not cached, or a hash collision)."""
+        h = (B * self.mult).sum(axis=1, dtype=np.uint64)
+        hs = (h ^ (h >> np.uint64(29))).tolist()
+        slots = np.array([self.keys.get(k, -1) for k in hs], dtype=np.int64)
+        hit = np.flatnonzero(slots >= 0)
+        same = np.all(self.bits[slots[hit]] == B[hit], axis=1)
+        slots[hit[~same]] = -1
+        return hs, slots
 
     def frames(self, tab: FrameTable, X: np.ndarray, E: np.ndarray) -> Optional[np.ndarray]:
         """Return OX (KX, P, 4, 4) of the individuals X (P, dx), computing the new ones only; None when the kernel is off."""
@@ -355,8 +369,9 @@ class _XFrameCache:
             self.keys.clear()
             self.used = 0
             self.E = E.copy()
-        keys = [x.tobytes() for x in X]
-        slots = np.array([self.keys.get(k, -1) for k in keys], dtype=np.int64)
+        X = np.ascontiguousarray(X, dtype=float)
+        B = X.view(np.uint64)
+        hs, slots = self._lookup(B)
         miss = np.flatnonzero(slots < 0)
         out = np.empty((X.shape[0],) + self.rows.shape[1:])
         hit = np.flatnonzero(slots >= 0)
@@ -373,8 +388,9 @@ class _XFrameCache:
                 new = np.arange(self.used, self.used + miss.size)
                 self.used += miss.size
                 self.rows[new] = out[miss]
-                for i, k in zip(miss, new):
-                    self.keys[keys[i]] = int(k)
+                self.bits[new] = B[miss]
+                for i, k in zip(miss.tolist(), new.tolist()):
+                    self.keys[hs[i]] = k
         return np.moveaxis(out, 1, 0)
 
 
@@ -651,7 +667,7 @@ class Model:
             # nothing per sample: the frames of an individual are cached (:class:`_XFrameCache`)
             cache = self._plans.get("x_frames")
             if cache is None:
-                cache = self._plans["x_frames"] = _XFrameCache(len(tab.out_x))
+                cache = self._plans["x_frames"] = _XFrameCache(len(tab.out_x), X.shape[1])
             OX = cache.frames(tab, X, E)
             if OX is None:
                 return None
