@@ -212,7 +212,6 @@ def test_ep_sweeps_covariance_is_the_inverse_precision():
     np.testing.assert_allclose(Sig, np.linalg.inv(Lam), rtol=1e-9, atol=0)
 
 
-
 def _x_frames(model, X):
     """The class-X frames (B, P, 1, 4, 4) of every kept group, concatenated, as the objective's frames give them."""
     model.jit = True
