@@ -327,73 +327,6 @@ class FrameTable:
         self.out_l = np.array(slots[XL_CLS], dtype=np.int64)
 
 
-class _XFrameCache:
-    """Frames of class X per individual (the kernel's ``OX`` rows), for a table without per-sample frames.
-
-    When no table frame reads a free variable and the external parents are fixed (one pose
-    each), a row of ``OX`` is a function of its individual alone (the kernel computes each
-    individual on its own), so a row met before is copied, not recomputed: the paper
-    calibration asks for the box's frames of the same individuals up to four times per
-    evaluation (the proposal's stencil, the samples' frames, the chord steps) and the GA
-    re-evaluates its survivors at each new temperature (measured: ~65 % of the rows hit).
-    Rows are found by a hash of their bits and confirmed bit for bit, so the frames are the
-    kernel's exactly.  At most ``MAX_ROWS`` rows; all are dropped when full or when the
-    external parents' poses change.
-    """
-
-    MAX_ROWS = 4096
-
-    def __init__(self, kx: int, dx: int) -> None:
-        self.rows = np.empty((self.MAX_ROWS, kx, 4, 4))
-        self.bits = np.empty((self.MAX_ROWS, dx), dtype=np.uint64)
-        # odd multipliers per coordinate (a multiplicative hash of the 64-bit patterns, wrapping)
-        self.mult = (np.arange(dx, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15)) | np.uint64(1)
-        self.keys: dict = {}
-        self.used = 0
-        self.E: Optional[np.ndarray] = None
-
-    def _lookup(self, B: np.ndarray) -> tuple[list, np.ndarray]:
-        """Hashes of the rows of B (P, dx) uint64 and their slots (-1: not cached, or a hash collision)."""
-        h = (B * self.mult).sum(axis=1, dtype=np.uint64)
-        hs = (h ^ (h >> np.uint64(29))).tolist()
-        slots = np.array([self.keys.get(k, -1) for k in hs], dtype=np.int64)
-        hit = np.flatnonzero(slots >= 0)
-        same = np.all(self.bits[slots[hit]] == B[hit], axis=1)
-        slots[hit[~same]] = -1
-        return hs, slots
-
-    def frames(self, tab: FrameTable, X: np.ndarray, E: np.ndarray) -> Optional[np.ndarray]:
-        """Return OX (KX, P, 4, 4) of the individuals X (P, dx), computing the new ones only; None when the kernel is off."""
-        from . import chain_kernel
-        if self.E is None or self.E.shape != E.shape or not np.array_equal(self.E, E):
-            self.keys.clear()
-            self.used = 0
-            self.E = E.copy()
-        X = np.ascontiguousarray(X, dtype=float)
-        B = X.view(np.uint64)
-        hs, slots = self._lookup(B)
-        miss = np.flatnonzero(slots < 0)
-        out = np.empty((X.shape[0],) + self.rows.shape[1:])
-        hit = np.flatnonzero(slots >= 0)
-        out[hit] = self.rows[slots[hit]]          # before any slot is reused below
-        if miss.size:
-            got = chain_kernel.tree_frames(tab, X[miss], np.zeros((1, 1, 0)), E)
-            if got is None:
-                return None
-            out[miss] = np.moveaxis(got[0], 0, 1)
-            if self.used + miss.size > self.MAX_ROWS:
-                self.keys.clear()
-                self.used = 0
-            if miss.size <= self.MAX_ROWS:
-                new = np.arange(self.used, self.used + miss.size)
-                self.used += miss.size
-                self.rows[new] = out[miss]
-                self.bits[new] = B[miss]
-                for i, k in zip(miss.tolist(), new.tolist()):
-                    self.keys[hs[i]] = k
-        return np.moveaxis(out, 1, 0)
-
-
 #: samples per parent frame from which :func:`_rotate_back` uses one matrix product per parent
 ROTATE_MATMUL_MIN = 4
 
@@ -663,20 +596,10 @@ class Model:
                 return None
         else:
             E = np.zeros((0, 1, 1, 4, 4))
-        if len(tab.todo) == tab.nx and len(tab.out_l) == 0 and E.shape[1:3] == (1, 1):
-            # nothing per sample: the frames of an individual are cached (:class:`_XFrameCache`)
-            cache = self._plans.get("x_frames")
-            if cache is None:
-                cache = self._plans["x_frames"] = _XFrameCache(len(tab.out_x), X.shape[1])
-            OX = cache.frames(tab, X, E)
-            if OX is None:
-                return None
-            OL = np.empty((0, X.shape[0], L.shape[1], 4, 4))
-        else:
-            got = chain_kernel.tree_frames(tab, X, L, E)
-            if got is None:
-                return None
-            OX, OL = got
+        got = chain_kernel.tree_frames(tab, X, L, E)
+        if got is None:
+            return None
+        OX, OL = got
         out = dict(store)
         for gid, cls, start in tab.groups:
             B = len(self.groups[gid].frames)
