@@ -47,6 +47,9 @@ def build_once(state: dict, key: str, build: Callable[[], Any], enabled: bool) -
 
 def available() -> bool:
     """Whether the compiled kernels can be used (numba importable, ``BAYES_CAD_JIT`` not 0)."""
+    ok = _STATE.get("ok")
+    if ok is not None:                 # decided once per process (every kernel call asks: no environment lookup)
+        return bool(ok)
     return build_once(_STATE, "ep", _build, os.environ.get("BAYES_CAD_JIT", "1") != "0")
 
 

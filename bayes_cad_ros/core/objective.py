@@ -350,6 +350,7 @@ class Objective:
         self.n_def = int(round(self.defensive * self.N)) if self.defensive > 0 and self.N > 1 else 0
         self.n_lap = self.N - self.n_def
         self.Z = self.rng.standard_normal((self.n_lap, dl))
+        self._z_log_kernel = -0.5 * np.sum(self.Z * self.Z, axis=-1)[None, :]     # (1, n_lap): the proposal's, per call
         self.L_def = self.L_prior[:, :self.n_def]
         return self
 
@@ -520,7 +521,7 @@ class Objective:
         dl = L.shape[-1]
         logdet = np.sum(np.log(np.diagonal(C, axis1=-2, axis2=-1)), axis=-1)[:, None]
         const = -logdet - 0.5 * dl * math.log(2 * math.pi)
-        lq_lap = -0.5 * np.sum(self.Z * self.Z, axis=-1)[None, :] + const
+        lq_lap = self._z_log_kernel + const
         if self.n_def == 0:
             return lq_lap
         d = L[:, self.n_lap:] - mu[:, None, :]
