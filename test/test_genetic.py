@@ -99,6 +99,36 @@ def test_bad_options_are_refused_with_their_name():
         SolverOptions.from_dict({"speed": 1})
 
 
+def _population_sizes(shrink_below, repair=None):
+    """(T, population) before each annealing generation of the two-unknowns problem (population 80)."""
+    model = Model(two_unknowns_model())
+    rng = np.random.default_rng(0)
+    opts = GAOptions(population=80, augment_population=50, shrink_below=shrink_below)
+    ga = GeneticAlgorithm(Objective(model, rng, n_samples=8), SearchSpace.from_model(model), opts, rng, repair=repair)
+    sizes = []
+    while ga.phase != "augment":
+        if ga.phase == "anneal":
+            sizes.append((ga.T, len(ga.X)))
+        ga.step()
+    return ga.T0, sizes, len(ga.X)
+
+
+def test_annealing_keeps_the_best_half_once_the_temperature_is_low():
+    """``shrink_below``: from T < share x T0 the annealing runs on the best ``augment_population``.
+
+    Off (0) or with a repair operator (redundant tasks) the whole population anneals.
+    """
+    T0, sizes, last = _population_sizes(0.6)
+    assert sizes[0] == (T0, 80) and last == 50
+    assert all(n == (80 if T >= 0.6 * T0 else 50) for T, n in sizes[1:])
+    assert any(n == 50 for _, n in sizes) and any(n == 80 for _, n in sizes)
+    for kw in ({"shrink_below": 0.0}, {"shrink_below": 0.6, "repair": lambda X: X}):
+        _, sizes, last = _population_sizes(**kw)
+        assert {n for _, n in sizes} == {80} and last == 50             # the sample-growth phase still shrinks
+    with pytest.raises(ValueError, match="shrink_below"):
+        GAOptions(shrink_below=1.0).validate()
+
+
 class _ThresholdObjective:
     """Stub objective: individual i is null below T = i; its log value is -i / max(T, 1e-9)."""
 
