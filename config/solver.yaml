@@ -42,3 +42,4 @@ solver:
     tournament: 2
     init_factor: 1         # draw init_factor x population random individuals, keep the best
     augment_population: 50 # the sample-growth phase keeps the best this many (0: all)
+    shrink_below: 0.6      # no repair: the annealing keeps the best augment_population once T < this x T0 (0: off)
