@@ -227,7 +227,7 @@ def test_many_facet_slice_posterior_has_a_regression_move_per_coordinate(monkeyp
 
     monkeypatch.setattr(post, "ridge_moves", lambda *a, **k: [])
     S = np.diag([1.0, 2.0, 3.0, 4.0, 5.0])
-    moves, window = post._moves_and_window(FakeObjective(), lambda th: np.zeros(len(th)), np.zeros(5), S,
+    moves, window, _ = post._moves_and_window(FakeObjective(), lambda th: np.zeros(len(th)), np.zeros(5), S,
                                            np.full(2, -1.0), np.ones(2), None)
     assert window < 0 and len(moves) == 5
     dirs = np.array([mv.direction for mv in moves])

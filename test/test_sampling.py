@@ -194,3 +194,30 @@ def test_effective_sample_size_of_ar1_chains():
     assert np.all(np.abs(ess / expected - 1) < 0.15), (ess, expected)
     iid = effective_sample_size(rng.standard_normal((n, C, 1)))
     assert 0.85 * n * C < iid[0] < 1.15 * n * C
+
+
+def test_settle_iterations_let_tight_starts_spread_to_a_thin_bounded_target():
+    """A thin ridge (correlation -0.96) cut by a hard edge, a reference 0.78x too narrow along it, one start.
+
+    The 1000-contact posterior's box sizes in miniature: with a narrow bracket the chains
+    spread slowly from their starts, so the kept draws are too narrow after the short
+    burn-in alone and match the closed-form std after the settle iterations.
+    """
+    rho, edge, C = -0.96, 0.5, 200
+    S = np.array([[1.0, rho], [rho, 1.0]])
+    D = np.diag([0.78, 1.0])
+
+    def log_density(th):                                   # N(0, S) with u <= edge
+        return np.where(th[:, 0] <= edge, _log_gauss(th, np.zeros(2), S), -np.inf)
+    # closed form: u is N(0, 1) truncated above at edge; v | u ~ N(rho u, 1 - rho^2)
+    tn = stats.truncnorm(-np.inf, edge, loc=0.0, scale=1.0)
+    sd = np.sqrt([tn.var(), rho ** 2 * tn.var() + 1.0 - rho ** 2])
+    x0 = np.tile([0.0, 0.0], (C, 1))
+    runs = {settle: elliptical_slice(log_density, x0, np.zeros(2), np.linalg.cholesky(D @ S @ D),
+                                     np.random.default_rng(8), n_iter=60, burn=5, window=0.1, settle=settle)
+            for settle in (0, 300)}
+    for settle, out in runs.items():
+        draws = out.samples.reshape(-1, 2)
+        tol = 3 * sd * np.sqrt(0.5 / np.min(out.ess))      # s.e. of a std from ESS draws, x3
+        ok = np.abs(draws.std(axis=0) - sd) < tol
+        assert np.all(ok) if settle else not np.all(ok), (settle, draws.std(axis=0) / sd, out.ess)

@@ -366,12 +366,15 @@ def _law_lower(law: Distribution) -> np.ndarray:
 
 #: relation links from which the slice posterior adds regression moves and adapts its bracket
 MANY_FACETS = 200
+#: burn-in iterations with the adapted bracket after the whole-ellipse ones, with ``MANY_FACETS`` or more
+MANY_FACET_SETTLE = 80
 
 
 def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs: ArrayLike, rng: np.random.Generator,
                     chains: int = 64, n_iter: int = 60, burn: int = 30, inflate: float = 1.2,
                     window: Optional[float] = None,
-                    min_ess: float = 0.0, max_iter: Optional[int] = None) -> PosteriorSample:
+                    min_ess: float = 0.0, max_iter: Optional[int] = None,
+                    settle: Optional[int] = None) -> PosteriorSample:
     """Joint posterior samples of (X, L) by elliptical slice sampling; returns a :class:`PosteriorSample`.
 
     The target is the exact joint density ``p(X) p(L) prod_i p(O_i | X, L)`` at T = 0 (the
@@ -388,8 +391,8 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     lows, highs : (dx,) arrays
     rng : numpy.random.Generator
     chains, n_iter, burn : int
-    window, min_ess, max_iter
-        As :func:`~.sampling.elliptical_slice`; window None: see :func:`_moves_and_window`.
+    window, min_ess, max_iter, settle
+        As :func:`~.sampling.elliptical_slice`; window and settle None: see :func:`_moves_and_window`.
 
     Returns
     -------
@@ -416,11 +419,12 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
 
     m, S = joint_reference(objective, x, lows, highs)
     chol = np.linalg.cholesky(S) * inflate
-    moves, window = _moves_and_window(objective, log_density, m, S, lows, highs, window)
+    moves, window, settle = _moves_and_window(objective, log_density, m, S, lows, highs, window, settle)
     x0 = _feasible_starts(log_density, m, np.linalg.cholesky(S), x, objective, rng, chains, moves)
     A, b = _box_constraints(lows, highs, len(m))
     sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b, moves=moves,
-                          window=window, min_ess=min_ess, max_iter=max_iter, ess_coords=np.arange(dx))
+                          window=window, min_ess=min_ess, max_iter=max_iter, ess_coords=np.arange(dx),
+                          settle=settle)
     Xs = sc.samples[:, :, :dx].reshape(-1, dx)
     ps = PosteriorSample(Xs, np.zeros(len(Xs)), 1)
     ps.ess = float(np.min(sc.ess[:dx]))
@@ -431,11 +435,13 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
 
 
 def _moves_and_window(objective: Objective, log_density: LogDensity, m: np.ndarray, S: np.ndarray, lows: np.ndarray,
-                      highs: np.ndarray, window: Optional[float]) -> tuple[list[ShearMove], float]:
-    """Ridge moves, plus regression moves and an adapted bracket with ``MANY_FACETS`` relation links or more.
+                      highs: np.ndarray, window: Optional[float],
+                      settle: Optional[int] = None) -> tuple[list[ShearMove], float, int]:
+    """Ridge moves, plus regression moves, an adapted bracket and a longer burn-in with ``MANY_FACETS`` links or more.
 
     Measured at 1000 contacts; with fewer (e.g. the 40-contact self-calibration) the
     sampler is the one they were tuned with: the whole ellipse and the ridge moves only.
+    Returns (moves, window, settle iterations).
     """
     many = objective.model.n_cycles() >= MANY_FACETS
     moves = ridge_moves(objective, log_density, m, S, lows, highs)
@@ -444,7 +450,12 @@ def _moves_and_window(objective: Objective, log_density: LogDensity, m: np.ndarr
         # zero's slice samples spread 0.74x as wide as a long random-walk Metropolis reference
         # at 1000 contacts (median over 20 sessions; its error up to 3.3 reported std)
         moves += regression_moves(log_density, m, S, len(m))
-    return moves, (window if window is not None else (-1.0 if many else 1.0))
+    if settle is None:
+        # the starts (reference draws) are narrower than the posterior in the box sizes (EP:
+        # 0.78-0.95x a random-walk Metropolis reference at 1000 contacts) and the sizes mix
+        # slowly: from those starts their cross-chain spread grew for ~100 iterations
+        settle = MANY_FACET_SETTLE if many else 0
+    return moves, (window if window is not None else (-1.0 if many else 1.0)), settle
 
 
 def regression_moves(log_density: LogDensity, m: np.ndarray, S: np.ndarray, dx: int,

@@ -126,7 +126,8 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
                      rng: np.random.Generator, n_iter: int, burn: int = 0, A: Optional[np.ndarray] = None,
                      b: Optional[np.ndarray] = None, max_shrink: int = 40,
                      moves: Sequence[Move] = (), window: float = 1.0, min_ess: float = 0.0,
-                     max_iter: Optional[int] = None, ess_coords: Optional[np.ndarray] = None) -> SliceChains:
+                     max_iter: Optional[int] = None, ess_coords: Optional[np.ndarray] = None,
+                     settle: int = 0) -> SliceChains:
     """Run C elliptical slice chains on ``log_density`` with reference ``N(mean, chol chol^T)``.
 
     Parameters
@@ -160,6 +161,10 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
         After ``n_iter`` kept iterations, go on in blocks of ``n_iter // 2`` while the smallest
         effective sample size over ``ess_coords`` (default all) is below ``min_ess``, up to
         ``max_iter`` kept iterations in all.
+    settle : int
+        Further burn-in iterations after ``burn``, with the bracket and the moves the kept
+        iterations use (cheaper than the whole-ellipse ones): time for chains started off
+        the target to forget their starts in the directions they mix slowly.
 
     Returns
     -------
@@ -178,6 +183,8 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
     c = None if A is None else np.asarray(b, dtype=float) + A @ mean
     run = _Run(log_density, ref, mean, chol, rng, A, c, max_shrink, moves, C)
     x, ll, w = run.burn_in(x, ll, burn, window)
+    for _ in range(settle):
+        x, ll, _, _ = run.iterate(x, ll, w)
     out, out_lp = run.sample(x, ll, w, n_iter, max(n_iter, max_iter or n_iter), min_ess,
                              slice(None) if ess_coords is None else ess_coords)
     return SliceChains(out, out_lp, run.evals, run.stuck, effective_sample_size(out), w)
