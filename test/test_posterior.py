@@ -227,8 +227,8 @@ def test_many_facet_slice_posterior_has_a_regression_move_per_coordinate(monkeyp
 
     monkeypatch.setattr(post, "ridge_moves", lambda *a, **k: [])
     S = np.diag([1.0, 2.0, 3.0, 4.0, 5.0])
-    moves, window, _ = post._moves_and_window(FakeObjective(), lambda th: np.zeros(len(th)), np.zeros(5), S,
-                                           np.full(2, -1.0), np.ones(2), None)
-    assert window < 0 and len(moves) == 5
+    moves, window, settle = post._moves_and_window(FakeObjective(), lambda th: np.zeros(len(th)), np.zeros(5), S,
+                                                   np.full(2, -1.0), np.ones(2), None)
+    assert window < 0 and len(moves) == 5 and settle == post.MANY_FACET_SETTLE > 0
     dirs = np.array([mv.direction for mv in moves])
     assert np.allclose(dirs, np.diag(np.sqrt(np.diag(S))))

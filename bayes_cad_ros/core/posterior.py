@@ -372,8 +372,7 @@ MANY_FACET_SETTLE = 80
 
 def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs: ArrayLike, rng: np.random.Generator,
                     chains: int = 64, n_iter: int = 60, burn: int = 30, inflate: float = 1.2,
-                    window: Optional[float] = None,
-                    min_ess: float = 0.0, max_iter: Optional[int] = None,
+                    window: Optional[float] = None, min_ess: float = 0.0, max_iter: Optional[int] = None,
                     settle: Optional[int] = None) -> PosteriorSample:
     """Joint posterior samples of (X, L) by elliptical slice sampling; returns a :class:`PosteriorSample`.
 
@@ -423,8 +422,7 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     x0 = _feasible_starts(log_density, m, np.linalg.cholesky(S), x, objective, rng, chains, moves)
     A, b = _box_constraints(lows, highs, len(m))
     sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b, moves=moves,
-                          window=window, min_ess=min_ess, max_iter=max_iter, ess_coords=np.arange(dx),
-                          settle=settle)
+                          window=window, min_ess=min_ess, max_iter=max_iter, ess_coords=np.arange(dx), settle=settle)
     Xs = sc.samples[:, :, :dx].reshape(-1, dx)
     ps = PosteriorSample(Xs, np.zeros(len(Xs)), 1)
     ps.ess = float(np.min(sc.ess[:dx]))

@@ -124,9 +124,8 @@ class SliceChains:
 
 def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, chol: np.ndarray,
                      rng: np.random.Generator, n_iter: int, burn: int = 0, A: Optional[np.ndarray] = None,
-                     b: Optional[np.ndarray] = None, max_shrink: int = 40,
-                     moves: Sequence[Move] = (), window: float = 1.0, min_ess: float = 0.0,
-                     max_iter: Optional[int] = None, ess_coords: Optional[np.ndarray] = None,
+                     b: Optional[np.ndarray] = None, max_shrink: int = 40, moves: Sequence[Move] = (), window: float = 1.0,
+                     min_ess: float = 0.0, max_iter: Optional[int] = None, ess_coords: Optional[np.ndarray] = None,
                      settle: int = 0) -> SliceChains:
     """Run C elliptical slice chains on ``log_density`` with reference ``N(mean, chol chol^T)``.
 
@@ -162,9 +161,7 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
         effective sample size over ``ess_coords`` (default all) is below ``min_ess``, up to
         ``max_iter`` kept iterations in all.
     settle : int
-        Further burn-in iterations after ``burn``, with the bracket and the moves the kept
-        iterations use (cheaper than the whole-ellipse ones): time for chains started off
-        the target to forget their starts in the directions they mix slowly.
+        Further burn-in iterations with the kept ones' bracket and moves (starts forgotten where mixing is slow).
 
     Returns
     -------
@@ -175,16 +172,13 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
     mean = np.asarray(mean, dtype=float)
     Linv = np.linalg.solve(chol, np.eye(d))
     ref = lambda th: -0.5 * np.sum(((th - mean) @ Linv.T) ** 2, axis=1)   # noqa: E731
-    lp = log_density(x)
-    ll = lp - ref(x)
+    ll = log_density(x) - ref(x)
     if not np.all(np.isfinite(ll)):
         raise ValueError("elliptical_slice: every starting state must have a finite log density")
     A = None if A is None else np.asarray(A, dtype=float)
     c = None if A is None else np.asarray(b, dtype=float) + A @ mean
     run = _Run(log_density, ref, mean, chol, rng, A, c, max_shrink, moves, C)
-    x, ll, w = run.burn_in(x, ll, burn, window)
-    for _ in range(settle):
-        x, ll, _, _ = run.iterate(x, ll, w)
+    x, ll, w = run.burn_in(x, ll, burn, window, settle)
     out, out_lp = run.sample(x, ll, w, n_iter, max(n_iter, max_iter or n_iter), min_ess,
                              slice(None) if ess_coords is None else ess_coords)
     return SliceChains(out, out_lp, run.evals, run.stuck, effective_sample_size(out), w)
@@ -206,8 +200,12 @@ class _Run:
         self.ref, self.rng, self.moves = ref, rng, moves
         self.evals, self.stuck = C, 0
 
-    def burn_in(self, x: np.ndarray, ll: np.ndarray, burn: int, window: float) -> tuple[np.ndarray, np.ndarray, float]:
-        """Burn-in iterations; returns the state and the bracket width for the kept ones (adapted if ``window < 0``)."""
+    def burn_in(self, x: np.ndarray, ll: np.ndarray, burn: int, window: float,
+                settle: int = 0) -> tuple[np.ndarray, np.ndarray, float]:
+        """Burn-in iterations, then ``settle`` with the kept ones' bracket (adapted if ``window < 0``) and moves.
+
+        Returns the state and that bracket width.
+        """
         w = 1.0 if window < 0 else float(window)
         shares: list[np.ndarray] = []
         for _ in range(burn):
@@ -221,6 +219,8 @@ class _Run:
             # moves that accepted almost nothing in the burn-in cost an evaluation each without
             # mixing: dropped for the kept iterations (a choice made before them, then fixed)
             self.moves = [mv for mv in self.moves if _acceptance(mv) >= MIN_MOVE_ACCEPTANCE]
+        for _ in range(settle):
+            x, ll, _, _ = self.iterate(x, ll, w)
         return x, ll, w
 
     def sample(self, x: np.ndarray, ll: np.ndarray, window: float, n_iter: int, limit: int, min_ess: float,
