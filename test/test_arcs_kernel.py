@@ -108,6 +108,14 @@ def test_a_free_variable_no_modelled_entry_reads_is_left_out(paper_graph):
     assert np.max(np.abs(t - full.evaluate(L).get(arc.frames, False)[1])) < 2e-6
 
 
+def test_the_report_counts_no_variables_when_no_polynomial_was_fitted(paper_graph):
+    """A fit that no degree meets (linear, 1 nm) uses exact chains: the report reads no variable."""
+    arc = ArcModel(Model(paper_graph), np.random.default_rng(0), degrees=(1,), tol=1e-9)
+    rep = arc.report()
+    assert not arc.ok and arc.W is None and rep["used"] is False and rep["degree"] is None
+    assert rep["variables"] == 0 and rep["frames"] == len(arc.frames) > 0
+
+
 def _paper_arm_model(tool_tx=0.0, ball_on_tip=False):
     """Return the paper's model with the probe tip ``tool_tx`` off joint 6's axis, or one tip's rotation read.
 

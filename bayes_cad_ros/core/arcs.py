@@ -320,9 +320,13 @@ class ArcModel:
         return self._plan
 
     def report(self) -> dict:
-        """Report what was fitted and how well (for the result's diagnostics)."""
+        """Report what was fitted and how well (for the result's diagnostics).
+
+        ``variables`` counts the free variables the polynomial reads: 0 when there is none
+        (no modelled frame, or no degree fitted within the tolerance).
+        """
         return {"frames": len(self.frames), "degree": self.degree, "used": bool(self.ok),
-                "variables": int(self.d), "fit_errors": self.errors}
+                "variables": int(self.d) if self.W is not None else 0, "fit_errors": self.errors}
 
 
 @dataclass
