@@ -432,7 +432,7 @@ class GeneticAlgorithm:
         evaluations per generation.  Not with a repair operator (the redundant tasks: their
         basins are far apart and the GA must keep several).  Measured on the paper
         calibration (0.6: from T ~ 10 of T0 ~ 17, the fourth generation): 20 seeds, max
-        position error 1.98 vs 1.87 mm, max yaw error 3.51 vs 4.55 mrad, the truth in every
+        position error 1.98 vs 1.91 mm, max yaw error 3.51 vs 4.55 mrad, the truth in every
         95 % interval either way, mean log posterior 71.19 vs 71.17; CPU time per solve
         0.87 of the full population's (paired in-process runs, 6 rounds x 5 seeds).
         """
