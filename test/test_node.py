@@ -83,7 +83,13 @@ def test_readings_from_joint_states_by_stamp_give_the_same_map(node, paper_conta
 
 def test_streaming_during_a_solve_loses_nothing_and_busy_is_immediate(node, paper_contacts):
     proc, client, _ = node
-    before = status(client)["contacts_accepted"]
+    n0 = status(client)["contacts_accepted"]
+    if n0 < len(paper_contacts):            # run alone (-k): give the solve something to chew on
+        for k, c in enumerate(paper_contacts):
+            client.pub_contacts.publish(contact_msg(type(c)(c.face, c.joint_names, c.positions, 300.0 + k)))
+        assert client.wait_for(lambda: status(client)["contacts_accepted"] == n0 + len(paper_contacts), 20)
+    st0 = status(client)
+    before, before_js = st0["contacts_accepted"], st0["joint_states"]
     stop = threading.Event()
     sent = {"n": 0}
 
@@ -111,7 +117,10 @@ def test_streaming_during_a_solve_loses_nothing_and_busy_is_immediate(node, pape
     assert fut.result().success
     st = status(client)
     assert st["contacts_accepted"] == before + 5                          # none lost during the solve
-    assert st["joint_states"] >= 0.5 * sent["n"]                           # the stream was ingested meanwhile
+    # the stream kept flowing into the node during the solve; the ingestion thread may still hold a
+    # backlog when the solve returns (CI: 52 of 136 counted at that instant), so wait for it, bounded
+    assert client.wait_for(lambda: status(client)["joint_states"] - before_js >= 0.9 * sent["n"], 20), \
+        (status(client)["joint_states"] - before_js, sent["n"])
 
 
 def test_bad_inputs_are_rejected_counted_and_the_node_keeps_answering(node, paper_contacts):
