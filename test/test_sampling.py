@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from bayes_cad_ros.core.sampling import effective_sample_size, elliptical_slice, feasible_arcs
+from bayes_cad_ros.core.sampling import (DifferentialEvolutionMove, ShearMove, effective_sample_size, elliptical_slice,
+                                        feasible_arcs)
 
 
 def test_feasible_arcs_match_a_dense_grid():
@@ -221,3 +222,87 @@ def test_settle_iterations_let_tight_starts_spread_to_a_thin_bounded_target():
         tol = 3 * sd * np.sqrt(0.5 / np.min(out.ess))      # s.e. of a std from ESS draws, x3
         ok = np.abs(draws.std(axis=0) - sd) < tol
         assert np.all(ok) if settle else not np.all(ok), (settle, draws.std(axis=0) / sd, out.ess)
+
+
+def _moments_within_3_se(draws, mean, cov):
+    """Sample mean and covariance of (nearly) independent draws against closed-form ones, 3 s.e. each."""
+    n = len(draws)
+    assert np.all(np.abs(draws.mean(axis=0) - mean) < 3 * np.sqrt(np.diag(cov) / n)), (draws.mean(axis=0), mean)
+    dc = draws - draws.mean(axis=0)
+    cov_se = (dc[:, :, None] * dc[:, None, :]).std(axis=0, ddof=1) / np.sqrt(n)
+    assert np.all(np.abs(np.cov(draws.T) - cov) < 3 * cov_se + 1e-12), (np.cov(draws.T), cov)
+
+
+def test_differential_evolution_move_alone_keeps_a_truncated_target():
+    """DE sweeps only, from a population twice too wide: the closed-form truncated Gaussian's mean and covariance."""
+    tg = _truncated_target()
+    C, rng = 400, np.random.default_rng(11)
+
+    def log_density(th):
+        lp = _log_gauss(th, tg["m"], tg["S"])
+        return np.where(np.all(th @ tg["A"].T + tg["b"] >= 0, axis=1), lp, -np.inf)
+    wide = tg["mean"] + 2.0 * rng.standard_normal((20 * C, 3)) @ np.linalg.cholesky(tg["cov"]).T
+    x = wide[np.isfinite(log_density(wide))][:C]
+    assert len(x) == C
+    mv = DifferentialEvolutionMove(log_density, 1e-6 * np.ones(3))
+    lp = log_density(x)
+    for _ in range(150):
+        x, lp, n = mv(x, lp, rng)
+        assert n == C
+    _moments_within_3_se(x, tg["mean"], tg["cov"])
+    assert 0.1 < mv.accepted / mv.proposed < 0.9
+
+
+def test_straightened_differential_evolution_keeps_a_curved_ridge():
+    """x1 ~ N(0, 1), x2 | x1 ~ N(c x1^2, s^2): DE in the coordinates with the ridge's curvature taken out.
+
+    Moments in closed form: E x2 = c, Var x2 = 2 c^2 + s^2, Cov(x1, x2) = 0.  Straightening
+    (a shear, unit Jacobian) must keep the target: a wrong Jacobian or an asymmetric
+    proposal would shift x2's mean or spread.
+    """
+    c, s, C = 1.5, 0.05, 400
+    rng = np.random.default_rng(12)
+
+    def log_density(th):
+        return -0.5 * th[:, 0] ** 2 - 0.5 * ((th[:, 1] - c * th[:, 0] ** 2) / s) ** 2
+
+    def curve(t):
+        return np.stack([np.zeros_like(t), c * t ** 2], axis=1)
+    ridge = ShearMove(log_density, np.zeros(2), np.array([1.0, 0.0]), curve, 1.0)
+    mv = DifferentialEvolutionMove(log_density, 1e-6 * np.ones(2), straighten=[ridge])
+    u = rng.standard_normal(C) * 0.5                      # half-width start on the ridge
+    x = np.stack([u, c * u ** 2 + s * rng.standard_normal(C)], axis=1)
+    lp = log_density(x)
+    for _ in range(200):
+        x, lp, _ = mv(x, lp, rng)
+    _moments_within_3_se(x, np.array([0.0, c]), np.diag([1.0, 2 * c ** 2 + s ** 2]))
+    # on the bent ridge the plain move hardly accepts: straightening is what makes its steps long
+    plain = DifferentialEvolutionMove(log_density, 1e-6 * np.ones(2))
+    plain(x, lp, rng)
+    assert mv.accepted / mv.proposed > 2 * plain.accepted / plain.proposed
+
+
+def test_differential_evolution_mixes_the_direction_the_reference_is_too_narrow_in():
+    """A thin bounded ridge (correlation -0.96), a reference 0.3x too narrow along it, 64 chains, 30 + 60 iterations.
+
+    The slice chains alone random-walk outwards slowly and their std misses the closed
+    form (measured 0.42x, 0.60x); with the ensemble move the population's differences carry
+    the ridge's width and the std matches within 3 s.e. of its ESS.
+    """
+    rho, edge, C = -0.96, 0.5, 64
+    S = np.array([[1.0, rho], [rho, 1.0]])
+    D = np.diag([0.3, 1.0])
+
+    def log_density(th):                                   # N(0, S) with u <= edge
+        return np.where(th[:, 0] <= edge, _log_gauss(th, np.zeros(2), S), -np.inf)
+    tn = stats.truncnorm(-np.inf, edge, loc=0.0, scale=1.0)
+    sd = np.sqrt([tn.var(), rho ** 2 * tn.var() + 1.0 - rho ** 2])
+    chol = np.linalg.cholesky(D @ S @ D)
+    x0 = 0.5 * np.random.default_rng(13).standard_normal((C, 2)) @ chol.T
+    for ensemble in (False, True):
+        moves = [DifferentialEvolutionMove(log_density, 1e-6 * np.ones(2))] if ensemble else []
+        out = elliptical_slice(log_density, x0[log_density(x0) > -np.inf], np.zeros(2), 1.2 * chol,
+                               np.random.default_rng(14), n_iter=60, burn=30, moves=moves)
+        draws = out.samples.reshape(-1, 2)
+        ok = np.abs(draws.std(axis=0) - sd) < 3 * sd * np.sqrt(0.5 / np.min(out.ess))
+        assert np.all(ok) if ensemble else not np.any(ok), (ensemble, draws.std(axis=0) / sd, out.ess)

@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     from .distributions import Distribution
     from .model import Model
     from .objective import Objective
-    from .sampling import LogDensity, ShearMove, SliceChains
+    from .sampling import DifferentialEvolutionMove, LogDensity, ShearMove, SliceChains
 
 #: ``(start, stop, law)``: the features ``start:stop`` of a model's ``gauss_features`` and their (stacked) law
 LawBlocks = Sequence[tuple[int, int, "Distribution"]]
@@ -158,6 +158,7 @@ class PosteriorSample:
     slice: SliceChains
     reference: tuple[np.ndarray, np.ndarray]
     ridge_acceptance: list[float]
+    ensemble_acceptance: list[float]
 
     def __init__(self, X: np.ndarray, logw: np.ndarray, rounds: int) -> None:
         self.X = X
@@ -368,6 +369,12 @@ def _law_lower(law: Distribution) -> np.ndarray:
 MANY_FACETS = 200
 #: burn-in iterations with the adapted bracket after the whole-ellipse ones, with ``MANY_FACETS`` or more
 MANY_FACET_SETTLE = 80
+#: differential-evolution sweeps over the chains after each slice step (0: none); see :func:`ensemble_moves`
+ENSEMBLE_SWEEPS = 3
+#: their scale of the chains' differences
+ENSEMBLE_GAMMA = 0.25
+#: their jitter's std, as a share of the reference std
+ENSEMBLE_JITTER = 1e-6
 
 
 def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs: ArrayLike, rng: np.random.Generator,
@@ -421,7 +428,8 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     moves, window, settle = _moves_and_window(objective, log_density, m, S, lows, highs, window, settle)
     x0 = _feasible_starts(log_density, m, np.linalg.cholesky(S), x, objective, rng, chains, moves)
     A, b = _box_constraints(lows, highs, len(m))
-    sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b, moves=moves,
+    ensemble = ensemble_moves(log_density, S, moves)
+    sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b, moves=[*moves, *ensemble],
                           window=window, min_ess=min_ess, max_iter=max_iter, ess_coords=np.arange(dx), settle=settle)
     Xs = sc.samples[:, :, :dx].reshape(-1, dx)
     ps = PosteriorSample(Xs, np.zeros(len(Xs)), 1)
@@ -429,6 +437,7 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     ps.slice = sc
     ps.reference = (m, S)
     ps.ridge_acceptance = [mv.accepted / max(mv.proposed, 1) for mv in moves]
+    ps.ensemble_acceptance = [mv.accepted / max(mv.proposed, 1) for mv in ensemble]
     return ps
 
 
@@ -454,6 +463,31 @@ def _moves_and_window(objective: Objective, log_density: LogDensity, m: np.ndarr
         # slowly: from those starts their cross-chain spread grew for ~100 iterations
         settle = MANY_FACET_SETTLE if many else 0
     return moves, (window if window is not None else (-1.0 if many else 1.0)), settle
+
+
+def ensemble_moves(log_density: LogDensity, S: np.ndarray, moves: Sequence[ShearMove],
+                   sweeps: Optional[int] = None) -> list[DifferentialEvolutionMove]:
+    """``ENSEMBLE_SWEEPS`` differential-evolution sweeps over the chains, straightened along the curved ridges.
+
+    The slice chains mix slowly in the box sizes, which lie along a thin facet-bounded
+    ridge with the wrist zero (correlation -0.92): at 100 contacts (joint-zero std 0.03)
+    their autocorrelation time was ~240 iterations, and their reported std 0.81-0.98x a
+    long random-walk Metropolis reference.  The chains' differences carry that ridge's
+    direction and width (measured, session 6055, 400 kept iterations: the sizes' ESS
+    74-87 without, 220-380 with three sweeps, for 1.35x the evaluations).  ``gamma`` 0.25
+    rather than ter Braak's ``2.38 / sqrt(2 d)`` (0.49 for d = 12; acceptance 0.02-0.07
+    there on these thin targets, 0.22 at 0.25 at 1000 contacts); the jitter is tiny
+    because the target is thin (a jitter of 1e-3 reference std cut the acceptance at 1000
+    contacts from 0.22 to 0.06).  The ridge moves' curves (``moves`` with a curvature)
+    are taken out of the differences: along the joint-1 zero's curved ridge the acceptance
+    at 100 contacts was 0.05 with them and 0.19 without.
+    """
+    from .sampling import DifferentialEvolutionMove
+    one = np.ones(1)
+    curved = [mv for mv in moves if np.any(mv.curve(one) + mv.curve(-one) - 2.0 * mv.curve(0 * one) != 0.0)]
+    jitter = ENSEMBLE_JITTER * np.sqrt(np.diag(S))
+    n = ENSEMBLE_SWEEPS if sweeps is None else sweeps
+    return [DifferentialEvolutionMove(log_density, jitter, ENSEMBLE_GAMMA, curved) for _ in range(n)]
 
 
 def regression_moves(log_density: LogDensity, m: np.ndarray, S: np.ndarray, dx: int,

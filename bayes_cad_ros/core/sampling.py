@@ -218,7 +218,8 @@ class _Run:
         if burn and self.moves:
             # moves that accepted almost nothing in the burn-in cost an evaluation each without
             # mixing: dropped for the kept iterations (a choice made before them, then fixed)
-            self.moves = [mv for mv in self.moves if _acceptance(mv) >= MIN_MOVE_ACCEPTANCE]
+            self.moves = [mv for mv in self.moves
+                          if _acceptance(mv) >= getattr(mv, "min_acceptance", MIN_MOVE_ACCEPTANCE)]
         for _ in range(settle):
             x, ll, _, _ = self.iterate(x, ll, w)
         return x, ll, w
@@ -385,3 +386,95 @@ class ShearMove:
         self.accepted += int(ok.sum())
         self.proposed += len(x)
         return x, lp, len(x)
+
+
+#: DE-MC proposals use ``gamma = 1`` (a jump between the population's modes) on this share of the sweeps
+DE_UNIT_GAMMA_SHARE = 0.05
+#: a differential-evolution move is kept after the burn-in when it accepts at least this share (it is
+#: cheap, one evaluation per chain, and its accepted jumps are long)
+DE_MIN_ACCEPTANCE = 0.02
+
+
+class DifferentialEvolutionMove:
+    """Ensemble (differential-evolution) Metropolis move over the chains (ter Braak 2006; ter Braak & Vrugt 2008).
+
+    The chains are split at random into two halves.  Each chain ``i`` of the first half
+    proposes ``z_i + gamma (z_j - z_k) + e`` with ``j != k`` drawn from the *other* half and
+    ``e ~ N(0, diag(jitter^2))`` tiny, and is accepted with probability
+    ``min(1, pi(x_i') / pi(x_i))``; then the second half likewise from the updated first.
+    ``z = u(x)`` is the state with the curvature of the ridge moves ``straighten`` taken out
+    (identity without them): the differences of a population on a curved ridge point off it.
+
+    Why the joint target ``pi(x_1) ... pi(x_C)`` of all chains stays invariant: given the
+    other half, the proposal for ``z_i`` is ``z_i`` plus a random vector that does not depend
+    on ``x_i`` (a symmetric random-walk proposal), and ``u`` is a bijection with unit
+    Jacobian (a composition of shears), so each Metropolis update leaves ``pi(x_i)``
+    invariant conditionally on the other half; the chains of one half are updated
+    independently given the other, so the product is invariant, and so is the composition
+    of the two half-updates (each a conditional update of the joint).  Differences of
+    chains of the *same* half would make the proposal depend on the state being moved.
+
+    The population's differences carry the target's shape (a thin ridge's direction, the
+    width of a direction the slice reference is too narrow in), so the move mixes along
+    directions that a poor fixed reference's ellipses explore only by a slow random walk.
+
+    Parameters
+    ----------
+    log_density : callable
+        ``(M, d) -> (M,)``.
+    jitter : (d,) array
+        Std of the jitter ``e`` per coordinate (e.g. 1e-3 of the reference std).
+    gamma : float, optional
+        Scale of the differences; default ``2.38 / sqrt(2 d)`` (ter Braak's optimum for Gaussians).
+    straighten : sequence of ShearMove
+        Ridge moves whose curves' values are orthogonal to every one of their directions (so
+        the shears commute and keep each other's ``t``); their curvature is taken out.
+    """
+
+    def __init__(self, log_density: LogDensity, jitter: np.ndarray, gamma: Optional[float] = None,
+                 straighten: Sequence[ShearMove] = ()) -> None:
+        self.log_density = log_density
+        self.jitter = np.asarray(jitter, dtype=float)
+        self.gamma = 2.38 / math.sqrt(2.0 * len(self.jitter)) if gamma is None else float(gamma)
+        self.straighten = list(straighten)
+        self.min_acceptance = DE_MIN_ACCEPTANCE
+        one = np.ones(1)
+        for mv in self.straighten:
+            bent = np.concatenate([mv.curve(one), mv.curve(-one), mv.curve(0 * one)])
+            if any(np.max(np.abs(bent @ other.direction)) > 1e-12 * max(np.max(np.abs(bent)), 1e-300)
+                   for other in self.straighten):
+                raise ValueError("DifferentialEvolutionMove: a curve is not orthogonal to the ridge directions")
+        self.accepted = 0
+        self.proposed = 0
+
+    def _bend(self, z: np.ndarray, sign: float) -> np.ndarray:
+        """``u(x)`` (sign -1) or its inverse ``u^-1(z)`` (sign +1): add or remove each ridge's curvature."""
+        for mv in self.straighten:
+            t = (z - mv.origin) @ mv.unit                   # unchanged by every shear (orthogonality)
+            one = np.ones_like(t)
+            slope = 0.5 * (mv.curve(one) - mv.curve(-one))
+            z = z + sign * (mv.curve(t) - mv.curve(0 * t) - t[:, None] * slope)
+        return z
+
+    def __call__(self, x: np.ndarray, lp: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
+        """One sweep over both halves of the chains; returns ``(x, log_density, evaluations)``."""
+        C = len(x)
+        if C < 6:                       # each half needs two other chains at least
+            return x, lp, 0
+        x, lp = x.copy(), lp.copy()
+        gamma = 1.0 if rng.random() < DE_UNIT_GAMMA_SHARE else self.gamma
+        perm = rng.permutation(C)
+        halves = (perm[:C // 2], perm[C // 2:])
+        for mine, other in (halves, halves[::-1]):
+            z = self._bend(x, -1.0)
+            j = rng.integers(0, len(other), len(mine))
+            k = rng.integers(0, len(other) - 1, len(mine))
+            k = k + (k >= j)                                        # j != k
+            step = gamma * (z[other[j]] - z[other[k]]) + rng.standard_normal((len(mine), x.shape[1])) * self.jitter
+            cand = self._bend(z[mine] + step, 1.0)
+            lc = self.log_density(cand)
+            ok = np.isfinite(lc) & (np.log(rng.random(len(mine))) < lc - lp[mine])
+            x[mine[ok]], lp[mine[ok]] = cand[ok], lc[ok]
+            self.accepted += int(ok.sum())
+            self.proposed += len(mine)
+        return x, lp, C

@@ -524,7 +524,8 @@ class Solver:
             diag["slice"] = {"chains": int(sc.samples.shape[1]), "iterations": int(sc.samples.shape[0]),
                              "evaluations": int(sc.evaluations), "stuck": int(sc.stuck),
                              "ess": [float(v) for v in sc.ess[:m.dx]],
-                             "ridge_acceptance": [float(a) for a in ps.ridge_acceptance]}
+                             "ridge_acceptance": [float(a) for a in ps.ridge_acceptance],
+                             "ensemble_acceptance": [float(a) for a in ps.ensemble_acceptance]}
         return SolveResult(
             problem=self.problem, seed=self.opt.seed, success=ok,
             message="ok" if ok else "the MAP has zero estimated probability",
