@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from bayes_cad_ros.core.sampling import (DifferentialEvolutionMove, ShearMove, effective_sample_size, elliptical_slice,
-                                        feasible_arcs)
+from bayes_cad_ros.core.sampling import (
+    DifferentialEvolutionMove, ShearMove, effective_sample_size, elliptical_slice, feasible_arcs)
 
 
 def test_feasible_arcs_match_a_dense_grid():

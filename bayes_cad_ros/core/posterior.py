@@ -428,16 +428,15 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     moves, window, settle = _moves_and_window(objective, log_density, m, S, lows, highs, window, settle)
     x0 = _feasible_starts(log_density, m, np.linalg.cholesky(S), x, objective, rng, chains, moves)
     A, b = _box_constraints(lows, highs, len(m))
-    ensemble = ensemble_moves(log_density, S, moves)
-    sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b, moves=[*moves, *ensemble],
+    sc = elliptical_slice(log_density, x0, m, chol, rng, n_iter=n_iter, burn=burn, A=A, b=b,
+                          moves=[*moves, *(ensemble := ensemble_moves(log_density, S, moves))],
                           window=window, min_ess=min_ess, max_iter=max_iter, ess_coords=np.arange(dx), settle=settle)
     Xs = sc.samples[:, :, :dx].reshape(-1, dx)
     ps = PosteriorSample(Xs, np.zeros(len(Xs)), 1)
     ps.ess = float(np.min(sc.ess[:dx]))
-    ps.slice = sc
-    ps.reference = (m, S)
-    ps.ridge_acceptance = [mv.accepted / max(mv.proposed, 1) for mv in moves]
-    ps.ensemble_acceptance = [mv.accepted / max(mv.proposed, 1) for mv in ensemble]
+    ps.slice, ps.reference = sc, (m, S)
+    ps.ridge_acceptance, ps.ensemble_acceptance = ([mv.accepted / max(mv.proposed, 1) for mv in ms]
+                                                   for ms in (moves, ensemble))
     return ps
 
 
