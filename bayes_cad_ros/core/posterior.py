@@ -387,7 +387,7 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     class-L frames from the objective's arc model), so the X part of the chains is a
     sample of the marginal posterior without estimating ``I(X)``; the search box is a
     linear constraint handled on the ellipse's feasible arcs.  The reference is
-    :func:`joint_reference`, inflated.
+    :func:`joint_reference`, inflated; :func:`ensemble_moves` follow each slice step.
 
     Parameters
     ----------
@@ -407,8 +407,7 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
         sample size over the unknowns, and ``slice`` the :class:`~.sampling.SliceChains`.
     """
     from .sampling import elliptical_slice
-    model = objective.model
-    dx = model.dx
+    model, dx = objective.model, objective.model.dx
     lows, highs = np.asarray(lows, dtype=float), np.asarray(highs, dtype=float)
 
     def log_density(th: np.ndarray) -> np.ndarray:
