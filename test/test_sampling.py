@@ -286,7 +286,7 @@ def test_differential_evolution_mixes_the_direction_the_reference_is_too_narrow_
     """A thin bounded ridge (correlation -0.96), a reference 0.3x too narrow along it, 64 chains, 30 + 60 iterations.
 
     The slice chains alone random-walk outwards slowly and their std misses the closed
-    form (measured 0.42x, 0.60x); with the ensemble move the population's differences carry
+    form (measured 0.45x, 0.61x); with the ensemble move (1.02x, 1.00x) the population's differences carry
     the ridge's width and the std matches within 3 s.e. of its ESS.
     """
     rho, edge, C = -0.96, 0.5, 64
