@@ -472,13 +472,13 @@ def ensemble_moves(log_density: LogDensity, S: np.ndarray, moves: Sequence[Shear
     their autocorrelation time was ~240 iterations, and their reported std 0.81-0.98x a
     long random-walk Metropolis reference.  The chains' differences carry that ridge's
     direction and width (measured, session 6055, 400 kept iterations: the sizes' ESS
-    74-87 without, 220-380 with three sweeps, for 1.35x the evaluations).  ``gamma`` 0.25
+    74-87 without, 209-472 with three sweeps of gamma 0.2-0.3, for 1.35x the evaluations).  ``gamma`` 0.25
     rather than ter Braak's ``2.38 / sqrt(2 d)`` (0.49 for d = 12; acceptance 0.02-0.07
     there on these thin targets, 0.22 at 0.25 at 1000 contacts); the jitter is tiny
     because the target is thin (a jitter of 1e-3 reference std cut the acceptance at 1000
     contacts from 0.22 to 0.06).  The ridge moves' curves (``moves`` with a curvature)
     are taken out of the differences: along the joint-1 zero's curved ridge the acceptance
-    at 100 contacts was 0.05 with them and 0.19 without.
+    at 100 contacts (gamma 0.3, exact draws) was 0.05 with them and 0.19 without.
     """
     from .sampling import DifferentialEvolutionMove
     one = np.ones(1)
