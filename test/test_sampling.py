@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from bayes_cad_ros.core import posterior
 from bayes_cad_ros.core.sampling import (
     DifferentialEvolutionMove, ShearMove, effective_sample_size, elliptical_slice, feasible_arcs)
 
@@ -43,7 +44,8 @@ def _truncated_target(d=3, seed=1):
     b = -A @ m - a
     cov_gauss = Q @ np.diag(s ** 2) @ Q.T
     return {"mean": m + Q @ mu_u, "cov": Q @ cov_u @ Q.T, "A": A, "b": b, "m": m, "S": cov_gauss,
-            "start": m + Q @ (a * s + 0.1 * s)}
+            "start": m + Q @ (a * s + 0.1 * s),
+            "draw": lambda n, rng: m + np.stack([t.rvs(n, random_state=rng) for t in tn], axis=1) @ Q.T}
 
 
 def _log_gauss(th, m, S):
@@ -306,3 +308,122 @@ def test_differential_evolution_mixes_the_direction_the_reference_is_too_narrow_
         draws = out.samples.reshape(-1, 2)
         ok = np.abs(draws.std(axis=0) - sd) < 3 * sd * np.sqrt(0.5 / np.min(out.ess))
         assert np.all(ok) if ensemble else not np.any(ok), (ensemble, draws.std(axis=0) / sd, out.ess)
+
+
+class _AllChainsMove(DifferentialEvolutionMove):
+    """The classic mistake: every chain moved at once by differences of any two chains, itself included."""
+
+    def __call__(self, x, lp, rng):
+        C = len(x)
+        j = rng.integers(0, C, C)
+        k = (j + 1 + rng.integers(0, C - 1, C)) % C
+        cand = x + self.gamma * (x[j] - x[k]) + rng.standard_normal(x.shape) * self.jitter
+        lc = self.log_density(cand)
+        ok = np.isfinite(lc) & (np.log(rng.random(C)) < lc - lp)
+        return np.where(ok[:, None], cand, x), np.where(ok, lc, lp), C
+
+
+class _SameHalfMove(DifferentialEvolutionMove):
+    """Differences of chains of the half being moved (i itself excluded): the fault the half-split avoids."""
+
+    def __call__(self, x, lp, rng):
+        x, lp = x.copy(), lp.copy()
+        perm = rng.permutation(len(x))
+        for mine in (perm[:len(x) // 2], perm[len(x) // 2:]):
+            j = rng.integers(0, len(mine), len(mine))
+            k = rng.integers(0, len(mine) - 1, len(mine))
+            k = k + (k >= j)
+            noise = rng.standard_normal((len(mine), x.shape[1])) * self.jitter
+            cand = x[mine] + self.gamma * (x[mine[j]] - x[mine[k]]) + noise
+            lc = self.log_density(cand)
+            ok = np.isfinite(lc) & (np.log(rng.random(len(mine))) < lc - lp[mine])
+            x[mine[ok]], lp[mine[ok]] = cand[ok], lc[ok]
+        return x, lp, len(x)
+
+
+def _moments_after_sweeps(move_type, seed, replicates=1500, C=8, sweeps=3):
+    """Exact draws of small populations, a few sweeps: (mean, cov) deviations in standard errors.
+
+    A kernel that keeps the target leaves exact draws exact, whatever C; the populations are
+    independent, so their per-population averages give the standard errors.  Small
+    populations make an O(1/C) fault (a chain's own state in its proposal) visible.
+    """
+    tg = _truncated_target()
+    rng = np.random.default_rng(seed)
+
+    def log_density(th):
+        lp = _log_gauss(th, tg["m"], tg["S"])
+        return np.where(np.all(th @ tg["A"].T + tg["b"] >= 0, axis=1), lp, -np.inf)
+    mv = move_type(log_density, 1e-3 * np.ones(3), gamma=0.8)
+    first, second = [], []
+    for _ in range(replicates):
+        x = tg["draw"](C, rng)
+        lp = log_density(x)
+        for _ in range(sweeps):
+            x, lp, _ = mv(x, lp, rng)
+        dx = x - tg["mean"]
+        first.append(dx.mean(axis=0))
+        second.append((dx[:, :, None] * dx[:, None, :]).mean(axis=0))
+    first, second = np.array(first), np.array(second)
+    z_mean = first.mean(axis=0) / (first.std(axis=0, ddof=1) / np.sqrt(replicates))
+    z_cov = (second.mean(axis=0) - tg["cov"]) / (second.std(axis=0, ddof=1) / np.sqrt(replicates))
+    return z_mean, z_cov, mv.accepted / max(mv.proposed, 1)
+
+
+def test_differential_evolution_keeps_exact_draws_of_small_populations_exact():
+    """Populations of 8 exact draws, 3 sweeps: mean and covariance within 3.5 s.e. (12 statistics at once).
+
+    The same statistics flag the same-half variant and the all-chains one (a chain's own
+    state among the differences, every chain moved at once; measured max |z| 17-18 and
+    8-10 over seeds 21-23, vs 1.5-2.0 for the move), so the check has the power to see such faults.
+    """
+    z_mean, z_cov, acc = _moments_after_sweeps(DifferentialEvolutionMove, 21)
+    assert np.all(np.abs(z_mean) < 3.5) and np.all(np.abs(z_cov) < 3.5), (z_mean, z_cov)
+    assert 0.1 < acc < 0.9
+    for wrong in (_SameHalfMove, _AllChainsMove):
+        z_mean, z_cov, _ = _moments_after_sweeps(wrong, 21)
+        assert max(np.max(np.abs(z_mean)), np.max(np.abs(z_cov))) > 5.0, (wrong.__name__, z_mean, z_cov)
+
+
+def test_bend_removes_constant_and_linear_terms_and_is_undone_exactly():
+    """A ridge curve g(t) = a + b t + c t^2 (in x2, x3; the direction is x1): u straightens it, u^-1 undoes u."""
+    a, b, c = np.array([0.0, 0.3, -0.2]), np.array([0.0, 0.5, 1.0]), np.array([0.0, -1.2, 0.7])
+
+    def curve(t):
+        return a + b * t[:, None] + c * t[:, None] ** 2
+    ridge = ShearMove(lambda th: np.zeros(len(th)), np.array([0.4, 0.0, 0.0]), np.array([2.0, 0.0, 0.0]), curve, 1.0)
+    mv = DifferentialEvolutionMove(lambda th: np.zeros(len(th)), np.zeros(3), straighten=[ridge])
+    rng = np.random.default_rng(5)
+    x = rng.standard_normal((50, 3))
+    np.testing.assert_allclose(mv._bend(mv._bend(x, -1.0), 1.0), x, atol=1e-12)
+    # points on the curved ridge map onto a straight line (the curvature alone is taken out)
+    t = np.linspace(-2.0, 2.0, 9)
+    on_ridge = ridge.origin + t[:, None] * ridge.direction + curve(t)
+    u = mv._bend(on_ridge, -1.0)
+    np.testing.assert_allclose(np.diff(u, 2, axis=0), 0.0, atol=1e-12)
+    assert np.max(np.abs(np.diff(on_ridge, 2, axis=0))) > 0.1
+
+
+def test_ensemble_moves_straighten_the_curved_moves_only_and_refuse_a_non_orthogonal_curve():
+    d = 4
+    S = np.diag([4.0, 1.0, 0.25, 9.0])
+
+    def flat(t):
+        return np.zeros((len(t), d))
+
+    def bent(t):
+        return np.stack([0.5 * t ** 2, np.zeros_like(t), np.zeros_like(t), np.zeros_like(t)], axis=1)
+
+    def zero(th):
+        return np.zeros(len(th))
+    straight = ShearMove(zero, np.zeros(d), np.eye(d)[1], flat, 1.0)
+    curved = ShearMove(zero, np.zeros(d), np.eye(d)[3], bent, 1.0)
+    out = posterior.ensemble_moves(zero, S, [straight, curved])
+    assert len(out) == posterior.ENSEMBLE_SWEEPS
+    for mv in out:
+        assert mv.gamma == posterior.ENSEMBLE_GAMMA and mv.straighten == [curved]
+        np.testing.assert_allclose(mv.jitter, posterior.ENSEMBLE_JITTER * np.sqrt(np.diag(S)))
+    assert len(posterior.ensemble_moves(zero, S, [straight], sweeps=1)) == 1
+    along = ShearMove(zero, np.zeros(d), np.eye(d)[0], bent, 1.0)     # its curve moves its own direction
+    with pytest.raises(ValueError, match="not orthogonal"):
+        DifferentialEvolutionMove(zero, np.zeros(d), straighten=[along])

@@ -445,7 +445,8 @@ def _moves_and_window(objective: Objective, log_density: LogDensity, m: np.ndarr
     """Ridge moves, plus regression moves, an adapted bracket and a longer burn-in with ``MANY_FACETS`` links or more.
 
     Measured at 1000 contacts; with fewer (e.g. the 40-contact self-calibration) the
-    sampler is the one they were tuned with: the whole ellipse and the ridge moves only.
+    sampler is the one they were tuned with: the whole ellipse and the ridge moves (the
+    differential-evolution sweeps of :func:`ensemble_moves` are added in both regimes).
     Returns (moves, window, settle iterations).
     """
     many = objective.model.n_cycles() >= MANY_FACETS
@@ -478,7 +479,29 @@ def ensemble_moves(log_density: LogDensity, S: np.ndarray, moves: Sequence[Shear
     because the target is thin (a jitter of 1e-3 reference std cut the acceptance at 1000
     contacts from 0.22 to 0.06).  The ridge moves' curves (``moves`` with a curvature)
     are taken out of the differences: along the joint-1 zero's curved ridge the acceptance
-    at 100 contacts (gamma 0.3, exact draws) was 0.05 with them and 0.19 without.
+    at 100 contacts (gamma 0.3, exact draws) was 0.05 with the curvature left in the
+    differences and 0.19 with it taken out.
+
+    The sweeps couple the chains, which :func:`~.sampling.effective_sample_size` treats as
+    independent.  Checked: over 6-8 solver seeds per session (2001 at 1000 contacts, 6004,
+    6055, 6082, 6092 at 100), the spread of the reported means implies an ESS at or above
+    the reported one (box sizes: 56-813 implied vs 56-122 reported; noisy, ~±50 % each).
+
+    Parameters
+    ----------
+    log_density : callable
+        ``(M, d) -> (M,)`` joint log density of (X, L).
+    S : (d, d) array
+        Reference covariance; the jitter is ``ENSEMBLE_JITTER`` of its marginal stds.
+    moves : sequence of ShearMove
+        The ridge (and regression) moves; those with a curved ``curve`` are straightened.
+    sweeps : int, optional
+        Number of sweeps (moves returned); default ``ENSEMBLE_SWEEPS``.
+
+    Returns
+    -------
+    list of DifferentialEvolutionMove
+        ``sweeps`` moves, each a sweep over both halves of the chains (``gamma`` ``ENSEMBLE_GAMMA``).
     """
     from .sampling import DifferentialEvolutionMove
     one = np.ones(1)

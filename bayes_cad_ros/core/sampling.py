@@ -150,7 +150,7 @@ def elliptical_slice(log_density: LogDensity, x0: np.ndarray, mean: np.ndarray, 
     moves : sequence of callables
         Further target-invariant moves run after each slice step,
         ``move(x (C, d), log_density (C,), rng) -> (x, log_density, evaluations)``
-        (e.g. :class:`ShearMove`); those accepting < ``MIN_MOVE_ACCEPTANCE`` in the burn-in are dropped.
+        (e.g. :class:`ShearMove`); dropped if under their ``min_acceptance`` (or ``MIN_MOVE_ACCEPTANCE``) in the burn-in.
     window : float
         Width of the angle bracket as a share of the ellipse's feasible measure (1: the whole
         ellipse).  A fixed-width bracket placed uniformly at random around the state, then
@@ -411,8 +411,14 @@ class DifferentialEvolutionMove:
     Jacobian (a composition of shears), so each Metropolis update leaves ``pi(x_i)``
     invariant conditionally on the other half; the chains of one half are updated
     independently given the other, so the product is invariant, and so is the composition
-    of the two half-updates (each a conditional update of the joint).  Differences of
-    chains of the *same* half would make the proposal depend on the state being moved.
+    of the two half-updates (each a conditional update of the joint).  With differences of
+    chains of the *same* half, chains would be moved simultaneously from each other's old
+    states, and the proposal for ``x_i`` could depend on ``x_i`` itself: neither keeps the target.
+
+    The chains are no longer independent of each other after such a move, while
+    :func:`effective_sample_size` treats them as independent; at the ``gamma`` used by the
+    slice posterior (0.25) the reported ESS was not optimistic where checked (see
+    :func:`~.posterior.ensemble_moves`).
 
     The population's differences carry the target's shape (a thin ridge's direction, the
     width of a direction the slice reference is too narrow in), so the move mixes along
@@ -423,12 +429,21 @@ class DifferentialEvolutionMove:
     log_density : callable
         ``(M, d) -> (M,)``.
     jitter : (d,) array
-        Std of the jitter ``e`` per coordinate (e.g. 1e-3 of the reference std).
+        Std of the jitter ``e`` per coordinate (the slice posterior: 1e-6 of the reference std).
     gamma : float, optional
         Scale of the differences; default ``2.38 / sqrt(2 d)`` (ter Braak's optimum for Gaussians).
-    straighten : sequence of ShearMove
-        Ridge moves whose curves' values are orthogonal to every one of their directions (so
-        the shears commute and keep each other's ``t``); their curvature is taken out.
+    straighten : sequence of ShearMove, optional
+        Ridge moves with *quadratic* curves (as :func:`~.posterior.ridge_moves` fits) whose
+        values are orthogonal to every one of their directions (so the shears commute and
+        keep each other's ``t``); their curvature is taken out.  The orthogonality is checked
+        at ``t`` = -1, 0, 1, which is complete for quadratics only.
+
+    Attributes
+    ----------
+    accepted, proposed : int
+        Counts over all sweeps so far (both halves).
+    min_acceptance : float
+        ``DE_MIN_ACCEPTANCE``: the burn-in acceptance below which :func:`elliptical_slice` drops the move.
     """
 
     def __init__(self, log_density: LogDensity, jitter: np.ndarray, gamma: Optional[float] = None,
