@@ -199,6 +199,17 @@ def test_effective_sample_size_of_ar1_chains():
     assert 0.85 * n * C < iid[0] < 1.15 * n * C
 
 
+def _thin_ridge(rho=-0.96, edge=0.5):
+    """N(0, S) with correlation rho, cut at u <= edge: (S, log density, closed-form marginal stds)."""
+    S = np.array([[1.0, rho], [rho, 1.0]])
+
+    def log_density(th):
+        return np.where(th[:, 0] <= edge, _log_gauss(th, np.zeros(2), S), -np.inf)
+    # u is N(0, 1) truncated above at edge; v | u ~ N(rho u, 1 - rho^2)
+    tn = stats.truncnorm(-np.inf, edge, loc=0.0, scale=1.0)
+    return S, log_density, np.sqrt([tn.var(), rho ** 2 * tn.var() + 1.0 - rho ** 2])
+
+
 def test_settle_iterations_let_tight_starts_spread_to_a_thin_bounded_target():
     """A thin ridge (correlation -0.96) cut by a hard edge, a reference 0.78x too narrow along it, one start.
 
@@ -206,15 +217,9 @@ def test_settle_iterations_let_tight_starts_spread_to_a_thin_bounded_target():
     spread slowly from their starts, so the kept draws are too narrow after the short
     burn-in alone and match the closed-form std after the settle iterations.
     """
-    rho, edge, C = -0.96, 0.5, 200
-    S = np.array([[1.0, rho], [rho, 1.0]])
+    C = 200
+    S, log_density, sd = _thin_ridge()
     D = np.diag([0.78, 1.0])
-
-    def log_density(th):                                   # N(0, S) with u <= edge
-        return np.where(th[:, 0] <= edge, _log_gauss(th, np.zeros(2), S), -np.inf)
-    # closed form: u is N(0, 1) truncated above at edge; v | u ~ N(rho u, 1 - rho^2)
-    tn = stats.truncnorm(-np.inf, edge, loc=0.0, scale=1.0)
-    sd = np.sqrt([tn.var(), rho ** 2 * tn.var() + 1.0 - rho ** 2])
     x0 = np.tile([0.0, 0.0], (C, 1))
     runs = {settle: elliptical_slice(log_density, x0, np.zeros(2), np.linalg.cholesky(D @ S @ D),
                                      np.random.default_rng(8), n_iter=60, burn=5, window=0.1, settle=settle)
@@ -291,14 +296,9 @@ def test_differential_evolution_mixes_the_direction_the_reference_is_too_narrow_
     form (measured 0.45x, 0.61x); with the ensemble move (1.02x, 1.00x) the population's differences carry
     the ridge's width and the std matches within 3 s.e. of its ESS.
     """
-    rho, edge, C = -0.96, 0.5, 64
-    S = np.array([[1.0, rho], [rho, 1.0]])
+    C = 64
+    S, log_density, sd = _thin_ridge()
     D = np.diag([0.3, 1.0])
-
-    def log_density(th):                                   # N(0, S) with u <= edge
-        return np.where(th[:, 0] <= edge, _log_gauss(th, np.zeros(2), S), -np.inf)
-    tn = stats.truncnorm(-np.inf, edge, loc=0.0, scale=1.0)
-    sd = np.sqrt([tn.var(), rho ** 2 * tn.var() + 1.0 - rho ** 2])
     chol = np.linalg.cholesky(D @ S @ D)
     x0 = 0.5 * np.random.default_rng(13).standard_normal((C, 2)) @ chol.T
     for ensemble in (False, True):
