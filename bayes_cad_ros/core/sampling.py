@@ -454,21 +454,21 @@ class DifferentialEvolutionMove:
         self.straighten = list(straighten)
         self.min_acceptance = DE_MIN_ACCEPTANCE
         one = np.ones(1)
+        self._affine = []                  # per curve: g(0) and the slope, (1, d) each, removed with the curvature
         for mv in self.straighten:
             bent = np.concatenate([mv.curve(one), mv.curve(-one), mv.curve(0 * one)])
             if any(np.max(np.abs(bent @ other.direction)) > 1e-12 * max(np.max(np.abs(bent)), 1e-300)
                    for other in self.straighten):
                 raise ValueError("DifferentialEvolutionMove: a curve is not orthogonal to the ridge directions")
+            self._affine.append((bent[2:3], 0.5 * (bent[0:1] - bent[1:2])))
         self.accepted = 0
         self.proposed = 0
 
     def _bend(self, z: np.ndarray, sign: float) -> np.ndarray:
         """``u(x)`` (sign -1) or its inverse ``u^-1(z)`` (sign +1): add or remove each ridge's curvature."""
-        for mv in self.straighten:
+        for mv, (g0, slope) in zip(self.straighten, self._affine):
             t = (z - mv.origin) @ mv.unit                   # unchanged by every shear (orthogonality)
-            one = np.ones_like(t)
-            slope = 0.5 * (mv.curve(one) - mv.curve(-one))
-            z = z + sign * (mv.curve(t) - mv.curve(0 * t) - t[:, None] * slope)
+            z = z + sign * (mv.curve(t) - g0 - t[:, None] * slope)
         return z
 
     def __call__(self, x: np.ndarray, lp: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
