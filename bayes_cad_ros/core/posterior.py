@@ -368,7 +368,7 @@ def _law_lower(law: Distribution) -> np.ndarray:
 #: relation links from which the slice posterior adds regression moves and adapts its bracket
 MANY_FACETS = 200
 #: burn-in iterations with the adapted bracket after the whole-ellipse ones, with ``MANY_FACETS`` or more
-MANY_FACET_SETTLE = 80
+MANY_FACET_SETTLE = 30
 #: differential-evolution sweeps over the chains after each slice step (0: none); see :func:`ensemble_moves`
 ENSEMBLE_SWEEPS = 3
 #: their scale of the chains' differences
@@ -459,7 +459,12 @@ def _moves_and_window(objective: Objective, log_density: LogDensity, m: np.ndarr
     if settle is None:
         # the starts (reference draws) are narrower than the posterior in the box sizes (EP:
         # 0.78-0.95x a random-walk Metropolis reference at 1000 contacts) and the sizes mix
-        # slowly: from those starts their cross-chain spread grew for ~100 iterations
+        # slowly: without the differential-evolution sweeps their cross-chain spread grew for
+        # ~100 iterations.  With them (measured, sessions 2001/2022/2028, 3-7 solver seeds
+        # each, 280 iterations): from 0.73-0.89x the reference at the start to 0.9-1.0x within
+        # ~10 iterations, and level from ~40 on (the sizes' mean over windows of 10-80
+        # iterations after 40: 0.91-1.10x, no trend); hence 30 after the 20 whole-ellipse
+        # ones (80 before the sweeps)
         settle = MANY_FACET_SETTLE if many else 0
     return moves, (window if window is not None else (-1.0 if many else 1.0)), settle
 
