@@ -232,3 +232,29 @@ def test_many_facet_slice_posterior_has_a_regression_move_per_coordinate(monkeyp
     assert window < 0 and len(moves) == 5 and settle == post.MANY_FACET_SETTLE > 0
     dirs = np.array([mv.direction for mv in moves])
     assert np.allclose(dirs, np.diag(np.sqrt(np.diag(S))))
+
+
+def test_joint_reference_relinearises_until_its_mean_settles():
+    """From a GA best far off at 1000 contacts, the reference's mean is the posterior's, not a box corner.
+
+    Session 2001, solver seed 2005: the GA stopped at a best 11-22 mm and mrad off; with three
+    linearisations the EP mean was still at the box's edge and no reference draw was feasible
+    (a degenerate posterior); relinearised until it settles, it is within a few
+    reference std of the truth and the draws around it are feasible.
+    """
+    from bayes_cad_ros.benchmarks.common import TRUTH
+    from bayes_cad_ros.core.posterior import joint_reference
+    from bayes_cad_ros.core.solver import Solver
+    from bayes_cad_ros.problems import calibration as cal
+    contacts, _ = cal.random_session(np.random.default_rng(2001), 1000)
+    solver = Solver(cal.build_graph(contacts), SolverOptions(seed=2005))
+    while solver.stage != "posterior":             # the GA (stopped by the basin rule) and the probe
+        solver.step()
+    x = solver._refined.x
+    assert np.max(np.abs(x - TRUTH)) > 0.02
+    m, S = joint_reference(solver.objective, x, solver.space.lo, solver.space.hi)
+    sd = np.sqrt(np.diag(S))[:6]
+    assert np.all(np.abs(m[:6] - TRUTH) < 4.0 * sd) and np.max(sd[:2]) < 0.01
+    # the same with three linearisations only (the rule before): far off
+    m3, S3 = joint_reference(solver.objective, x, solver.space.lo, solver.space.hi, max_linearisations=3)
+    assert not np.all(np.abs(m3[:6] - TRUTH) < 4.0 * np.sqrt(np.diag(S3))[:6])

@@ -273,8 +273,14 @@ def _joint_linearisation(objective: Objective, x: np.ndarray, mu_l: np.ndarray, 
     return fx[0], J, laws
 
 
+#: relinearisations of :func:`joint_reference` at most (more than ``relinearise`` while its mean moves)
+REFERENCE_MAX_LINEARISATIONS = 12
+#: its mean has settled when the last linearisation moved it by at most this many of its std in every coordinate
+REFERENCE_SETTLED = 0.5
+
+
 def joint_reference(objective: Objective, x: ArrayLike, lows: ArrayLike, highs: ArrayLike, iters: int = 40,
-                    relinearise: int = 3) -> tuple[np.ndarray, np.ndarray]:
+                    relinearise: int = 3, max_linearisations: Optional[int] = None) -> tuple[np.ndarray, np.ndarray]:
     """Gaussian reference ``N(m, S)`` of the joint posterior of (X, L) near ``x``.
 
     Expectation propagation on the closing laws linearised in (X, L) at ``x`` and the
@@ -291,8 +297,10 @@ def joint_reference(objective: Objective, x: ArrayLike, lows: ArrayLike, highs: 
         The search box.
     iters : int
         EP sweeps.
-    relinearise : int
-        Linearisations, each at the previous EP mean.
+    relinearise, max_linearisations : int
+        Linearisations, each at the previous EP mean: at least ``relinearise``, then more
+        until the last moved the mean by at most ``REFERENCE_SETTLED`` of its std in every
+        coordinate, ``max_linearisations`` (default ``REFERENCE_MAX_LINEARISATIONS``) in all.
 
     Returns
     -------
@@ -310,7 +318,8 @@ def joint_reference(objective: Objective, x: ArrayLike, lows: ArrayLike, highs: 
     m0 = np.concatenate([x, objective.m0])
     dx = model.dx
     lo, hi = np.asarray(lows, dtype=float), np.asarray(highs, dtype=float)
-    for _ in range(relinearise):
+    most = REFERENCE_MAX_LINEARISATIONS if max_linearisations is None else max_linearisations
+    for k in range(max(relinearise, most)):
         # re-linearised at the new mean: the GA's best can be many posterior std away in
         # the directions the facets bound (measured: 12 std in sx at 1000 contacts)
         f0, J, laws = _joint_linearisation(objective, theta0[:dx], theta0[dx:])
@@ -321,7 +330,14 @@ def joint_reference(objective: Objective, x: ArrayLike, lows: ArrayLike, highs: 
         mu, Lam, _, _ = expectation_propagation(J[None], r[None], laws, 0.0, tau, nu, lam0, m0, iters)
         if not np.all(np.isfinite(mu)):
             break
-        theta0 = np.concatenate([np.clip(mu[0, :dx], lo, hi), mu[0, dx:]])
+        step, theta0 = theta0, np.concatenate([np.clip(mu[0, :dx], lo, hi), mu[0, dx:]])
+        step = np.abs(theta0 - step) / np.sqrt(np.maximum(np.diag(np.linalg.inv(Lam[0])), 1e-300))
+        # past ``relinearise``, until the mean has settled: from a GA best 22-40 mrad and
+        # 11-19 mm off (1000 contacts) the first linearisations' EP means jumped to the box's
+        # corners, the third's was still 0.8 m off (no feasible start: a degenerate posterior)
+        # and the 7th-8th at the posterior's
+        if k + 1 >= relinearise and np.max(step) <= REFERENCE_SETTLED:
+            break
     S = positive_definite(np.linalg.inv(Lam[0]))
     return _inside(objective, theta0, S, laws), S
 
