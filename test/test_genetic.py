@@ -184,3 +184,36 @@ def test_settled_best_stops_the_annealing_and_the_result_is_the_same(paper_graph
     assert abs(short.log_posterior - full.log_posterior) < 3 * np.hypot(short.log_posterior_se, full.log_posterior_se) + 0.5
     with pytest.raises(ValueError, match="ga_settle"):
         SolverOptions(ga_settle="yes").validate()
+
+
+class _FakeGA:
+    """The GA state that ``Solver._basin_found`` reads: its best individual's position per generation."""
+
+    def __init__(self, x: np.ndarray) -> None:
+        self.phase, self.generation, self.T = "anneal", 0, 10.0
+        self.X, self.val = x[None], np.zeros(1)
+
+
+@pytest.mark.parametrize("n_contacts", [1000, 100])
+def test_many_facet_basin_rule_is_checked_every_generation(n_contacts):
+    """With MANY_FACETS links or more the settled-best stop is checked every generation, else every third.
+
+    Both against the best ``BASIN_EVERY`` generations before: a best that jumps at generation 2
+    and then stays is settled at generation 5 with 1000 contacts, at generation 6 (the next
+    multiple of 3, the schedule the 100-contact regime was measured with) with 100.
+    """
+    from bayes_cad_ros.benchmarks.common import TRUTH
+    from bayes_cad_ros.problems import calibration as cal
+    contacts, _ = cal.random_session(np.random.default_rng(2001), n_contacts)
+    solver = Solver(cal.build_graph(contacts), SolverOptions(seed=0))
+    span = solver.space.hi - solver.space.lo
+    far = np.clip(TRUTH + 0.1 * span, solver.space.lo, solver.space.hi)
+    fired = []
+    for gen, x in enumerate([far] + [TRUTH] * 6, start=1):
+        solver.ga = _FakeGA(np.asarray(x, dtype=float))
+        solver.ga.generation = gen
+        fired.append(solver._basin_found())
+        if fired[-1]:
+            break
+    assert len(fired) == (5 if n_contacts >= 200 else 6) and fired[-1] and not any(fired[:-1])
+    assert "the joint slice sampler takes over" in solver._ga_stop

@@ -332,10 +332,9 @@ def joint_reference(objective: Objective, x: ArrayLike, lows: ArrayLike, highs: 
             break
         step, theta0 = theta0, np.concatenate([np.clip(mu[0, :dx], lo, hi), mu[0, dx:]])
         step = np.abs(theta0 - step) / np.sqrt(np.maximum(np.diag(np.linalg.inv(Lam[0])), 1e-300))
-        # past ``relinearise``, until the mean has settled: from a GA best 22-40 mrad and
-        # 11-19 mm off (1000 contacts) the first linearisations' EP means jumped to the box's
-        # corners, the third's was still 0.8 m off (no feasible start: a degenerate posterior)
-        # and the 7th-8th at the posterior's
+        # then until the mean settles: from GA bests 11-40 mm and mrad off (1000 contacts) the
+        # third linearisation's mean was up to 0.8 m off (no feasible start, a degenerate
+        # posterior), the 7th-9th at the posterior's
         if k + 1 >= relinearise and np.max(step) <= REFERENCE_SETTLED:
             break
     S = positive_definite(np.linalg.inv(Lam[0]))

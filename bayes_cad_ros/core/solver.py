@@ -168,7 +168,7 @@ class Solver:
         self._probe_ess = float("nan")
         self._stage_seconds: dict = {}
         self._ga_stop: Optional[str] = None
-        self._best_seen: Optional[np.ndarray] = None
+        self._best_seen: dict = {}       # annealing generation -> the GA's best then (the last few)
         self._settle_seen: Optional[np.ndarray] = None
 
     JIT_MIN_RELATIONS = 10
@@ -256,7 +256,7 @@ class Solver:
                 starts.append(i)
         return starts, order
 
-    BASIN_EVERY = 3          # generations between checks of the many-facet stop rule
+    BASIN_EVERY = 3          # generations over which the many-facet stop rule measures the best's move
     BASIN_MOVE = 0.03        # the best moved less than this share of the search box meanwhile
 
     def _basin_found(self) -> bool:
@@ -266,17 +266,29 @@ class Solver:
         below ``slice_below_ess`` of N, the joint slice sampler will take over: it needs a
         point in the basin, not the GA's ranking by an estimator with a few effective draws
         (measured at 1000 contacts: ESS 1-4 of 16, and the sampler recovers from a GA best
-        11 mm and 14 mrad off).  Checked every ``BASIN_EVERY`` annealing generations (and
-        when the annealing ends); the rule is off unless ``posterior_sampler`` is auto.
+        11 mm and 14 mrad off).  Settled: the best moved less than ``BASIN_MOVE`` of the
+        box since ``BASIN_EVERY`` generations before (and when the annealing ends).  That is
+        checked every generation with ``MANY_FACETS`` links or more, else every
+        ``BASIN_EVERY`` generations (the schedule the regime below was measured with).  The
+        rule is off unless ``posterior_sampler`` is auto.
         """
+        from .posterior import MANY_FACETS
         if self.opt.posterior_sampler != "auto" or self.repair is not None or self.model.dl == 0:
             return False
         ga = self.ga
-        if ga.phase == "anneal" and ga.generation % self.BASIN_EVERY:
-            return False
         assert ga.val is not None, "checked during the annealing, after the initialisation"
         x_best = ga.X[int(np.nanargmax(ga.val))]
-        prev, self._best_seen = self._best_seen, x_best.copy()
+        seen = self._best_seen
+        prev = seen.get(ga.generation - self.BASIN_EVERY)
+        seen[ga.generation] = x_best.copy()
+        for g in [g for g in seen if g <= ga.generation - self.BASIN_EVERY]:
+            del seen[g]
+        # with many facets every generation (measured, 1000 contacts, sessions 2000-2019: 1.75
+        # generations fewer on average, 0-11, ~0.3 s of GA CPU a solve; the GA's best then as
+        # far off, median 24 mm or mrad, at most 63 vs 40: joint_reference relinearises)
+        every = 1 if self.model.n_cycles() >= MANY_FACETS else self.BASIN_EVERY
+        if ga.phase == "anneal" and ga.generation % every:
+            return False
         span = self.space.hi - self.space.lo
         settled = ga.phase != "anneal" or (prev is not None and np.all(np.abs(x_best - prev) < self.BASIN_MOVE * span))
         if not settled:
