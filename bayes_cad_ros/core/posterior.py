@@ -273,8 +273,14 @@ def _joint_linearisation(objective: Objective, x: np.ndarray, mu_l: np.ndarray, 
     return fx[0], J, laws
 
 
+#: relinearisations of :func:`joint_reference` at most (more than ``relinearise`` while its mean moves)
+REFERENCE_MAX_LINEARISATIONS = 12
+#: its mean has settled when the last linearisation moved it by at most this many of its std in every coordinate
+REFERENCE_SETTLED = 0.5
+
+
 def joint_reference(objective: Objective, x: ArrayLike, lows: ArrayLike, highs: ArrayLike, iters: int = 40,
-                    relinearise: int = 3) -> tuple[np.ndarray, np.ndarray]:
+                    relinearise: int = 3, max_linearisations: Optional[int] = None) -> tuple[np.ndarray, np.ndarray]:
     """Gaussian reference ``N(m, S)`` of the joint posterior of (X, L) near ``x``.
 
     Expectation propagation on the closing laws linearised in (X, L) at ``x`` and the
@@ -291,8 +297,10 @@ def joint_reference(objective: Objective, x: ArrayLike, lows: ArrayLike, highs: 
         The search box.
     iters : int
         EP sweeps.
-    relinearise : int
-        Linearisations, each at the previous EP mean.
+    relinearise, max_linearisations : int
+        Linearisations, each at the previous EP mean: at least ``relinearise``, then more
+        until the last moved the mean by at most ``REFERENCE_SETTLED`` of its std in every
+        coordinate, ``max_linearisations`` (default ``REFERENCE_MAX_LINEARISATIONS``) in all.
 
     Returns
     -------
@@ -310,7 +318,8 @@ def joint_reference(objective: Objective, x: ArrayLike, lows: ArrayLike, highs: 
     m0 = np.concatenate([x, objective.m0])
     dx = model.dx
     lo, hi = np.asarray(lows, dtype=float), np.asarray(highs, dtype=float)
-    for _ in range(relinearise):
+    most = REFERENCE_MAX_LINEARISATIONS if max_linearisations is None else max_linearisations
+    for k in range(max(relinearise, most)):
         # re-linearised at the new mean: the GA's best can be many posterior std away in
         # the directions the facets bound (measured: 12 std in sx at 1000 contacts)
         f0, J, laws = _joint_linearisation(objective, theta0[:dx], theta0[dx:])
@@ -321,7 +330,13 @@ def joint_reference(objective: Objective, x: ArrayLike, lows: ArrayLike, highs: 
         mu, Lam, _, _ = expectation_propagation(J[None], r[None], laws, 0.0, tau, nu, lam0, m0, iters)
         if not np.all(np.isfinite(mu)):
             break
-        theta0 = np.concatenate([np.clip(mu[0, :dx], lo, hi), mu[0, dx:]])
+        step, theta0 = theta0, np.concatenate([np.clip(mu[0, :dx], lo, hi), mu[0, dx:]])
+        step = np.abs(theta0 - step) / np.sqrt(np.maximum(np.diag(np.linalg.inv(Lam[0])), 1e-300))
+        # then until the mean settles: from GA bests 11-40 mm and mrad off (1000 contacts) the
+        # third linearisation's mean was up to 0.8 m off (no feasible start, a degenerate
+        # posterior), the 7th-9th at the posterior's
+        if k + 1 >= relinearise and np.max(step) <= REFERENCE_SETTLED:
+            break
     S = positive_definite(np.linalg.inv(Lam[0]))
     return _inside(objective, theta0, S, laws), S
 
@@ -368,7 +383,7 @@ def _law_lower(law: Distribution) -> np.ndarray:
 #: relation links from which the slice posterior adds regression moves and adapts its bracket
 MANY_FACETS = 200
 #: burn-in iterations with the adapted bracket after the whole-ellipse ones, with ``MANY_FACETS`` or more
-MANY_FACET_SETTLE = 80
+MANY_FACET_SETTLE = 30
 #: differential-evolution sweeps over the chains after each slice step (0: none); see :func:`ensemble_moves`
 ENSEMBLE_SWEEPS = 3
 #: their scale of the chains' differences
@@ -459,7 +474,12 @@ def _moves_and_window(objective: Objective, log_density: LogDensity, m: np.ndarr
     if settle is None:
         # the starts (reference draws) are narrower than the posterior in the box sizes (EP:
         # 0.78-0.95x a random-walk Metropolis reference at 1000 contacts) and the sizes mix
-        # slowly: from those starts their cross-chain spread grew for ~100 iterations
+        # slowly: without the differential-evolution sweeps their cross-chain spread grew for
+        # ~100 iterations.  With them (measured, sessions 2001/2022/2028, 3-7 solver seeds
+        # each, 280 iterations): from 0.73-0.89x the reference at the start to 0.9-1.0x within
+        # ~10 iterations, and level from ~40 on (the sizes' mean over windows of 10-80
+        # iterations after 40: 0.91-1.10x, no trend); hence 30 after the 20 whole-ellipse
+        # ones (80 before the sweeps)
         settle = MANY_FACET_SETTLE if many else 0
     return moves, (window if window is not None else (-1.0 if many else 1.0)), settle
 
