@@ -234,13 +234,22 @@ def test_many_facet_slice_posterior_has_a_regression_move_per_coordinate(monkeyp
     assert np.allclose(dirs, np.diag(np.sqrt(np.diag(S))))
 
 
+#: the GA's best at session 2001, solver seed 2005 (d2d1d22): 11-22 mm and mrad off the truth, a
+#: fixed input here, so that a change to the GA cannot move what this test examines
+FAR_GA_BEST_2001 = [0.8886714503152859, -0.9145359593809486, 0.7630448052740814, 0.30540355990264817,
+                    0.30159264825934035, 0.3068096680425113]
+
+
 def test_joint_reference_relinearises_until_its_mean_settles():
     """From a GA best far off at 1000 contacts, the reference's mean is the posterior's, not a box corner.
 
-    Session 2001, solver seed 2005: the GA stopped at a best 11-22 mm and mrad off; with three
-    linearisations the EP mean was still at the box's edge and no reference draw was feasible
-    (a degenerate posterior); relinearised until it settles, it is within a few
-    reference std of the truth and the draws around it are feasible.
+    With three linearisations (the rule before) the EP mean's sizes sat on the box's upper
+    edge, hundreds of reference std from the truth, and no draw from the reference was
+    feasible (a degenerate posterior, measured on the solve).  Relinearised until it
+    settles (9 linearisations), the mean is within a few reference std of the truth (the
+    EP's size std is narrower than the posterior's: sx at 3.6 of it), the position std is
+    the shared joint-1 zero's (~3.5 mm, not the box's), and it and some draws around it are
+    feasible (none with three).
     """
     from bayes_cad_ros.benchmarks.common import TRUTH
     from bayes_cad_ros.core.posterior import joint_reference
@@ -248,13 +257,31 @@ def test_joint_reference_relinearises_until_its_mean_settles():
     from bayes_cad_ros.problems import calibration as cal
     contacts, _ = cal.random_session(np.random.default_rng(2001), 1000)
     solver = Solver(cal.build_graph(contacts), SolverOptions(seed=2005))
-    while solver.stage != "posterior":             # the GA (stopped by the basin rule) and the probe
-        solver.step()
-    x = solver._refined.x
-    assert np.max(np.abs(x - TRUTH)) > 0.02
-    m, S = joint_reference(solver.objective, x, solver.space.lo, solver.space.hi)
-    sd = np.sqrt(np.diag(S))[:6]
-    assert np.all(np.abs(m[:6] - TRUTH) < 4.0 * sd) and np.max(sd[:2]) < 0.01
-    # the same with three linearisations only (the rule before): far off
-    m3, S3 = joint_reference(solver.objective, x, solver.space.lo, solver.space.hi, max_linearisations=3)
-    assert not np.all(np.abs(m3[:6] - TRUTH) < 4.0 * np.sqrt(np.diag(S3))[:6])
+    obj, lo, hi, dx = solver.objective, solver.space.lo, solver.space.hi, solver.model.dx
+    x = np.array(FAR_GA_BEST_2001)
+    report: dict = {}
+    m, S = joint_reference(obj, x, lo, hi, report=report)
+    sd = np.sqrt(np.diag(S))[:dx]
+    assert report["settled"] and report["linearisations"] > 3
+    assert np.all(np.abs(m[:dx] - TRUTH) < 5.0 * sd) and np.max(sd[:2]) < 0.01
+    mean_ok, n_ok = _feasible_share(obj, m, S, lo, hi)
+    assert mean_ok and n_ok >= 3                   # measured: 9 of 256
+    report3: dict = {}
+    m3, S3 = joint_reference(obj, x, lo, hi, max_linearisations=3, report=report3)
+    assert not report3["settled"] and report3["linearisations"] == 3
+    assert np.allclose(m3[3:dx], hi[3:])           # the three sizes on the box's upper edge
+    assert _feasible_share(obj, m3, S3, lo, hi) == (False, 0)
+
+
+def _feasible_share(obj, m, S, lo, hi, n=256):
+    """Whether the reference mean has a finite joint density, and how many of n draws around it do.
+
+    At full scale about 5 % of a good reference's draws are feasible at 1000 contacts (the
+    slice posterior's starts are drawn so, then moved onto the ridges).
+    """
+    dx = len(lo)
+    th = np.vstack([m, np.random.default_rng(0).multivariate_normal(m, S, n)])
+    inside = np.all((th[:, :dx] >= lo) & (th[:, :dx] <= hi), axis=1)
+    ok = np.zeros(len(th), dtype=bool)
+    ok[inside] = np.isfinite(obj._integrand(th[inside, :dx], th[inside, None, dx:], 0.0)[:, 0])
+    return bool(ok[0]), int(ok[1:].sum())

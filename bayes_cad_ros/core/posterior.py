@@ -157,6 +157,7 @@ class PosteriorSample:
     # set by slice_posterior only
     slice: SliceChains
     reference: tuple[np.ndarray, np.ndarray]
+    reference_report: dict
     ridge_acceptance: list[float]
     ensemble_acceptance: list[float]
 
@@ -280,7 +281,8 @@ REFERENCE_SETTLED = 0.5
 
 
 def joint_reference(objective: Objective, x: ArrayLike, lows: ArrayLike, highs: ArrayLike, iters: int = 40,
-                    relinearise: int = 3, max_linearisations: Optional[int] = None) -> tuple[np.ndarray, np.ndarray]:
+                    relinearise: int = 3, max_linearisations: Optional[int] = None,
+                    report: Optional[dict] = None) -> tuple[np.ndarray, np.ndarray]:
     """Gaussian reference ``N(m, S)`` of the joint posterior of (X, L) near ``x``.
 
     Expectation propagation on the closing laws linearised in (X, L) at ``x`` and the
@@ -297,48 +299,74 @@ def joint_reference(objective: Objective, x: ArrayLike, lows: ArrayLike, highs: 
         The search box.
     iters : int
         EP sweeps.
-    relinearise, max_linearisations : int
-        Linearisations, each at the previous EP mean: at least ``relinearise``, then more
-        until the last moved the mean by at most ``REFERENCE_SETTLED`` of its std in every
-        coordinate, ``max_linearisations`` (default ``REFERENCE_MAX_LINEARISATIONS``) in all.
+    relinearise : int
+        Linearisations at least, each at the previous EP mean.
+    max_linearisations : int, optional
+        Then more until the mean settles (see :func:`_relinearised`), this many in all at
+        most (default ``REFERENCE_MAX_LINEARISATIONS``; never fewer than ``relinearise``).
+    report : dict, optional
+        Filled with ``linearisations`` (how many ran) and ``settled`` (False: stopped at the
+        limit, by a non-finite EP mean, or with the mean clipped to the box).
 
     Returns
     -------
     m : (dx + dl,) array
     S : (dx + dl, dx + dl) array
     """
-    from .objective import expectation_propagation
-    model = objective.model
     x = np.asarray(x, dtype=float)
     mu_l, _ = objective.proposal(x[None], 0.0)
-    mu_l = mu_l[0]
-    theta0 = np.concatenate([x, mu_l])
     var_x = ((np.asarray(highs) - np.asarray(lows)) ** 2 / 12.0)
     lam0 = np.concatenate([1.0 / var_x, 1.0 / objective.var0])
     m0 = np.concatenate([x, objective.m0])
-    dx = model.dx
-    lo, hi = np.asarray(lows, dtype=float), np.asarray(highs, dtype=float)
+    box = (np.asarray(lows, dtype=float), np.asarray(highs, dtype=float))
     most = REFERENCE_MAX_LINEARISATIONS if max_linearisations is None else max_linearisations
-    for k in range(max(relinearise, most)):
+    theta0, S, laws, k, settled = _relinearised(objective, np.concatenate([x, mu_l[0]]), (lam0, m0), box, iters,
+                                                relinearise, max(relinearise, most))
+    if report is not None:
+        report.update(linearisations=k, settled=settled)
+    if S is None:
+        return m0, np.diag(1.0 / lam0)
+    return _inside(objective, theta0, S, laws), S
+
+
+def _relinearised(objective: Objective, theta0: np.ndarray, prior: tuple[np.ndarray, np.ndarray],
+                  box: tuple[np.ndarray, np.ndarray], iters: int, least: int,
+                  most: int) -> tuple[np.ndarray, Optional[np.ndarray], Any, int, bool]:
+    """EP on the closing laws linearised at ``theta0``, then at each new mean, until it settles.
+
+    Settled: the last linearisation moved the mean by at most ``REFERENCE_SETTLED`` of its
+    std in every coordinate, with no unknown's mean outside the box (clipped to it, a
+    coordinate stuck outside would not move).  Returns ``(theta, S, laws, linearisations,
+    settled)``: the last finite EP's mean (unknowns clipped to the box) and covariance,
+    ``S`` None when the closing laws have no Gaussian features.
+    """
+    from .objective import expectation_propagation
+    (lam0, m0), (lo, hi), dx = prior, box, objective.model.dx
+    S, laws, k = None, None, 0
+    for k in range(1, most + 1):
         # re-linearised at the new mean: the GA's best can be many posterior std away in
         # the directions the facets bound (measured: 12 std in sx at 1000 contacts)
-        f0, J, laws = _joint_linearisation(objective, theta0[:dx], theta0[dx:])
+        f0, J, laws_k = _joint_linearisation(objective, theta0[:dx], theta0[dx:])
         if f0 is None:
-            return m0, np.diag(1.0 / lam0)
-        r = f0 - J @ theta0
-        tau, nu = objective._initial_sites(laws, 0.0, 1, len(f0))
-        mu, Lam, _, _ = expectation_propagation(J[None], r[None], laws, 0.0, tau, nu, lam0, m0, iters)
+            return theta0, None, None, k, False
+        tau, nu = objective._initial_sites(laws_k, 0.0, 1, len(f0))
+        mu, Lam, _, _ = expectation_propagation(J[None], (f0 - J @ theta0)[None], laws_k, 0.0, tau, nu, lam0, m0, iters)
         if not np.all(np.isfinite(mu)):
-            break
-        step, theta0 = theta0, np.concatenate([np.clip(mu[0, :dx], lo, hi), mu[0, dx:]])
-        step = np.abs(theta0 - step) / np.sqrt(np.maximum(np.diag(np.linalg.inv(Lam[0])), 1e-300))
-        # then until the mean settles: from GA bests 11-40 mm and mrad off (1000 contacts) the
-        # third linearisation's mean was up to 0.8 m off (no feasible start, a degenerate
-        # posterior), the 7th-9th at the posterior's
-        if k + 1 >= relinearise and np.max(step) <= REFERENCE_SETTLED:
-            break
-    S = positive_definite(np.linalg.inv(Lam[0]))
-    return _inside(objective, theta0, S, laws), S
+            # the last finite linearisation's mean and covariance, together (the first: as before)
+            if S is None:
+                S, laws = positive_definite(np.linalg.inv(Lam[0])), laws_k
+            return theta0, S, laws, k, False
+        cov = np.linalg.inv(Lam[0])
+        S, laws, prev = positive_definite(cov), laws_k, theta0
+        theta0 = np.concatenate([np.clip(mu[0, :dx], lo, hi), mu[0, dx:]])
+        step = np.abs(theta0 - prev) / np.sqrt(np.maximum(np.diag(cov), 1e-300))
+        # then until the mean settles: from GA bests 11-40 mm and mrad off (1000 contacts,
+        # sessions 2000 and 2001) the third linearisation's EP mean lay up to 0.8 m outside
+        # the box (no feasible start, a degenerate posterior); the 7th-9th was the posterior's
+        inside = np.all((mu[0, :dx] >= lo) & (mu[0, :dx] <= hi))
+        if k >= least and np.max(step) <= REFERENCE_SETTLED and inside:
+            return theta0, S, laws, k, True
+    return theta0, S, laws, k, False
 
 
 def _inside(objective: Objective, theta: np.ndarray, S: np.ndarray, laws: LawBlocks, iters: int = 8,
@@ -437,7 +465,7 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
         objective.draws += int(inside.sum())
         return np.where(np.isnan(out), -np.inf, out)
 
-    m, S = joint_reference(objective, x, lows, highs)
+    m, S = joint_reference(objective, x, lows, highs, report=(linearised := dict[str, Any]()))
     chol = np.linalg.cholesky(S) * inflate
     moves, window, settle = _moves_and_window(objective, log_density, m, S, lows, highs, window, settle)
     x0 = _feasible_starts(log_density, m, np.linalg.cholesky(S), x, objective, rng, chains, moves)
@@ -448,7 +476,7 @@ def slice_posterior(objective: Objective, x: np.ndarray, lows: ArrayLike, highs:
     Xs = sc.samples[:, :, :dx].reshape(-1, dx)
     ps = PosteriorSample(Xs, np.zeros(len(Xs)), 1)
     ps.ess = float(np.min(sc.ess[:dx]))
-    ps.slice, ps.reference = sc, (m, S)
+    ps.slice, ps.reference, ps.reference_report = sc, (m, S), linearised
     ps.ridge_acceptance, ps.ensemble_acceptance = ([mv.accepted / max(mv.proposed, 1) for mv in ms]
                                                    for ms in (moves, ensemble))
     return ps

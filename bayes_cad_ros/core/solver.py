@@ -168,7 +168,7 @@ class Solver:
         self._probe_ess = float("nan")
         self._stage_seconds: dict = {}
         self._ga_stop: Optional[str] = None
-        self._best_seen: dict = {}       # annealing generation -> the GA's best then (the last few)
+        self._best_seen: dict[int, np.ndarray] = {}   # annealing generation -> the GA's best then (the last few)
         self._settle_seen: Optional[np.ndarray] = None
 
     JIT_MIN_RELATIONS = 10
@@ -256,7 +256,7 @@ class Solver:
                 starts.append(i)
         return starts, order
 
-    BASIN_EVERY = 3          # generations over which the many-facet stop rule measures the best's move
+    BASIN_EVERY = 3          # generations over which the stop rules measure the best's move (and between checks)
     BASIN_MOVE = 0.03        # the best moved less than this share of the search box meanwhile
 
     def _basin_found(self) -> bool:
@@ -277,6 +277,8 @@ class Solver:
             return False
         ga = self.ga
         assert ga.val is not None, "checked during the annealing, after the initialisation"
+        if not np.any(np.isfinite(ga.val)):       # nothing to settle on (nanargmax would raise)
+            return False
         x_best = ga.X[int(np.nanargmax(ga.val))]
         seen = self._best_seen
         prev = seen.get(ga.generation - self.BASIN_EVERY)
@@ -285,7 +287,8 @@ class Solver:
             del seen[g]
         # with many facets every generation (measured, 1000 contacts, sessions 2000-2019: 1.75
         # generations fewer on average, 0-11, ~0.3 s of GA CPU a solve; the GA's best then as
-        # far off, median 24 mm or mrad, at most 63 vs 40: joint_reference relinearises)
+        # far off at the median, 24 mm or mrad, but up to 63 where it was 40: joint_reference
+        # relinearises until its mean settles)
         every = 1 if self.model.n_cycles() >= MANY_FACETS else self.BASIN_EVERY
         if ga.phase == "anneal" and ga.generation % every:
             return False
@@ -537,7 +540,8 @@ class Solver:
                              "evaluations": int(sc.evaluations), "stuck": int(sc.stuck),
                              "ess": [float(v) for v in sc.ess[:m.dx]],
                              "ridge_acceptance": [float(a) for a in ps.ridge_acceptance],
-                             "ensemble_acceptance": [float(a) for a in ps.ensemble_acceptance]}
+                             "ensemble_acceptance": [float(a) for a in ps.ensemble_acceptance],
+                             "reference": dict(ps.reference_report)}
         return SolveResult(
             problem=self.problem, seed=self.opt.seed, success=ok,
             message="ok" if ok else "the MAP has zero estimated probability",
